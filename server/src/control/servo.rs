@@ -1,0 +1,701 @@
+//! The servo task: one control step of eq. (5) (known depths), eq. (9) (adaptive depths) or
+//! the classical fixed-depth IBVS, with the safeguards a real robot needs around it.
+//!
+//! [`ServoLaw`] is the validated configuration; [`ServoState`] is everything that changes
+//! from step to step. [`ServoLaw::step`] takes the state and one measurement and returns the
+//! twist and a report; the new state is left in place. Nothing here does I/O, reads a clock
+//! or allocates per step: every buffer is sized when the state is created.
+//!
+//! Order of one step, at measurement `k+1`:
+//! 1. validate everything (an error leaves the state untouched);
+//! 2. convert to image-plane coordinates and low-pass filter (optional);
+//! 3. while a twist is being held (actuation delay, section 4) report and return it;
+//! 4. adaptive law, causal form: update `theta(k+1)` from the transition `k -> k+1`;
+//! 5. accumulate `G^T G`, `G^T p~`; measure the conditioning; halt or slow down near
+//!    singularity; solve `u = -sigma G_d^+ p~`; saturate to the velocity limits;
+//! 6. adaptive law, lagged form: update `theta(k+1)` with `p(k) - p(k-1)` and `u(k)`;
+//! 7. keep the estimates only if the step produced a twist.
+
+use crate::control::camera::{ImagePoint, Intrinsics, PixelPoint};
+use crate::control::depth_estimator::{DepthEstimator, EstimatorOutcome, Transition};
+use crate::control::error::{ConfigError, InputError};
+use crate::control::filter::LowPass;
+use crate::control::interaction_matrix::{NormalEquationsBuilder, point_rows};
+use crate::control::pseudo_inverse::{Conditioning, conditioning, pseudo_inverse_times};
+use crate::control::twist::{Twist, VelocityLimits};
+use crate::control::{MAX_POINTS, MIN_POINTS};
+
+/// Where the fixed-depth law evaluates the interaction matrix (ViSP's CURRENT, DESIRED, MEAN).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InteractionAt {
+    Current,
+    Desired,
+    /// `(G(p) + G(p_d)) / 2`.
+    Mean,
+}
+
+/// What the adaptive law uses for the displacement `p(k+1) - p(k)` in `d_i(k)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FlowDifference {
+    /// The causal form: the update for `theta(k+1)` runs when `p(k+1)` arrives.
+    Forward,
+    /// The paper's experiment: `p(k) - p(k-1)` stands in for `p(k+1) - p(k)`.
+    Lagged,
+}
+
+/// Which law a session runs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Law {
+    /// Eq. (5): every measurement carries the depth of each visible point.
+    KnownDepth,
+    /// Eq. (9)-(10): depths estimated online by a [`DepthEstimator`].
+    Adaptive { difference: FlowDifference },
+    /// Classical IBVS: one constant depth guess for every point (metres).
+    FixedDepth { depth: f64, at: InteractionAt },
+}
+
+/// Slow down as the condition number of `G_d` rises from `slow` to `halt` (MoveIt Servo's
+/// scheme): the twist is scaled by `(halt - cond) / (halt - slow)`; at `halt` or above it is
+/// zero.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SingularityThresholds {
+    pub slow: f64,
+    pub halt: f64,
+}
+
+impl SingularityThresholds {
+    /// The speed factor in `[0, 1]` for a condition number.
+    pub fn scale_for(&self, condition_number: f64) -> f64 {
+        if condition_number <= self.slow {
+            1.0
+        } else if condition_number >= self.halt {
+            0.0
+        } else {
+            (self.halt - condition_number) / (self.halt - self.slow)
+        }
+    }
+}
+
+/// Everything the law needs to know, fixed for the life of a session.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ServoConfig {
+    pub intrinsics: Intrinsics,
+    /// Sample period `T` (s).
+    pub period: f64,
+    /// Control gain `sigma`; Proposition 1 needs `0 < sigma < 2`.
+    pub sigma: f64,
+    pub law: Law,
+    pub limits: VelocityLimits,
+    pub singularity: SingularityThresholds,
+    /// Hold each computed twist for this many samples (`d + 1` for an actuation delay of `d`
+    /// samples); at least 1.
+    pub hold_samples: u32,
+    /// Low-pass filter on the measured points; `None` for none.
+    pub filter: Option<LowPass>,
+    /// The step reports `Converged` when the RMS image error is below this (pixels).
+    pub convergence_tolerance: f64,
+}
+
+/// One measurement: what the camera saw at sample `sequence`.
+#[derive(Debug, Clone, Copy)]
+pub struct Measurement<'a> {
+    /// Increases by one per sample; a jump is a gap, an equal number a duplicate.
+    pub sequence: u64,
+    /// Pixels, one entry per session point; `None` for a point out of view.
+    pub points: &'a [Option<PixelPoint>],
+    /// Depths (m), one per point, for the known-depth law (ignored by the others).
+    pub depths: Option<&'a [Option<f64>]>,
+}
+
+/// Why a step produced the twist it did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Status {
+    /// Servoing; estimates (if any) adapting.
+    Tracking,
+    /// The RMS image error is below the convergence tolerance.
+    Converged,
+    /// Servoing, but the depth estimates are frozen (too little translation to observe depth).
+    Frozen,
+    /// A twist computed earlier is being held (actuation delay).
+    Holding,
+    /// `G_d` is at or beyond the halt threshold: zero twist, estimates untouched.
+    Singular,
+    /// Fewer than four visible points: zero twist, estimates untouched.
+    TooFewPoints,
+}
+
+/// What one step produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepOutput {
+    pub sequence: u64,
+    pub twist: Twist,
+    pub status: Status,
+    pub visible_points: usize,
+    /// `|p~|` over the visible points, pixels.
+    pub error_norm: f64,
+    /// RMS of the per-point image error, pixels.
+    pub error_rms: f64,
+    /// `V = |p~|^2` (eq. 6), image-plane units (pixels squared).
+    pub lyapunov: f64,
+    /// Whether `V` fell since the previous sample; `None` when the two are not comparable
+    /// (first sample, a gap, a new set-point, another set of visible points).
+    pub lyapunov_decreased: Option<bool>,
+    /// Conditioning of `G_d` at the last computed twist.
+    pub conditioning: Conditioning,
+    /// The singularity speed factor applied (1 = full speed).
+    pub slowdown: f64,
+    /// The twist was scaled down to the velocity limits.
+    pub saturated: bool,
+    /// What the depth estimator did this step.
+    pub estimator: EstimatorOutcome,
+}
+
+/// A validated configuration; steps any number of [`ServoState`]s.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServoLaw {
+    config: ServoConfig,
+    /// `fx / fy` and `fy / fx`, kept so that a step divides by neither.
+    y_scale: f64,
+    y_unscale: f64,
+}
+
+const NO_CONDITIONING: Conditioning = Conditioning {
+    condition_number: f64::INFINITY,
+    min_singular_value: 0.0,
+};
+
+impl ServoLaw {
+    pub fn new(config: ServoConfig) -> Result<Self, ConfigError> {
+        config.intrinsics.validate()?;
+        if !(config.period.is_finite() && config.period > 0.0) {
+            return Err(ConfigError::Period(config.period));
+        }
+        if !(config.sigma.is_finite() && config.sigma > 0.0) {
+            return Err(ConfigError::Sigma(config.sigma));
+        }
+        if let Law::FixedDepth { depth, .. } = config.law
+            && !(depth.is_finite() && depth > 0.0)
+        {
+            return Err(ConfigError::Law(
+                "the fixed depth must be finite and positive",
+            ));
+        }
+        let l = config.limits;
+        if !(l.max_linear > 0.0 && l.max_angular > 0.0) {
+            return Err(ConfigError::Limits("velocity limits must be positive"));
+        }
+        let s = config.singularity;
+        if !(s.slow >= 1.0 && s.halt > s.slow) {
+            return Err(ConfigError::Limits(
+                "singularity thresholds need 1 <= slow < halt",
+            ));
+        }
+        if config.hold_samples == 0 {
+            return Err(ConfigError::Law("hold_samples must be at least 1"));
+        }
+        if !(config.convergence_tolerance.is_finite() && config.convergence_tolerance >= 0.0) {
+            return Err(ConfigError::Law(
+                "convergence tolerance must be finite, not negative",
+            ));
+        }
+        let k = config.intrinsics;
+        Ok(Self {
+            config,
+            y_scale: k.fx / k.fy,
+            y_unscale: k.fy / k.fx,
+        })
+    }
+
+    pub fn config(&self) -> &ServoConfig {
+        &self.config
+    }
+
+    /// The period of one computed twist: `T` times the hold count.
+    fn effective_period(&self) -> f64 {
+        self.config.period * f64::from(self.config.hold_samples)
+    }
+
+    fn validate<E: DepthEstimator>(
+        &self,
+        state: &ServoState<E>,
+        m: &Measurement<'_>,
+    ) -> Result<(), InputError> {
+        let n = state.len();
+        if m.points.len() != n {
+            return Err(InputError::PointCount {
+                expected: n,
+                got: m.points.len(),
+            });
+        }
+        if let Some(index) = m
+            .points
+            .iter()
+            .position(|p| p.is_some_and(|p| !(p[0].is_finite() && p[1].is_finite())))
+        {
+            return Err(InputError::NonFinitePoint { index });
+        }
+        if self.config.law == Law::KnownDepth {
+            let depths = m.depths.ok_or(InputError::MissingDepths)?;
+            if depths.len() != n {
+                return Err(InputError::DepthCount {
+                    expected: n,
+                    got: depths.len(),
+                });
+            }
+            for (index, (p, z)) in m.points.iter().zip(depths).enumerate() {
+                match (p, z) {
+                    (Some(_), None) => return Err(InputError::MissingDepths),
+                    (Some(_), Some(z)) if !(z.is_finite() && *z > 0.0) => {
+                        return Err(InputError::InvalidDepth { index, value: *z });
+                    }
+                    _ => {}
+                }
+            }
+        }
+        if !state.has_desired {
+            return Err(InputError::NoSetpoint);
+        }
+        if state.last_sequence == Some(m.sequence) {
+            return Err(InputError::DuplicateSequence(m.sequence));
+        }
+        Ok(())
+    }
+
+    /// Sets the desired image points `p_d` (pixels, every point present). The next step will
+    /// not use the prediction-error term, since `p~` changed under it.
+    pub fn set_desired<E: DepthEstimator>(
+        &self,
+        state: &mut ServoState<E>,
+        desired: &[PixelPoint],
+    ) -> Result<(), InputError> {
+        if desired.len() != state.len() {
+            return Err(InputError::PointCount {
+                expected: state.len(),
+                got: desired.len(),
+            });
+        }
+        if let Some(index) = desired
+            .iter()
+            .position(|p| !(p[0].is_finite() && p[1].is_finite()))
+        {
+            return Err(InputError::NonFinitePoint { index });
+        }
+        for (dst, src) in state.desired.iter_mut().zip(desired) {
+            *dst = self.config.intrinsics.to_image_plane(*src);
+        }
+        state.has_desired = true;
+        state.interrupt();
+        Ok(())
+    }
+
+    /// One control step. On error the state is exactly as it was.
+    pub fn step<E: DepthEstimator>(
+        &self,
+        state: &mut ServoState<E>,
+        m: &Measurement<'_>,
+    ) -> Result<StepOutput, InputError> {
+        self.validate(state, m)?;
+        let cfg = &self.config;
+        let k = &cfg.intrinsics;
+        let consecutive = state.last_sequence.map(|s| s.wrapping_add(1)) == Some(m.sequence);
+        if !consecutive {
+            state.chain_intact = false;
+        }
+        state.last_sequence = Some(m.sequence);
+
+        // Image-plane points, filtered; errors; V.
+        let mut same_visible_set = consecutive && state.last_lyapunov.is_some();
+        let mut visible_points = 0;
+        let mut lyapunov = 0.0;
+        let mut error_px_sq = 0.0;
+        for i in 0..state.len() {
+            let now = m.points[i].map(|px| [px[0] - k.cx, (px[1] - k.cy) * self.y_scale]);
+            same_visible_set &= state.visible[i] == now.is_some();
+            if let Some(p) = now {
+                state.current[i] = match cfg.filter {
+                    Some(lp) if consecutive && state.visible[i] => lp.apply(state.current[i], p),
+                    _ => p,
+                };
+                let d = state.desired[i];
+                let e = [state.current[i][0] - d[0], state.current[i][1] - d[1]];
+                state.errors[i] = e;
+                lyapunov += e[0] * e[0] + e[1] * e[1];
+                let ey_px = e[1] * self.y_unscale;
+                error_px_sq += e[0] * e[0] + ey_px * ey_px;
+                visible_points += 1;
+            }
+            state.visible[i] = now.is_some();
+        }
+        let lyapunov_decreased = if same_visible_set {
+            state.last_lyapunov.map(|last| lyapunov < last)
+        } else {
+            None
+        };
+        state.last_lyapunov = Some(lyapunov);
+        let error_norm = error_px_sq.sqrt();
+        let error_rms = if visible_points > 0 {
+            (error_px_sq / visible_points as f64).sqrt()
+        } else {
+            0.0
+        };
+        let mut out = StepOutput {
+            sequence: m.sequence,
+            twist: Twist::ZERO,
+            status: Status::Tracking,
+            visible_points,
+            error_norm,
+            error_rms,
+            lyapunov,
+            lyapunov_decreased,
+            conditioning: state.last_conditioning,
+            slowdown: 1.0,
+            saturated: false,
+            estimator: EstimatorOutcome::NotRun,
+        };
+
+        if state.hold_remaining > 0 && consecutive {
+            state.hold_remaining -= 1;
+            out.twist = state.prev_twist;
+            out.status = Status::Holding;
+            return Ok(out);
+        }
+
+        if visible_points < MIN_POINTS {
+            out.status = Status::TooFewPoints;
+            out.conditioning = NO_CONDITIONING;
+            self.finish_without_motion(state, &mut out);
+            return Ok(out);
+        }
+
+        let f = k.focal();
+        let period = self.effective_period();
+        if let Some(known) = m.depths.filter(|_| cfg.law == Law::KnownDepth) {
+            for ((theta, z), seen) in state.thetas.iter_mut().zip(known).zip(&state.visible) {
+                if let (true, Some(z)) = (seen, z) {
+                    *theta = 1.0 / z;
+                }
+            }
+        }
+
+        // Causal adaptation: theta(k+1) from the transition k -> k+1, before u(k+1).
+        let mut estimator_outcome = EstimatorOutcome::NotRun;
+        if let (Some(estimator), Some(candidate)) = (&state.estimator, &mut state.candidate) {
+            candidate.clone_from(estimator);
+            if matches!(
+                cfg.law,
+                Law::Adaptive {
+                    difference: FlowDifference::Forward
+                }
+            ) && state.has_prev
+            {
+                prepare_flow(
+                    state.chain_intact,
+                    &state.current,
+                    &state.prev_points,
+                    &mut state.flow,
+                );
+                for i in 0..state.usable.len() {
+                    state.usable[i] = state.visible[i] && state.prev_visible[i];
+                }
+                estimator_outcome = candidate.update(&Transition {
+                    focal: f,
+                    period,
+                    points: &state.prev_points,
+                    errors: &state.prev_errors,
+                    flow: state.chain_intact.then_some(&state.flow[..]),
+                    usable: &state.usable,
+                    twist: &state.prev_twist,
+                });
+            }
+        }
+
+        let thetas: &[f64] = match &state.candidate {
+            Some(candidate) => candidate.inverse_depths(),
+            None => &state.thetas,
+        };
+        let mut ne = NormalEquationsBuilder::new();
+        for (i, &theta) in thetas.iter().enumerate() {
+            if !state.visible[i] {
+                continue;
+            }
+            let rows = match cfg.law {
+                Law::FixedDepth {
+                    at: InteractionAt::Desired,
+                    ..
+                } => point_rows(state.desired[i], theta, f),
+                Law::FixedDepth {
+                    at: InteractionAt::Mean,
+                    ..
+                } => {
+                    let (cx, cy) = point_rows(state.current[i], theta, f);
+                    let (dx, dy) = point_rows(state.desired[i], theta, f);
+                    (
+                        std::array::from_fn(|j| 0.5 * (cx[j] + dx[j])),
+                        std::array::from_fn(|j| 0.5 * (cy[j] + dy[j])),
+                    )
+                }
+                _ => point_rows(state.current[i], theta, f),
+            };
+            ne.add_point(&rows, state.errors[i]);
+        }
+        let ne = ne.finish();
+        let cond = conditioning(&ne.gram, period);
+        state.last_conditioning = cond;
+        out.conditioning = cond;
+        out.estimator = estimator_outcome;
+        let slowdown = cfg.singularity.scale_for(cond.condition_number);
+        let solution = if slowdown > 0.0 {
+            pseudo_inverse_times(&ne, period)
+        } else {
+            None
+        };
+        let Some(solution) = solution else {
+            out.status = Status::Singular;
+            out.estimator = EstimatorOutcome::NotRun;
+            self.finish_without_motion(state, &mut out);
+            return Ok(out);
+        };
+        let unlimited = Twist::from_vector(&(solution * (-cfg.sigma * slowdown)));
+        let saturation = cfg.limits.scale_for(&unlimited);
+        let twist = if saturation < 1.0 {
+            unlimited.scaled(saturation)
+        } else {
+            unlimited
+        };
+        out.twist = twist;
+        out.slowdown = slowdown;
+        out.saturated = saturation < 1.0;
+
+        // Lagged adaptation: theta(k+1) from p(k) - p(k-1) and u(k), after u(k).
+        if let Some(candidate) = &mut state.candidate
+            && matches!(
+                cfg.law,
+                Law::Adaptive {
+                    difference: FlowDifference::Lagged
+                }
+            )
+            && state.has_prev
+        {
+            prepare_flow(
+                state.chain_intact,
+                &state.current,
+                &state.prev_points,
+                &mut state.flow,
+            );
+            for i in 0..state.usable.len() {
+                state.usable[i] = state.visible[i] && state.prev_visible[i];
+            }
+            out.estimator = candidate.update(&Transition {
+                focal: f,
+                period,
+                points: &state.current,
+                errors: &state.errors,
+                flow: state.chain_intact.then_some(&state.flow[..]),
+                usable: &state.usable,
+                twist: &twist,
+            });
+        }
+        if let (Some(estimator), Some(candidate)) = (&mut state.estimator, &mut state.candidate) {
+            std::mem::swap(estimator, candidate);
+        }
+
+        out.status = if error_rms < cfg.convergence_tolerance {
+            Status::Converged
+        } else if out.estimator == EstimatorOutcome::Frozen {
+            Status::Frozen
+        } else {
+            Status::Tracking
+        };
+        state.remember_sample(twist);
+        state.hold_remaining = cfg.hold_samples - 1;
+        Ok(out)
+    }
+
+    /// A step that commands no motion: the estimates stay, the sample becomes the previous one
+    /// (with a zero twist, so the next update sees no translation).
+    fn finish_without_motion<E: DepthEstimator>(
+        &self,
+        state: &mut ServoState<E>,
+        out: &mut StepOutput,
+    ) {
+        out.twist = Twist::ZERO;
+        out.slowdown = 0.0;
+        state.remember_sample(Twist::ZERO);
+        state.hold_remaining = 0;
+    }
+}
+
+/// `p(now) - p(previous)` for the estimator (only read when the chain of samples is intact).
+fn prepare_flow(
+    intact: bool,
+    current: &[ImagePoint],
+    previous: &[ImagePoint],
+    flow: &mut [ImagePoint],
+) {
+    if intact {
+        for ((d, c), p) in flow.iter_mut().zip(current).zip(previous) {
+            *d = [c[0] - p[0], c[1] - p[1]];
+        }
+    }
+}
+
+/// Everything that changes from step to step for one session. Buffers are sized once, at
+/// creation, for the session's number of points.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServoState<E> {
+    desired: Vec<ImagePoint>,
+    has_desired: bool,
+    /// The latest (filtered) image-plane points and which were visible.
+    current: Vec<ImagePoint>,
+    visible: Vec<bool>,
+    errors: Vec<ImagePoint>,
+    /// Inverse depths used by the laws without an estimator: supplied or fixed; 0 = unknown.
+    thetas: Vec<f64>,
+    estimator: Option<E>,
+    /// Scratch copy of the estimator for the update of a step that may yet be refused.
+    candidate: Option<E>,
+    /// The sample of the last computed twist, `k`, and that twist `u(k)`.
+    prev_points: Vec<ImagePoint>,
+    prev_errors: Vec<ImagePoint>,
+    prev_visible: Vec<bool>,
+    prev_twist: Twist,
+    has_prev: bool,
+    flow: Vec<ImagePoint>,
+    usable: Vec<bool>,
+    last_sequence: Option<u64>,
+    /// Every sample since the last computed twist was consecutive, with no reset or new
+    /// set-point: the measured displacement can be trusted.
+    chain_intact: bool,
+    hold_remaining: u32,
+    last_lyapunov: Option<f64>,
+    last_conditioning: Conditioning,
+}
+
+impl<E: DepthEstimator> ServoState<E> {
+    /// A state for `n` points. The adaptive law needs an estimator with `n` estimates; the
+    /// other laws take `None`.
+    pub fn new(law: &ServoLaw, n: usize, estimator: Option<E>) -> Result<Self, ConfigError> {
+        if !(MIN_POINTS..=MAX_POINTS).contains(&n) {
+            return Err(ConfigError::PointCount(n));
+        }
+        let adaptive = matches!(law.config.law, Law::Adaptive { .. });
+        match &estimator {
+            None if adaptive => {
+                return Err(ConfigError::Law("the adaptive law needs an estimator"));
+            }
+            Some(_) if !adaptive => {
+                return Err(ConfigError::Law("only the adaptive law takes an estimator"));
+            }
+            Some(e) if e.inverse_depths().len() != n => {
+                return Err(ConfigError::Law(
+                    "the estimator must have one estimate per point",
+                ));
+            }
+            _ => {}
+        }
+        let theta0 = match law.config.law {
+            Law::FixedDepth { depth, .. } => 1.0 / depth,
+            _ => 0.0,
+        };
+        Ok(Self {
+            desired: vec![[0.0; 2]; n],
+            has_desired: false,
+            current: vec![[0.0; 2]; n],
+            visible: vec![false; n],
+            errors: vec![[0.0; 2]; n],
+            thetas: vec![theta0; n],
+            candidate: estimator.clone(),
+            estimator,
+            prev_points: vec![[0.0; 2]; n],
+            prev_errors: vec![[0.0; 2]; n],
+            prev_visible: vec![false; n],
+            prev_twist: Twist::ZERO,
+            has_prev: false,
+            flow: vec![[0.0; 2]; n],
+            usable: vec![false; n],
+            last_sequence: None,
+            chain_intact: false,
+            hold_remaining: 0,
+            last_lyapunov: None,
+            last_conditioning: NO_CONDITIONING,
+        })
+    }
+
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.desired.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.desired.is_empty()
+    }
+
+    /// The inverse depths the law uses: the estimator's, the supplied ones (0 until a point's
+    /// depth has been given) or the fixed guess.
+    pub fn inverse_depths(&self) -> &[f64] {
+        match &self.estimator {
+            Some(e) => e.inverse_depths(),
+            None => &self.thetas,
+        }
+    }
+
+    /// Depth of point `i` in metres, if known.
+    pub fn depth(&self, i: usize) -> Option<f64> {
+        let theta = *self.inverse_depths().get(i)?;
+        (theta > 0.0).then(|| 1.0 / theta)
+    }
+
+    pub fn estimator(&self) -> Option<&E> {
+        self.estimator.as_ref()
+    }
+
+    /// Mutable access for restoring saved estimates; the next step skips the prediction term.
+    pub fn estimator_mut(&mut self) -> Option<&mut E> {
+        self.interrupt();
+        self.estimator.as_mut()
+    }
+
+    /// The desired points in pixels, once set.
+    pub fn desired_pixels(
+        &self,
+        intrinsics: &Intrinsics,
+    ) -> Option<impl Iterator<Item = PixelPoint> + '_> {
+        let k = *intrinsics;
+        self.has_desired
+            .then(|| self.desired.iter().map(move |p| k.to_pixels(*p)))
+    }
+
+    pub fn last_sequence(&self) -> Option<u64> {
+        self.last_sequence
+    }
+
+    /// Marks a discontinuity (a stale robot, a reconnection): the next step does not use the
+    /// prediction-error term, and does not hold an old twist.
+    pub fn interrupt(&mut self) {
+        self.chain_intact = false;
+        self.hold_remaining = 0;
+        self.last_lyapunov = None;
+    }
+
+    /// Back to the initial estimates and no history; the set-point is kept.
+    pub fn reset(&mut self) {
+        if let Some(e) = &mut self.estimator {
+            e.reset();
+        }
+        self.has_prev = false;
+        self.prev_twist = Twist::ZERO;
+        self.last_sequence = None;
+        self.visible.fill(false);
+        self.last_conditioning = NO_CONDITIONING;
+        self.interrupt();
+    }
+
+    fn remember_sample(&mut self, twist: Twist) {
+        self.prev_points.copy_from_slice(&self.current);
+        self.prev_errors.copy_from_slice(&self.errors);
+        self.prev_visible.copy_from_slice(&self.visible);
+        self.prev_twist = twist;
+        self.has_prev = true;
+        self.chain_intact = true;
+    }
+}

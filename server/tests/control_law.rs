@@ -1,0 +1,1316 @@
+//! The control law against its mathematics: Proposition 1 on the Euler model (4), the
+//! adaptation of eq. (9)-(10) and every safeguard around the step.
+
+use nalgebra::{DMatrix, DVector, Vector6};
+use proptest::prelude::*;
+use servo_server::control::interaction_matrix::interaction_matrix;
+use servo_server::control::*;
+
+const T: f64 = 0.08;
+
+fn intrinsics() -> Intrinsics {
+    Intrinsics::new(800.0, 780.0, 320.0, 240.0).unwrap()
+}
+
+fn config(law: Law, sigma: f64) -> ServoConfig {
+    ServoConfig {
+        intrinsics: intrinsics(),
+        period: T,
+        sigma,
+        law,
+        limits: VelocityLimits::NONE,
+        singularity: SingularityThresholds {
+            slow: 1e9,
+            halt: 1e10,
+        },
+        hold_samples: 1,
+        filter: None,
+        convergence_tolerance: 0.0,
+    }
+}
+
+fn adaptation(gamma1: f64, gamma2: f64) -> AdaptationConfig {
+    AdaptationConfig {
+        gamma1,
+        gamma2,
+        freeze_below: 1e-4,
+        min_flow: 1e-6,
+        z_min: 0.05,
+        z_max: 5.0,
+    }
+}
+
+const ADAPTIVE: Law = Law::Adaptive {
+    difference: FlowDifference::Forward,
+};
+
+/// Twelve points of a rigid, non-coplanar object in the camera frame (metres).
+fn object(depth: f64) -> Vec<[f64; 3]> {
+    (0..12)
+        .map(|i| {
+            let a = i as f64 * std::f64::consts::TAU / 12.0;
+            let r = if i % 2 == 0 { 0.08 } else { 0.05 };
+            [
+                r * a.cos(),
+                r * a.sin(),
+                depth + 0.06 * ((i % 3) as f64 - 1.0),
+            ]
+        })
+        .collect()
+}
+
+/// Moves the object rigidly: rotation about the camera's optical axis and a translation.
+fn displaced(points: &[[f64; 3]], angle: f64, shift: [f64; 3]) -> Vec<[f64; 3]> {
+    let (s, c) = angle.sin_cos();
+    points
+        .iter()
+        .map(|p| {
+            [
+                c * p[0] - s * p[1] + shift[0],
+                s * p[0] + c * p[1] + shift[1],
+                p[2] + shift[2],
+            ]
+        })
+        .collect()
+}
+
+fn pixels(points: &[[f64; 3]]) -> Vec<PixelPoint> {
+    points
+        .iter()
+        .map(|p| intrinsics().project(*p).unwrap())
+        .collect()
+}
+
+fn image_plane(px: &[PixelPoint]) -> Vec<ImagePoint> {
+    px.iter().map(|p| intrinsics().to_image_plane(*p)).collect()
+}
+
+fn seen(px: &[PixelPoint]) -> Vec<Option<PixelPoint>> {
+    px.iter().copied().map(Some).collect()
+}
+
+/// The Euler model (4): `p(k+1) = p(k) + T G(p(k), theta) u(k)`, in image-plane coordinates.
+fn euler_step(p: &[ImagePoint], thetas: &[f64], u: &Twist) -> Vec<ImagePoint> {
+    let g = interaction_matrix(p, thetas, intrinsics().focal());
+    let dp = g * u.to_vector() * T;
+    p.iter()
+        .enumerate()
+        .map(|(i, q)| [q[0] + dp[2 * i], q[1] + dp[2 * i + 1]])
+        .collect()
+}
+
+fn to_pixels(p: &[ImagePoint]) -> Vec<PixelPoint> {
+    p.iter().map(|q| intrinsics().to_pixels(*q)).collect()
+}
+
+fn lyapunov(p: &[ImagePoint], pd: &[ImagePoint]) -> f64 {
+    p.iter()
+        .zip(pd)
+        .map(|(a, b)| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2))
+        .sum()
+}
+
+/// `p~^T G_d G_d^+ p~` from a dense SVD: the decrease predicted by eq. (7).
+fn projected_error(p: &[ImagePoint], thetas: &[f64], pd: &[ImagePoint]) -> f64 {
+    let gd = interaction_matrix(p, thetas, intrinsics().focal()) * T;
+    let e = DVector::from_iterator(
+        2 * p.len(),
+        p.iter()
+            .zip(pd)
+            .flat_map(|(a, b)| [a[0] - b[0], a[1] - b[1]]),
+    );
+    let pinv = gd.clone().svd(true, true).pseudo_inverse(1e-12).unwrap();
+    e.dot(&(gd * pinv * &e))
+}
+
+/// `-sigma G^+ p~` computed densely by SVD, from an explicit `G` (already times T).
+fn reference_twist(gd: &DMatrix<f64>, errors: &[ImagePoint], sigma: f64) -> Vector6<f64> {
+    let e = DVector::from_iterator(2 * errors.len(), errors.iter().flat_map(|e| [e[0], e[1]]));
+    let u = gd.clone().svd(true, true).pseudo_inverse(1e-12).unwrap() * e * (-sigma);
+    Vector6::from_iterator(u.iter().copied())
+}
+
+fn errors(p: &[ImagePoint], pd: &[ImagePoint]) -> Vec<ImagePoint> {
+    p.iter()
+        .zip(pd)
+        .map(|(a, b)| [a[0] - b[0], a[1] - b[1]])
+        .collect()
+}
+
+fn close(a: &Vector6<f64>, b: &Vector6<f64>, tol: f64) -> bool {
+    (a - b).amax() <= tol * (1.0 + b.amax())
+}
+
+fn depths_of(points: &[[f64; 3]]) -> Vec<Option<f64>> {
+    points.iter().map(|p| Some(p[2])).collect()
+}
+
+/// Runs Proposition 1's closed loop on the Euler model and returns V(k), k = 0..=steps, with
+/// the decrease eq. (7) predicts at each step.
+fn proposition_1_run(
+    sigma: f64,
+    start: &[[f64; 3]],
+    goal: &[[f64; 3]],
+    steps: usize,
+) -> Vec<(f64, f64)> {
+    let law = ServoLaw::new(config(Law::KnownDepth, sigma)).unwrap();
+    let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, start.len(), None).unwrap();
+    law.set_desired(&mut state, &pixels(goal)).unwrap();
+    let pd = image_plane(&pixels(goal));
+    let thetas: Vec<f64> = start.iter().map(|p| 1.0 / p[2]).collect();
+    let depths: Vec<Option<f64>> = thetas.iter().map(|t| Some(1.0 / t)).collect();
+    let mut p = image_plane(&pixels(start));
+    let mut out = Vec::new();
+    for k in 0..steps {
+        let v = lyapunov(&p, &pd);
+        let predicted = (sigma * sigma - 2.0 * sigma) * projected_error(&p, &thetas, &pd);
+        let px = to_pixels(&p);
+        let step = law
+            .step(
+                &mut state,
+                &Measurement {
+                    sequence: k as u64,
+                    points: &seen(&px),
+                    depths: Some(&depths),
+                },
+            )
+            .unwrap();
+        assert!(
+            (step.lyapunov - v).abs() <= 1e-9 * v.max(1.0),
+            "the step reports V"
+        );
+        out.push((v, predicted));
+        p = euler_step(&p, &thetas, &step.twist);
+    }
+    out.push((lyapunov(&p, &pd), 0.0));
+    out
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+
+    /// Proposition 1: for sigma in (0, 2), V = |p~|^2 decreases at every step, by exactly
+    /// (sigma^2 - 2 sigma) p~^T G_d G_d^+ p~ (eq. 7).
+    #[test]
+    fn proposition_1_v_decreases_for_sigma_inside_0_2(
+        angle in -0.4f64..0.4, sx in -0.04f64..0.04, sy in -0.04f64..0.04, sz in -0.1f64..0.1,
+        sigma in prop::sample::select(vec![0.05, 1.0, 1.95]),
+    ) {
+        let start = object(0.5);
+        let goal = displaced(&start, angle, [sx, sy, sz]);
+        let run = proposition_1_run(sigma, &start, &goal, 40);
+        for k in 0..run.len() - 1 {
+            let (v, predicted) = run[k];
+            let dv = run[k + 1].0 - v;
+            prop_assert!((dv - predicted).abs() <= 1e-6 * v.max(1e-3), "step {k}: dV {dv} vs eq. (7) {predicted}");
+            if -predicted > 1e-9 * v {
+                prop_assert!(dv < 0.0, "step {k}: V rose from {v} by {dv} with sigma {sigma}");
+            } else {
+                prop_assert!(dv <= 1e-9 * v.max(1e-3), "step {k}: V rose from {v} by {dv}");
+            }
+        }
+        prop_assert!(run.last().unwrap().0 < run[0].0, "V fell overall");
+    }
+
+    /// The other side of the bound: sigma = 2.05 makes V grow at every step; it never converges.
+    #[test]
+    fn proposition_1_v_grows_for_sigma_above_2(
+        angle in -0.4f64..0.4, sx in -0.04f64..0.04, sy in -0.04f64..0.04, sz in -0.1f64..0.1,
+    ) {
+        let start = object(0.5);
+        let goal = displaced(&start, angle, [sx, sy, sz]);
+        prop_assume!(lyapunov(&image_plane(&pixels(&start)), &image_plane(&pixels(&goal))) > 1.0);
+        let run = proposition_1_run(2.05, &start, &goal, 40);
+        for k in 0..run.len() - 1 {
+            prop_assert!(run[k + 1].0 > run[k].0, "step {k}: V fell from {} to {}", run[k].0, run[k + 1].0);
+        }
+    }
+
+    /// Whatever the measurements, the estimates stay finite and inside [1/z_max, 1/z_min].
+    #[test]
+    fn adaptive_estimates_stay_within_the_projection(
+        frames in proptest::collection::vec(proptest::collection::vec((0.0f64..640.0, 0.0f64..480.0, any::<bool>()), 12), 2..12),
+        gamma1 in 1e-6f64..1.0, gamma2 in 0.0f64..1e6,
+    ) {
+        let cfg = adaptation(gamma1, gamma2);
+        let law = ServoLaw::new(config(ADAPTIVE, 0.5)).unwrap();
+        let estimator = NonlinearDepthAdaptation::new(cfg, &[0.2; 12]).unwrap();
+        let mut state = ServoState::new(&law, 12, Some(estimator)).unwrap();
+        law.set_desired(&mut state, &pixels(&object(0.4))).unwrap();
+        for (k, frame) in frames.iter().enumerate() {
+            let points: Vec<Option<PixelPoint>> = frame.iter().map(|(u, v, s)| s.then_some([*u, *v])).collect();
+            law.step(&mut state, &Measurement { sequence: k as u64, points: &points, depths: None }).unwrap();
+            for theta in state.inverse_depths() {
+                prop_assert!(theta.is_finite() && *theta >= 1.0 / cfg.z_max && *theta <= 1.0 / cfg.z_min);
+            }
+        }
+    }
+
+    /// The fast path (normal equations, Cholesky) gives the dense SVD pseudo-inverse's twist.
+    #[test]
+    fn known_depth_twist_equals_the_svd_pseudo_inverse(
+        angle in -0.5f64..0.5, sx in -0.05f64..0.05, sy in -0.05f64..0.05, sz in -0.1f64..0.1, sigma in 0.01f64..1.99,
+    ) {
+        let start = object(0.5);
+        let goal = displaced(&start, angle, [sx, sy, sz]);
+        let law = ServoLaw::new(config(Law::KnownDepth, sigma)).unwrap();
+        let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, 12, None).unwrap();
+        law.set_desired(&mut state, &pixels(&goal)).unwrap();
+        let px = pixels(&start);
+        let out = law.step(&mut state, &Measurement { sequence: 0, points: &seen(&px), depths: Some(&depths_of(&start)) }).unwrap();
+        let p = image_plane(&px);
+        let thetas: Vec<f64> = start.iter().map(|x| 1.0 / x[2]).collect();
+        let gd = interaction_matrix(&p, &thetas, intrinsics().focal()) * T;
+        let reference = reference_twist(&gd, &errors(&p, &image_plane(&pixels(&goal))), sigma);
+        prop_assert!(close(&out.twist.to_vector(), &reference, 1e-9), "{:?} vs {reference:?}", out.twist);
+    }
+}
+
+/// A closed loop of the adaptive law on the Euler model with the true inverse depths `truth`.
+/// Returns the mean absolute inverse-depth error before and after.
+fn adaptive_run(gamma2: f64, steps: usize) -> (f64, f64) {
+    let start = object(0.35);
+    let goal = displaced(&start, 0.2, [0.03, -0.02, 0.12]);
+    let truth: Vec<f64> = start.iter().map(|p| 1.0 / p[2]).collect();
+    let law = ServoLaw::new(config(ADAPTIVE, 0.1)).unwrap();
+    let estimator = NonlinearDepthAdaptation::new(adaptation(1e-5, gamma2), &[0.2; 12]).unwrap();
+    let mut state = ServoState::new(&law, 12, Some(estimator)).unwrap();
+    law.set_desired(&mut state, &pixels(&goal)).unwrap();
+    let error = |s: &ServoState<NonlinearDepthAdaptation>| {
+        s.inverse_depths()
+            .iter()
+            .zip(&truth)
+            .map(|(a, b)| (a - b).abs())
+            .sum::<f64>()
+            / 12.0
+    };
+    let before = error(&state);
+    let mut p = image_plane(&pixels(&start));
+    for k in 0..steps {
+        let px = to_pixels(&p);
+        let out = law
+            .step(
+                &mut state,
+                &Measurement {
+                    sequence: k as u64,
+                    points: &seen(&px),
+                    depths: None,
+                },
+            )
+            .unwrap();
+        p = euler_step(&p, &truth, &out.twist);
+    }
+    (before, error(&state))
+}
+
+#[test]
+fn prediction_error_term_reduces_the_inverse_depth_error() {
+    let (before, with_prediction) = adaptive_run(1e6, 60);
+    let (_, tracking_only) = adaptive_run(0.0, 60);
+    assert!(
+        with_prediction < 0.01 * before,
+        "error {before} -> {with_prediction}"
+    );
+    assert!(
+        with_prediction < 0.5 * tracking_only,
+        "prediction {with_prediction} vs tracking only {tracking_only}"
+    );
+}
+
+fn adaptive_state(gamma2: f64) -> (ServoLaw, ServoState<NonlinearDepthAdaptation>) {
+    let law = ServoLaw::new(config(ADAPTIVE, 0.2)).unwrap();
+    let estimator = NonlinearDepthAdaptation::new(adaptation(1e-5, gamma2), &[0.2; 12]).unwrap();
+    let mut state = ServoState::new(&law, 12, Some(estimator)).unwrap();
+    law.set_desired(
+        &mut state,
+        &pixels(&displaced(&object(0.3), 0.1, [0.02, 0.0, 0.1])),
+    )
+    .unwrap();
+    (law, state)
+}
+
+/// Two steps, the second at `second_sequence`, with the points moved between them.
+fn two_steps(gamma2: f64, second_sequence: u64) -> Vec<f64> {
+    let (law, mut state) = adaptive_state(gamma2);
+    let first = pixels(&object(0.3));
+    law.step(
+        &mut state,
+        &Measurement {
+            sequence: 0,
+            points: &seen(&first),
+            depths: None,
+        },
+    )
+    .unwrap();
+    let second = pixels(&displaced(&object(0.3), 0.01, [0.001, 0.0, 0.004]));
+    let out = law
+        .step(
+            &mut state,
+            &Measurement {
+                sequence: second_sequence,
+                points: &seen(&second),
+                depths: None,
+            },
+        )
+        .unwrap();
+    assert!(
+        matches!(out.estimator, EstimatorOutcome::Updated { points: 12, .. }),
+        "{:?}",
+        out.estimator
+    );
+    state.inverse_depths().to_vec()
+}
+
+#[test]
+fn prediction_term_is_skipped_after_a_gap() {
+    let consecutive = two_steps(2.5e4, 1);
+    let after_gap = two_steps(2.5e4, 2);
+    let tracking_only = two_steps(0.0, 1);
+    assert_eq!(
+        after_gap, tracking_only,
+        "after a gap only the tracking term runs"
+    );
+    assert_ne!(
+        consecutive, tracking_only,
+        "without a gap the prediction term changes the update"
+    );
+}
+
+#[test]
+fn prediction_term_is_skipped_after_a_new_setpoint() {
+    let (law, mut state) = adaptive_state(2.5e4);
+    let (law0, mut tracking) = adaptive_state(0.0);
+    let first = pixels(&object(0.3));
+    let second = pixels(&displaced(&object(0.3), 0.01, [0.001, 0.0, 0.004]));
+    let goal = pixels(&displaced(&object(0.3), -0.1, [0.0, 0.02, 0.05]));
+    for (law, state) in [(&law, &mut state), (&law0, &mut tracking)] {
+        law.step(
+            state,
+            &Measurement {
+                sequence: 0,
+                points: &seen(&first),
+                depths: None,
+            },
+        )
+        .unwrap();
+        law.set_desired(state, &goal).unwrap();
+        law.step(
+            state,
+            &Measurement {
+                sequence: 1,
+                points: &seen(&second),
+                depths: None,
+            },
+        )
+        .unwrap();
+    }
+    assert_eq!(state.inverse_depths(), tracking.inverse_depths());
+}
+
+#[test]
+fn estimates_freeze_while_translation_is_below_epsilon() {
+    let law = ServoLaw::new(config(ADAPTIVE, 0.2)).unwrap();
+    let mut cfg = adaptation(1e-5, 2.5e4);
+    cfg.freeze_below = 10.0; // m/s: nothing this law commands here reaches it
+    let mut state = ServoState::new(
+        &law,
+        12,
+        Some(NonlinearDepthAdaptation::new(cfg, &[0.2; 12]).unwrap()),
+    )
+    .unwrap();
+    law.set_desired(
+        &mut state,
+        &pixels(&displaced(&object(0.3), 0.1, [0.02, 0.0, 0.1])),
+    )
+    .unwrap();
+    let before = state.inverse_depths().to_vec();
+    for k in 0..5u64 {
+        let px = pixels(&displaced(
+            &object(0.3),
+            0.01 * k as f64,
+            [0.001 * k as f64, 0.0, 0.004],
+        ));
+        let out = law
+            .step(
+                &mut state,
+                &Measurement {
+                    sequence: k,
+                    points: &seen(&px),
+                    depths: None,
+                },
+            )
+            .unwrap();
+        if k > 0 {
+            assert_eq!(out.estimator, EstimatorOutcome::Frozen);
+            assert_eq!(out.status, Status::Frozen);
+            assert!(out.twist.linear.norm() > 0.0);
+        }
+    }
+    assert_eq!(state.inverse_depths(), &before[..]);
+
+    // And with a zero twist (p = p_d) the next update is frozen at the default epsilon.
+    let (law, mut state) = adaptive_state(2.5e4);
+    let goal = pixels(&displaced(&object(0.3), 0.1, [0.02, 0.0, 0.1]));
+    law.set_desired(&mut state, &goal).unwrap();
+    let out = law
+        .step(
+            &mut state,
+            &Measurement {
+                sequence: 0,
+                points: &seen(&goal),
+                depths: None,
+            },
+        )
+        .unwrap();
+    assert!(out.twist.is_zero());
+    let out = law
+        .step(
+            &mut state,
+            &Measurement {
+                sequence: 1,
+                points: &seen(&goal),
+                depths: None,
+            },
+        )
+        .unwrap();
+    assert_eq!(out.estimator, EstimatorOutcome::Frozen);
+}
+
+#[test]
+fn a_point_moving_along_its_own_ray_is_left_out() {
+    let law = ServoLaw::new(config(ADAPTIVE, 0.2)).unwrap();
+    let estimator = NonlinearDepthAdaptation::new(adaptation(1e-3, 1e3), &[0.2; 4]).unwrap();
+    let mut state = estimator.clone();
+    // Pure forward motion: the point at the principal point has c = 0.
+    let twist = Twist {
+        linear: nalgebra::Vector3::new(0.0, 0.0, 0.1),
+        angular: nalgebra::Vector3::zeros(),
+    };
+    let points = [[0.0, 0.0], [100.0, 0.0], [0.0, 100.0], [-100.0, -100.0]];
+    let errors = [[10.0, 10.0]; 4];
+    let flow = [[0.0, 0.0], [3.0, 0.0], [0.0, 3.0], [-3.0, -3.0]];
+    let outcome = state.update(&Transition {
+        focal: 800.0,
+        period: T,
+        points: &points,
+        errors: &errors,
+        flow: Some(&flow),
+        usable: &[true; 4],
+        twist: &twist,
+    });
+    assert_eq!(
+        outcome,
+        EstimatorOutcome::Updated {
+            points: 3,
+            prediction: true
+        }
+    );
+    assert_eq!(state.inverse_depths()[0], estimator.inverse_depths()[0]);
+    for i in 1..4 {
+        assert_ne!(state.inverse_depths()[i], estimator.inverse_depths()[i]);
+    }
+    let _ = law;
+}
+
+#[test]
+fn collinear_points_are_singular_with_a_zero_twist_and_untouched_estimates() {
+    // Image points on a line, every estimate equal: the back-projected points are collinear
+    // in space and the camera can rotate about that line unseen.
+    let line: Vec<PixelPoint> = (0..6)
+        .map(|i| [200.0 + 30.0 * i as f64, 100.0 + 20.0 * i as f64])
+        .collect();
+    let goal: Vec<PixelPoint> = line.iter().map(|p| [p[0] + 15.0, p[1] - 5.0]).collect();
+    let law = ServoLaw::new(ServoConfig {
+        singularity: SingularityThresholds {
+            slow: 1e3,
+            halt: 1e5,
+        },
+        ..config(ADAPTIVE, 0.2)
+    })
+    .unwrap();
+    let estimator = NonlinearDepthAdaptation::new(adaptation(1e-3, 1e3), &[0.4; 6]).unwrap();
+    let mut state = ServoState::new(&law, 6, Some(estimator)).unwrap();
+    law.set_desired(&mut state, &goal).unwrap();
+    for k in 0..3 {
+        let before = state.inverse_depths().to_vec();
+        let out = law
+            .step(
+                &mut state,
+                &Measurement {
+                    sequence: k,
+                    points: &seen(&line),
+                    depths: None,
+                },
+            )
+            .unwrap();
+        assert_eq!(out.status, Status::Singular);
+        assert!(out.twist.is_zero());
+        assert!(out.conditioning.condition_number >= 1e5);
+        assert_eq!(state.inverse_depths(), &before[..]);
+    }
+
+    // Known depths of 3-D collinear points.
+    let points: Vec<[f64; 3]> = (0..5)
+        .map(|i| {
+            [
+                -0.1 + 0.05 * i as f64,
+                0.02 * i as f64,
+                0.4 + 0.03 * i as f64,
+            ]
+        })
+        .collect();
+    let law = ServoLaw::new(ServoConfig {
+        singularity: SingularityThresholds {
+            slow: 1e3,
+            halt: 1e5,
+        },
+        ..config(Law::KnownDepth, 0.2)
+    })
+    .unwrap();
+    let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, 5, None).unwrap();
+    law.set_desired(
+        &mut state,
+        &pixels(&displaced(&points, 0.1, [0.01, 0.0, 0.0])),
+    )
+    .unwrap();
+    let out = law
+        .step(
+            &mut state,
+            &Measurement {
+                sequence: 0,
+                points: &seen(&pixels(&points)),
+                depths: Some(&depths_of(&points)),
+            },
+        )
+        .unwrap();
+    assert_eq!(out.status, Status::Singular);
+    assert!(out.twist.is_zero());
+}
+
+#[test]
+fn slows_down_linearly_between_the_thresholds() {
+    let start = object(0.5);
+    let goal = displaced(&start, 0.2, [0.02, 0.01, 0.05]);
+    let px = pixels(&start);
+    let run = |singularity| {
+        let law = ServoLaw::new(ServoConfig {
+            singularity,
+            ..config(Law::KnownDepth, 0.5)
+        })
+        .unwrap();
+        let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, 12, None).unwrap();
+        law.set_desired(&mut state, &pixels(&goal)).unwrap();
+        law.step(
+            &mut state,
+            &Measurement {
+                sequence: 0,
+                points: &seen(&px),
+                depths: Some(&depths_of(&start)),
+            },
+        )
+        .unwrap()
+    };
+    let free = run(SingularityThresholds {
+        slow: 1e9,
+        halt: 1e10,
+    });
+    let cond = free.conditioning.condition_number;
+    assert!(cond.is_finite() && cond > 1.0);
+    assert_eq!(free.slowdown, 1.0);
+    let slowed = run(SingularityThresholds {
+        slow: cond / 2.0,
+        halt: cond * 2.0,
+    });
+    let expected = (2.0 * cond - cond) / (2.0 * cond - cond / 2.0);
+    assert!((slowed.slowdown - expected).abs() < 1e-12);
+    assert!(close(
+        &slowed.twist.to_vector(),
+        &(free.twist.to_vector() * expected),
+        1e-12
+    ));
+    let halted = run(SingularityThresholds {
+        slow: cond / 4.0,
+        halt: cond / 2.0,
+    });
+    assert_eq!(halted.status, Status::Singular);
+    assert!(halted.twist.is_zero());
+}
+
+#[test]
+fn p_equal_to_pd_gives_a_zero_twist_for_every_law() {
+    let goal = pixels(&object(0.4));
+    let laws = [
+        Law::KnownDepth,
+        ADAPTIVE,
+        Law::FixedDepth {
+            depth: 0.3,
+            at: InteractionAt::Current,
+        },
+        Law::FixedDepth {
+            depth: 0.3,
+            at: InteractionAt::Desired,
+        },
+        Law::FixedDepth {
+            depth: 0.3,
+            at: InteractionAt::Mean,
+        },
+    ];
+    for law_kind in laws {
+        let law = ServoLaw::new(config(law_kind, 0.5)).unwrap();
+        let estimator = matches!(law_kind, Law::Adaptive { .. })
+            .then(|| NonlinearDepthAdaptation::new(adaptation(1e-5, 1e4), &[0.2; 12]).unwrap());
+        let mut state = ServoState::new(&law, 12, estimator).unwrap();
+        law.set_desired(&mut state, &goal).unwrap();
+        let depths = depths_of(&object(0.4));
+        let out = law
+            .step(
+                &mut state,
+                &Measurement {
+                    sequence: 7,
+                    points: &seen(&goal),
+                    depths: Some(&depths),
+                },
+            )
+            .unwrap();
+        assert!(out.twist.is_zero(), "{law_kind:?}: {:?}", out.twist);
+        assert_eq!(out.lyapunov, 0.0);
+    }
+}
+
+#[test]
+fn saturation_scales_the_whole_twist_and_keeps_its_direction() {
+    let start = object(0.5);
+    let goal = displaced(&start, 0.3, [0.05, 0.02, 0.1]);
+    let px = pixels(&start);
+    let run = |limits| {
+        let law = ServoLaw::new(ServoConfig {
+            limits,
+            ..config(Law::KnownDepth, 1.0)
+        })
+        .unwrap();
+        let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, 12, None).unwrap();
+        law.set_desired(&mut state, &pixels(&goal)).unwrap();
+        law.step(
+            &mut state,
+            &Measurement {
+                sequence: 0,
+                points: &seen(&px),
+                depths: Some(&depths_of(&start)),
+            },
+        )
+        .unwrap()
+    };
+    let free = run(VelocityLimits::NONE);
+    assert!(!free.saturated);
+    let (v, w) = (free.twist.linear.norm(), free.twist.angular.norm());
+    for limits in [
+        VelocityLimits {
+            max_linear: v / 3.0,
+            max_angular: f64::INFINITY,
+        },
+        VelocityLimits {
+            max_linear: f64::INFINITY,
+            max_angular: w / 5.0,
+        },
+        VelocityLimits {
+            max_linear: v / 2.0,
+            max_angular: w / 4.0,
+        },
+    ] {
+        let limited = run(limits);
+        assert!(limited.saturated);
+        assert!(limited.twist.linear.norm() <= limits.max_linear * (1.0 + 1e-12));
+        assert!(limited.twist.angular.norm() <= limits.max_angular * (1.0 + 1e-12));
+        let a = limited.twist.to_vector();
+        let b = free.twist.to_vector();
+        let cosine = a.dot(&b) / (a.norm() * b.norm());
+        assert!(
+            (cosine - 1.0).abs() < 1e-12,
+            "direction kept: cos = {cosine}"
+        );
+    }
+}
+
+#[test]
+fn missing_points_are_left_out_and_keep_their_estimates() {
+    let (law, mut state) = adaptive_state(2.5e4);
+    let goal = pixels(&displaced(&object(0.3), 0.1, [0.02, 0.0, 0.1]));
+    let mut before = Vec::new();
+    for k in 0..4u64 {
+        let px = pixels(&displaced(
+            &object(0.3),
+            0.01 * k as f64,
+            [0.002 * k as f64, 0.0, 0.01 * k as f64],
+        ));
+        let mut points = seen(&px);
+        if k >= 2 {
+            points[3] = None;
+            points[7] = None;
+        }
+        if k == 2 {
+            before = state.inverse_depths().to_vec();
+        }
+        let out = law
+            .step(
+                &mut state,
+                &Measurement {
+                    sequence: k,
+                    points: &points,
+                    depths: None,
+                },
+            )
+            .unwrap();
+        if k == 3 {
+            assert_eq!(out.visible_points, 10);
+            // The twist is the dense pseudo-inverse's over the ten visible points.
+            let keep: Vec<usize> = (0..12).filter(|i| *i != 3 && *i != 7).collect();
+            let p: Vec<ImagePoint> = keep
+                .iter()
+                .map(|i| intrinsics().to_image_plane(px[*i]))
+                .collect();
+            let pd: Vec<ImagePoint> = keep
+                .iter()
+                .map(|i| intrinsics().to_image_plane(goal[*i]))
+                .collect();
+            let thetas: Vec<f64> = keep.iter().map(|i| state.inverse_depths()[*i]).collect();
+            let gd = interaction_matrix(&p, &thetas, intrinsics().focal()) * T;
+            assert!(close(
+                &out.twist.to_vector(),
+                &reference_twist(&gd, &errors(&p, &pd), 0.2),
+                1e-9
+            ));
+        }
+    }
+    assert_eq!(state.inverse_depths()[3], before[3]);
+    assert_eq!(state.inverse_depths()[7], before[7]);
+    assert_ne!(state.inverse_depths()[0], before[0]);
+}
+
+#[test]
+fn fewer_than_four_visible_points_stop_the_camera() {
+    let (law, mut state) = adaptive_state(2.5e4);
+    let px = pixels(&object(0.3));
+    law.step(
+        &mut state,
+        &Measurement {
+            sequence: 0,
+            points: &seen(&px),
+            depths: None,
+        },
+    )
+    .unwrap();
+    let before = state.inverse_depths().to_vec();
+    let mut points = vec![None; 12];
+    for i in 0..3 {
+        points[i] = Some(px[i]);
+    }
+    let out = law
+        .step(
+            &mut state,
+            &Measurement {
+                sequence: 1,
+                points: &points,
+                depths: None,
+            },
+        )
+        .unwrap();
+    assert_eq!(out.status, Status::TooFewPoints);
+    assert!(out.twist.is_zero());
+    assert_eq!(state.inverse_depths(), &before[..]);
+}
+
+#[test]
+fn fixed_depth_evaluates_the_interaction_matrix_where_asked() {
+    let start = object(0.5);
+    let goal = displaced(&start, 0.2, [0.03, 0.01, 0.05]);
+    let (px, gpx) = (pixels(&start), pixels(&goal));
+    let (p, pd) = (image_plane(&px), image_plane(&gpx));
+    let z = 0.45;
+    let f = intrinsics().focal();
+    let thetas = vec![1.0 / z; 12];
+    let current = interaction_matrix(&p, &thetas, f) * T;
+    let desired = interaction_matrix(&pd, &thetas, f) * T;
+    for (at, gd) in [
+        (InteractionAt::Current, current.clone()),
+        (InteractionAt::Desired, desired.clone()),
+        (InteractionAt::Mean, (&current + &desired) * 0.5),
+    ] {
+        let law = ServoLaw::new(config(Law::FixedDepth { depth: z, at }, 0.3)).unwrap();
+        let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, 12, None).unwrap();
+        law.set_desired(&mut state, &gpx).unwrap();
+        let out = law
+            .step(
+                &mut state,
+                &Measurement {
+                    sequence: 0,
+                    points: &seen(&px),
+                    depths: None,
+                },
+            )
+            .unwrap();
+        assert!(
+            close(
+                &out.twist.to_vector(),
+                &reference_twist(&gd, &errors(&p, &pd), 0.3),
+                1e-9
+            ),
+            "{at:?}"
+        );
+        assert!((state.depth(0).unwrap() - z).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn a_held_twist_repeats_for_hold_samples() {
+    let start = object(0.5);
+    let goal = displaced(&start, 0.2, [0.03, 0.01, 0.05]);
+    let law = ServoLaw::new(ServoConfig {
+        hold_samples: 3,
+        ..config(Law::KnownDepth, 0.3)
+    })
+    .unwrap();
+    let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, 12, None).unwrap();
+    law.set_desired(&mut state, &pixels(&goal)).unwrap();
+    let thetas: Vec<f64> = start.iter().map(|x| 1.0 / x[2]).collect();
+    let mut p = image_plane(&pixels(&start));
+    let mut twists = Vec::new();
+    for k in 0..7u64 {
+        let out = law
+            .step(
+                &mut state,
+                &Measurement {
+                    sequence: k,
+                    points: &seen(&to_pixels(&p)),
+                    depths: Some(&depths_of(&start)),
+                },
+            )
+            .unwrap();
+        assert_eq!(out.status == Status::Holding, k % 3 != 0, "sample {k}");
+        twists.push(out.twist);
+        p = euler_step(&p, &thetas, &out.twist);
+    }
+    assert_eq!(twists[0], twists[1]);
+    assert_eq!(twists[1], twists[2]);
+    assert_ne!(twists[2], twists[3]);
+    // The effective period is 3 T: the twist is a third of what the one-sample law gives.
+    let law1 = ServoLaw::new(config(Law::KnownDepth, 0.3)).unwrap();
+    let mut s1 = ServoState::<NonlinearDepthAdaptation>::new(&law1, 12, None).unwrap();
+    law1.set_desired(&mut s1, &pixels(&goal)).unwrap();
+    let one = law1
+        .step(
+            &mut s1,
+            &Measurement {
+                sequence: 0,
+                points: &seen(&pixels(&start)),
+                depths: Some(&depths_of(&start)),
+            },
+        )
+        .unwrap();
+    assert!(close(
+        &(twists[0].to_vector() * 3.0),
+        &one.twist.to_vector(),
+        1e-12
+    ));
+    // A gap ends the hold at once.
+    let out = law
+        .step(
+            &mut state,
+            &Measurement {
+                sequence: 20,
+                points: &seen(&to_pixels(&p)),
+                depths: Some(&depths_of(&start)),
+            },
+        )
+        .unwrap();
+    assert_ne!(out.status, Status::Holding);
+}
+
+#[test]
+fn the_low_pass_filter_smooths_a_jump() {
+    let goal = pixels(&object(0.5));
+    let alpha = 0.6;
+    let law = ServoLaw::new(ServoConfig {
+        filter: Some(LowPass::new(alpha).unwrap()),
+        ..config(
+            Law::FixedDepth {
+                depth: 0.5,
+                at: InteractionAt::Desired,
+            },
+            0.3,
+        )
+    })
+    .unwrap();
+    let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, 12, None).unwrap();
+    law.set_desired(&mut state, &goal).unwrap();
+    let out = law
+        .step(
+            &mut state,
+            &Measurement {
+                sequence: 0,
+                points: &seen(&goal),
+                depths: None,
+            },
+        )
+        .unwrap();
+    assert_eq!(out.error_rms, 0.0);
+    let jumped: Vec<PixelPoint> = goal.iter().map(|p| [p[0] + 10.0, p[1]]).collect();
+    for k in 1..6 {
+        let out = law
+            .step(
+                &mut state,
+                &Measurement {
+                    sequence: k,
+                    points: &seen(&jumped),
+                    depths: None,
+                },
+            )
+            .unwrap();
+        let expected = 10.0 * (1.0 - alpha.powi(k as i32));
+        assert!(
+            (out.error_rms - expected).abs() < 1e-9,
+            "sample {k}: {} vs {expected}",
+            out.error_rms
+        );
+    }
+}
+
+#[test]
+fn converged_below_the_tolerance() {
+    let start = object(0.5);
+    let law = ServoLaw::new(ServoConfig {
+        convergence_tolerance: 0.5,
+        ..config(Law::KnownDepth, 0.5)
+    })
+    .unwrap();
+    let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, 12, None).unwrap();
+    let goal = pixels(&start);
+    law.set_desired(&mut state, &goal).unwrap();
+    let near: Vec<PixelPoint> = goal.iter().map(|p| [p[0] + 0.3, p[1] - 0.2]).collect();
+    let far: Vec<PixelPoint> = goal.iter().map(|p| [p[0] + 0.6, p[1]]).collect();
+    let d = depths_of(&start);
+    let out = law
+        .step(
+            &mut state,
+            &Measurement {
+                sequence: 0,
+                points: &seen(&far),
+                depths: Some(&d),
+            },
+        )
+        .unwrap();
+    assert_eq!(out.status, Status::Tracking);
+    let out = law
+        .step(
+            &mut state,
+            &Measurement {
+                sequence: 1,
+                points: &seen(&near),
+                depths: Some(&d),
+            },
+        )
+        .unwrap();
+    assert_eq!(out.status, Status::Converged);
+    assert!((out.error_rms - (0.3f64.hypot(0.2))).abs() < 1e-9);
+}
+
+#[test]
+fn every_invalid_input_leaves_the_state_exactly_as_it_was() {
+    let start = object(0.4);
+    let px = pixels(&start);
+    let law = ServoLaw::new(config(Law::KnownDepth, 0.5)).unwrap();
+    let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, 12, None).unwrap();
+    let d = depths_of(&start);
+    assert_eq!(
+        law.step(
+            &mut state,
+            &Measurement {
+                sequence: 0,
+                points: &seen(&px),
+                depths: Some(&d)
+            }
+        ),
+        Err(InputError::NoSetpoint)
+    );
+    law.set_desired(
+        &mut state,
+        &pixels(&displaced(&start, 0.1, [0.0, 0.01, 0.02])),
+    )
+    .unwrap();
+    law.step(
+        &mut state,
+        &Measurement {
+            sequence: 0,
+            points: &seen(&px),
+            depths: Some(&d),
+        },
+    )
+    .unwrap();
+    let snapshot = state.clone();
+
+    let mut nan = seen(&px);
+    nan[4] = Some([f64::NAN, 10.0]);
+    let mut inf = seen(&px);
+    inf[2] = Some([1.0, f64::INFINITY]);
+    let short: Vec<Option<PixelPoint>> = seen(&px[..11]);
+    let mut negative = d.clone();
+    negative[1] = Some(-0.3);
+    let mut zero = d.clone();
+    zero[0] = Some(0.0);
+    let mut nan_depth = d.clone();
+    nan_depth[5] = Some(f64::NAN);
+    let mut missing_depth = d.clone();
+    missing_depth[6] = None;
+    let all = seen(&px);
+    let cases: Vec<(Measurement, InputError)> = vec![
+        (
+            Measurement {
+                sequence: 1,
+                points: &nan,
+                depths: Some(&d),
+            },
+            InputError::NonFinitePoint { index: 4 },
+        ),
+        (
+            Measurement {
+                sequence: 1,
+                points: &inf,
+                depths: Some(&d),
+            },
+            InputError::NonFinitePoint { index: 2 },
+        ),
+        (
+            Measurement {
+                sequence: 1,
+                points: &short,
+                depths: Some(&d),
+            },
+            InputError::PointCount {
+                expected: 12,
+                got: 11,
+            },
+        ),
+        (
+            Measurement {
+                sequence: 1,
+                points: &all,
+                depths: Some(&negative),
+            },
+            InputError::InvalidDepth {
+                index: 1,
+                value: -0.3,
+            },
+        ),
+        (
+            Measurement {
+                sequence: 1,
+                points: &all,
+                depths: Some(&zero),
+            },
+            InputError::InvalidDepth {
+                index: 0,
+                value: 0.0,
+            },
+        ),
+        (
+            Measurement {
+                sequence: 1,
+                points: &all,
+                depths: Some(&d[..3]),
+            },
+            InputError::DepthCount {
+                expected: 12,
+                got: 3,
+            },
+        ),
+        (
+            Measurement {
+                sequence: 1,
+                points: &all,
+                depths: Some(&missing_depth),
+            },
+            InputError::MissingDepths,
+        ),
+        (
+            Measurement {
+                sequence: 1,
+                points: &all,
+                depths: None,
+            },
+            InputError::MissingDepths,
+        ),
+        (
+            Measurement {
+                sequence: 0,
+                points: &all,
+                depths: Some(&d),
+            },
+            InputError::DuplicateSequence(0),
+        ),
+    ];
+    for (m, expected) in &cases {
+        assert_eq!(law.step(&mut state, m).as_ref().err(), Some(expected));
+        assert_eq!(state, snapshot, "state changed by {expected:?}");
+    }
+    match law.step(
+        &mut state,
+        &Measurement {
+            sequence: 1,
+            points: &seen(&px),
+            depths: Some(&nan_depth),
+        },
+    ) {
+        Err(InputError::InvalidDepth { index: 5, value }) => assert!(value.is_nan()),
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(state, snapshot);
+    let mut bad_goal = px.clone();
+    bad_goal[0] = [f64::NAN, 0.0];
+    assert_eq!(
+        law.set_desired(&mut state, &bad_goal),
+        Err(InputError::NonFinitePoint { index: 0 })
+    );
+    assert_eq!(
+        law.set_desired(&mut state, &px[..5]),
+        Err(InputError::PointCount {
+            expected: 12,
+            got: 5
+        })
+    );
+    assert_eq!(state, snapshot);
+    // And the state still works.
+    assert!(
+        law.step(
+            &mut state,
+            &Measurement {
+                sequence: 1,
+                points: &seen(&px),
+                depths: Some(&d)
+            }
+        )
+        .is_ok()
+    );
+}
+
+#[test]
+fn invalid_configurations_are_refused() {
+    let base = config(Law::KnownDepth, 0.5);
+    for bad in [
+        ServoConfig {
+            period: 0.0,
+            ..base
+        },
+        ServoConfig {
+            period: -0.08,
+            ..base
+        },
+        ServoConfig {
+            period: f64::NAN,
+            ..base
+        },
+        ServoConfig {
+            sigma: f64::NAN,
+            ..base
+        },
+        ServoConfig { sigma: 0.0, ..base },
+        ServoConfig {
+            hold_samples: 0,
+            ..base
+        },
+        ServoConfig {
+            law: Law::FixedDepth {
+                depth: -1.0,
+                at: InteractionAt::Current,
+            },
+            ..base
+        },
+        ServoConfig {
+            limits: VelocityLimits {
+                max_linear: 0.0,
+                max_angular: 1.0,
+            },
+            ..base
+        },
+        ServoConfig {
+            singularity: SingularityThresholds {
+                slow: 100.0,
+                halt: 50.0,
+            },
+            ..base
+        },
+        ServoConfig {
+            convergence_tolerance: f64::NAN,
+            ..base
+        },
+    ] {
+        assert!(ServoLaw::new(bad).is_err(), "{bad:?}");
+    }
+    let law = ServoLaw::new(base).unwrap();
+    assert!(ServoState::<NonlinearDepthAdaptation>::new(&law, 3, None).is_err());
+    assert!(ServoState::<NonlinearDepthAdaptation>::new(&law, 257, None).is_err());
+    let adaptive = ServoLaw::new(config(ADAPTIVE, 0.5)).unwrap();
+    assert!(ServoState::<NonlinearDepthAdaptation>::new(&adaptive, 12, None).is_err());
+    let e = NonlinearDepthAdaptation::new(adaptation(1e-5, 1.0), &[0.2; 5]).unwrap();
+    assert!(ServoState::new(&adaptive, 12, Some(e)).is_err());
+    let mut bad = adaptation(1e-5, 1.0);
+    bad.z_max = bad.z_min;
+    assert!(NonlinearDepthAdaptation::new(bad, &[0.2; 12]).is_err());
+    assert!(NonlinearDepthAdaptation::new(adaptation(0.0, 1.0), &[0.2; 12]).is_err());
+    assert!(
+        NonlinearDepthAdaptation::new(adaptation(1e-5, 1.0), &[10.0; 12]).is_err(),
+        "outside [z_min, z_max]"
+    );
+}
+
+#[test]
+fn same_inputs_same_outputs_bit_for_bit() {
+    let run = || {
+        let (law, mut state) = adaptive_state(2.5e4);
+        let mut outputs = Vec::new();
+        for k in 0..20u64 {
+            let px = pixels(&displaced(
+                &object(0.3),
+                0.005 * k as f64,
+                [0.001 * k as f64, 0.0, 0.003 * k as f64],
+            ));
+            outputs.push(format!(
+                "{:?}",
+                law.step(
+                    &mut state,
+                    &Measurement {
+                        sequence: k,
+                        points: &seen(&px),
+                        depths: None
+                    }
+                )
+            ));
+        }
+        (outputs, format!("{state:?}"))
+    };
+    assert_eq!(run(), run());
+}
+
+#[test]
+fn reset_returns_to_the_initial_estimates() {
+    let (law, mut state) = adaptive_state(2.5e4);
+    let initial = state.inverse_depths().to_vec();
+    for k in 0..5u64 {
+        let px = pixels(&displaced(
+            &object(0.3),
+            0.01 * k as f64,
+            [0.002 * k as f64, 0.0, 0.01 * k as f64],
+        ));
+        law.step(
+            &mut state,
+            &Measurement {
+                sequence: k,
+                points: &seen(&px),
+                depths: None,
+            },
+        )
+        .unwrap();
+    }
+    assert_ne!(state.inverse_depths(), &initial[..]);
+    state.reset();
+    assert_eq!(state.inverse_depths(), &initial[..]);
+    assert_eq!(state.last_sequence(), None);
+}
