@@ -8,7 +8,10 @@ use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use servo_server::control::*;
 
 fn main() {
-    let args: Vec<f64> = std::env::args().skip(1).filter_map(|a| a.parse().ok()).collect();
+    let args: Vec<f64> = std::env::args()
+        .skip(1)
+        .filter_map(|a| a.parse().ok())
+        .collect();
     let gamma1 = args.first().copied().unwrap_or(1e-5);
     let gamma2 = args.get(1).copied().unwrap_or(2e5);
     let sigma = args.get(2).copied().unwrap_or(0.1);
@@ -54,7 +57,10 @@ fn main() {
             Point3::new(r * a.cos(), r * a.sin(), 0.04 * ((i % 3) as f64 - 1.0))
         })
         .collect();
-    let goal = Isometry3::from_parts(Translation3::new(0.0, 0.0, -0.3), UnitQuaternion::identity());
+    let goal = Isometry3::from_parts(
+        Translation3::new(0.0, 0.0, -0.3),
+        UnitQuaternion::identity(),
+    );
     let mut camera = goal
         * Isometry3::from_parts(
             Translation3::new(0.04, -0.03, -0.08),
@@ -70,15 +76,29 @@ fn main() {
             .collect()
     };
     let depths = |pose: &Isometry3<f64>| -> Vec<f64> {
-        object.iter().map(|x| pose.inverse_transform_point(x).z).collect()
+        object
+            .iter()
+            .map(|x| pose.inverse_transform_point(x).z)
+            .collect()
     };
-    let desired: Vec<PixelPoint> = see(&goal).into_iter().map(|p| p.expect("goal sees all")).collect();
-    law.set_desired(&mut state, &desired).expect("valid set-point");
+    let desired: Vec<PixelPoint> = see(&goal)
+        .into_iter()
+        .map(|p| p.expect("goal sees all"))
+        .collect();
+    law.set_desired(&mut state, &desired)
+        .expect("valid set-point");
     let mut converged_at = None;
     for step in 0..(30.0 / period) as u64 {
         let m = see(&camera);
         let out = law
-            .step(&mut state, &Measurement { sequence: step, points: &m, depths: None })
+            .step(
+                &mut state,
+                &Measurement {
+                    sequence: step,
+                    points: &m,
+                    depths: None,
+                },
+            )
             .expect("valid measurement");
         let truth = depths(&camera);
         let depth_error = (0..n)
