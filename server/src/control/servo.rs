@@ -215,7 +215,9 @@ impl ServoLaw {
         self.config.period * f64::from(self.config.hold_samples)
     }
 
-    fn validate<E: DepthEstimator>(
+    /// Checks a measurement against a state without stepping: `Ok` exactly when
+    /// [`ServoLaw::step`] would accept it.
+    pub fn check<E: DepthEstimator>(
         &self,
         state: &ServoState<E>,
         m: &Measurement<'_>,
@@ -294,7 +296,7 @@ impl ServoLaw {
         state: &mut ServoState<E>,
         m: &Measurement<'_>,
     ) -> Result<StepOutput, InputError> {
-        self.validate(state, m)?;
+        self.check(state, m)?;
         let cfg = &self.config;
         let k = &cfg.intrinsics;
         let consecutive = state.last_sequence.map(|s| s.wrapping_add(1)) == Some(m.sequence);

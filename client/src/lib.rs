@@ -1,0 +1,378 @@
+//! A client of `servo-server`: one API over two transports, zenoh and HTTP, chosen when the
+//! client is made. It speaks only the `proto` types.
+//!
+//! Over zenoh (what a robot uses: measurements out, twists back, no HTTP needed):
+//!
+//! ```no_run
+//! use std::time::Duration;
+//! use servo_client::{Client, ZenohOptions};
+//! # async fn run() -> Result<(), servo_client::ClientError> {
+//! let client = Client::zenoh(&ZenohOptions::connect("tcp/127.0.0.1:7447")).await?;
+//! let camera = proto::Camera { fx: 800.0, fy: 800.0, cx: 320.0, cy: 240.0 };
+//! let mut config = proto::SessionConfig::new(camera, 4);
+//! config.id = Some("arm1".into());
+//! config.setpoint = Some(vec![[300.0, 200.0], [340.0, 200.0], [340.0, 280.0], [300.0, 280.0]]);
+//! client.configure("arm1", &config).await?;
+//! let m = proto::Measurement {
+//!     seq: 0,
+//!     points: vec![Some([290.0, 190.0]), Some([335.0, 195.0]), Some([345.0, 285.0]), Some([295.0, 290.0])],
+//!     depths: None,
+//! };
+//! let result = client.step("arm1", &m, Duration::from_millis(100)).await?;
+//! println!("move the camera with {:?}", result.twist);
+//! # Ok(()) }
+//! ```
+//!
+//! Over HTTP (what tools and people use):
+//!
+//! ```no_run
+//! use servo_client::Client;
+//! # async fn run() -> Result<(), servo_client::ClientError> {
+//! let client = Client::http("http://127.0.0.1:8700", None)?;
+//! for s in client.list().await?.sessions {
+//!     println!("{} {:?} {} steps", s.id, s.liveness, s.steps);
+//! }
+//! # Ok(()) }
+//! ```
+
+pub mod error;
+pub mod http;
+pub mod zenoh_transport;
+
+use std::time::Duration;
+
+use hyper::Method;
+use proto::{
+    History, Measurement, SessionConfig, SessionInfo, SessionList, Setpoint, StepResult, keys,
+};
+use tokio::sync::mpsc;
+
+pub use error::ClientError;
+pub use zenoh_transport::ZenohOptions;
+
+use crate::http::HttpTransport;
+use crate::zenoh_transport::ZenohTransport;
+
+/// How long calls other than `step` wait for the service.
+pub const CALL_TIMEOUT: Duration = Duration::from_secs(5);
+
+enum Transport {
+    Http(HttpTransport),
+    Zenoh(ZenohTransport),
+}
+
+/// A connection to the service.
+pub struct Client {
+    transport: Transport,
+}
+
+fn checked(id: &str) -> Result<&str, ClientError> {
+    if keys::valid_session_id(id) {
+        Ok(id)
+    } else {
+        Err(ClientError::InvalidArgument(format!(
+            "invalid session id {id:?}: use 1 to 64 of A-Z a-z 0-9 - _ ."
+        )))
+    }
+}
+
+fn expect<T>(value: Option<T>) -> Result<T, ClientError> {
+    value.ok_or_else(|| ClientError::Protocol("empty answer".into()))
+}
+
+/// Results of one session as they are produced.
+pub struct TwistStream {
+    rx: mpsc::Receiver<StepResult>,
+}
+
+impl TwistStream {
+    /// The next result; `None` when the client is gone.
+    pub async fn next(&mut self) -> Option<StepResult> {
+        self.rx.recv().await
+    }
+}
+
+impl Client {
+    /// Over HTTP, `base` like `http://127.0.0.1:8700`; `token` for a service that needs one.
+    pub fn http(base: &str, token: Option<String>) -> Result<Self, ClientError> {
+        Ok(Self {
+            transport: Transport::Http(HttpTransport::new(base, token)?),
+        })
+    }
+
+    /// Over zenoh.
+    pub async fn zenoh(options: &ZenohOptions) -> Result<Self, ClientError> {
+        Ok(Self {
+            transport: Transport::Zenoh(ZenohTransport::open(options).await?),
+        })
+    }
+
+    /// The zenoh transport, for what only zenoh has (a robot's liveliness token).
+    pub fn zenoh_transport(&self) -> Option<&ZenohTransport> {
+        match &self.transport {
+            Transport::Zenoh(z) => Some(z),
+            Transport::Http(_) => None,
+        }
+    }
+
+    /// Creates a session (`config.id` names it, or the service picks an id). Over zenoh the
+    /// id is required, and an existing session of that id is reconfigured.
+    pub async fn create(&self, config: &SessionConfig) -> Result<SessionInfo, ClientError> {
+        match &self.transport {
+            Transport::Http(h) => expect(
+                h.call(
+                    Method::POST,
+                    "/v1/sessions",
+                    Some(config),
+                    None,
+                    CALL_TIMEOUT,
+                )
+                .await?,
+            ),
+            Transport::Zenoh(_) => {
+                let id = config.id.as_deref().ok_or_else(|| {
+                    ClientError::InvalidArgument("over zenoh a session needs an id".into())
+                })?;
+                self.configure(id, config).await
+            }
+        }
+    }
+
+    /// Creates the session `id` or replaces its configuration (and state).
+    pub async fn configure(
+        &self,
+        id: &str,
+        config: &SessionConfig,
+    ) -> Result<SessionInfo, ClientError> {
+        let id = checked(id)?;
+        match &self.transport {
+            Transport::Http(h) => expect(
+                h.call(
+                    Method::PUT,
+                    &format!("/v1/sessions/{id}"),
+                    Some(config),
+                    Some(id),
+                    CALL_TIMEOUT,
+                )
+                .await?,
+            ),
+            Transport::Zenoh(z) => {
+                z.query(
+                    keys::config(z.prefix(), id),
+                    Some(config),
+                    Some(id),
+                    CALL_TIMEOUT,
+                )
+                .await
+            }
+        }
+    }
+
+    pub async fn delete(&self, id: &str) -> Result<(), ClientError> {
+        let id = checked(id)?;
+        match &self.transport {
+            Transport::Http(h) => {
+                h.call::<(), serde_json::Value>(
+                    Method::DELETE,
+                    &format!("/v1/sessions/{id}"),
+                    None,
+                    Some(id),
+                    CALL_TIMEOUT,
+                )
+                .await?;
+                Ok(())
+            }
+            Transport::Zenoh(z) => {
+                let key = format!("{}/sessions/{id}/delete", z.prefix());
+                z.query::<(), serde_json::Value>(key, None, Some(id), CALL_TIMEOUT)
+                    .await?;
+                Ok(())
+            }
+        }
+    }
+
+    /// Sets the desired image points (pixels).
+    pub async fn set_setpoint(&self, id: &str, setpoint: &Setpoint) -> Result<(), ClientError> {
+        let id = checked(id)?;
+        match &self.transport {
+            Transport::Http(h) => {
+                h.call::<_, serde_json::Value>(
+                    Method::PUT,
+                    &format!("/v1/sessions/{id}/setpoint"),
+                    Some(setpoint),
+                    Some(id),
+                    CALL_TIMEOUT,
+                )
+                .await?;
+                Ok(())
+            }
+            Transport::Zenoh(z) => {
+                z.query::<_, serde_json::Value>(
+                    keys::setpoint(z.prefix(), id),
+                    Some(setpoint),
+                    Some(id),
+                    CALL_TIMEOUT,
+                )
+                .await?;
+                Ok(())
+            }
+        }
+    }
+
+    /// Sends a measurement and waits up to `timeout` for its twist. A refused measurement is
+    /// [`ClientError::Rejected`] (the service then commands no motion).
+    pub async fn step(
+        &self,
+        id: &str,
+        m: &Measurement,
+        timeout: Duration,
+    ) -> Result<StepResult, ClientError> {
+        let id = checked(id)?;
+        match &self.transport {
+            Transport::Http(h) => expect(
+                h.call(
+                    Method::POST,
+                    &format!("/v1/sessions/{id}/measurements"),
+                    Some(m),
+                    Some(id),
+                    timeout,
+                )
+                .await?,
+            ),
+            Transport::Zenoh(z) => z.step(id, m, timeout).await,
+        }
+    }
+
+    /// Every result of the session from now on. Over zenoh these are the published twists;
+    /// over HTTP the session's last result, polled every `poll` and yielded when it changes.
+    pub async fn subscribe(&self, id: &str, poll: Duration) -> Result<TwistStream, ClientError> {
+        let id = checked(id)?.to_string();
+        match &self.transport {
+            Transport::Zenoh(z) => Ok(TwistStream {
+                rx: z.subscribe(&id).await?,
+            }),
+            Transport::Http(h) => {
+                let (tx, rx) = mpsc::channel(64);
+                let h = h.clone();
+                tokio::spawn(async move {
+                    let mut last_seq = None;
+                    let path = format!("/v1/sessions/{id}");
+                    while !tx.is_closed() {
+                        let info = h
+                            .call::<(), SessionInfo>(
+                                Method::GET,
+                                &path,
+                                None,
+                                Some(&id),
+                                CALL_TIMEOUT,
+                            )
+                            .await;
+                        if let Ok(Some(SessionInfo {
+                            last: Some(last), ..
+                        })) = info
+                            && last.seq != last_seq
+                        {
+                            last_seq = last.seq;
+                            if tx.send(last).await.is_err() {
+                                break;
+                            }
+                        }
+                        tokio::time::sleep(poll).await;
+                    }
+                });
+                Ok(TwistStream { rx })
+            }
+        }
+    }
+
+    pub async fn state(&self, id: &str) -> Result<SessionInfo, ClientError> {
+        let id = checked(id)?;
+        match &self.transport {
+            Transport::Http(h) => expect(
+                h.call::<(), _>(
+                    Method::GET,
+                    &format!("/v1/sessions/{id}"),
+                    None,
+                    Some(id),
+                    CALL_TIMEOUT,
+                )
+                .await?,
+            ),
+            Transport::Zenoh(z) => {
+                z.query::<(), _>(keys::state(z.prefix(), id), None, Some(id), CALL_TIMEOUT)
+                    .await
+            }
+        }
+    }
+
+    pub async fn list(&self) -> Result<SessionList, ClientError> {
+        match &self.transport {
+            Transport::Http(h) => expect(
+                h.call::<(), _>(Method::GET, "/v1/sessions", None, None, CALL_TIMEOUT)
+                    .await?,
+            ),
+            Transport::Zenoh(z) => {
+                z.query::<(), _>(keys::sessions(z.prefix()), None, None, CALL_TIMEOUT)
+                    .await
+            }
+        }
+    }
+
+    /// The last `last` steps of the session's history, oldest first.
+    pub async fn history(&self, id: &str, last: usize) -> Result<History, ClientError> {
+        let id = checked(id)?;
+        match &self.transport {
+            Transport::Http(h) => expect(
+                h.call::<(), _>(
+                    Method::GET,
+                    &format!("/v1/sessions/{id}/history?last={last}"),
+                    None,
+                    Some(id),
+                    CALL_TIMEOUT,
+                )
+                .await?,
+            ),
+            Transport::Zenoh(z) => {
+                let key = format!("{}/sessions/{id}/history", z.prefix());
+                z.query(
+                    key,
+                    Some(&serde_json::json!({ "last": last })),
+                    Some(id),
+                    CALL_TIMEOUT,
+                )
+                .await
+            }
+        }
+    }
+
+    /// Back to the initial depth estimates.
+    pub async fn reset(&self, id: &str) -> Result<(), ClientError> {
+        let id = checked(id)?;
+        match &self.transport {
+            Transport::Http(h) => {
+                h.call::<(), serde_json::Value>(
+                    Method::POST,
+                    &format!("/v1/sessions/{id}/reset"),
+                    None,
+                    Some(id),
+                    CALL_TIMEOUT,
+                )
+                .await?;
+                Ok(())
+            }
+            Transport::Zenoh(z) => {
+                let key = format!("{}/sessions/{id}/reset", z.prefix());
+                z.query::<(), serde_json::Value>(key, None, Some(id), CALL_TIMEOUT)
+                    .await?;
+                Ok(())
+            }
+        }
+    }
+
+    /// Closes the transport (bounded in time).
+    pub async fn close(self) {
+        if let Transport::Zenoh(z) = &self.transport {
+            z.close().await;
+        }
+    }
+}

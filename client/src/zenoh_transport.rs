@@ -1,0 +1,246 @@
+//! The zenoh transport: measurements and set-points put on the session's keys, twists taken
+//! from its twist key, everything else as `get` on the service's queryables.
+//!
+//! Each session's twist key gets one subscriber, declared on first use and kept; a step
+//! registers its sequence number and waits for the result that carries it. zenoh reconnects
+//! by itself when the service comes back, and re-declares the subscribers.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use proto::{StepResult, keys};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use tokio::sync::{mpsc, oneshot};
+use zenoh::Wait;
+use zenoh::pubsub::Subscriber;
+use zenoh::qos::{CongestionControl, Priority};
+
+use crate::error::ClientError;
+
+/// How the client joins zenoh.
+#[derive(Debug, Clone)]
+pub struct ZenohOptions {
+    /// Endpoints of the service (or a router), e.g. `tcp/127.0.0.1:7447`.
+    pub connect: Vec<String>,
+    /// `peer` (default) or `client`.
+    pub mode: String,
+    /// Multicast scouting; off by default.
+    pub multicast_scouting: bool,
+    /// Key prefix; default `servo`.
+    pub prefix: String,
+}
+
+impl ZenohOptions {
+    pub fn connect(endpoint: impl Into<String>) -> Self {
+        Self {
+            connect: vec![endpoint.into()],
+            mode: "peer".into(),
+            multicast_scouting: false,
+            prefix: keys::DEFAULT_PREFIX.into(),
+        }
+    }
+
+    fn config(&self) -> Result<zenoh::Config, ClientError> {
+        let mut c = zenoh::Config::default();
+        let mut set = |k: &str, v: String| {
+            c.insert_json5(k, &v)
+                .map_err(|e| ClientError::InvalidArgument(format!("zenoh {k} = {v}: {e}")))
+        };
+        set("mode", format!("{:?}", self.mode))?;
+        set(
+            "connect/endpoints",
+            serde_json::to_string(&self.connect).unwrap_or_default(),
+        )?;
+        set("listen/endpoints", "[]".into())?;
+        set(
+            "scouting/multicast/enabled",
+            self.multicast_scouting.to_string(),
+        )?;
+        // Measurements are express and dropped under congestion, like the service's twists:
+        // room for bursts (zenoh's default is 2 real-time batches).
+        set("transport/link/tx/queue/size/real_time", "16".into())?;
+        Ok(c)
+    }
+}
+
+#[derive(Default)]
+struct Waiters {
+    by_seq: HashMap<u64, oneshot::Sender<StepResult>>,
+    streams: Vec<mpsc::Sender<StepResult>>,
+}
+
+struct SessionTwists {
+    waiters: Arc<Mutex<Waiters>>,
+    _subscriber: Subscriber<()>,
+}
+
+pub struct ZenohTransport {
+    session: zenoh::Session,
+    prefix: String,
+    twists: tokio::sync::Mutex<HashMap<String, Arc<SessionTwists>>>,
+}
+
+fn locked<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl ZenohTransport {
+    pub async fn open(options: &ZenohOptions) -> Result<Self, ClientError> {
+        if !keys::valid_prefix(&options.prefix) {
+            return Err(ClientError::InvalidArgument(format!(
+                "invalid prefix {:?}",
+                options.prefix
+            )));
+        }
+        let session = zenoh::open(options.config()?)
+            .await
+            .map_err(|e| ClientError::Unreachable(format!("opening zenoh: {e}")))?;
+        Ok(Self {
+            session,
+            prefix: options.prefix.clone(),
+            twists: tokio::sync::Mutex::new(HashMap::new()),
+        })
+    }
+
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
+    async fn twists(&self, id: &str) -> Result<Arc<SessionTwists>, ClientError> {
+        let mut map = self.twists.lock().await;
+        if let Some(t) = map.get(id) {
+            return Ok(t.clone());
+        }
+        let waiters: Arc<Mutex<Waiters>> = Arc::default();
+        let w = waiters.clone();
+        let subscriber = self
+            .session
+            .declare_subscriber(keys::twist(&self.prefix, id))
+            .callback(move |sample| {
+                let Ok(result) = serde_json::from_slice::<StepResult>(&sample.payload().to_bytes())
+                else {
+                    return;
+                };
+                let mut w = locked(&w);
+                if let Some(tx) = result.seq.and_then(|s| w.by_seq.remove(&s)) {
+                    let _ = tx.send(result.clone());
+                }
+                w.streams.retain(|tx| !tx.is_closed());
+                for tx in &w.streams {
+                    // A slow reader loses old twists rather than holding up zenoh.
+                    let _ = tx.try_send(result.clone());
+                }
+            })
+            .await
+            .map_err(|e| ClientError::Unreachable(format!("subscribing to twists: {e}")))?;
+        let t = Arc::new(SessionTwists {
+            waiters,
+            _subscriber: subscriber,
+        });
+        map.insert(id.to_string(), t.clone());
+        Ok(t)
+    }
+
+    /// Puts a measurement and waits for the result with its `seq`.
+    pub async fn step(
+        &self,
+        id: &str,
+        m: &proto::Measurement,
+        timeout: Duration,
+    ) -> Result<StepResult, ClientError> {
+        let twists = self.twists(id).await?;
+        let (tx, rx) = oneshot::channel();
+        locked(&twists.waiters).by_seq.insert(m.seq, tx);
+        let payload =
+            serde_json::to_vec(m).map_err(|e| ClientError::InvalidArgument(e.to_string()))?;
+        let sent = self
+            .session
+            .put(keys::features(&self.prefix, id), payload)
+            .priority(Priority::RealTime)
+            .express(true)
+            .congestion_control(CongestionControl::Drop)
+            .await;
+        if let Err(e) = sent {
+            locked(&twists.waiters).by_seq.remove(&m.seq);
+            return Err(ClientError::Unreachable(format!(
+                "putting the measurement: {e}"
+            )));
+        }
+        let outcome = tokio::time::timeout(timeout, rx).await;
+        locked(&twists.waiters).by_seq.remove(&m.seq);
+        match outcome {
+            Ok(Ok(result)) => match (&result.error, result.status) {
+                (Some(detail), proto::StepStatus::Rejected) => {
+                    Err(ClientError::from_detail(detail.clone(), Some(id)))
+                }
+                _ => Ok(result),
+            },
+            Ok(Err(_)) => Err(ClientError::Protocol("twist subscriber closed".into())),
+            Err(_) => Err(ClientError::Timeout(timeout)),
+        }
+    }
+
+    /// Every result published for the session from now on (rejections included).
+    pub async fn subscribe(&self, id: &str) -> Result<mpsc::Receiver<StepResult>, ClientError> {
+        let twists = self.twists(id).await?;
+        let (tx, rx) = mpsc::channel(64);
+        locked(&twists.waiters).streams.push(tx);
+        Ok(rx)
+    }
+
+    /// A `get` on one of the service's queryables; the first reply wins.
+    pub async fn query<B: Serialize, T: DeserializeOwned>(
+        &self,
+        key: String,
+        body: Option<&B>,
+        session: Option<&str>,
+        timeout: Duration,
+    ) -> Result<T, ClientError> {
+        let mut get = self.session.get(&key).timeout(timeout);
+        if let Some(b) = body {
+            get = get.payload(
+                serde_json::to_vec(b).map_err(|e| ClientError::InvalidArgument(e.to_string()))?,
+            );
+        }
+        let replies = get
+            .await
+            .map_err(|e| ClientError::Unreachable(format!("querying {key}: {e}")))?;
+        let Ok(reply) = replies.recv_async().await else {
+            return Err(ClientError::Unreachable(format!(
+                "no service answered {key} within {timeout:?}"
+            )));
+        };
+        match reply.result() {
+            Ok(sample) => serde_json::from_slice(&sample.payload().to_bytes())
+                .map_err(|e| ClientError::Protocol(format!("{key}: {e}"))),
+            Err(err) => match serde_json::from_slice::<proto::ErrorBody>(&err.payload().to_bytes())
+            {
+                Ok(body) => Err(ClientError::from_detail(body.error, session)),
+                Err(e) => Err(ClientError::Protocol(format!("{key}: {e}"))),
+            },
+        }
+    }
+
+    /// Declares this robot alive for the session: when the token goes (the process ends or
+    /// the network drops) the service marks the session stale at once.
+    pub fn declare_robot(
+        &self,
+        id: &str,
+    ) -> Result<zenoh::liveliness::LivelinessToken, ClientError> {
+        self.session
+            .liveliness()
+            .declare_token(keys::robot(&self.prefix, id))
+            .wait()
+            .map_err(|e| ClientError::Unreachable(format!("declaring liveliness: {e}")))
+    }
+
+    pub async fn close(&self) {
+        let _ = tokio::time::timeout(Duration::from_secs(3), self.session.close()).await;
+    }
+}

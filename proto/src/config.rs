@@ -1,0 +1,280 @@
+//! A session's configuration, with the documented defaults. Every field but `camera` and
+//! `points` may be left out.
+
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+/// Pinhole intrinsics, pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Camera {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+}
+
+/// Where the fixed-depth law evaluates the interaction matrix.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum InteractionAt {
+    #[default]
+    Current,
+    Desired,
+    Mean,
+}
+
+/// What the adaptive law uses for `p(k+1) - p(k)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum FlowDifference {
+    /// Causal: the update for `theta(k+1)` runs when `p(k+1)` arrives.
+    #[default]
+    Forward,
+    /// The paper's experiment: `p(k) - p(k-1)`.
+    Lagged,
+}
+
+/// The control law of a session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum LawConfig {
+    /// Eq. (5): every measurement carries the depth of each visible point.
+    KnownDepth,
+    /// Eq. (9)-(10): depths estimated on line.
+    Adaptive(AdaptiveConfig),
+    /// Classical IBVS with one constant depth guess (metres).
+    FixedDepth {
+        depth: f64,
+        #[serde(default)]
+        at: InteractionAt,
+    },
+}
+
+impl Default for LawConfig {
+    fn default() -> Self {
+        LawConfig::Adaptive(AdaptiveConfig::default())
+    }
+}
+
+impl LawConfig {
+    pub fn kind(&self) -> &'static str {
+        match self {
+            LawConfig::KnownDepth => "known_depth",
+            LawConfig::Adaptive(_) => "adaptive",
+            LawConfig::FixedDepth { .. } => "fixed_depth",
+        }
+    }
+}
+
+/// Gains and bounds of the depth adaptation (eq. 9-10). Units: pixels, metres, seconds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct AdaptiveConfig {
+    /// `gamma1`, 1/(m px^2). Default 1e-5.
+    pub gamma1: f64,
+    /// `gamma2`, 1/s. Default 2e5. The prediction term is stable while
+    /// `gamma1 gamma2 T |C_i u_T|^2 < 2`.
+    pub gamma2: f64,
+    /// Initial depth of every point, m. Default 0.5.
+    pub initial_depth: f64,
+    /// Initial depth per point (overrides `initial_depth`), m.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub initial_depths: Option<Vec<f64>>,
+    /// Nearest depth an estimate may take, m. Default 0.05.
+    pub z_min: f64,
+    /// Farthest depth an estimate may take, m. Default 10.
+    pub z_max: f64,
+    /// Freeze every estimate while `|u_T|` is below this, m/s. Default 5e-4.
+    pub freeze_below: f64,
+    /// Leave out a point whose `|C_i u_T|` is below this, px per sample. Default 1e-3.
+    pub min_flow: f64,
+    /// Default `forward` (causal).
+    pub difference: FlowDifference,
+}
+
+impl Default for AdaptiveConfig {
+    fn default() -> Self {
+        Self {
+            gamma1: 1e-5,
+            gamma2: 2e5,
+            initial_depth: 0.5,
+            initial_depths: None,
+            z_min: 0.05,
+            z_max: 10.0,
+            freeze_below: 5e-4,
+            min_flow: 1e-3,
+            difference: FlowDifference::Forward,
+        }
+    }
+}
+
+/// Maximum camera speeds; the twist is scaled as a whole to respect both.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct Limits {
+    /// m/s. Default 0.1.
+    pub max_linear: f64,
+    /// rad/s. Default 0.5.
+    pub max_angular: f64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_linear: 0.1,
+            max_angular: 0.5,
+        }
+    }
+}
+
+/// Condition-number thresholds of `G_d`: full speed below `slow`, linearly slower up to
+/// `halt`, zero twist at or above it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct Singularity {
+    /// Default 1e4.
+    pub slow: f64,
+    /// Default 1e5.
+    pub halt: f64,
+}
+
+impl Default for Singularity {
+    fn default() -> Self {
+        Self {
+            slow: 1e4,
+            halt: 1e5,
+        }
+    }
+}
+
+/// Everything that defines a session. `camera` and `points` are required.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SessionConfig {
+    /// The session id (1-64 of `A-Z a-z 0-9 - _ .`); generated when left out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub id: Option<String>,
+    pub camera: Camera,
+    /// Number of image points, 4 to 256.
+    pub points: usize,
+    /// Sample period `T`, s. Default 0.08 (12.5 Hz).
+    #[serde(default = "default_period")]
+    pub period: f64,
+    /// Control gain `sigma`, in (0, 2). Default 0.1.
+    #[serde(default = "default_sigma")]
+    pub sigma: f64,
+    /// Default: adaptive with its defaults.
+    #[serde(default)]
+    pub law: LawConfig,
+    #[serde(default)]
+    pub limits: Limits,
+    #[serde(default)]
+    pub singularity: Singularity,
+    /// Hold each twist for this many samples (actuation delay `d` -> `d + 1`). Default 1.
+    #[serde(default = "default_hold")]
+    pub hold_samples: u32,
+    /// Low-pass filter on the points, `p_f = a p_f + (1 - a) p`, `a` in [0, 1). Default 0 (off).
+    #[serde(default)]
+    pub filter_alpha: f64,
+    /// A session that gets no measurement for this long is stale, s. Default 0.5.
+    #[serde(default = "default_watchdog")]
+    pub watchdog: f64,
+    /// RMS image error below which the status is `converged`, px. Default 0.5.
+    #[serde(default = "default_tolerance")]
+    pub convergence_tolerance: f64,
+    /// How many steps the history keeps. Default 256, at most 10000.
+    #[serde(default = "default_history")]
+    pub history: usize,
+    /// The desired image points, px; may also be set later.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub setpoint: Option<Vec<[f64; 2]>>,
+}
+
+/// Largest history a session may keep.
+pub const MAX_HISTORY: usize = 10_000;
+
+fn default_period() -> f64 {
+    0.08
+}
+fn default_sigma() -> f64 {
+    0.1
+}
+fn default_hold() -> u32 {
+    1
+}
+fn default_watchdog() -> f64 {
+    0.5
+}
+fn default_tolerance() -> f64 {
+    0.5
+}
+fn default_history() -> usize {
+    256
+}
+
+impl SessionConfig {
+    /// A configuration with every default, for `points` points seen through `camera`.
+    pub fn new(camera: Camera, points: usize) -> Self {
+        Self {
+            id: None,
+            camera,
+            points,
+            period: default_period(),
+            sigma: default_sigma(),
+            law: LawConfig::default(),
+            limits: Limits::default(),
+            singularity: Singularity::default(),
+            hold_samples: default_hold(),
+            filter_alpha: 0.0,
+            watchdog: default_watchdog(),
+            convergence_tolerance: default_tolerance(),
+            history: default_history(),
+            setpoint: None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn minimal_config_takes_every_default() {
+        let c: SessionConfig = serde_json::from_str(
+            r#"{"camera": {"fx": 800, "fy": 800, "cx": 320, "cy": 240}, "points": 12}"#,
+        )
+        .unwrap();
+        let camera = Camera {
+            fx: 800.0,
+            fy: 800.0,
+            cx: 320.0,
+            cy: 240.0,
+        };
+        assert_eq!(c, SessionConfig::new(camera, 12));
+        let round: SessionConfig =
+            serde_json::from_str(&serde_json::to_string(&c).unwrap()).unwrap();
+        assert_eq!(round, c);
+    }
+
+    #[test]
+    fn laws_are_tagged_and_unknown_fields_refused() {
+        let law: LawConfig =
+            serde_json::from_str(r#"{"kind": "fixed_depth", "depth": 0.4}"#).unwrap();
+        assert_eq!(
+            law,
+            LawConfig::FixedDepth {
+                depth: 0.4,
+                at: InteractionAt::Current
+            }
+        );
+        let law: LawConfig =
+            serde_json::from_str(r#"{"kind": "adaptive", "gamma2": 1e6}"#).unwrap();
+        match law {
+            LawConfig::Adaptive(a) => assert_eq!((a.gamma1, a.gamma2), (1e-5, 1e6)),
+            other => panic!("{other:?}"),
+        }
+        assert!(serde_json::from_str::<LawConfig>(r#"{"kind": "adaptive", "gamma": 1}"#).is_err());
+        assert!(serde_json::from_str::<LawConfig>(r#"{"kind": "magic"}"#).is_err());
+    }
+}

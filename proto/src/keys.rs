@@ -1,0 +1,108 @@
+//! The zenoh key space, all under one configurable prefix (default `servo`).
+//!
+//! | key | who puts / answers | payload |
+//! | --- | --- | --- |
+//! | `<prefix>/sessions/<id>/features` | robot puts | [`crate::Measurement`] |
+//! | `<prefix>/sessions/<id>/twist` | service puts | [`crate::StepResult`] |
+//! | `<prefix>/sessions/<id>/setpoint` | robot puts | [`crate::Setpoint`] |
+//! | `<prefix>/sessions/<id>/state` | service answers `get` | [`crate::SessionInfo`] |
+//! | `<prefix>/sessions/<id>/config` | service answers `get`; with a [`crate::SessionConfig`] payload it creates or reconfigures | [`crate::SessionInfo`] |
+//! | `<prefix>/sessions` | service answers `get` | [`crate::SessionList`] |
+//! | `<prefix>/service` | service liveliness token | |
+//! | `<prefix>/robots/<id>` | robot liveliness token (optional) | |
+
+/// The prefix when none is configured.
+pub const DEFAULT_PREFIX: &str = "servo";
+
+/// Longest session id accepted.
+pub const MAX_ID_LEN: usize = 64;
+
+/// A session id is 1 to 64 characters of `A-Z a-z 0-9 - _ .`: safe in a URL path and as one
+/// zenoh key chunk (no `/`, `*`, `$`, `?`, `#`).
+pub fn valid_session_id(id: &str) -> bool {
+    !id.is_empty()
+        && id.len() <= MAX_ID_LEN
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'-' | b'_' | b'.'))
+}
+
+/// A prefix is one or more `/`-separated chunks of the same characters as an id.
+pub fn valid_prefix(prefix: &str) -> bool {
+    !prefix.is_empty() && prefix.split('/').all(valid_session_id)
+}
+
+pub fn features(prefix: &str, id: &str) -> String {
+    format!("{prefix}/sessions/{id}/features")
+}
+
+pub fn twist(prefix: &str, id: &str) -> String {
+    format!("{prefix}/sessions/{id}/twist")
+}
+
+pub fn setpoint(prefix: &str, id: &str) -> String {
+    format!("{prefix}/sessions/{id}/setpoint")
+}
+
+pub fn state(prefix: &str, id: &str) -> String {
+    format!("{prefix}/sessions/{id}/state")
+}
+
+pub fn config(prefix: &str, id: &str) -> String {
+    format!("{prefix}/sessions/{id}/config")
+}
+
+pub fn sessions(prefix: &str) -> String {
+    format!("{prefix}/sessions")
+}
+
+pub fn service(prefix: &str) -> String {
+    format!("{prefix}/service")
+}
+
+pub fn robot(prefix: &str, id: &str) -> String {
+    format!("{prefix}/robots/{id}")
+}
+
+/// Every session's `<leaf>` key: `<prefix>/sessions/*/<leaf>`.
+pub fn any_session(prefix: &str, leaf: &str) -> String {
+    format!("{prefix}/sessions/*/{leaf}")
+}
+
+/// The session id in a key `<prefix>/sessions/<id>/<leaf>`, if it is one.
+pub fn session_of<'a>(prefix: &str, key: &'a str) -> Option<&'a str> {
+    let rest = key.strip_prefix(prefix)?.strip_prefix("/sessions/")?;
+    let (id, _leaf) = rest.split_once('/')?;
+    valid_session_id(id).then_some(id)
+}
+
+/// The robot id in a liveliness key `<prefix>/robots/<id>`.
+pub fn robot_of<'a>(prefix: &str, key: &'a str) -> Option<&'a str> {
+    let id = key.strip_prefix(prefix)?.strip_prefix("/robots/")?;
+    valid_session_id(id).then_some(id)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ids_are_single_safe_chunks() {
+        assert!(valid_session_id("robot-1_a.b"));
+        for bad in ["", "a/b", "a*", "$x", "a?", "a#", "a b", &"x".repeat(65)] {
+            assert!(!valid_session_id(bad), "{bad:?}");
+        }
+        assert!(valid_prefix("servo") && valid_prefix("lab/servo"));
+        assert!(!valid_prefix("servo/") && !valid_prefix("**"));
+    }
+
+    #[test]
+    fn keys_round_trip() {
+        let k = features("lab/servo", "arm1");
+        assert_eq!(k, "lab/servo/sessions/arm1/features");
+        assert_eq!(session_of("lab/servo", &k), Some("arm1"));
+        assert_eq!(session_of("servo", &k), None);
+        assert_eq!(robot_of("servo", &robot("servo", "arm1")), Some("arm1"));
+        assert_eq!(session_of("servo", "servo/sessions/a*b/features"), None);
+    }
+}

@@ -1,0 +1,276 @@
+//! Measurements in, step results out, and what the service reports about its sessions.
+
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use crate::config::SessionConfig;
+
+/// What the camera saw at one sample.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Measurement {
+    /// Sample number: +1 per sample. A jump is a gap; a repeat is refused.
+    pub seq: u64,
+    /// One entry per session point, pixels `[u, v]`; `null` for a point out of view.
+    #[schema(value_type = Vec<Option<Vec<f64>>>)]
+    pub points: Vec<Option<[f64; 2]>>,
+    /// Depth of each point (m), for the `known_depth` law; `null` for a point out of view.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depths: Option<Vec<Option<f64>>>,
+}
+
+/// The desired image points, pixels, every point present.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Setpoint {
+    #[schema(value_type = Vec<Vec<f64>>)]
+    pub points: Vec<[f64; 2]>,
+}
+
+/// A camera velocity twist in the camera frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ToSchema)]
+pub struct Twist {
+    /// m/s.
+    pub linear: [f64; 3],
+    /// rad/s.
+    pub angular: [f64; 3],
+}
+
+impl Twist {
+    pub const ZERO: Twist = Twist {
+        linear: [0.0; 3],
+        angular: [0.0; 3],
+    };
+}
+
+/// Why a step produced the twist it did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum StepStatus {
+    Tracking,
+    Converged,
+    /// Depth estimates frozen: too little translation to observe depth.
+    Frozen,
+    /// A twist computed earlier is being held (actuation delay).
+    Holding,
+    /// `G_d` at or past the halt threshold: zero twist.
+    Singular,
+    /// Fewer than four visible points: zero twist.
+    TooFewPoints,
+    /// The measurement was refused (see `error`): zero twist, nothing changed.
+    Rejected,
+}
+
+/// What the depth estimator did at a step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum EstimatorStatus {
+    /// Updated, with the prediction-error term.
+    Updated,
+    /// Updated with the tracking term only (after a gap, reset or new set-point).
+    TrackingOnly,
+    Frozen,
+    NotRun,
+}
+
+/// The image error of a step, pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ToSchema)]
+pub struct ImageError {
+    pub norm_px: f64,
+    pub rms_px: f64,
+}
+
+/// An error as every door reports it: `{"error": {"code": "...", "message": "..."}}`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct ErrorBody {
+    pub error: ErrorDetail,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct ErrorDetail {
+    /// Stable, for programs: `bad_json`, `invalid_input`, `invalid_config`, `unknown_session`,
+    /// `duplicate_session`, `too_large`, `unauthorized`, `limit_reached`, `internal`.
+    pub code: String,
+    /// For people.
+    pub message: String,
+}
+
+impl ErrorBody {
+    pub fn new(code: impl Into<String>, message: impl Into<String>) -> Self {
+        Self {
+            error: ErrorDetail {
+                code: code.into(),
+                message: message.into(),
+            },
+        }
+    }
+}
+
+/// The result of one measurement: the twist to apply and the step's report. The same JSON
+/// comes back from `POST /v1/sessions/{id}/measurements` and on `<prefix>/sessions/<id>/twist`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct StepResult {
+    pub session: String,
+    /// The measurement's `seq` (absent when it could not be read).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seq: Option<u64>,
+    pub status: StepStatus,
+    /// Zero unless `status` allows motion.
+    pub twist: Twist,
+    pub image_error: ImageError,
+    /// `V = |p~|^2`, image-plane px^2.
+    pub lyapunov: f64,
+    /// Whether `V` fell since the previous comparable sample.
+    #[serde(default)]
+    pub lyapunov_decreased: Option<bool>,
+    /// 2-norm condition number of `G_d`; `null` when infinite or not computed.
+    #[serde(default)]
+    pub condition_number: Option<f64>,
+    /// Smallest singular value of `G_d`.
+    pub min_singular_value: f64,
+    /// Singularity speed factor applied, 1 = full speed.
+    pub slowdown: f64,
+    /// The twist was scaled to the velocity limits.
+    pub saturated: bool,
+    pub visible_points: usize,
+    pub estimator: EstimatorStatus,
+    /// Depth of each point after the step (m); `null` where unknown.
+    pub depths: Vec<Option<f64>>,
+    /// Why the measurement was refused, with `status: rejected`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<ErrorDetail>,
+}
+
+impl StepResult {
+    /// A refusal: zero twist, the reason, nothing else.
+    pub fn rejected(session: impl Into<String>, seq: Option<u64>, error: ErrorDetail) -> Self {
+        Self {
+            session: session.into(),
+            seq,
+            status: StepStatus::Rejected,
+            twist: Twist::ZERO,
+            image_error: ImageError::default(),
+            lyapunov: 0.0,
+            lyapunov_decreased: None,
+            condition_number: None,
+            min_singular_value: 0.0,
+            slowdown: 0.0,
+            saturated: false,
+            visible_points: 0,
+            estimator: EstimatorStatus::NotRun,
+            depths: Vec::new(),
+            error: Some(error),
+        }
+    }
+}
+
+/// Whether a session is being servoed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Liveness {
+    /// No measurement yet.
+    Idle,
+    /// Measurements arriving within the watchdog time.
+    Active,
+    /// No measurement for longer than the watchdog time, or the robot's liveliness token left.
+    Stale,
+}
+
+/// Everything about one session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SessionInfo {
+    pub id: String,
+    pub config: SessionConfig,
+    pub liveness: Liveness,
+    /// Measurements stepped (refused ones not counted).
+    pub steps: u64,
+    /// Measurements refused.
+    pub rejected: u64,
+    /// The desired points, px, once set.
+    #[serde(default)]
+    #[schema(value_type = Option<Vec<Vec<f64>>>)]
+    pub setpoint: Option<Vec<[f64; 2]>>,
+    /// Current depth of each point (m); `null` where unknown.
+    pub depths: Vec<Option<f64>>,
+    /// The last step's result.
+    #[serde(default)]
+    pub last: Option<StepResult>,
+}
+
+/// One line of `GET /v1/sessions`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SessionSummary {
+    pub id: String,
+    pub law: String,
+    pub points: usize,
+    pub liveness: Liveness,
+    pub steps: u64,
+    #[serde(default)]
+    pub last_status: Option<StepStatus>,
+    #[serde(default)]
+    pub last_rms_px: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SessionList {
+    pub sessions: Vec<SessionSummary>,
+}
+
+/// One step of a session's history.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct HistoryEntry {
+    pub seq: u64,
+    pub status: StepStatus,
+    pub rms_px: f64,
+    pub lyapunov: f64,
+    pub twist: Twist,
+    pub depths: Vec<Option<f64>>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct History {
+    pub session: String,
+    /// Oldest first.
+    pub steps: Vec<HistoryEntry>,
+}
+
+/// `GET /healthz`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Health {
+    pub status: String,
+    pub sessions: usize,
+    pub version: String,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn missing_points_are_null() {
+        let m: Measurement =
+            serde_json::from_str(r#"{"seq": 3, "points": [[1.5, 2], null]}"#).unwrap();
+        assert_eq!(m.points, vec![Some([1.5, 2.0]), None]);
+        assert_eq!(m.depths, None);
+        assert!(
+            serde_json::from_str::<Measurement>(r#"{"seq": 3, "points": [[1, 2, 3]]}"#).is_err()
+        );
+        assert!(serde_json::from_str::<Measurement>(r#"{"seq": -1, "points": []}"#).is_err());
+    }
+
+    #[test]
+    fn rejection_has_a_zero_twist_and_the_reason() {
+        let r = StepResult::rejected(
+            "a",
+            Some(4),
+            ErrorDetail {
+                code: "invalid_input".into(),
+                message: "m".into(),
+            },
+        );
+        let json = serde_json::to_value(&r).unwrap();
+        assert_eq!(json["status"], "rejected");
+        assert_eq!(json["twist"]["linear"], serde_json::json!([0.0, 0.0, 0.0]));
+        assert_eq!(json["error"]["code"], "invalid_input");
+    }
+}

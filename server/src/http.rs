@@ -1,0 +1,324 @@
+//! The HTTP door (axum): JSON routes under `/v1`, `/healthz`, `/metrics`, and the OpenAPI
+//! document generated from the types. A thin adapter: every route is one engine call.
+//!
+//! Errors are `{"error": {"code", "message"}}`: 400 malformed JSON, 401 missing or wrong
+//! token, 404 unknown session or route, 409 duplicate id, 413 body over the limit, 415 not
+//! JSON, 422 well-formed but invalid values, 429 a service limit reached.
+
+use std::sync::Arc;
+
+use axum::extract::rejection::{JsonRejection, QueryRejection};
+use axum::extract::{DefaultBodyLimit, FromRequest, FromRequestParts, Path, Request, State};
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post, put};
+use axum::{Json, Router};
+use proto::{
+    ErrorBody, History, Measurement, SessionConfig, SessionInfo, SessionList, Setpoint, StepResult,
+};
+use serde::Deserialize;
+use utoipa::OpenApi;
+
+use crate::engine::Engine;
+use crate::error::ServiceError;
+
+/// What the routes share.
+#[derive(Clone)]
+pub struct HttpState {
+    pub engine: Arc<Engine>,
+    /// When set, every `/v1` route needs `Authorization: Bearer <token>`.
+    pub token: Option<Arc<str>>,
+}
+
+/// An error response.
+pub struct ApiError(StatusCode, ErrorBody);
+
+impl ApiError {
+    fn new(status: StatusCode, code: &str, message: impl Into<String>) -> Self {
+        Self(status, ErrorBody::new(code, message))
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        (self.0, Json(self.1)).into_response()
+    }
+}
+
+impl From<ServiceError> for ApiError {
+    fn from(e: ServiceError) -> Self {
+        let status = match e {
+            ServiceError::UnknownSession(_) => StatusCode::NOT_FOUND,
+            ServiceError::DuplicateSession(_) => StatusCode::CONFLICT,
+            ServiceError::InvalidId(_)
+            | ServiceError::InvalidConfig(_)
+            | ServiceError::InvalidInput(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            ServiceError::LimitReached(_) => StatusCode::TOO_MANY_REQUESTS,
+            ServiceError::Storage(_) => StatusCode::INTERNAL_SERVER_ERROR,
+        };
+        let body = ErrorBody { error: e.detail() };
+        Self(status, body)
+    }
+}
+
+/// Maps a rejected body or query to our error shape, keeping axum's status.
+fn rejection(status: StatusCode, message: String) -> ApiError {
+    let code = match status {
+        StatusCode::PAYLOAD_TOO_LARGE => "too_large",
+        StatusCode::UNPROCESSABLE_ENTITY => "invalid_input",
+        _ => "bad_json",
+    };
+    ApiError::new(status, code, message)
+}
+
+/// `axum::Json` with errors in our shape.
+pub struct ApiJson<T>(pub T);
+
+impl<T, S> FromRequest<S> for ApiJson<T>
+where
+    Json<T>: FromRequest<S, Rejection = JsonRejection>,
+    S: Send + Sync,
+{
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        match Json::<T>::from_request(req, state).await {
+            Ok(Json(value)) => Ok(Self(value)),
+            Err(r) => Err(rejection(r.status(), r.body_text())),
+        }
+    }
+}
+
+/// `axum::extract::Query` with errors in our shape.
+pub struct ApiQuery<T>(pub T);
+
+impl<T, S> FromRequestParts<S> for ApiQuery<T>
+where
+    axum::extract::Query<T>: FromRequestParts<S, Rejection = QueryRejection>,
+    S: Send + Sync,
+{
+    type Rejection = ApiError;
+
+    async fn from_request_parts(
+        parts: &mut axum::http::request::Parts,
+        state: &S,
+    ) -> Result<Self, Self::Rejection> {
+        match axum::extract::Query::<T>::from_request_parts(parts, state).await {
+            Ok(axum::extract::Query(value)) => Ok(Self(value)),
+            Err(r) => Err(ApiError::new(
+                StatusCode::BAD_REQUEST,
+                "bad_query",
+                r.body_text(),
+            )),
+        }
+    }
+}
+
+#[derive(OpenApi)]
+#[openapi(
+    info(
+        title = "servo-server",
+        description = "Adaptive image-based visual servoing (Conticelli and Allotta) as a service."
+    ),
+    paths(
+        create_session,
+        list_sessions,
+        get_session,
+        configure_session,
+        delete_session,
+        put_setpoint,
+        post_measurement,
+        reset_session,
+        get_history,
+        healthz,
+        metrics,
+        openapi
+    ),
+    components(schemas(
+        ErrorBody,
+        SessionConfig,
+        SessionInfo,
+        SessionList,
+        Setpoint,
+        Measurement,
+        StepResult,
+        History
+    ))
+)]
+pub struct ApiDoc;
+
+/// The router: `/v1` (behind the token when one is set), `/healthz`, `/metrics`.
+pub fn router(state: HttpState, body_limit: usize) -> Router {
+    let v1 = Router::new()
+        .route("/v1/sessions", post(create_session).get(list_sessions))
+        .route(
+            "/v1/sessions/{id}",
+            get(get_session)
+                .put(configure_session)
+                .delete(delete_session),
+        )
+        .route("/v1/sessions/{id}/setpoint", put(put_setpoint))
+        .route("/v1/sessions/{id}/measurements", post(post_measurement))
+        .route("/v1/sessions/{id}/reset", post(reset_session))
+        .route("/v1/sessions/{id}/history", get(get_history))
+        .route("/v1/openapi.json", get(openapi))
+        .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
+    Router::new()
+        .merge(v1)
+        .route("/healthz", get(healthz))
+        .route("/metrics", get(metrics))
+        .fallback(|| async { ApiError::new(StatusCode::NOT_FOUND, "not_found", "no such route") })
+        .layer(DefaultBodyLimit::max(body_limit))
+        .with_state(state)
+}
+
+/// Compares in time independent of where the strings differ.
+fn same_secret(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+async fn require_token(
+    State(state): State<HttpState>,
+    headers: HeaderMap,
+    request: Request,
+    next: Next,
+) -> Response {
+    if let Some(token) = &state.token {
+        let given = headers
+            .get(header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.strip_prefix("Bearer "));
+        if !given.is_some_and(|g| same_secret(g.as_bytes(), token.as_bytes())) {
+            return ApiError::new(
+                StatusCode::UNAUTHORIZED,
+                "unauthorized",
+                "a valid bearer token is required",
+            )
+            .into_response();
+        }
+    }
+    next.run(request).await
+}
+
+#[utoipa::path(post, path = "/v1/sessions", request_body = SessionConfig,
+    responses((status = 201, body = SessionInfo), (status = 409, body = ErrorBody), (status = 422, body = ErrorBody)))]
+async fn create_session(
+    State(s): State<HttpState>,
+    ApiJson(config): ApiJson<SessionConfig>,
+) -> Result<(StatusCode, Json<SessionInfo>), ApiError> {
+    Ok((StatusCode::CREATED, Json(s.engine.create(config)?)))
+}
+
+#[utoipa::path(get, path = "/v1/sessions", responses((status = 200, body = SessionList)))]
+async fn list_sessions(State(s): State<HttpState>) -> Json<SessionList> {
+    Json(SessionList {
+        sessions: s.engine.list(),
+    })
+}
+
+#[utoipa::path(get, path = "/v1/sessions/{id}", params(("id" = String, Path)),
+    responses((status = 200, body = SessionInfo), (status = 404, body = ErrorBody)))]
+async fn get_session(
+    State(s): State<HttpState>,
+    Path(id): Path<String>,
+) -> Result<Json<SessionInfo>, ApiError> {
+    Ok(Json(s.engine.info(&id)?))
+}
+
+/// Creates the session or replaces its configuration (and state).
+#[utoipa::path(put, path = "/v1/sessions/{id}", params(("id" = String, Path)), request_body = SessionConfig,
+    responses((status = 200, body = SessionInfo), (status = 422, body = ErrorBody)))]
+async fn configure_session(
+    State(s): State<HttpState>,
+    Path(id): Path<String>,
+    ApiJson(config): ApiJson<SessionConfig>,
+) -> Result<Json<SessionInfo>, ApiError> {
+    if !proto::keys::valid_session_id(&id) {
+        return Err(ServiceError::InvalidId(id).into());
+    }
+    Ok(Json(s.engine.configure(&id, config)?))
+}
+
+#[utoipa::path(delete, path = "/v1/sessions/{id}", params(("id" = String, Path)),
+    responses((status = 204), (status = 404, body = ErrorBody)))]
+async fn delete_session(
+    State(s): State<HttpState>,
+    Path(id): Path<String>,
+) -> Result<StatusCode, ApiError> {
+    s.engine.delete(&id)?;
+    Ok(StatusCode::NO_CONTENT)
+}
+
+#[utoipa::path(put, path = "/v1/sessions/{id}/setpoint", params(("id" = String, Path)), request_body = Setpoint,
+    responses((status = 204), (status = 404, body = ErrorBody), (status = 422, body = ErrorBody)))]
+async fn put_setpoint(
+    State(s): State<HttpState>,
+    Path(id): Path<String>,
+    ApiJson(setpoint): ApiJson<Setpoint>,
+) -> Result<StatusCode, ApiError> {
+    s.engine.set_setpoint(&id, &setpoint.points)?;
+    Ok(StatusCode::NO_CONTENT)
+}
+
+/// One measurement in, the step's result out.
+#[utoipa::path(post, path = "/v1/sessions/{id}/measurements", params(("id" = String, Path)), request_body = Measurement,
+    responses((status = 200, body = StepResult), (status = 404, body = ErrorBody), (status = 422, body = ErrorBody)))]
+async fn post_measurement(
+    State(s): State<HttpState>,
+    Path(id): Path<String>,
+    ApiJson(m): ApiJson<Measurement>,
+) -> Result<Json<StepResult>, ApiError> {
+    Ok(Json(s.engine.step(&id, &m)?))
+}
+
+/// Back to the initial depth estimates; the set-point is kept.
+#[utoipa::path(post, path = "/v1/sessions/{id}/reset", params(("id" = String, Path)),
+    responses((status = 204), (status = 404, body = ErrorBody)))]
+async fn reset_session(
+    State(s): State<HttpState>,
+    Path(id): Path<String>,
+) -> Result<StatusCode, ApiError> {
+    s.engine.reset(&id)?;
+    Ok(StatusCode::NO_CONTENT)
+}
+
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+struct HistoryQuery {
+    /// How many of the last steps (default: all the history keeps).
+    last: Option<usize>,
+}
+
+#[utoipa::path(get, path = "/v1/sessions/{id}/history", params(("id" = String, Path), HistoryQuery),
+    responses((status = 200, body = History), (status = 404, body = ErrorBody)))]
+async fn get_history(
+    State(s): State<HttpState>,
+    Path(id): Path<String>,
+    ApiQuery(q): ApiQuery<HistoryQuery>,
+) -> Result<Json<History>, ApiError> {
+    let steps = s.engine.history(&id, q.last.unwrap_or(usize::MAX))?;
+    Ok(Json(History { session: id, steps }))
+}
+
+#[utoipa::path(get, path = "/healthz", responses((status = 200, body = proto::Health)))]
+async fn healthz(State(s): State<HttpState>) -> Json<proto::Health> {
+    Json(proto::Health {
+        status: "ok".into(),
+        sessions: s.engine.len(),
+        version: env!("CARGO_PKG_VERSION").into(),
+    })
+}
+
+/// Prometheus text: sessions, steps, errors, step latency.
+#[utoipa::path(get, path = "/metrics", responses((status = 200, content_type = "text/plain")))]
+async fn metrics(State(s): State<HttpState>) -> impl IntoResponse {
+    (
+        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
+        s.engine.metrics.render(s.engine.len()),
+    )
+}
+
+#[utoipa::path(get, path = "/v1/openapi.json", responses((status = 200, content_type = "application/json")))]
+async fn openapi() -> Json<utoipa::openapi::OpenApi> {
+    Json(ApiDoc::openapi())
+}

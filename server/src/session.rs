@@ -1,0 +1,422 @@
+//! One session: its configuration, the control law and its state, a bounded history, and
+//! the conversion between the wire types and the control library.
+//!
+//! A `Session` knows nothing of transports or of other sessions; the engine owns the map of
+//! them and the locking.
+
+use std::time::Instant;
+
+use proto::{
+    EstimatorStatus, HistoryEntry, ImageError, LawConfig, Liveness, SessionConfig, SessionInfo,
+    SessionSummary, StepResult, StepStatus,
+};
+
+use crate::control::DepthEstimator;
+use crate::control::{
+    self, AdaptationConfig, EstimatorOutcome, Intrinsics, Law, LowPass, Measurement,
+    NonlinearDepthAdaptation, ServoConfig, ServoLaw, ServoState, SingularityThresholds, Status,
+    StepOutput, Twist, VelocityLimits,
+};
+use crate::error::ServiceError;
+
+/// The estimator the service runs for the adaptive law.
+pub type Estimator = NonlinearDepthAdaptation;
+
+/// One step, as the history keeps it (depths are kept beside, in one flat ring).
+#[derive(Debug, Clone, Copy)]
+struct Record {
+    seq: u64,
+    status: StepStatus,
+    rms_px: f64,
+    lyapunov: f64,
+    twist: proto::Twist,
+}
+
+/// A fixed-capacity ring of the last steps; never allocates once full.
+#[derive(Debug)]
+struct HistoryRing {
+    records: Vec<Record>,
+    depths: Vec<f64>,
+    points: usize,
+    next: usize,
+}
+
+impl HistoryRing {
+    fn new(capacity: usize, points: usize) -> Self {
+        Self {
+            records: Vec::with_capacity(capacity),
+            depths: vec![0.0; capacity * points],
+            points,
+            next: 0,
+        }
+    }
+
+    fn capacity(&self) -> usize {
+        self.depths.len() / self.points.max(1)
+    }
+
+    fn push(&mut self, record: Record, inverse_depths: &[f64]) {
+        let slot = self.next;
+        if self.records.len() < self.capacity() {
+            self.records.push(record);
+        } else {
+            self.records[slot] = record;
+        }
+        self.depths[slot * self.points..(slot + 1) * self.points].copy_from_slice(inverse_depths);
+        self.next = (slot + 1) % self.capacity();
+    }
+
+    /// The last `n` steps, oldest first.
+    fn last(&self, n: usize) -> Vec<HistoryEntry> {
+        let len = self.records.len();
+        let n = n.min(len);
+        let start = if len < self.capacity() { 0 } else { self.next };
+        (len - n..len)
+            .map(|k| {
+                let slot = (start + k) % len;
+                let r = self.records[slot];
+                HistoryEntry {
+                    seq: r.seq,
+                    status: r.status,
+                    rms_px: r.rms_px,
+                    lyapunov: r.lyapunov,
+                    twist: r.twist,
+                    depths: depths_of(&self.depths[slot * self.points..(slot + 1) * self.points]),
+                }
+            })
+            .collect()
+    }
+}
+
+fn depths_of(inverse_depths: &[f64]) -> Vec<Option<f64>> {
+    inverse_depths
+        .iter()
+        .map(|t| (*t > 0.0).then(|| 1.0 / t))
+        .collect()
+}
+
+/// A servo session.
+#[derive(Debug)]
+pub struct Session {
+    id: String,
+    config: SessionConfig,
+    law: ServoLaw,
+    state: ServoState<Estimator>,
+    history: HistoryRing,
+    steps: u64,
+    rejected: u64,
+    last: Option<StepResult>,
+    last_seen: Option<Instant>,
+    stale: bool,
+    /// Estimates changed since they were last written to the store.
+    dirty: bool,
+}
+
+/// Checks a configuration and builds the law and state it describes.
+pub fn build(config: &SessionConfig) -> Result<(ServoLaw, ServoState<Estimator>), ServiceError> {
+    let n = config.points;
+    if !(control::MIN_POINTS..=control::MAX_POINTS).contains(&n) {
+        return Err(control::ConfigError::PointCount(n).into());
+    }
+    if !(config.watchdog.is_finite() && config.watchdog > 0.0) {
+        return Err(ServiceError::InvalidConfig(
+            "watchdog must be finite and positive".into(),
+        ));
+    }
+    if !(1..=proto::MAX_HISTORY).contains(&config.history) {
+        return Err(ServiceError::InvalidConfig(format!(
+            "history must be from 1 to {}",
+            proto::MAX_HISTORY
+        )));
+    }
+    let c = config.camera;
+    let intrinsics = Intrinsics::new(c.fx, c.fy, c.cx, c.cy)?;
+    let (law, estimator) = match &config.law {
+        LawConfig::KnownDepth => (Law::KnownDepth, None),
+        LawConfig::FixedDepth { depth, at } => (
+            Law::FixedDepth {
+                depth: *depth,
+                at: match at {
+                    proto::InteractionAt::Current => control::InteractionAt::Current,
+                    proto::InteractionAt::Desired => control::InteractionAt::Desired,
+                    proto::InteractionAt::Mean => control::InteractionAt::Mean,
+                },
+            },
+            None,
+        ),
+        LawConfig::Adaptive(a) => {
+            let initial = match &a.initial_depths {
+                Some(depths) if depths.len() != n => {
+                    return Err(ServiceError::InvalidConfig(format!(
+                        "initial_depths has {} entries for {n} points",
+                        depths.len()
+                    )));
+                }
+                Some(depths) => depths.clone(),
+                None => vec![a.initial_depth; n],
+            };
+            let estimator = NonlinearDepthAdaptation::new(
+                AdaptationConfig {
+                    gamma1: a.gamma1,
+                    gamma2: a.gamma2,
+                    freeze_below: a.freeze_below,
+                    min_flow: a.min_flow,
+                    z_min: a.z_min,
+                    z_max: a.z_max,
+                },
+                &initial,
+            )?;
+            let difference = match a.difference {
+                proto::FlowDifference::Forward => control::FlowDifference::Forward,
+                proto::FlowDifference::Lagged => control::FlowDifference::Lagged,
+            };
+            (Law::Adaptive { difference }, Some(estimator))
+        }
+    };
+    let filter = if config.filter_alpha == 0.0 {
+        None
+    } else {
+        Some(LowPass::new(config.filter_alpha)?)
+    };
+    let law = ServoLaw::new(ServoConfig {
+        intrinsics,
+        period: config.period,
+        sigma: config.sigma,
+        law,
+        limits: VelocityLimits {
+            max_linear: config.limits.max_linear,
+            max_angular: config.limits.max_angular,
+        },
+        singularity: SingularityThresholds {
+            slow: config.singularity.slow,
+            halt: config.singularity.halt,
+        },
+        hold_samples: config.hold_samples,
+        filter,
+        convergence_tolerance: config.convergence_tolerance,
+    })?;
+    let mut state = ServoState::new(&law, n, estimator)?;
+    if let Some(setpoint) = &config.setpoint {
+        law.set_desired(&mut state, setpoint)?;
+    }
+    Ok((law, state))
+}
+
+impl Session {
+    /// A new session; `config.id` must already be set and valid.
+    pub fn new(id: String, mut config: SessionConfig) -> Result<Self, ServiceError> {
+        let (law, state) = build(&config)?;
+        config.id = Some(id.clone());
+        Ok(Self {
+            history: HistoryRing::new(config.history, config.points),
+            id,
+            config,
+            law,
+            state,
+            steps: 0,
+            rejected: 0,
+            last: None,
+            last_seen: None,
+            stale: false,
+            dirty: false,
+        })
+    }
+
+    pub fn id(&self) -> &str {
+        &self.id
+    }
+
+    pub fn config(&self) -> &SessionConfig {
+        &self.config
+    }
+
+    /// One measurement. `now` drives the watchdog: after a silence longer than the watchdog
+    /// time the step does not trust the displacement since the last one.
+    pub fn step(
+        &mut self,
+        m: &proto::Measurement,
+        now: Instant,
+    ) -> Result<StepResult, ServiceError> {
+        let gap = self
+            .last_seen
+            .is_some_and(|t| now.duration_since(t).as_secs_f64() > self.config.watchdog);
+        let measurement = Measurement {
+            sequence: m.seq,
+            points: &m.points,
+            depths: m.depths.as_deref(),
+        };
+        if gap || self.stale {
+            // Checked first, so that a refused measurement changes nothing at all.
+            if let Err(e) = self.law.check(&self.state, &measurement) {
+                self.rejected += 1;
+                return Err(e.into());
+            }
+            self.state.interrupt();
+        }
+        let out = match self.law.step(&mut self.state, &measurement) {
+            Ok(out) => out,
+            Err(e) => {
+                self.rejected += 1;
+                return Err(e.into());
+            }
+        };
+        self.last_seen = Some(now);
+        self.stale = false;
+        self.steps += 1;
+        if self.state.estimator().is_some() && out.estimator != EstimatorOutcome::NotRun {
+            self.dirty = true;
+        }
+        let result = self.result(&out);
+        self.history.push(
+            Record {
+                seq: out.sequence,
+                status: result.status,
+                rms_px: out.error_rms,
+                lyapunov: out.lyapunov,
+                twist: result.twist,
+            },
+            self.state.inverse_depths(),
+        );
+        self.last = Some(result.clone());
+        Ok(result)
+    }
+
+    fn result(&self, out: &StepOutput) -> StepResult {
+        let cond = out.conditioning.condition_number;
+        StepResult {
+            session: self.id.clone(),
+            seq: Some(out.sequence),
+            status: status(out.status),
+            twist: wire_twist(&out.twist),
+            image_error: ImageError {
+                norm_px: out.error_norm,
+                rms_px: out.error_rms,
+            },
+            lyapunov: out.lyapunov,
+            lyapunov_decreased: out.lyapunov_decreased,
+            condition_number: cond.is_finite().then_some(cond),
+            min_singular_value: out.conditioning.min_singular_value,
+            slowdown: out.slowdown,
+            saturated: out.saturated,
+            visible_points: out.visible_points,
+            estimator: match out.estimator {
+                EstimatorOutcome::Updated {
+                    prediction: true, ..
+                } => EstimatorStatus::Updated,
+                EstimatorOutcome::Updated {
+                    prediction: false, ..
+                } => EstimatorStatus::TrackingOnly,
+                EstimatorOutcome::Frozen => EstimatorStatus::Frozen,
+                EstimatorOutcome::NotRun => EstimatorStatus::NotRun,
+            },
+            depths: depths_of(self.state.inverse_depths()),
+            error: None,
+        }
+    }
+
+    /// Sets the desired points; the configuration remembers them (and is persisted).
+    pub fn set_setpoint(&mut self, points: &[[f64; 2]]) -> Result<(), ServiceError> {
+        self.law.set_desired(&mut self.state, points)?;
+        self.config.setpoint = Some(points.to_vec());
+        Ok(())
+    }
+
+    /// Back to the initial estimates; the set-point is kept.
+    pub fn reset(&mut self) {
+        self.state.reset();
+        self.dirty = true;
+    }
+
+    /// Marks the session stale (watchdog, or the robot's liveliness token went away).
+    pub fn mark_stale(&mut self) {
+        if !self.stale {
+            self.stale = true;
+            self.state.interrupt();
+        }
+    }
+
+    /// Marks the session stale if it has been silent past its watchdog time.
+    pub fn check_watchdog(&mut self, now: Instant) -> bool {
+        if let Some(t) = self.last_seen
+            && !self.stale
+            && now.duration_since(t).as_secs_f64() > self.config.watchdog
+        {
+            self.mark_stale();
+            return true;
+        }
+        false
+    }
+
+    pub fn liveness(&self) -> Liveness {
+        match (self.last_seen, self.stale) {
+            (None, _) => Liveness::Idle,
+            (Some(_), true) => Liveness::Stale,
+            (Some(_), false) => Liveness::Active,
+        }
+    }
+
+    /// The current inverse depth estimates, for the store (`None` without an estimator).
+    pub fn estimates(&self) -> Option<&[f64]> {
+        self.state.estimator().map(|e| e.inverse_depths())
+    }
+
+    /// Restores saved estimates (a restart).
+    pub fn restore_estimates(&mut self, inverse_depths: &[f64]) -> Result<(), ServiceError> {
+        if let Some(e) = self.state.estimator_mut() {
+            e.restore(inverse_depths)?;
+        }
+        Ok(())
+    }
+
+    /// Takes the dirty flag: true if the estimates changed since the last call.
+    pub fn take_dirty(&mut self) -> bool {
+        std::mem::take(&mut self.dirty)
+    }
+
+    pub fn info(&self) -> SessionInfo {
+        SessionInfo {
+            id: self.id.clone(),
+            config: self.config.clone(),
+            liveness: self.liveness(),
+            steps: self.steps,
+            rejected: self.rejected,
+            setpoint: self.config.setpoint.clone(),
+            depths: depths_of(self.state.inverse_depths()),
+            last: self.last.clone(),
+        }
+    }
+
+    pub fn summary(&self) -> SessionSummary {
+        SessionSummary {
+            id: self.id.clone(),
+            law: self.config.law.kind().to_string(),
+            points: self.config.points,
+            liveness: self.liveness(),
+            steps: self.steps,
+            last_status: self.last.as_ref().map(|l| l.status),
+            last_rms_px: self.last.as_ref().map(|l| l.image_error.rms_px),
+        }
+    }
+
+    pub fn history(&self, last: usize) -> Vec<HistoryEntry> {
+        self.history.last(last)
+    }
+}
+
+fn status(s: Status) -> StepStatus {
+    match s {
+        Status::Tracking => StepStatus::Tracking,
+        Status::Converged => StepStatus::Converged,
+        Status::Frozen => StepStatus::Frozen,
+        Status::Holding => StepStatus::Holding,
+        Status::Singular => StepStatus::Singular,
+        Status::TooFewPoints => StepStatus::TooFewPoints,
+    }
+}
+
+fn wire_twist(t: &Twist) -> proto::Twist {
+    proto::Twist {
+        linear: [t.linear.x, t.linear.y, t.linear.z],
+        angular: [t.angular.x, t.angular.y, t.angular.z],
+    }
+}

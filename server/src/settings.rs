@@ -1,0 +1,250 @@
+//! The service's settings: defaults, then a TOML file, then environment variables, then
+//! command-line flags (each flag has a `SERVO_*` variable; clap resolves the two).
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use clap::Parser;
+use serde::{Deserialize, Serialize};
+
+use crate::engine::EngineLimits;
+use crate::zenoh_transport::ZenohSettings;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HttpSettings {
+    pub enabled: bool,
+    /// Default 127.0.0.1:8700.
+    pub listen: SocketAddr,
+    /// Largest request body, bytes. Default 1 MiB.
+    pub body_limit: usize,
+    /// Bearer token every `/v1` route requires; none by default.
+    pub token: Option<String>,
+}
+
+impl Default for HttpSettings {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            listen: SocketAddr::from(([127, 0, 0, 1], 8700)),
+            body_limit: 1 << 20,
+            token: None,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ZenohDoorSettings {
+    pub enabled: bool,
+    #[serde(flatten)]
+    pub zenoh: ZenohSettings,
+}
+
+impl Default for ZenohDoorSettings {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            zenoh: ZenohSettings::default(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StoreSettings {
+    /// The redb file; `None` keeps sessions in memory only.
+    pub path: Option<PathBuf>,
+    /// How often changed depth estimates are written, s. Default 1.
+    pub flush_interval: f64,
+}
+
+impl Default for StoreSettings {
+    fn default() -> Self {
+        Self {
+            path: Some(PathBuf::from("servo-data/sessions.redb")),
+            flush_interval: 1.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LimitSettings {
+    pub max_sessions: usize,
+    pub max_points: usize,
+}
+
+impl Default for LimitSettings {
+    fn default() -> Self {
+        let l = EngineLimits::default();
+        Self {
+            max_sessions: l.max_sessions,
+            max_points: l.max_points,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Settings {
+    pub http: HttpSettings,
+    pub zenoh: ZenohDoorSettings,
+    pub store: StoreSettings,
+    pub limits: LimitSettings,
+}
+
+/// `servo-server`: the adaptive visual-servoing controller service.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+pub struct Args {
+    /// TOML settings file (see docs/protocol.md); flags and SERVO_* variables override it.
+    #[arg(long, env = "SERVO_CONFIG")]
+    pub config: Option<PathBuf>,
+    /// HTTP address to listen on (port 0 picks one).
+    #[arg(long, env = "SERVO_HTTP_LISTEN")]
+    pub http_listen: Option<SocketAddr>,
+    /// Turn the HTTP door off.
+    #[arg(long)]
+    pub no_http: bool,
+    /// Bearer token required on every /v1 route.
+    #[arg(long, env = "SERVO_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// Largest HTTP request body, bytes.
+    #[arg(long, env = "SERVO_BODY_LIMIT")]
+    pub body_limit: Option<usize>,
+    /// Turn the zenoh door off.
+    #[arg(long)]
+    pub no_zenoh: bool,
+    /// zenoh mode: peer or client.
+    #[arg(long, env = "SERVO_ZENOH_MODE")]
+    pub zenoh_mode: Option<String>,
+    /// zenoh endpoint to listen on (repeatable), e.g. tcp/127.0.0.1:7447.
+    #[arg(long, env = "SERVO_ZENOH_LISTEN", value_delimiter = ',')]
+    pub zenoh_listen: Vec<String>,
+    /// zenoh endpoint to connect to (repeatable).
+    #[arg(long, env = "SERVO_ZENOH_CONNECT", value_delimiter = ',')]
+    pub zenoh_connect: Vec<String>,
+    /// A zenoh configuration file (JSON5 or YAML).
+    #[arg(long, env = "SERVO_ZENOH_CONFIG")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Enable zenoh multicast scouting.
+    #[arg(long, env = "SERVO_MULTICAST_SCOUTING")]
+    pub multicast_scouting: Option<bool>,
+    /// Key prefix for every zenoh key.
+    #[arg(long, env = "SERVO_PREFIX")]
+    pub prefix: Option<String>,
+    /// The session store (redb file).
+    #[arg(long, env = "SERVO_STORE")]
+    pub store: Option<PathBuf>,
+    /// Keep sessions in memory only.
+    #[arg(long)]
+    pub no_store: bool,
+    /// How often changed depth estimates are written to the store, s.
+    #[arg(long, env = "SERVO_FLUSH_INTERVAL")]
+    pub flush_interval: Option<f64>,
+    #[arg(long, env = "SERVO_MAX_SESSIONS")]
+    pub max_sessions: Option<usize>,
+    #[arg(long, env = "SERVO_MAX_POINTS")]
+    pub max_points: Option<usize>,
+    /// Log as JSON lines instead of human-readable text.
+    #[arg(long, env = "SERVO_LOG_JSON")]
+    pub log_json: bool,
+}
+
+impl Args {
+    /// The settings: defaults, the file, then the flags and variables.
+    pub fn settings(&self) -> anyhow::Result<Settings> {
+        use anyhow::Context;
+        let mut s = match &self.config {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("reading {}", path.display()))?;
+                toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?
+            }
+            None => Settings::default(),
+        };
+        if let Some(v) = self.http_listen {
+            s.http.listen = v;
+        }
+        if self.no_http {
+            s.http.enabled = false;
+        }
+        if let Some(v) = &self.token {
+            s.http.token = Some(v.clone());
+        }
+        if let Some(v) = self.body_limit {
+            s.http.body_limit = v;
+        }
+        if self.no_zenoh {
+            s.zenoh.enabled = false;
+        }
+        if let Some(v) = &self.zenoh_mode {
+            s.zenoh.zenoh.mode = v.clone();
+        }
+        if !self.zenoh_listen.is_empty() {
+            s.zenoh.zenoh.listen = self.zenoh_listen.clone();
+        }
+        if !self.zenoh_connect.is_empty() {
+            s.zenoh.zenoh.connect = self.zenoh_connect.clone();
+        }
+        if let Some(v) = &self.zenoh_config {
+            s.zenoh.zenoh.config_file = Some(v.clone());
+        }
+        if let Some(v) = self.multicast_scouting {
+            s.zenoh.zenoh.multicast_scouting = v;
+        }
+        if let Some(v) = &self.prefix {
+            s.zenoh.zenoh.prefix = v.clone();
+        }
+        if let Some(v) = &self.store {
+            s.store.path = Some(v.clone());
+        }
+        if self.no_store {
+            s.store.path = None;
+        }
+        if let Some(v) = self.flush_interval {
+            s.store.flush_interval = v;
+        }
+        if let Some(v) = self.max_sessions {
+            s.limits.max_sessions = v;
+        }
+        if let Some(v) = self.max_points {
+            s.limits.max_points = v;
+        }
+        Ok(s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn file_then_flags() {
+        let dir = std::env::temp_dir().join(format!("servo-settings-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("s.toml");
+        std::fs::write(
+            &file,
+            "[http]\nlisten = \"127.0.0.1:9000\"\n[zenoh]\nprefix = \"lab\"\nlisten = [\"tcp/127.0.0.1:7500\"]\n[store]\npath = \"x.redb\"\n",
+        )
+        .unwrap();
+        let args = Args::parse_from([
+            "servo-server",
+            "--config",
+            file.to_str().unwrap(),
+            "--prefix",
+            "lab2",
+            "--no-store",
+        ]);
+        let s = args.settings().unwrap();
+        assert_eq!(s.http.listen, SocketAddr::from(([127, 0, 0, 1], 9000)));
+        assert_eq!(s.zenoh.zenoh.prefix, "lab2");
+        assert_eq!(s.zenoh.zenoh.listen, vec!["tcp/127.0.0.1:7500".to_string()]);
+        assert_eq!(s.store.path, None);
+        assert!(toml::from_str::<Settings>("[http]\nlisten = 5\n").is_err());
+        assert!(toml::from_str::<Settings>("[nonsense]\n").is_err());
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}

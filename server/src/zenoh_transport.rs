@@ -1,0 +1,429 @@
+//! The zenoh door: a thin adapter between the key space of `proto::keys` and the engine.
+//!
+//! - Measurements arrive on `<prefix>/sessions/*/features` and are stepped in the subscriber
+//!   callback itself (a step is microseconds; a hop through a task would cost more than the
+//!   work). The result goes out on `<prefix>/sessions/<id>/twist` through a publisher
+//!   declared once per session, with real-time priority, express delivery and drop-on-
+//!   congestion: a late twist is worth less than the next one.
+//! - A measurement that cannot be read or is refused gets a `rejected` result with a zero
+//!   twist on the twist key: a robot never waits on silence.
+//! - Set-points arrive on `<prefix>/sessions/*/setpoint`.
+//! - Queryables answer `<prefix>/sessions`, `<prefix>/sessions/*/{state,config,history,
+//!   setpoint,delete,reset}`; `config` with a payload creates or reconfigures the session,
+//!   `setpoint` with a payload sets it and confirms (a plain put does not).
+//! - A liveliness token `<prefix>/service` announces the service; a robot's token
+//!   `<prefix>/robots/<id>` going away marks its session stale at once.
+
+use std::sync::Arc;
+
+use proto::{ErrorBody, ErrorDetail, StepResult, keys};
+use serde::Serialize;
+use zenoh::Wait;
+use zenoh::pubsub::Publisher;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::query::Query;
+use zenoh::sample::SampleKind;
+
+use crate::engine::Engine;
+use crate::error::ServiceError;
+use crate::sharded_map::ShardedMap;
+
+/// How the service joins zenoh.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ZenohSettings {
+    /// `peer` or `client`.
+    pub mode: String,
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
+    pub listen: Vec<String>,
+    /// Endpoints to connect to.
+    pub connect: Vec<String>,
+    /// Multicast scouting (off by default: endpoints are explicit).
+    pub multicast_scouting: bool,
+    /// A zenoh configuration file (JSON5 or YAML), applied first.
+    pub config_file: Option<std::path::PathBuf>,
+    /// Key prefix, default `servo`.
+    pub prefix: String,
+}
+
+impl Default for ZenohSettings {
+    fn default() -> Self {
+        Self {
+            mode: "peer".into(),
+            listen: vec!["tcp/127.0.0.1:7447".into()],
+            connect: Vec::new(),
+            multicast_scouting: false,
+            config_file: None,
+            prefix: keys::DEFAULT_PREFIX.into(),
+        }
+    }
+}
+
+impl ZenohSettings {
+    /// The zenoh configuration these settings describe.
+    pub fn to_config(&self) -> anyhow::Result<zenoh::Config> {
+        use anyhow::Context;
+        let mut config = match &self.config_file {
+            Some(path) => zenoh::Config::from_file(path)
+                .map_err(|e| anyhow::anyhow!("{e}"))
+                .with_context(|| format!("reading zenoh config {}", path.display()))?,
+            None => zenoh::Config::default(),
+        };
+        let set = |config: &mut zenoh::Config, key: &str, value: String| {
+            config
+                .insert_json5(key, &value)
+                .map_err(|e| anyhow::anyhow!("zenoh config {key} = {value}: {e}"))
+        };
+        set(&mut config, "mode", serde_json::to_string(&self.mode)?)?;
+        if !self.listen.is_empty() {
+            set(
+                &mut config,
+                "listen/endpoints",
+                serde_json::to_string(&self.listen)?,
+            )?;
+        }
+        if !self.connect.is_empty() {
+            set(
+                &mut config,
+                "connect/endpoints",
+                serde_json::to_string(&self.connect)?,
+            )?;
+        }
+        set(
+            &mut config,
+            "scouting/multicast/enabled",
+            self.multicast_scouting.to_string(),
+        )?;
+        // Twists are express (one message a batch) and dropped under congestion; zenoh's
+        // default of 2 real-time batches drops them as soon as a few robots step at once.
+        set(
+            &mut config,
+            "transport/link/tx/queue/size/real_time",
+            "16".into(),
+        )?;
+        Ok(config)
+    }
+}
+
+/// The running zenoh door; dropping it undeclares everything, [`ZenohDoor::close`] also
+/// closes the session.
+pub struct ZenohDoor {
+    session: zenoh::Session,
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+    _declared: Vec<Box<dyn Send + Sync>>,
+}
+
+struct Twists {
+    session: zenoh::Session,
+    prefix: String,
+    publishers: ShardedMap<Arc<Publisher<'static>>>,
+    /// Ids whose publisher is to be declared. Declaring from inside a subscriber callback
+    /// can stall zenoh's receive path, so a task of ours does it; until it has, twists go
+    /// out through `Session::put` with the same QoS.
+    declare: tokio::sync::mpsc::UnboundedSender<String>,
+}
+
+impl Twists {
+    fn send(&self, id: &str, result: &StepResult) {
+        let bytes = match serde_json::to_vec(result) {
+            Ok(bytes) => bytes,
+            Err(e) => return tracing::error!(session = %id, error = %e, "cannot encode result"),
+        };
+        let sent = match self.publishers.get(id) {
+            Some(publisher) => publisher.put(bytes).wait(),
+            None => {
+                let _ = self.declare.send(id.to_string());
+                self.session
+                    .put(keys::twist(&self.prefix, id), bytes)
+                    .priority(Priority::RealTime)
+                    .express(true)
+                    .congestion_control(CongestionControl::Drop)
+                    .wait()
+            }
+        };
+        if let Err(e) = sent {
+            tracing::warn!(session = %id, error = %e, "twist not sent");
+        }
+    }
+
+    async fn declare_publishers(
+        self: Arc<Self>,
+        mut ids: tokio::sync::mpsc::UnboundedReceiver<String>,
+    ) {
+        while let Some(id) = ids.recv().await {
+            if self.publishers.get(&id).is_some() {
+                continue;
+            }
+            let declared = self
+                .session
+                .declare_publisher(keys::twist(&self.prefix, &id))
+                .priority(Priority::RealTime)
+                .express(true)
+                .congestion_control(CongestionControl::Drop)
+                .await;
+            match declared {
+                Ok(p) => {
+                    self.publishers.insert(id, Arc::new(p));
+                }
+                Err(e) => {
+                    tracing::warn!(session = %id, error = %e, "cannot declare twist publisher")
+                }
+            }
+        }
+    }
+
+    fn forget(&self, id: &str) {
+        self.publishers.remove(id);
+    }
+}
+
+fn bad_json(e: &serde_json::Error) -> ErrorDetail {
+    ErrorDetail {
+        code: "bad_json".into(),
+        message: e.to_string(),
+    }
+}
+
+/// The `seq` of a payload that is JSON but not a valid measurement, so the refusal can say
+/// which sample it refuses.
+fn seq_of(bytes: &[u8]) -> Option<u64> {
+    serde_json::from_slice::<serde_json::Value>(bytes)
+        .ok()?
+        .get("seq")?
+        .as_u64()
+}
+
+impl ZenohDoor {
+    pub async fn start(engine: Arc<Engine>, settings: &ZenohSettings) -> anyhow::Result<Self> {
+        anyhow::ensure!(
+            keys::valid_prefix(&settings.prefix),
+            "invalid key prefix {:?}",
+            settings.prefix
+        );
+        let session = zenoh::open(settings.to_config()?)
+            .await
+            .map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
+        let prefix = settings.prefix.clone();
+        let (declare, to_declare) = tokio::sync::mpsc::unbounded_channel();
+        let twists = Arc::new(Twists {
+            session: session.clone(),
+            prefix: prefix.clone(),
+            publishers: ShardedMap::default(),
+            declare,
+        });
+        let mut tasks = vec![tokio::spawn(twists.clone().declare_publishers(to_declare))];
+        let z = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
+        let mut declared: Vec<Box<dyn Send + Sync>> = Vec::new();
+
+        let (eng, tw, pre) = (engine.clone(), twists.clone(), prefix.clone());
+        let features = session
+            .declare_subscriber(keys::any_session(&prefix, "features"))
+            .callback(move |sample| {
+                let key = sample.key_expr().as_str();
+                let Some(id) = keys::session_of(&pre, key) else {
+                    return;
+                };
+                let bytes = sample.payload().to_bytes();
+                let result = match serde_json::from_slice::<proto::Measurement>(&bytes) {
+                    Ok(m) => eng
+                        .step(id, &m)
+                        .unwrap_or_else(|e| StepResult::rejected(id, Some(m.seq), e.detail())),
+                    Err(e) => {
+                        eng.metrics.count_error();
+                        StepResult::rejected(id, seq_of(&bytes), bad_json(&e))
+                    }
+                };
+                tw.send(id, &result);
+            })
+            .await
+            .map_err(z)?;
+        declared.push(Box::new(features));
+
+        let (eng, tw, pre) = (engine.clone(), twists.clone(), prefix.clone());
+        let setpoints = session
+            .declare_subscriber(keys::any_session(&prefix, "setpoint"))
+            .callback(move |sample| {
+                let Some(id) = keys::session_of(&pre, sample.key_expr().as_str()) else {
+                    return;
+                };
+                let outcome =
+                    serde_json::from_slice::<proto::Setpoint>(&sample.payload().to_bytes())
+                        .map_err(|e| bad_json(&e))
+                        .and_then(|s| eng.set_setpoint(id, &s.points).map_err(|e| e.detail()));
+                if let Err(detail) = outcome {
+                    tracing::info!(session = %id, error = %detail.message, "set-point refused");
+                    tw.send(id, &StepResult::rejected(id, None, detail));
+                }
+            })
+            .await
+            .map_err(z)?;
+        declared.push(Box::new(setpoints));
+
+        let robots = session
+            .liveliness()
+            .declare_subscriber(format!("{prefix}/robots/*"))
+            .callback({
+                let (eng, pre) = (engine.clone(), prefix.clone());
+                move |sample| {
+                    if sample.kind() == SampleKind::Delete
+                        && let Some(id) = keys::robot_of(&pre, sample.key_expr().as_str())
+                        && eng.mark_stale(id).is_ok()
+                    {
+                        tracing::info!(session = %id, "robot left: session stale");
+                    }
+                }
+            })
+            .await
+            .map_err(z)?;
+        declared.push(Box::new(robots));
+
+        let token = session
+            .liveliness()
+            .declare_token(keys::service(&prefix))
+            .await
+            .map_err(z)?;
+        declared.push(Box::new(token));
+
+        for leaf in ["state", "config", "setpoint", "history", "delete", "reset"] {
+            let queryable = session
+                .declare_queryable(keys::any_session(&prefix, leaf))
+                .await
+                .map_err(z)?;
+            let (eng, tw, pre) = (engine.clone(), twists.clone(), prefix.clone());
+            tasks.push(tokio::spawn(async move {
+                while let Ok(query) = queryable.recv_async().await {
+                    answer_session_query(&eng, &tw, &pre, leaf, &query).await;
+                }
+            }));
+        }
+        let list = session
+            .declare_queryable(keys::sessions(&prefix))
+            .await
+            .map_err(z)?;
+        let eng = engine.clone();
+        tasks.push(tokio::spawn(async move {
+            while let Ok(query) = list.recv_async().await {
+                let body = proto::SessionList {
+                    sessions: eng.list(),
+                };
+                reply(&query, Ok::<_, ServiceError>(body)).await;
+            }
+        }));
+        tracing::info!(prefix = %prefix, listen = ?settings.listen, connect = ?settings.connect, "zenoh door open");
+        Ok(Self {
+            session,
+            tasks,
+            _declared: declared,
+        })
+    }
+
+    /// Closes the zenoh session (bounded in time).
+    pub async fn close(self) {
+        for task in &self.tasks {
+            task.abort();
+        }
+        drop(self._declared);
+        let closing = self.session.close();
+        if tokio::time::timeout(std::time::Duration::from_secs(3), closing)
+            .await
+            .is_err()
+        {
+            tracing::warn!("zenoh session did not close within 3 s");
+        }
+    }
+}
+
+async fn reply<T: Serialize>(query: &Query, outcome: Result<T, ServiceError>) {
+    let sent = match outcome.map(|body| serde_json::to_vec(&body)) {
+        Ok(Ok(bytes)) => query.reply(query.key_expr().clone(), bytes).await,
+        Ok(Err(e)) => {
+            query
+                .reply_err(
+                    serde_json::to_vec(&ErrorBody::new("internal", e.to_string()))
+                        .unwrap_or_default(),
+                )
+                .await
+        }
+        Err(e) => {
+            let body = ErrorBody { error: e.detail() };
+            query
+                .reply_err(serde_json::to_vec(&body).unwrap_or_default())
+                .await
+        }
+    };
+    if let Err(e) = sent {
+        tracing::warn!(key = %query.key_expr(), error = %e, "query reply not sent");
+    }
+}
+
+async fn answer_session_query(
+    engine: &Engine,
+    twists: &Twists,
+    prefix: &str,
+    leaf: &str,
+    query: &Query,
+) {
+    let Some(id) = keys::session_of(prefix, query.key_expr().as_str()) else {
+        return reply(
+            query,
+            Err::<(), _>(ServiceError::InvalidId(query.key_expr().to_string())),
+        )
+        .await;
+    };
+    let payload = query
+        .payload()
+        .map(|p| p.to_bytes().into_owned())
+        .filter(|p| !p.is_empty());
+    match leaf {
+        "state" => reply(query, engine.info(id)).await,
+        "config" => match payload {
+            None => reply(query, engine.info(id)).await,
+            Some(bytes) => match serde_json::from_slice::<proto::SessionConfig>(&bytes) {
+                Ok(config) => reply(query, engine.configure(id, config)).await,
+                Err(e) => {
+                    reply(
+                        query,
+                        Err::<(), _>(ServiceError::InvalidConfig(e.to_string())),
+                    )
+                    .await
+                }
+            },
+        },
+        "history" => {
+            let last = payload
+                .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+                .and_then(|v| v.get("last").and_then(|l| l.as_u64()))
+                .map_or(usize::MAX, |l| l as usize);
+            let history = engine.history(id, last).map(|steps| proto::History {
+                session: id.to_string(),
+                steps,
+            });
+            reply(query, history).await
+        }
+        "delete" => {
+            let outcome = engine.delete(id);
+            if outcome.is_ok() {
+                twists.forget(id);
+            }
+            reply(query, outcome.map(|()| serde_json::json!({"deleted": id}))).await
+        }
+        "reset" => {
+            reply(
+                query,
+                engine.reset(id).map(|()| serde_json::json!({"reset": id})),
+            )
+            .await
+        }
+        "setpoint" => {
+            let outcome = match payload.map(|b| serde_json::from_slice::<proto::Setpoint>(&b)) {
+                Some(Ok(s)) => engine.set_setpoint(id, &s.points),
+                Some(Err(e)) => Err(ServiceError::InvalidConfig(format!("set-point: {e}"))),
+                None => Err(ServiceError::InvalidConfig(
+                    "a set-point query needs a payload".into(),
+                )),
+            };
+            reply(query, outcome.map(|()| serde_json::json!({"setpoint": id}))).await
+        }
+        _ => {}
+    }
+}

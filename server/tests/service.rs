@@ -1,0 +1,507 @@
+//! The service end to end, in process: real HTTP on an ephemeral loopback port and a real
+//! zenoh session on a loopback port (multicast scouting off), through the client library,
+//! and raw HTTP where the test is about the bytes on the wire.
+
+mod support;
+
+use std::time::Duration;
+
+use proto::{Liveness, StepStatus};
+use servo_client::{Client, ClientError};
+use support::*;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+/// One raw HTTP/1.1 exchange: (status, body).
+async fn raw(base: &str, method: &str, path: &str, headers: &str, body: &str) -> (u16, String) {
+    let addr = base.trim_start_matches("http://");
+    let mut stream = tokio::net::TcpStream::connect(addr).await.expect("connect");
+    let request = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n{headers}Content-Length: {}\r\n\r\n{body}",
+        body.len()
+    );
+    stream.write_all(request.as_bytes()).await.expect("write");
+    let mut response = Vec::new();
+    tokio::time::timeout(Duration::from_secs(5), stream.read_to_end(&mut response))
+        .await
+        .expect("answer in time")
+        .expect("read");
+    let text = String::from_utf8_lossy(&response).to_string();
+    let status = text[9..12].parse().expect("status code");
+    let body = text
+        .split_once("\r\n\r\n")
+        .map(|(_, b)| b.to_string())
+        .unwrap_or_default();
+    (status, body)
+}
+
+const JSON: &str = "Content-Type: application/json\r\n";
+
+fn code_of(body: &str) -> String {
+    let v: serde_json::Value =
+        serde_json::from_str(body).unwrap_or_else(|e| panic!("JSON error body ({e}): {body}"));
+    v["error"]["code"].as_str().unwrap_or_default().to_string()
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn create_step_query_delete_over_both_doors_with_identical_twists() {
+    let running = start(|_| {}).await;
+    let http = Client::http(&running.http, None).unwrap();
+    let zenoh = zenoh_client(&running.zenoh).await;
+
+    http.create(&config("over-http")).await.unwrap();
+    zenoh.create(&config("over-zenoh")).await.unwrap();
+    let listed: Vec<String> = zenoh
+        .list()
+        .await
+        .unwrap()
+        .sessions
+        .into_iter()
+        .map(|s| s.id)
+        .collect();
+    assert_eq!(
+        listed,
+        vec!["over-http".to_string(), "over-zenoh".to_string()]
+    );
+
+    for k in 0..10u64 {
+        let m = measurement(k, 0.02 * (1.0 - k as f64 / 10.0));
+        let a = http.step("over-http", &m, STEP_TIMEOUT).await.unwrap();
+        let b = zenoh.step("over-zenoh", &m, STEP_TIMEOUT).await.unwrap();
+        assert_eq!(a.seq, Some(k));
+        assert_ne!(a.status, StepStatus::Rejected);
+        assert_eq!(
+            serde_json::to_value(a.twist).unwrap(),
+            serde_json::to_value(b.twist).unwrap(),
+            "step {k}"
+        );
+        assert_eq!(a.depths, b.depths);
+        assert_eq!(a.lyapunov.to_bits(), b.lyapunov.to_bits());
+    }
+    // Each door reads what the other wrote.
+    let via_zenoh = zenoh.state("over-http").await.unwrap();
+    let via_http = http.state("over-zenoh").await.unwrap();
+    assert_eq!(via_zenoh.steps, 10);
+    assert_eq!(via_http.steps, 10);
+    assert_eq!(via_zenoh.depths, via_http.depths);
+    assert_eq!(via_zenoh.liveness, Liveness::Active);
+    let h1 = http.history("over-zenoh", 4).await.unwrap();
+    let h2 = zenoh.history("over-http", 4).await.unwrap();
+    assert_eq!(h1.steps.len(), 4);
+    assert_eq!(
+        h1.steps.iter().map(|s| s.seq).collect::<Vec<_>>(),
+        vec![6, 7, 8, 9]
+    );
+    assert_eq!(
+        h1.steps.iter().map(|s| s.twist).collect::<Vec<_>>(),
+        h2.steps.iter().map(|s| s.twist).collect::<Vec<_>>()
+    );
+
+    // A new set-point over zenoh is confirmed and used.
+    let goal = proto::Setpoint {
+        points: scene(0.01),
+    };
+    zenoh.set_setpoint("over-zenoh", &goal).await.unwrap();
+    assert_eq!(
+        http.state("over-zenoh").await.unwrap().setpoint,
+        Some(goal.points.clone())
+    );
+
+    http.delete("over-zenoh").await.unwrap();
+    zenoh.delete("over-http").await.unwrap();
+    assert!(matches!(
+        http.state("over-http").await,
+        Err(ClientError::UnknownSession(_))
+    ));
+    assert!(matches!(
+        zenoh.state("over-zenoh").await,
+        Err(ClientError::UnknownSession(_))
+    ));
+    assert!(http.list().await.unwrap().sessions.is_empty());
+    zenoh.close().await;
+    running.service.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn every_http_error_path_says_what_it_is_and_changes_nothing() {
+    let running = start(|s| s.http.body_limit = 4096).await;
+    let base = &running.http;
+    let good = serde_json::to_string(&config("a")).unwrap();
+    assert_eq!(raw(base, "POST", "/v1/sessions", JSON, &good).await.0, 201);
+    let (s, b) = raw(base, "POST", "/v1/sessions", JSON, &good).await;
+    assert_eq!((s, code_of(&b).as_str()), (409, "duplicate_session"));
+    let step = serde_json::to_string(&measurement(0, 0.01)).unwrap();
+    assert_eq!(
+        raw(base, "POST", "/v1/sessions/a/measurements", JSON, &step)
+            .await
+            .0,
+        200
+    );
+    let before = Client::http(base, None).unwrap().state("a").await.unwrap();
+
+    let cases: Vec<(&str, String, String, u16, &str)> = vec![
+        (
+            "POST",
+            "/v1/sessions/a/measurements".into(),
+            "{\"seq\": 1, \"points\": [".into(),
+            400,
+            "bad_json",
+        ),
+        (
+            "POST",
+            "/v1/sessions/a/measurements".into(),
+            "{\"seq\": 1}".into(),
+            422,
+            "invalid_input",
+        ),
+        (
+            "POST",
+            "/v1/sessions/a/measurements".into(),
+            "{\"seq\": 1, \"points\": [[1, 2]]}".into(),
+            422,
+            "invalid_input",
+        ),
+        (
+            "POST",
+            "/v1/sessions/a/measurements".into(),
+            "{\"seq\": 1, \"points\": [[1e999, 2]]}".into(),
+            400,
+            "bad_json",
+        ),
+        (
+            "POST",
+            "/v1/sessions/a/measurements".into(),
+            step.clone(),
+            422,
+            "invalid_input",
+        ),
+        (
+            "POST",
+            "/v1/sessions/nope/measurements".into(),
+            step.replace("\"seq\":0", "\"seq\":5"),
+            404,
+            "unknown_session",
+        ),
+        (
+            "GET",
+            "/v1/sessions/nope".into(),
+            String::new(),
+            404,
+            "unknown_session",
+        ),
+        (
+            "DELETE",
+            "/v1/sessions/nope".into(),
+            String::new(),
+            404,
+            "unknown_session",
+        ),
+        (
+            "PUT",
+            "/v1/sessions/a/setpoint".into(),
+            "{\"points\": [[1, 2]]}".into(),
+            422,
+            "invalid_input",
+        ),
+        (
+            "POST",
+            "/v1/sessions".into(),
+            good.replace("\"sigma\":0.1", "\"sigma\":-1.0")
+                .replace("\"id\":\"a\"", "\"id\":\"b\""),
+            422,
+            "invalid_config",
+        ),
+        (
+            "POST",
+            "/v1/sessions".into(),
+            good.replace("\"id\":\"a\"", "\"id\":\"bad/id\""),
+            422,
+            "invalid_config",
+        ),
+        (
+            "POST",
+            "/v1/sessions".into(),
+            good.replace("\"points\":8", "\"points\":3")
+                .replace("\"id\":\"a\"", "\"id\":\"c\""),
+            422,
+            "invalid_config",
+        ),
+        (
+            "POST",
+            "/v1/sessions/a/measurements".into(),
+            format!(
+                "{{\"seq\": 1, \"points\": [{}]}}",
+                vec!["[1.0, 2.0]"; 600].join(",")
+            ),
+            413,
+            "too_large",
+        ),
+        (
+            "GET",
+            "/v1/nothing-here".into(),
+            String::new(),
+            404,
+            "not_found",
+        ),
+        (
+            "GET",
+            "/v1/sessions/a/history?last=minus".into(),
+            String::new(),
+            400,
+            "bad_query",
+        ),
+    ];
+    for (method, path, body, status, code) in &cases {
+        let (s, b) = raw(base, method, path, JSON, body).await;
+        assert_eq!(
+            (s, code_of(&b).as_str()),
+            (*status, *code),
+            "{method} {path} {body:.60}: {b}"
+        );
+    }
+    let (s, _) = raw(
+        base,
+        "POST",
+        "/v1/sessions/a/measurements",
+        "",
+        &step.replace("\"seq\":0", "\"seq\":9"),
+    )
+    .await;
+    assert_eq!(s, 415, "a body that does not say it is JSON");
+
+    let client = Client::http(base, None).unwrap();
+    let after = client.state("a").await.unwrap();
+    assert_eq!(after.steps, before.steps, "no refused input was stepped");
+    assert_eq!(after.depths, before.depths);
+    assert_eq!(after.setpoint, before.setpoint);
+    assert_eq!(
+        after.rejected, 2,
+        "the wrong point count and the duplicate reached the session"
+    );
+    assert_eq!(raw(base, "GET", "/healthz", "", "").await.0, 200);
+    let next = client
+        .step("a", &measurement(1, 0.009), STEP_TIMEOUT)
+        .await
+        .unwrap();
+    assert_ne!(next.status, StepStatus::Rejected, "the session still steps");
+    let metrics = raw(base, "GET", "/metrics", "", "").await.1;
+    assert!(metrics.contains("servo_steps_total 2"), "{metrics}");
+    running.service.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn invalid_zenoh_input_gets_a_rejection_with_a_zero_twist() {
+    let running = start(|_| {}).await;
+    let zenoh = zenoh_client(&running.zenoh).await;
+    zenoh.create(&config("z")).await.unwrap();
+    let transport = zenoh.zenoh_transport().unwrap();
+    let mut results = zenoh
+        .subscribe("z", Duration::from_millis(50))
+        .await
+        .unwrap();
+
+    // Garbage on the features key: a rejection, never silence.
+    transport
+        .session()
+        .put("servo/sessions/z/features", "not json")
+        .await
+        .unwrap();
+    let r = tokio::time::timeout(STEP_TIMEOUT, results.next())
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(r.status, StepStatus::Rejected);
+    assert_eq!(r.twist, proto::Twist::ZERO);
+    assert_eq!(r.error.as_ref().unwrap().code, "bad_json");
+
+    // A well-formed measurement with the wrong point count.
+    let mut m = measurement(0, 0.01);
+    m.points.pop();
+    match zenoh.step("z", &m, STEP_TIMEOUT).await {
+        Err(ClientError::Rejected { code, .. }) => assert_eq!(code, "invalid_input"),
+        other => panic!("{other:?}"),
+    }
+    // An unknown session.
+    assert!(matches!(
+        zenoh
+            .step("ghost", &measurement(0, 0.0), STEP_TIMEOUT)
+            .await,
+        Err(ClientError::UnknownSession(_))
+    ));
+    // A bad configuration and set-point over the queryables.
+    let mut bad = config("z2");
+    bad.period = 0.0;
+    assert!(matches!(
+        zenoh.configure("z2", &bad).await,
+        Err(ClientError::Rejected { .. })
+    ));
+    assert!(matches!(
+        zenoh
+            .set_setpoint(
+                "z",
+                &proto::Setpoint {
+                    points: vec![[1.0, 1.0]]
+                }
+            )
+            .await,
+        Err(ClientError::Rejected { .. })
+    ));
+    // The session is untouched and still steps.
+    assert_eq!(zenoh.state("z").await.unwrap().steps, 0);
+    let ok = zenoh
+        .step("z", &measurement(0, 0.01), STEP_TIMEOUT)
+        .await
+        .unwrap();
+    assert_ne!(ok.status, StepStatus::Rejected);
+    zenoh.close().await;
+    running.service.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_hundred_sessions_stepped_concurrently_stay_independent() {
+    let running = start(|_| {}).await;
+    let zenoh = std::sync::Arc::new(zenoh_client(&running.zenoh).await);
+    let http = std::sync::Arc::new(Client::http(&running.http, None).unwrap());
+    let mut tasks = Vec::new();
+    for i in 0..100usize {
+        let (zenoh, http) = (zenoh.clone(), http.clone());
+        tasks.push(tokio::spawn(async move {
+            let id = format!("robot-{i}");
+            let client: &Client = if i % 2 == 0 { &zenoh } else { &http };
+            client.create(&config(&id)).await.unwrap();
+            let shift = 0.001 * (i % 17) as f64;
+            let mut twists = Vec::new();
+            for k in 0..5u64 {
+                let r = client
+                    .step(&id, &measurement(k, shift + 0.01), STEP_TIMEOUT)
+                    .await
+                    .unwrap();
+                twists.push(r.twist);
+            }
+            (i, twists)
+        }));
+    }
+    // The same inputs through a session of its own, in this process, give the same twists.
+    for task in tasks {
+        let (i, twists) = task.await.unwrap();
+        let mut alone =
+            servo_server::session::Session::new(format!("robot-{i}"), config("x")).unwrap();
+        let shift = 0.001 * (i % 17) as f64;
+        for (k, twist) in twists.iter().enumerate() {
+            let expected = alone
+                .step(
+                    &measurement(k as u64, shift + 0.01),
+                    std::time::Instant::now(),
+                )
+                .unwrap();
+            assert_eq!(&expected.twist, twist, "session {i}, step {k}");
+        }
+    }
+    assert_eq!(http.list().await.unwrap().sessions.len(), 100);
+    running.service.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_bearer_token_guards_every_v1_route() {
+    let running = start(|s| s.http.token = Some("s3cret".into())).await;
+    let base = &running.http;
+    let good = serde_json::to_string(&config("t")).unwrap();
+    for (method, path) in [
+        ("GET", "/v1/sessions"),
+        ("POST", "/v1/sessions"),
+        ("GET", "/v1/openapi.json"),
+        ("GET", "/v1/sessions/t"),
+    ] {
+        let (s, b) = raw(base, method, path, JSON, &good).await;
+        assert_eq!(
+            (s, code_of(&b).as_str()),
+            (401, "unauthorized"),
+            "{method} {path}"
+        );
+        let (s, _) = raw(
+            base,
+            method,
+            path,
+            &format!("{JSON}Authorization: Bearer wrong\r\n"),
+            &good,
+        )
+        .await;
+        assert_eq!(s, 401);
+    }
+    assert_eq!(
+        raw(base, "GET", "/healthz", "", "").await.0,
+        200,
+        "health needs no token"
+    );
+    let with = Client::http(base, Some("s3cret".into())).unwrap();
+    with.create(&config("t")).await.unwrap();
+    assert_eq!(with.list().await.unwrap().sessions.len(), 1);
+    let without = Client::http(base, None).unwrap();
+    assert!(
+        matches!(without.list().await, Err(ClientError::Rejected { code, .. }) if code == "unauthorized")
+    );
+    running.service.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn silence_and_a_departed_robot_make_the_session_stale() {
+    let running = start(|_| {}).await;
+    let zenoh = zenoh_client(&running.zenoh).await;
+    let mut c = config("w");
+    c.watchdog = 0.2;
+    zenoh.create(&c).await.unwrap();
+    zenoh
+        .step("w", &measurement(0, 0.02), STEP_TIMEOUT)
+        .await
+        .unwrap();
+    let r = zenoh
+        .step("w", &measurement(1, 0.019), STEP_TIMEOUT)
+        .await
+        .unwrap();
+    assert_eq!(r.estimator, proto::EstimatorStatus::Updated);
+    assert!(
+        eventually(Duration::from_secs(3), async || zenoh
+            .state("w")
+            .await
+            .unwrap()
+            .liveness
+            == Liveness::Stale)
+        .await
+    );
+    // After the silence the displacement is not trusted: tracking term only.
+    let r = zenoh
+        .step("w", &measurement(2, 0.018), STEP_TIMEOUT)
+        .await
+        .unwrap();
+    assert_eq!(r.estimator, proto::EstimatorStatus::TrackingOnly);
+    assert_eq!(zenoh.state("w").await.unwrap().liveness, Liveness::Active);
+
+    // A robot's liveliness token: the session goes stale the moment it is dropped.
+    let mut c = config("alive");
+    c.watchdog = 60.0;
+    zenoh.create(&c).await.unwrap();
+    let token = zenoh
+        .zenoh_transport()
+        .unwrap()
+        .declare_robot("alive")
+        .unwrap();
+    zenoh
+        .step("alive", &measurement(0, 0.02), STEP_TIMEOUT)
+        .await
+        .unwrap();
+    assert_eq!(
+        zenoh.state("alive").await.unwrap().liveness,
+        Liveness::Active
+    );
+    drop(token);
+    assert!(
+        eventually(Duration::from_secs(3), async || zenoh
+            .state("alive")
+            .await
+            .unwrap()
+            .liveness
+            == Liveness::Stale)
+        .await
+    );
+    zenoh.close().await;
+    running.service.shutdown().await.unwrap();
+}
