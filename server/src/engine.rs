@@ -33,8 +33,13 @@ impl Default for EngineLimits {
     }
 }
 
+/// Told of every step result, whichever door it came through (the zenoh door publishes them
+/// on the session's twist key, so a watcher sees every step).
+pub type StepObserver = Box<dyn Fn(&str, &StepResult) + Send + Sync>;
+
 pub struct Engine {
     sessions: ShardedMap<Arc<Mutex<Session>>>,
+    observer: std::sync::OnceLock<StepObserver>,
     count: AtomicUsize,
     next_id: AtomicU64,
     limits: EngineLimits,
@@ -54,6 +59,7 @@ impl Engine {
     pub fn new(limits: EngineLimits, store: Option<Store>) -> Result<Self, ServiceError> {
         let engine = Self {
             sessions: ShardedMap::default(),
+            observer: std::sync::OnceLock::new(),
             count: AtomicUsize::new(0),
             next_id: AtomicU64::new(1),
             limits,
@@ -209,13 +215,23 @@ impl Engine {
         Ok(())
     }
 
+    /// Sets the step observer; only the first call takes effect.
+    pub fn observe(&self, observer: StepObserver) {
+        let _ = self.observer.set(observer);
+    }
+
     /// One measurement through the session's law.
     pub fn step(&self, id: &str, m: &proto::Measurement) -> Result<StepResult, ServiceError> {
         let started = Instant::now();
         let session = self.get(id).inspect_err(|_| self.metrics.count_error())?;
         let result = lock(&session).step(m, started);
         match &result {
-            Ok(_) => self.metrics.count_step(started.elapsed()),
+            Ok(r) => {
+                self.metrics.count_step(started.elapsed());
+                if let Some(observer) = self.observer.get() {
+                    observer(id, r);
+                }
+            }
             Err(_) => self.metrics.count_error(),
         }
         result

@@ -1,5 +1,7 @@
 //! The zenoh door: a thin adapter between the key space of `proto::keys` and the engine.
 //!
+//! - Every step result, whichever door the measurement came through, is published on the
+//!   session's twist key (so `servo watch` over zenoh sees a robot that uses HTTP).
 //! - Measurements arrive on `<prefix>/sessions/*/features` and are stepped in the subscriber
 //!   callback itself (a step is microseconds; a hop through a task would cost more than the
 //!   work). The result goes out on `<prefix>/sessions/<id>/twist` through a publisher
@@ -212,6 +214,8 @@ impl ZenohDoor {
             declare,
         });
         let mut tasks = vec![tokio::spawn(twists.clone().declare_publishers(to_declare))];
+        let tw = twists.clone();
+        engine.observe(Box::new(move |id, result| tw.send(id, result)));
         let z = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
         let mut declared: Vec<Box<dyn Send + Sync>> = Vec::new();
 
@@ -224,16 +228,20 @@ impl ZenohDoor {
                     return;
                 };
                 let bytes = sample.payload().to_bytes();
-                let result = match serde_json::from_slice::<proto::Measurement>(&bytes) {
+                // A stepped result goes out through the engine's observer; a refusal here.
+                let refusal = match serde_json::from_slice::<proto::Measurement>(&bytes) {
                     Ok(m) => eng
                         .step(id, &m)
-                        .unwrap_or_else(|e| StepResult::rejected(id, Some(m.seq), e.detail())),
+                        .err()
+                        .map(|e| StepResult::rejected(id, Some(m.seq), e.detail())),
                     Err(e) => {
                         eng.metrics.count_error();
-                        StepResult::rejected(id, seq_of(&bytes), bad_json(&e))
+                        Some(StepResult::rejected(id, seq_of(&bytes), bad_json(&e)))
                     }
                 };
-                tw.send(id, &result);
+                if let Some(refusal) = refusal {
+                    tw.send(id, &refusal);
+                }
             })
             .await
             .map_err(z)?;

@@ -1,1 +1,345 @@
-fn main() {}
+//! `servo`: the operator's command line for `servo-server`.
+//!
+//! Exit codes, for scripts: 0 done; 1 a local problem (a file that cannot be read or
+//! parsed); 2 bad usage; 3 the service cannot be reached or did not answer; 4 no such
+//! session; 5 the service refused the input.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Duration;
+
+use clap::{Parser, Subcommand};
+use proto::{SessionConfig, SessionInfo, Setpoint, StepResult};
+use servo_client::{Client, ClientError, ZenohOptions};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "servo",
+    version,
+    about = "Talk to servo-server: sessions, set-points, live view."
+)]
+struct Cli {
+    /// The service's HTTP address (the default door).
+    #[arg(
+        long,
+        env = "SERVO_HTTP",
+        default_value = "http://127.0.0.1:8700",
+        conflicts_with = "zenoh"
+    )]
+    http: String,
+    /// Use zenoh instead, connecting to this endpoint (e.g. tcp/127.0.0.1:7447).
+    #[arg(long, env = "SERVO_ZENOH")]
+    zenoh: Option<String>,
+    /// zenoh key prefix.
+    #[arg(long, env = "SERVO_PREFIX", default_value = proto::keys::DEFAULT_PREFIX)]
+    prefix: String,
+    /// Bearer token for a service that requires one.
+    #[arg(long, env = "SERVO_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+    /// Print JSON instead of text.
+    #[arg(long, global = true)]
+    json: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// List the sessions.
+    Sessions,
+    /// Everything about one session.
+    Show { id: String },
+    /// Create a session from a TOML (or JSON) file of its configuration.
+    Create {
+        #[arg(long)]
+        file: PathBuf,
+    },
+    /// Set a session's desired points from a JSON file: {"points": [[u, v], ...]} or [[u, v], ...].
+    Setpoint {
+        id: String,
+        #[arg(long)]
+        file: PathBuf,
+    },
+    /// Delete a session.
+    Delete { id: String },
+    /// Reset a session's depth estimates.
+    Reset { id: String },
+    /// The last steps of a session.
+    History {
+        id: String,
+        #[arg(long, default_value_t = 20)]
+        last: usize,
+    },
+    /// A live view of a session, refreshed every step until Ctrl-C.
+    Watch {
+        id: String,
+        /// Stop after this many steps.
+        #[arg(long)]
+        count: Option<u64>,
+        /// Over HTTP, how often to look, ms.
+        #[arg(long, default_value_t = 80)]
+        poll_ms: u64,
+    },
+}
+
+/// A failure and the exit code it maps to.
+struct Failure(u8, String);
+
+impl From<ClientError> for Failure {
+    fn from(e: ClientError) -> Self {
+        let code = match &e {
+            ClientError::Timeout(_) | ClientError::Unreachable(_) | ClientError::Protocol(_) => 3,
+            ClientError::UnknownSession(_) => 4,
+            ClientError::Rejected { .. } => 5,
+            ClientError::InvalidArgument(_) => 2,
+        };
+        Failure(code, e.to_string())
+    }
+}
+
+fn read_file(path: &Path) -> Result<String, Failure> {
+    std::fs::read_to_string(path)
+        .map_err(|e| Failure(1, format!("cannot read {}: {e}", path.display())))
+}
+
+fn parse_config(path: &Path) -> Result<SessionConfig, Failure> {
+    let text = read_file(path)?;
+    let parsed = if path.extension().is_some_and(|e| e == "json") {
+        serde_json::from_str(&text).map_err(|e| e.to_string())
+    } else {
+        toml::from_str(&text).map_err(|e| e.to_string())
+    };
+    parsed.map_err(|e| Failure(1, format!("{}: {e}", path.display())))
+}
+
+fn parse_setpoint(path: &Path) -> Result<Setpoint, Failure> {
+    let text = read_file(path)?;
+    serde_json::from_str::<Setpoint>(&text)
+        .or_else(|_| serde_json::from_str::<Vec<[f64; 2]>>(&text).map(|points| Setpoint { points }))
+        .map_err(|e| {
+            Failure(
+                1,
+                format!(
+                    "{}: expected {{\"points\": [[u, v], ...]}}: {e}",
+                    path.display()
+                ),
+            )
+        })
+}
+
+fn print_json<T: serde::Serialize>(value: &T) {
+    println!(
+        "{}",
+        serde_json::to_string_pretty(value).unwrap_or_default()
+    );
+}
+
+fn depths(d: &[Option<f64>]) -> String {
+    d.iter()
+        .map(|z| z.map_or("-".to_string(), |z| format!("{z:.3}")))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+fn show(info: &SessionInfo) {
+    println!("session      {}", info.id);
+    println!("law          {}", info.config.law.kind());
+    println!("points       {}", info.config.points);
+    println!("liveness     {:?}", info.liveness);
+    println!("steps        {} ({} refused)", info.steps, info.rejected);
+    println!(
+        "set-point    {}",
+        if info.setpoint.is_some() {
+            "set"
+        } else {
+            "not set"
+        }
+    );
+    println!("depths (m)   {}", depths(&info.depths));
+    if let Some(last) = &info.last {
+        view(last);
+    }
+}
+
+fn view(r: &StepResult) {
+    let [vx, vy, vz] = r.twist.linear;
+    let [wx, wy, wz] = r.twist.angular;
+    println!(
+        "seq          {}",
+        r.seq.map_or("-".into(), |s| s.to_string())
+    );
+    println!("status       {:?}", r.status);
+    println!(
+        "image error  rms {:.3} px, norm {:.3} px",
+        r.image_error.rms_px, r.image_error.norm_px
+    );
+    println!(
+        "V            {:.3} ({})",
+        r.lyapunov,
+        match r.lyapunov_decreased {
+            Some(true) => "falling",
+            Some(false) => "rising",
+            None => "-",
+        }
+    );
+    println!(
+        "condition    {}",
+        r.condition_number
+            .map_or("inf".into(), |c| format!("{c:.1}"))
+    );
+    println!("v (m/s)      {vx:+.5} {vy:+.5} {vz:+.5}");
+    println!("w (rad/s)    {wx:+.5} {wy:+.5} {wz:+.5}");
+    println!("depths (m)   {}", depths(&r.depths));
+    if let Some(e) = &r.error {
+        println!("error        {}: {}", e.code, e.message);
+    }
+}
+
+async fn run(cli: Cli) -> Result<(), Failure> {
+    let client = match &cli.zenoh {
+        Some(endpoint) => {
+            let mut options = ZenohOptions::connect(endpoint.clone());
+            options.prefix = cli.prefix.clone();
+            Client::zenoh(&options).await?
+        }
+        None => Client::http(&cli.http, cli.token.clone())?,
+    };
+    let outcome = command(&cli, &client).await;
+    client.close().await;
+    outcome
+}
+
+async fn command(cli: &Cli, client: &Client) -> Result<(), Failure> {
+    match &cli.command {
+        Command::Sessions => {
+            let list = client.list().await?;
+            if cli.json {
+                print_json(&list);
+            } else {
+                println!(
+                    "{:<24} {:<12} {:>6} {:<8} {:>8} {:<14} {:>10}",
+                    "ID", "LAW", "POINTS", "LIVENESS", "STEPS", "STATUS", "RMS_PX"
+                );
+                for s in &list.sessions {
+                    println!(
+                        "{:<24} {:<12} {:>6} {:<8} {:>8} {:<14} {:>10}",
+                        s.id,
+                        s.law,
+                        s.points,
+                        format!("{:?}", s.liveness).to_lowercase(),
+                        s.steps,
+                        s.last_status
+                            .map_or("-".into(), |st| format!("{st:?}").to_lowercase()),
+                        s.last_rms_px.map_or("-".into(), |r| format!("{r:.3}"))
+                    );
+                }
+            }
+        }
+        Command::Show { id } => {
+            let info = client.state(id).await?;
+            if cli.json {
+                print_json(&info)
+            } else {
+                show(&info)
+            }
+        }
+        Command::Create { file } => {
+            let info = client.create(&parse_config(file)?).await?;
+            if cli.json {
+                print_json(&info)
+            } else {
+                println!("created {}", info.id)
+            }
+        }
+        Command::Setpoint { id, file } => {
+            client.set_setpoint(id, &parse_setpoint(file)?).await?;
+            if cli.json {
+                print_json(&serde_json::json!({"setpoint": id}))
+            } else {
+                println!("set-point of {id} set")
+            }
+        }
+        Command::Delete { id } => {
+            client.delete(id).await?;
+            if cli.json {
+                print_json(&serde_json::json!({"deleted": id}))
+            } else {
+                println!("deleted {id}")
+            }
+        }
+        Command::Reset { id } => {
+            client.reset(id).await?;
+            if cli.json {
+                print_json(&serde_json::json!({"reset": id}))
+            } else {
+                println!("reset {id}")
+            }
+        }
+        Command::History { id, last } => {
+            let history = client.history(id, *last).await?;
+            if cli.json {
+                print_json(&history);
+            } else {
+                println!(
+                    "{:>8} {:<14} {:>10} {:>12}  depths (m)",
+                    "SEQ", "STATUS", "RMS_PX", "V"
+                );
+                for s in &history.steps {
+                    println!(
+                        "{:>8} {:<14} {:>10.3} {:>12.3}  {}",
+                        s.seq,
+                        format!("{:?}", s.status).to_lowercase(),
+                        s.rms_px,
+                        s.lyapunov,
+                        depths(&s.depths)
+                    );
+                }
+            }
+        }
+        Command::Watch { id, count, poll_ms } => {
+            client.state(id).await?;
+            let mut stream = client
+                .subscribe(id, Duration::from_millis(*poll_ms))
+                .await?;
+            let redraw = !cli.json && std::io::stdout().is_terminal();
+            let mut seen = 0u64;
+            loop {
+                let next = tokio::select! {
+                    r = stream.next() => r,
+                    _ = tokio::signal::ctrl_c() => None,
+                };
+                let Some(result) = next else { break };
+                if cli.json {
+                    println!("{}", serde_json::to_string(&result).unwrap_or_default());
+                } else {
+                    if redraw {
+                        print!("\x1b[H\x1b[2J");
+                        println!("watching {id} (Ctrl-C to stop)\n");
+                    }
+                    view(&result);
+                    if !redraw {
+                        println!();
+                    }
+                }
+                seen += 1;
+                if count.is_some_and(|c| seen >= c) {
+                    break;
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
+async fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli).await {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(Failure(code, message)) => {
+            eprintln!("servo: {message}");
+            ExitCode::from(code)
+        }
+    }
+}
