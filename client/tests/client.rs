@@ -106,7 +106,7 @@ async fn exercise(client: &Client, id: &str) {
 
     // Error paths.
     assert!(
-        matches!(client.step(id, &m(1, 5.0), T).await, Ok(_)),
+        client.step(id, &m(1, 5.0), T).await.is_ok(),
         "a new configuration restarts the sequence"
     );
     match client.step(id, &m(1, 5.0), T).await {
