@@ -174,6 +174,11 @@ pub struct SessionConfig {
     /// Hold each twist for this many samples (actuation delay `d` -> `d + 1`). Default 1.
     #[serde(default = "default_hold")]
     pub hold_samples: u32,
+    /// Time from a measurement to the moment the robot applies its twist, s; shorter than
+    /// `period * hold_samples`. The adaptation then credits each displacement to the twists
+    /// that really acted over it. Default 0.
+    #[serde(default)]
+    pub actuation_delay: f64,
     /// Low-pass filter on the points, `p_f = a p_f + (1 - a) p`, `a` in [0, 1). Default 0 (off).
     #[serde(default)]
     pub filter_alpha: f64,
@@ -226,6 +231,7 @@ impl SessionConfig {
             limits: Limits::default(),
             singularity: Singularity::default(),
             hold_samples: default_hold(),
+            actuation_delay: 0.0,
             filter_alpha: 0.0,
             watchdog: default_watchdog(),
             convergence_tolerance: default_tolerance(),

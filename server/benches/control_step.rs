@@ -42,6 +42,7 @@ fn law(kind: Law) -> ServoLaw {
             halt: 1e6,
         },
         hold_samples: 1,
+        actuation_delay: 0.0,
         filter: None,
         convergence_tolerance: 0.01,
     })

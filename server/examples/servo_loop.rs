@@ -33,6 +33,7 @@ fn main() {
             halt: 1e6,
         },
         hold_samples: 1,
+        actuation_delay: 0.0,
         filter: None,
         convergence_tolerance: 0.5,
     })

@@ -192,6 +192,7 @@ pub fn build(config: &SessionConfig) -> Result<(ServoLaw, ServoState<Estimator>)
             halt: config.singularity.halt,
         },
         hold_samples: config.hold_samples,
+        actuation_delay: config.actuation_delay,
         filter,
         convergence_tolerance: config.convergence_tolerance,
     })?;

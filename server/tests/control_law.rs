@@ -24,6 +24,7 @@ fn config(law: Law, sigma: f64) -> ServoConfig {
             halt: 1e10,
         },
         hold_samples: 1,
+        actuation_delay: 0.0,
         filter: None,
         convergence_tolerance: 0.0,
     }

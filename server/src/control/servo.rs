@@ -90,6 +90,11 @@ pub struct ServoConfig {
     /// Hold each computed twist for this many samples (`d + 1` for an actuation delay of `d`
     /// samples); at least 1.
     pub hold_samples: u32,
+    /// Time from a measurement to the moment its twist takes effect on the robot (s), shorter
+    /// than the (held) period. The causal adaptation then attributes the displacement
+    /// `p(k+1) - p(k)` to the twist that really acted over it: `u(k-1)` for this long, `u(k)`
+    /// for the rest. 0 (the paper's model) by default.
+    pub actuation_delay: f64,
     /// Low-pass filter on the measured points; `None` for none.
     pub filter: Option<LowPass>,
     /// The step reports `Converged` when the RMS image error is below this (pixels).
@@ -192,6 +197,15 @@ impl ServoLaw {
         }
         if config.hold_samples == 0 {
             return Err(ConfigError::Law("hold_samples must be at least 1"));
+        }
+        let held = config.period * f64::from(config.hold_samples);
+        if !(config.actuation_delay.is_finite()
+            && config.actuation_delay >= 0.0
+            && config.actuation_delay < held)
+        {
+            return Err(ConfigError::Law(
+                "actuation_delay must be at least 0 and shorter than the period times hold_samples",
+            ));
         }
         if !(config.convergence_tolerance.is_finite() && config.convergence_tolerance >= 0.0) {
             return Err(ConfigError::Law(
@@ -399,6 +413,12 @@ impl ServoLaw {
                 for i in 0..state.usable.len() {
                     state.usable[i] = state.visible[i] && state.prev_visible[i];
                 }
+                // The twist that acted over the transition: u(k-1) until the delay, then u(k).
+                let a = cfg.actuation_delay / period;
+                let acting = Twist {
+                    linear: state.prev_twist.linear * (1.0 - a) + state.acting_before.linear * a,
+                    angular: state.prev_twist.angular * (1.0 - a) + state.acting_before.angular * a,
+                };
                 estimator_outcome = candidate.update(&Transition {
                     focal: f,
                     period,
@@ -406,7 +426,7 @@ impl ServoLaw {
                     errors: &state.prev_errors,
                     flow: state.chain_intact.then_some(&state.flow[..]),
                     usable: &state.usable,
-                    twist: &state.prev_twist,
+                    twist: &acting,
                 });
             }
         }
@@ -561,6 +581,8 @@ pub struct ServoState<E> {
     prev_errors: Vec<ImagePoint>,
     prev_visible: Vec<bool>,
     prev_twist: Twist,
+    /// The twist before `prev_twist`: what still acted for the actuation delay after `k`.
+    acting_before: Twist,
     has_prev: bool,
     flow: Vec<ImagePoint>,
     usable: Vec<bool>,
@@ -612,6 +634,7 @@ impl<E: DepthEstimator> ServoState<E> {
             prev_errors: vec![[0.0; 2]; n],
             prev_visible: vec![false; n],
             prev_twist: Twist::ZERO,
+            acting_before: Twist::ZERO,
             has_prev: false,
             flow: vec![[0.0; 2]; n],
             usable: vec![false; n],
@@ -686,6 +709,7 @@ impl<E: DepthEstimator> ServoState<E> {
         }
         self.has_prev = false;
         self.prev_twist = Twist::ZERO;
+        self.acting_before = Twist::ZERO;
         self.last_sequence = None;
         self.visible.fill(false);
         self.last_conditioning = NO_CONDITIONING;
@@ -696,6 +720,7 @@ impl<E: DepthEstimator> ServoState<E> {
         self.prev_points.copy_from_slice(&self.current);
         self.prev_errors.copy_from_slice(&self.errors);
         self.prev_visible.copy_from_slice(&self.visible);
+        self.acting_before = self.prev_twist;
         self.prev_twist = twist;
         self.has_prev = true;
         self.chain_intact = true;

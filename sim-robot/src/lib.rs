@@ -1,0 +1,15 @@
+//! `sim-robot`: the paper's experiment as a program. A simulated PUMA 560 with a camera on
+//! its wrist looks at a rigid object and servos through `servo-server`, talking to it only
+//! through the `servo-client` library.
+//!
+//! - [`puma560`]: kinematics and limits; [`arm`]: the arm's own joint-velocity loop.
+//! - [`camera`], [`noise`]: what the camera sees.
+//! - [`scenario`]: the experiment files; [`run`]: the loop; [`plot`]: the Fig. 2 picture.
+
+pub mod arm;
+pub mod camera;
+pub mod noise;
+pub mod plot;
+pub mod puma560;
+pub mod run;
+pub mod scenario;

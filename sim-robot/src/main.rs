@@ -1,0 +1,154 @@
+//! `sim-robot`: runs a scenario and leaves a step log, a Fig. 2 picture and a summary.
+//!
+//! With neither `--connect` nor `--http` it starts a service inside the process (zenoh on a
+//! free loopback port, sessions in memory), so one command runs the whole loop.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::Parser;
+use servo_client::{Client, ZenohOptions};
+use sim_robot::run::{self, Pace};
+use sim_robot::scenario::{BUILT_IN, Scenario};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "sim-robot",
+    version,
+    about = "A simulated PUMA 560 with an eye-in-hand camera, servoing through servo-server."
+)]
+struct Args {
+    /// A built-in scenario (paper-fig2, known-depth, fixed-depth) or a scenario file.
+    #[arg(long, default_value = "paper-fig2")]
+    scenario: String,
+    /// Lock step: the next frame as soon as the twist is back (for tests and batch runs).
+    #[arg(long)]
+    fast: bool,
+    /// A running servo-server's zenoh endpoint, e.g. tcp/127.0.0.1:7447.
+    #[arg(long, conflicts_with = "http")]
+    connect: Option<String>,
+    /// A running servo-server's HTTP address instead, e.g. http://127.0.0.1:8700.
+    #[arg(long)]
+    http: Option<String>,
+    /// zenoh key prefix.
+    #[arg(long, default_value = proto::keys::DEFAULT_PREFIX)]
+    prefix: String,
+    /// The session id (default: the scenario's name).
+    #[arg(long)]
+    session: Option<String>,
+    /// Where the log, picture and summary go.
+    #[arg(long, default_value = "sim-output")]
+    out: PathBuf,
+    /// Override the scenario's duration, simulated seconds.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Stop the arm when no twist comes back within this many milliseconds.
+    #[arg(long, default_value_t = 160)]
+    timeout_ms: u64,
+    /// List the built-in scenarios and exit.
+    #[arg(long)]
+    list: bool,
+}
+
+#[tokio::main(flavor = "multi_thread")]
+async fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "warn,sim_robot=info".into()),
+        )
+        .init();
+    if args.list {
+        for (name, _) in BUILT_IN {
+            let s = Scenario::load(name)?;
+            println!("{name:<14} {}", s.description);
+        }
+        return Ok(());
+    }
+    let mut scenario = Scenario::load(&args.scenario)?;
+    if let Some(d) = args.duration {
+        scenario.duration = d;
+    }
+    let id = args
+        .session
+        .clone()
+        .unwrap_or_else(|| scenario.name.clone());
+
+    let mut embedded = None;
+    let client = match (&args.connect, &args.http) {
+        (Some(endpoint), _) => {
+            let mut o = ZenohOptions::connect(endpoint.clone());
+            o.prefix = args.prefix.clone();
+            Client::zenoh(&o).await?
+        }
+        (None, Some(url)) => Client::http(url, None)?,
+        (None, None) => {
+            let port = std::net::TcpListener::bind("127.0.0.1:0")?
+                .local_addr()?
+                .port();
+            let endpoint = format!("tcp/127.0.0.1:{port}");
+            let mut settings = servo_server::settings::Settings::default();
+            settings.http.enabled = false;
+            settings.store.path = None;
+            settings.zenoh.zenoh.listen = vec![endpoint.clone()];
+            settings.zenoh.zenoh.prefix = args.prefix.clone();
+            embedded = Some(
+                servo_server::service::Service::start(&settings)
+                    .await
+                    .context("starting the embedded service")?,
+            );
+            let mut o = ZenohOptions::connect(endpoint);
+            o.prefix = args.prefix.clone();
+            Client::zenoh(&o).await?
+        }
+    };
+    // Over zenoh the robot announces itself: if it dies, the service knows at once.
+    let _alive = client
+        .zenoh_transport()
+        .map(|z| z.declare_robot(&id))
+        .transpose()?;
+
+    let pace = if args.fast {
+        Pace::Fast
+    } else {
+        Pace::RealTime
+    };
+    let timeout = if args.fast {
+        Duration::from_secs(5)
+    } else {
+        Duration::from_millis(args.timeout_ms)
+    };
+    let outcome = run::run(&client, &id, &scenario, pace, timeout).await?;
+
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let log_path = args.out.join(format!("{}.jsonl", scenario.name));
+    let mut log = std::io::BufWriter::new(std::fs::File::create(&log_path)?);
+    for r in &outcome.records {
+        serde_json::to_writer(&mut log, r)?;
+        log.write_all(b"\n")?;
+    }
+    log.flush()?;
+    std::fs::write(
+        args.out.join(format!("{}-summary.json", scenario.name)),
+        serde_json::to_vec_pretty(&outcome.summary)?,
+    )?;
+    let stem = format!("{}-fig2", scenario.name);
+    sim_robot::plot::write(&args.out, &stem, &scenario.description, &outcome.records)?;
+    println!("{}", outcome.summary.line());
+    println!("log: {}", log_path.display());
+    println!(
+        "picture: {}",
+        args.out.join(format!("{stem}.png")).display()
+    );
+
+    drop(_alive);
+    client.close().await;
+    if let Some(service) = embedded {
+        service.shutdown().await?;
+    }
+    Ok(())
+}

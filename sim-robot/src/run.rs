@@ -1,0 +1,302 @@
+//! The closed loop: every 80 ms the camera looks, the measurement goes to the service through
+//! the client, and the twist that comes back drives the arm from `actuation_delay` after the
+//! frame on. Between frames the arm's own loop runs at 1 kHz.
+//!
+//! `Pace::RealTime` keeps the 12.5 Hz clock (and measures its jitter); `Pace::Fast` runs the
+//! same loop in lock step, the next frame as soon as the twist is back. Both go through the
+//! service. No twist within the timeout stops the arm (zero joint velocity) until twists come
+//! again.
+
+use std::time::Duration;
+
+use nalgebra::Vector3;
+use serde::Serialize;
+use servo_client::{Client, ClientError};
+
+use crate::arm::Arm;
+use crate::noise::Gaussian;
+use crate::scenario::Scenario;
+
+pub const PERIOD: f64 = 0.08;
+/// Inner loop steps per camera frame (1 kHz).
+const INNER: usize = 80;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pace {
+    RealTime,
+    Fast,
+}
+
+/// One camera frame, as logged.
+#[derive(Debug, Clone, Serialize)]
+pub struct StepRecord {
+    pub t: f64,
+    pub seq: u64,
+    pub points: Vec<Option<[f64; 2]>>,
+    /// Per point `p - p_d`, px (`null` when not visible).
+    pub errors: Vec<Option<[f64; 2]>>,
+    pub rms_px: f64,
+    pub estimated_depths: Vec<Option<f64>>,
+    pub true_depths: Vec<f64>,
+    pub twist: proto::Twist,
+    pub status: String,
+    pub q: [f64; 6],
+    pub qd: [f64; 6],
+    pub velocity_limited: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub scenario: String,
+    pub converged: bool,
+    /// Simulated time after which the RMS error stays below the tolerance.
+    pub time_to_converge: Option<f64>,
+    pub final_rms_px: f64,
+    /// Mean of |z_est - z| / z over the points, at the end, per cent (`null` without estimates).
+    pub final_depth_error_percent: Option<f64>,
+    pub peak_joint_speed: [f64; 6],
+    pub velocity_limit_hits: u64,
+    pub position_limit_hits: u64,
+    pub timeouts: u64,
+    pub rejected: u64,
+    /// Real-time pace only: the frame period as measured, s (mean, standard deviation, max |error|).
+    pub period_jitter: Option<[f64; 3]>,
+}
+
+impl Summary {
+    pub fn line(&self) -> String {
+        let speeds: Vec<String> = self
+            .peak_joint_speed
+            .iter()
+            .map(|s| format!("{s:.3}"))
+            .collect();
+        format!(
+            "{}: {} {}, final RMS {:.3} px, final depth error {}, peak joint speeds [{}] rad/s, limits hit: {} velocity / {} position, timeouts {}{}",
+            self.scenario,
+            if self.converged {
+                "converged"
+            } else {
+                "NOT converged"
+            },
+            self.time_to_converge
+                .map_or("-".to_string(), |t| format!("in {t:.2} s")),
+            self.final_rms_px,
+            self.final_depth_error_percent
+                .map_or("-".to_string(), |e| format!("{e:.2} %")),
+            speeds.join(", "),
+            self.velocity_limit_hits,
+            self.position_limit_hits,
+            self.timeouts,
+            self.period_jitter
+                .map_or(String::new(), |[m, s, x]| format!(
+                    ", period {:.2} ms (std {:.3} ms, max error {:.3} ms)",
+                    m * 1e3,
+                    s * 1e3,
+                    x * 1e3
+                )),
+        )
+    }
+}
+
+pub struct Outcome {
+    pub records: Vec<StepRecord>,
+    pub summary: Summary,
+}
+
+/// Runs `scenario` as session `id` through `client`.
+pub async fn run(
+    client: &Client,
+    id: &str,
+    scenario: &Scenario,
+    pace: Pace,
+    timeout: Duration,
+) -> anyhow::Result<Outcome> {
+    let config = scenario.session_config(id)?;
+    let tolerance = config.convergence_tolerance;
+    let known_depth = matches!(config.law, proto::LawConfig::KnownDepth);
+    let setpoint = config.setpoint.clone().unwrap_or_default();
+    client.configure(id, &config).await?;
+    let object = scenario.object_in_world();
+    let mut noise = Gaussian::new(scenario.noise.seed, scenario.noise.pixels);
+    let mut arm = Arm {
+        q: scenario.robot.start,
+        hand_eye: scenario.hand_eye.transform(),
+        damping_threshold: scenario.robot.damping_threshold,
+        damping: scenario.robot.damping,
+        position_limit_hits: 0,
+    };
+    let delay_steps = ((scenario.robot.actuation_delay * 1000.0).round() as usize).min(INNER);
+    let frames = (scenario.duration / PERIOD).round() as u64;
+    let mut records = Vec::with_capacity(frames as usize);
+    let (mut timeouts, mut rejected, mut velocity_limit_hits) = (0u64, 0u64, 0u64);
+    let mut peak = [0.0f64; 6];
+    let mut applied = proto::Twist::ZERO;
+    let mut stopped = false;
+    let mut ticker = tokio::time::interval(Duration::from_secs_f64(PERIOD));
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+    let mut frame_times = Vec::new();
+    for seq in 0..frames {
+        if pace == Pace::RealTime {
+            frame_times.push(ticker.tick().await);
+        }
+        let (points, true_depths) =
+            scenario
+                .camera
+                .observe(&arm.camera_pose(), &object, &mut noise);
+        let m = proto::Measurement {
+            seq,
+            points: points.clone(),
+            depths: known_depth.then(|| true_depths.iter().map(|z| Some(*z)).collect()),
+        };
+        let (next, status, estimated) = match client.step(id, &m, timeout).await {
+            Ok(r) => {
+                if stopped {
+                    tracing::info!(seq, "twists are back: moving again");
+                    stopped = false;
+                }
+                (r.twist, format!("{:?}", r.status).to_lowercase(), r.depths)
+            }
+            Err(e @ (ClientError::Timeout(_) | ClientError::Unreachable(_))) => {
+                timeouts += 1;
+                if !stopped {
+                    tracing::warn!(seq, error = %e, "no twist: the arm stops");
+                    stopped = true;
+                }
+                (
+                    proto::Twist::ZERO,
+                    "no_twist".to_string(),
+                    vec![None; object.len()],
+                )
+            }
+            Err(e) => {
+                rejected += 1;
+                tracing::warn!(seq, error = %e, "measurement refused: the arm stops");
+                (
+                    proto::Twist::ZERO,
+                    "rejected".to_string(),
+                    vec![None; object.len()],
+                )
+            }
+        };
+        let mut limited = false;
+        let mut last_qd = [0.0; 6];
+        for step in 0..INNER {
+            // The new twist takes over `actuation_delay` after the frame; a missing twist
+            // stops the arm at once.
+            let twist = if stopped {
+                proto::Twist::ZERO
+            } else if step < delay_steps {
+                applied
+            } else {
+                next
+            };
+            let c = arm.command(Vector3::from(twist.linear), Vector3::from(twist.angular));
+            arm.integrate(&c.qd, 1e-3);
+            limited |= c.velocity_limited;
+            for i in 0..6 {
+                peak[i] = peak[i].max(c.qd[i].abs());
+                last_qd[i] = c.qd[i];
+            }
+        }
+        applied = next;
+        velocity_limit_hits += u64::from(limited);
+        let errors: Vec<Option<[f64; 2]>> = points
+            .iter()
+            .zip(&setpoint)
+            .map(|(p, d)| p.map(|p| [p[0] - d[0], p[1] - d[1]]))
+            .collect();
+        let visible: Vec<[f64; 2]> = errors.iter().flatten().copied().collect();
+        let rms_px = if visible.is_empty() {
+            f64::NAN
+        } else {
+            (visible
+                .iter()
+                .map(|e| e[0] * e[0] + e[1] * e[1])
+                .sum::<f64>()
+                / visible.len() as f64)
+                .sqrt()
+        };
+        records.push(StepRecord {
+            t: seq as f64 * PERIOD,
+            seq,
+            points,
+            errors,
+            rms_px,
+            estimated_depths: estimated,
+            true_depths,
+            twist: next,
+            status,
+            q: arm.q,
+            qd: last_qd,
+            velocity_limited: limited,
+        });
+    }
+    let summary = summarise(
+        scenario,
+        &records,
+        tolerance,
+        peak,
+        velocity_limit_hits,
+        arm.position_limit_hits,
+        timeouts,
+        rejected,
+        &frame_times,
+    );
+    Ok(Outcome { records, summary })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn summarise(
+    scenario: &Scenario,
+    records: &[StepRecord],
+    tolerance: f64,
+    peak_joint_speed: [f64; 6],
+    velocity_limit_hits: u64,
+    position_limit_hits: u64,
+    timeouts: u64,
+    rejected: u64,
+    frame_times: &[tokio::time::Instant],
+) -> Summary {
+    let settled_from = records
+        .iter()
+        .rposition(|r| r.rms_px.is_nan() || r.rms_px >= tolerance)
+        .map_or(0, |i| i + 1);
+    let converged = settled_from < records.len();
+    let last = records.last();
+    let final_depth_error_percent = last.and_then(|r| {
+        let errs: Vec<f64> = r
+            .estimated_depths
+            .iter()
+            .zip(&r.true_depths)
+            .filter_map(|(e, z)| e.map(|e| (e - z).abs() / z))
+            .collect();
+        (!errs.is_empty()).then(|| 100.0 * errs.iter().sum::<f64>() / errs.len() as f64)
+    });
+    let period_jitter = (frame_times.len() > 2).then(|| {
+        let periods: Vec<f64> = frame_times
+            .windows(2)
+            .map(|w| (w[1] - w[0]).as_secs_f64())
+            .collect();
+        let mean = periods.iter().sum::<f64>() / periods.len() as f64;
+        let std =
+            (periods.iter().map(|p| (p - mean).powi(2)).sum::<f64>() / periods.len() as f64).sqrt();
+        let max = periods
+            .iter()
+            .map(|p| (p - PERIOD).abs())
+            .fold(0.0, f64::max);
+        [mean, std, max]
+    });
+    Summary {
+        scenario: scenario.name.clone(),
+        converged,
+        time_to_converge: converged.then(|| records[settled_from].t),
+        final_rms_px: last.map_or(f64::NAN, |r| r.rms_px),
+        final_depth_error_percent,
+        peak_joint_speed,
+        velocity_limit_hits,
+        position_limit_hits,
+        timeouts,
+        rejected,
+        period_jitter,
+    }
+}

@@ -1,0 +1,247 @@
+//! Scenarios: TOML files describing one experiment (robot start and goal, object, camera,
+//! noise, law and gains, duration, seed). Three ship inside the binary.
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
+use serde::Deserialize;
+
+use crate::camera::CameraModel;
+use crate::puma560::{self, Joints};
+
+/// The scenarios built into `sim-robot`, by name.
+pub const BUILT_IN: [(&str, &str); 3] = [
+    ("paper-fig2", include_str!("../scenarios/paper-fig2.toml")),
+    ("known-depth", include_str!("../scenarios/known-depth.toml")),
+    ("fixed-depth", include_str!("../scenarios/fixed-depth.toml")),
+];
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    /// Simulated seconds.
+    pub duration: f64,
+    pub robot: RobotSettings,
+    #[serde(default)]
+    pub hand_eye: HandEye,
+    #[serde(default)]
+    pub camera: CameraModel,
+    #[serde(default)]
+    pub noise: Noise,
+    pub object: Object,
+    #[serde(default)]
+    pub session: SessionSettings,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSettings {
+    /// Start configuration, rad.
+    pub start: Joints,
+    /// Goal configuration, rad: the set-point is what the camera sees there.
+    pub goal: Joints,
+    /// Time from a camera frame to the moment its twist is applied, s (the paper's 56 ms).
+    #[serde(default = "default_delay")]
+    pub actuation_delay: f64,
+    /// Damped least squares starts below this smallest singular value of the Jacobian.
+    #[serde(default = "default_damping_threshold")]
+    pub damping_threshold: f64,
+    /// The largest damping factor, reached at a singular value of zero.
+    #[serde(default = "default_damping")]
+    pub damping: f64,
+}
+
+fn default_delay() -> f64 {
+    0.056
+}
+fn default_damping_threshold() -> f64 {
+    0.04
+}
+fn default_damping() -> f64 {
+    0.04
+}
+
+/// The camera in the flange frame.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HandEye {
+    #[serde(default)]
+    pub translation: [f64; 3],
+    /// Roll, pitch, yaw, rad.
+    #[serde(default)]
+    pub rpy: [f64; 3],
+}
+
+impl HandEye {
+    pub fn transform(&self) -> Isometry3<f64> {
+        let [x, y, z] = self.translation;
+        let [r, p, yaw] = self.rpy;
+        Isometry3::from_parts(
+            Translation3::new(x, y, z),
+            UnitQuaternion::from_euler_angles(r, p, yaw),
+        )
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Noise {
+    /// Standard deviation of the pixel noise.
+    #[serde(default)]
+    pub pixels: f64,
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+}
+
+impl Default for Noise {
+    fn default() -> Self {
+        Self {
+            pixels: 0.0,
+            seed: default_seed(),
+        }
+    }
+}
+
+fn default_seed() -> u64 {
+    1
+}
+
+/// The rigid object, given in the camera frame at the goal (so the set-point is designed
+/// where it is seen); placed in the world from there.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Object {
+    pub points: Vec<[f64; 3]>,
+}
+
+/// The session the robot asks for (everything but camera, points and set-point).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SessionSettings {
+    #[serde(default = "default_sigma")]
+    pub sigma: f64,
+    #[serde(default)]
+    pub law: proto::LawConfig,
+    #[serde(default)]
+    pub limits: proto::Limits,
+    #[serde(default)]
+    pub singularity: proto::Singularity,
+    #[serde(default = "default_hold")]
+    pub hold_samples: u32,
+    #[serde(default)]
+    pub filter_alpha: f64,
+    #[serde(default = "default_tolerance")]
+    pub convergence_tolerance: f64,
+}
+
+impl Default for SessionSettings {
+    fn default() -> Self {
+        Self {
+            sigma: default_sigma(),
+            law: proto::LawConfig::default(),
+            limits: proto::Limits::default(),
+            singularity: proto::Singularity::default(),
+            hold_samples: default_hold(),
+            filter_alpha: 0.0,
+            convergence_tolerance: default_tolerance(),
+        }
+    }
+}
+
+fn default_sigma() -> f64 {
+    0.1
+}
+fn default_hold() -> u32 {
+    1
+}
+fn default_tolerance() -> f64 {
+    0.5
+}
+
+impl Scenario {
+    /// A built-in scenario by name, or a TOML file by path.
+    pub fn load(name_or_path: &str) -> anyhow::Result<Self> {
+        let text = match BUILT_IN.iter().find(|(n, _)| *n == name_or_path) {
+            Some((_, text)) => text.to_string(),
+            None => std::fs::read_to_string(name_or_path).map_err(|e| {
+                anyhow::anyhow!(
+                    "{name_or_path:?} is neither a built-in scenario ({}) nor a readable file: {e}",
+                    BUILT_IN.map(|b| b.0).join(", ")
+                )
+            })?,
+        };
+        let s: Scenario =
+            toml::from_str(&text).map_err(|e| anyhow::anyhow!("scenario {name_or_path}: {e}"))?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    fn validate(&self) -> anyhow::Result<()> {
+        anyhow::ensure!(
+            self.duration > 0.0 && self.duration.is_finite(),
+            "duration must be positive"
+        );
+        anyhow::ensure!(
+            puma560::within_limits(&self.robot.start),
+            "start configuration outside the joint limits"
+        );
+        anyhow::ensure!(
+            puma560::within_limits(&self.robot.goal),
+            "goal configuration outside the joint limits"
+        );
+        anyhow::ensure!(
+            self.object.points.len() >= 4,
+            "the object needs at least 4 points"
+        );
+        anyhow::ensure!(
+            self.robot.actuation_delay >= 0.0,
+            "actuation delay must not be negative"
+        );
+        Ok(())
+    }
+
+    /// The camera pose (camera to world) at a configuration.
+    pub fn camera_pose(&self, q: &Joints) -> Isometry3<f64> {
+        puma560::fkine(q) * self.hand_eye.transform()
+    }
+
+    /// The object in the world frame.
+    pub fn object_in_world(&self) -> Vec<Point3<f64>> {
+        let goal = self.camera_pose(&self.robot.goal);
+        self.object
+            .points
+            .iter()
+            .map(|p| goal * Point3::from(*p))
+            .collect()
+    }
+
+    /// The session configuration for this scenario, with the set-point seen at the goal.
+    pub fn session_config(&self, id: &str) -> anyhow::Result<proto::SessionConfig> {
+        let goal = self.camera_pose(&self.robot.goal);
+        let setpoint: Option<Vec<[f64; 2]>> = self
+            .object_in_world()
+            .iter()
+            .map(|x| self.camera.project(&goal.inverse_transform_point(x)))
+            .collect();
+        let setpoint = setpoint
+            .ok_or_else(|| anyhow::anyhow!("the camera does not see every point at the goal"))?;
+        let s = &self.session;
+        let mut c = proto::SessionConfig::new(self.camera.intrinsics(), self.object.points.len());
+        c.id = Some(id.to_string());
+        c.period = 0.08;
+        c.sigma = s.sigma;
+        c.law = s.law.clone();
+        c.limits = s.limits;
+        c.singularity = s.singularity;
+        c.hold_samples = s.hold_samples;
+        // The robot knows its own delay; the service uses it to credit displacements.
+        c.actuation_delay = self.robot.actuation_delay;
+        c.filter_alpha = s.filter_alpha;
+        c.convergence_tolerance = s.convergence_tolerance;
+        c.watchdog = 1.0;
+        c.history = 64;
+        c.setpoint = Some(setpoint);
+        Ok(c)
+    }
+}

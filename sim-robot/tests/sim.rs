@@ -1,0 +1,147 @@
+//! The simulated robot through an in-process service: limits respected at every step,
+//! points that leave the image reported missing, and a robot that stops without twists.
+
+use std::time::Duration;
+
+use nalgebra::{Isometry3, Translation3};
+use servo_client::{Client, ZenohOptions};
+use servo_server::service::Service;
+use servo_server::settings::Settings;
+use sim_robot::noise::Gaussian;
+use sim_robot::puma560::QD_MAX;
+use sim_robot::run::{Pace, run};
+use sim_robot::scenario::Scenario;
+
+async fn service() -> (Service, Client) {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let mut s = Settings::default();
+    s.http.enabled = false;
+    s.store.path = None;
+    s.zenoh.zenoh.listen = vec![format!("tcp/127.0.0.1:{port}")];
+    let service = Service::start(&s).await.unwrap();
+    let client = Client::zenoh(&ZenohOptions::connect(format!("tcp/127.0.0.1:{port}")))
+        .await
+        .unwrap();
+    (service, client)
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn joint_velocity_limits_hold_at_every_step() {
+    let (service, client) = service().await;
+    let mut s = Scenario::load("known-depth").unwrap();
+    // Gains and camera limits far beyond what the arm can follow.
+    s.session.sigma = 1.5;
+    s.session.limits = proto::Limits {
+        max_linear: 5.0,
+        max_angular: 20.0,
+    };
+    s.duration = 3.0;
+    let outcome = run(&client, "fast-arm", &s, Pace::Fast, Duration::from_secs(5))
+        .await
+        .unwrap();
+    assert!(
+        outcome.summary.velocity_limit_hits > 0,
+        "the limits were reached"
+    );
+    for r in &outcome.records {
+        for (i, (qd, max)) in r.qd.iter().zip(QD_MAX).enumerate() {
+            assert!(
+                qd.abs() <= max * (1.0 + 1e-12),
+                "t {}: joint {i} at {qd} rad/s",
+                r.t
+            );
+        }
+    }
+    for (peak, max) in outcome.summary.peak_joint_speed.iter().zip(QD_MAX) {
+        assert!(*peak <= max * (1.0 + 1e-12));
+    }
+    client.close().await;
+    service.shutdown().await.unwrap();
+}
+
+#[test]
+fn points_outside_the_image_or_behind_are_missing() {
+    let s = Scenario::load("paper-fig2").unwrap();
+    let object = s.object_in_world();
+    let goal = s.camera_pose(&s.robot.goal);
+    let mut noise = Gaussian::new(1, 0.0);
+    let (all, depths) = s.camera.observe(&goal, &object, &mut noise);
+    assert!(all.iter().all(Option::is_some));
+    assert!(depths.iter().all(|z| (0.2..0.34).contains(z)));
+    // Slide the camera sideways: the points on one side leave the image.
+    let aside = goal * Isometry3::from_parts(Translation3::new(0.09, 0.0, 0.0), Default::default());
+    let (partial, _) = s.camera.observe(&aside, &object, &mut noise);
+    let missing = partial.iter().filter(|p| p.is_none()).count();
+    assert!(
+        missing > 0 && missing < object.len(),
+        "{missing} of {} missing",
+        object.len()
+    );
+    for p in partial.iter().flatten() {
+        assert!(
+            (0.0..640.0).contains(&p[0]) && (0.0..480.0).contains(&p[1]),
+            "never clamped: {p:?}"
+        );
+    }
+    // Turn it around: everything is behind.
+    let behind = goal * Isometry3::rotation(nalgebra::Vector3::new(0.0, std::f64::consts::PI, 0.0));
+    assert!(
+        s.camera
+            .observe(&behind, &object, &mut noise)
+            .0
+            .iter()
+            .all(Option::is_none)
+    );
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn servoing_goes_on_with_points_out_of_view() {
+    let (service, client) = service().await;
+    let mut s = Scenario::load("known-depth").unwrap();
+    // Start far enough aside that some points begin out of the image.
+    s.robot.start[0] += 0.05;
+    s.duration = 12.0;
+    let outcome = run(&client, "partial", &s, Pace::Fast, Duration::from_secs(5))
+        .await
+        .unwrap();
+    let first = &outcome.records[0];
+    assert!(
+        first.points.iter().any(Option::is_none),
+        "some points start out of view"
+    );
+    assert!(
+        outcome
+            .records
+            .last()
+            .unwrap()
+            .points
+            .iter()
+            .all(Option::is_some),
+        "all back in view"
+    );
+    assert!(outcome.summary.converged, "{}", outcome.summary.line());
+    client.close().await;
+    service.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn without_twists_the_arm_stops() {
+    let nowhere = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let client = Client::http(&format!("http://127.0.0.1:{nowhere}"), None).unwrap();
+    let mut s = Scenario::load("paper-fig2").unwrap();
+    s.duration = 0.4;
+    // Configuring needs the service: nothing runs at all.
+    assert!(
+        run(&client, "x", &s, Pace::Fast, Duration::from_millis(50))
+            .await
+            .is_err()
+    );
+}

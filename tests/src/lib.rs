@@ -1,0 +1,147 @@
+//! Helpers for the end-to-end tests: find (or build) the real binaries, start them on
+//! loopback with free ports and multicast scouting off, and stop them whatever happens.
+
+use std::io::{BufRead, BufReader};
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::Duration;
+
+/// A loopback port nobody listens on right now.
+pub fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free port")
+}
+
+/// The workspace's binary `name`, brought up to date once per test run (a no-op when
+/// `cargo test --workspace` has just built it, and no stale binary when only this crate's
+/// tests run).
+pub fn binary(name: &str) -> PathBuf {
+    static BUILT: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    let dir = BUILT.get_or_init(|| {
+        // target/<profile>/deps/<this test> -> target/<profile>
+        let exe = std::env::current_exe().expect("test executable");
+        let dir = exe
+            .parent()
+            .and_then(Path::parent)
+            .expect("target directory")
+            .to_path_buf();
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let mut build = Command::new(cargo);
+        build.args(["build", "--bins", "-p", "servo-server", "-p", "sim-robot"]);
+        if dir.file_name().is_some_and(|p| p == "release") {
+            build.arg("--release");
+        }
+        let status = build.status().expect("cargo runs");
+        assert!(status.success(), "building the binaries");
+        dir
+    });
+    dir.join(name)
+}
+
+/// A child process that is killed when dropped.
+pub struct Process {
+    pub child: Child,
+}
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Process {
+    pub fn signal(&self, signal: &str) {
+        let _ = Command::new("kill")
+            .args([signal, &self.child.id().to_string()])
+            .status();
+    }
+
+    /// Waits up to `limit` for the exit; kills the process if it has not exited by then.
+    pub fn wait(mut self, limit: Duration) -> Option<std::process::ExitStatus> {
+        let end = std::time::Instant::now() + limit;
+        while std::time::Instant::now() < end {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return Some(status);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+}
+
+/// A running `servo-server`.
+pub struct Server {
+    pub process: Process,
+    pub http: String,
+    pub zenoh: String,
+}
+
+/// Starts `servo-server` on the given ports and waits (at most 30 s) for its ready line.
+pub fn server(http_port: u16, zenoh_port: u16, store: Option<&Path>) -> Server {
+    let mut cmd = Command::new(binary("servo-server"));
+    cmd.arg("--http-listen")
+        .arg(format!("127.0.0.1:{http_port}"))
+        .arg("--zenoh-listen")
+        .arg(format!("tcp/127.0.0.1:{zenoh_port}"))
+        .args(["--multicast-scouting", "false", "--flush-interval", "0.2"])
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped());
+    match store {
+        Some(path) => cmd.arg("--store").arg(path),
+        None => cmd.arg("--no-store"),
+    };
+    let mut child = cmd.spawn().expect("servo-server starts");
+    let stdout = child.stdout.take().expect("stdout");
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if line.starts_with("servo-server ready") {
+                let _ = tx.send(());
+            }
+        }
+    });
+    let process = Process { child };
+    rx.recv_timeout(Duration::from_secs(30))
+        .expect("servo-server ready within 30 s");
+    Server {
+        process,
+        http: format!("http://127.0.0.1:{http_port}"),
+        zenoh: format!("tcp/127.0.0.1:{zenoh_port}"),
+    }
+}
+
+/// Starts `sim-robot` with `args` (output into `out`); stdout and stderr are kept.
+pub fn robot(args: &[&str], out: &Path) -> Process {
+    let child = Command::new(binary("sim-robot"))
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .env("RUST_LOG", "warn,sim_robot=info")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("sim-robot starts");
+    Process { child }
+}
+
+/// The summary a finished run left in `out`.
+pub fn summary(out: &Path, scenario: &str) -> serde_json::Value {
+    let path = out.join(format!("{scenario}-summary.json"));
+    serde_json::from_str(
+        &std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display())),
+    )
+    .expect("summary JSON")
+}
+
+/// A fresh temporary directory for one test.
+pub fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("servo-e2e-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}

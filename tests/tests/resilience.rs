@@ -1,0 +1,201 @@
+//! What a real deployment survives: a robot that disappears, the service restarting in the
+//! middle of servoing, and a burst of invalid messages. The robot stops safely, the session
+//! resumes, nothing is lost.
+
+use std::io::BufRead;
+use std::time::{Duration, Instant};
+
+use proto::Liveness;
+use servo_client::{Client, ZenohOptions};
+use servo_e2e::*;
+
+/// Polls `f` every 50 ms until it holds or `limit` passes.
+async fn eventually(limit: Duration, mut f: impl AsyncFnMut() -> bool) -> bool {
+    let end = Instant::now() + limit;
+    while Instant::now() < end {
+        if f().await {
+            return true;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    false
+}
+
+async fn steps(client: &Client, id: &str) -> u64 {
+    client.state(id).await.map(|s| s.steps).unwrap_or(0)
+}
+
+fn records(out: &std::path::Path, scenario: &str) -> Vec<serde_json::Value> {
+    let file = std::fs::File::open(out.join(format!("{scenario}.jsonl"))).expect("step log");
+    std::io::BufReader::new(file)
+        .lines()
+        .map(|l| serde_json::from_str(&l.unwrap()).unwrap())
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_restart_and_a_burst_of_garbage_during_servoing_are_survived() {
+    let dir = temp_dir("restart");
+    let store = dir.join("sessions.redb");
+    let (hp, zp) = (free_port(), free_port());
+    let first = server(hp, zp, Some(&store));
+    let http = Client::http(&first.http, None).unwrap();
+    let zenoh_endpoint = first.zenoh.clone();
+    let out = dir.join("run");
+    // Real time at 12.5 Hz: the outage below lasts for real.
+    let robot = robot(
+        &[
+            "--scenario",
+            "paper-fig2",
+            "--connect",
+            &zenoh_endpoint,
+            "--session",
+            "arm",
+            "--duration",
+            "20",
+        ],
+        &out,
+    );
+    assert!(
+        eventually(Duration::from_secs(30), async || steps(&http, "arm").await
+            >= 10)
+        .await,
+        "servoing started"
+    );
+
+    // A burst of invalid messages on the robot's own keys, over both doors.
+    let vandal = Client::zenoh(&ZenohOptions::connect(zenoh_endpoint.clone()))
+        .await
+        .unwrap();
+    let session = vandal.zenoh_transport().unwrap().session().clone();
+    for i in 0..200u64 {
+        let payload = match i % 4 {
+            0 => "not json".to_string(),
+            1 => format!("{{\"seq\": {}, \"points\": [[1, 2]]}}", 1_000_000 + i),
+            2 => "{\"seq\": 3}".to_string(),
+            _ => "[".to_string(),
+        };
+        session
+            .put("servo/sessions/arm/features", payload)
+            .await
+            .unwrap();
+    }
+    for _ in 0..50 {
+        let bad = proto::Measurement {
+            seq: 9_000_000,
+            points: vec![Some([f64::MAX, 0.0])],
+            depths: None,
+        };
+        assert!(
+            http.step("arm", &bad, Duration::from_secs(2))
+                .await
+                .is_err()
+        );
+    }
+    let before = http.state("arm").await.unwrap();
+    assert!(
+        before.rejected >= 100,
+        "the refusals were counted: {}",
+        before.rejected
+    );
+    vandal.close().await;
+
+    // The service dies in the middle of servoing, and comes back on the same ports.
+    first.process.signal("-KILL");
+    drop(first);
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let second = server(hp, zp, Some(&store));
+    let status = robot
+        .wait(Duration::from_secs(120))
+        .expect("sim-robot finished");
+    assert!(status.success(), "sim-robot: {status}");
+    let s = summary(&out, "paper-fig2");
+    assert!(
+        s["timeouts"].as_u64().unwrap() > 0,
+        "the robot noticed the outage: {s}"
+    );
+    assert_eq!(s["converged"], true, "{s}");
+    assert!(s["final_rms_px"].as_f64().unwrap() < 0.5, "{s}");
+    // While no twist came, the arm did not move.
+    let log = records(&out, "paper-fig2");
+    let stopped: Vec<&serde_json::Value> =
+        log.iter().filter(|r| r["status"] == "no_twist").collect();
+    assert!(!stopped.is_empty());
+    for r in stopped {
+        assert!(
+            r["qd"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .all(|v| v.as_f64() == Some(0.0)),
+            "moving without twists: {r}"
+        );
+    }
+    // Nothing was lost: the session came back with its configuration and set-point.
+    let http = Client::http(&second.http, None).unwrap();
+    let after = http.state("arm").await.unwrap();
+    assert_eq!(after.config, before.config);
+    assert_eq!(after.setpoint, before.setpoint);
+    drop(second);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_robot_that_disappears_leaves_a_stale_session_that_resumes() {
+    let dir = temp_dir("vanish");
+    let server = server(free_port(), free_port(), None);
+    let http = Client::http(&server.http, None).unwrap();
+    let robot = robot(
+        &[
+            "--scenario",
+            "paper-fig2",
+            "--connect",
+            &server.zenoh,
+            "--session",
+            "arm2",
+            "--duration",
+            "20",
+        ],
+        &dir.join("a"),
+    );
+    assert!(
+        eventually(Duration::from_secs(30), async || steps(&http, "arm2").await
+            >= 5)
+        .await
+    );
+    assert_eq!(http.state("arm2").await.unwrap().liveness, Liveness::Active);
+    robot.signal("-KILL");
+    let _ = robot.wait(Duration::from_secs(10));
+    assert!(
+        eventually(Duration::from_secs(5), async || http
+            .state("arm2")
+            .await
+            .unwrap()
+            .liveness
+            == Liveness::Stale)
+        .await,
+        "the session went stale"
+    );
+    // A new robot takes the session over and converges.
+    let again = servo_e2e::robot(
+        &[
+            "--scenario",
+            "paper-fig2",
+            "--connect",
+            &server.zenoh,
+            "--session",
+            "arm2",
+            "--fast",
+        ],
+        &dir.join("b"),
+    );
+    assert!(
+        again
+            .wait(Duration::from_secs(300))
+            .expect("finished")
+            .success()
+    );
+    assert_eq!(summary(&dir.join("b"), "paper-fig2")["converged"], true);
+    drop(server);
+    let _ = std::fs::remove_dir_all(&dir);
+}
