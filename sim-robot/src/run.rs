@@ -137,7 +137,9 @@ pub async fn run(
     let mut frame_times = Vec::new();
     for seq in 0..frames {
         if pace == Pace::RealTime {
-            frame_times.push(ticker.tick().await);
+            ticker.tick().await;
+            // When the frame really started, not when it was scheduled: that is the jitter.
+            frame_times.push(tokio::time::Instant::now());
         }
         let (points, true_depths) =
             scenario
