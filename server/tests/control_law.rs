@@ -1324,19 +1324,35 @@ fn delayed_run(law_delay: f64) -> (f64, f64) {
     let start = object(0.35);
     let goal = displaced(&start, 0.2, [0.03, -0.02, 0.12]);
     let truth: Vec<f64> = start.iter().map(|p| 1.0 / p[2]).collect();
-    let law = ServoLaw::new(ServoConfig { actuation_delay: law_delay, ..config(ADAPTIVE, 0.1) }).unwrap();
+    let law = ServoLaw::new(ServoConfig {
+        actuation_delay: law_delay,
+        ..config(ADAPTIVE, 0.1)
+    })
+    .unwrap();
     let estimator = NonlinearDepthAdaptation::new(adaptation(1e-5, 1e6), &[0.2; 12]).unwrap();
     let mut state = ServoState::new(&law, 12, Some(estimator)).unwrap();
     law.set_desired(&mut state, &pixels(&goal)).unwrap();
     let error = |s: &ServoState<NonlinearDepthAdaptation>| {
-        s.inverse_depths().iter().zip(&truth).map(|(x, y)| (x - y).abs()).sum::<f64>() / 12.0
+        s.inverse_depths()
+            .iter()
+            .zip(&truth)
+            .map(|(x, y)| (x - y).abs())
+            .sum::<f64>()
+            / 12.0
     };
     let before = error(&state);
     let mut p = image_plane(&pixels(&start));
     let mut previous = Twist::ZERO;
     for k in 0..60u64 {
         let out = law
-            .step(&mut state, &Measurement { sequence: k, points: &seen(&to_pixels(&p)), depths: None })
+            .step(
+                &mut state,
+                &Measurement {
+                    sequence: k,
+                    points: &seen(&to_pixels(&p)),
+                    depths: None,
+                },
+            )
             .unwrap();
         let acting = Twist {
             linear: previous.linear * a + out.twist.linear * (1.0 - a),
@@ -1353,7 +1369,23 @@ fn the_actuation_delay_is_credited_to_the_twists_that_acted() {
     let (before, compensated) = delayed_run(0.7 * T);
     let (_, uncompensated) = delayed_run(0.0);
     assert!(compensated < 0.01 * before, "{before} -> {compensated}");
-    assert!(compensated < 0.1 * uncompensated, "compensated {compensated} vs not {uncompensated}");
-    assert!(ServoLaw::new(ServoConfig { actuation_delay: T, ..config(ADAPTIVE, 0.1) }).is_err(), "a delay of a whole period");
-    assert!(ServoLaw::new(ServoConfig { actuation_delay: -0.01, ..config(ADAPTIVE, 0.1) }).is_err());
+    assert!(
+        compensated < 0.1 * uncompensated,
+        "compensated {compensated} vs not {uncompensated}"
+    );
+    assert!(
+        ServoLaw::new(ServoConfig {
+            actuation_delay: T,
+            ..config(ADAPTIVE, 0.1)
+        })
+        .is_err(),
+        "a delay of a whole period"
+    );
+    assert!(
+        ServoLaw::new(ServoConfig {
+            actuation_delay: -0.01,
+            ..config(ADAPTIVE, 0.1)
+        })
+        .is_err()
+    );
 }

@@ -505,3 +505,58 @@ async fn silence_and_a_departed_robot_make_the_session_stale() {
     zenoh.close().await;
     running.service.shutdown().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn limits_protect_the_service_and_openapi_lists_every_route() {
+    let running = start(|s| {
+        s.limits.max_sessions = 2;
+        s.limits.max_points = 8;
+    })
+    .await;
+    let client = Client::http(&running.http, None).unwrap();
+    client.create(&config("one")).await.unwrap();
+    let mut big = config("big");
+    big.points = 9;
+    big.setpoint = None;
+    assert!(
+        matches!(client.create(&big).await, Err(ClientError::Rejected { code, .. }) if code == "limit_reached")
+    );
+    client.create(&config("two")).await.unwrap();
+    let (s, b) = raw(
+        &running.http,
+        "POST",
+        "/v1/sessions",
+        JSON,
+        &serde_json::to_string(&config("three")).unwrap(),
+    )
+    .await;
+    assert_eq!((s, code_of(&b).as_str()), (429, "limit_reached"));
+    assert_eq!(client.list().await.unwrap().sessions.len(), 2);
+
+    let (s, doc) = raw(&running.http, "GET", "/v1/openapi.json", "", "").await;
+    assert_eq!(s, 200);
+    let doc: serde_json::Value = serde_json::from_str(&doc).unwrap();
+    for path in [
+        "/v1/sessions",
+        "/v1/sessions/{id}",
+        "/v1/sessions/{id}/setpoint",
+        "/v1/sessions/{id}/measurements",
+        "/v1/sessions/{id}/reset",
+        "/v1/sessions/{id}/history",
+        "/healthz",
+        "/metrics",
+        "/v1/openapi.json",
+    ] {
+        assert!(
+            doc["paths"][path].is_object(),
+            "{path} missing from the OpenAPI document"
+        );
+    }
+    for schema in ["SessionConfig", "Measurement", "StepResult", "ErrorBody"] {
+        assert!(
+            doc["components"]["schemas"][schema].is_object(),
+            "{schema} missing"
+        );
+    }
+    running.service.shutdown().await.unwrap();
+}
