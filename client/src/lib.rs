@@ -169,26 +169,32 @@ impl Client {
     }
 
     pub async fn delete(&self, id: &str) -> Result<(), ClientError> {
+        self.act(id, Method::DELETE, "", "delete").await
+    }
+
+    /// A call that changes a session and answers nothing worth reading: HTTP `method` on
+    /// `/v1/sessions/{id}{http_suffix}`, or a `get` on `<prefix>/sessions/<id>/<zenoh_leaf>`.
+    async fn act(
+        &self,
+        id: &str,
+        method: Method,
+        http_suffix: &str,
+        zenoh_leaf: &str,
+    ) -> Result<(), ClientError> {
         let id = checked(id)?;
         match &self.transport {
             Transport::Http(h) => {
-                h.call::<(), serde_json::Value>(
-                    Method::DELETE,
-                    &format!("/v1/sessions/{id}"),
-                    None,
-                    Some(id),
-                    CALL_TIMEOUT,
-                )
-                .await?;
-                Ok(())
+                let path = format!("/v1/sessions/{id}{http_suffix}");
+                h.call::<(), serde_json::Value>(method, &path, None, Some(id), CALL_TIMEOUT)
+                    .await?;
             }
             Transport::Zenoh(z) => {
-                let key = format!("{}/sessions/{id}/delete", z.prefix());
+                let key = format!("{}/sessions/{id}/{zenoh_leaf}", z.prefix());
                 z.query::<(), serde_json::Value>(key, None, Some(id), CALL_TIMEOUT)
                     .await?;
-                Ok(())
             }
         }
+        Ok(())
     }
 
     /// Sets the desired image points (pixels).
@@ -347,26 +353,7 @@ impl Client {
 
     /// Back to the initial depth estimates.
     pub async fn reset(&self, id: &str) -> Result<(), ClientError> {
-        let id = checked(id)?;
-        match &self.transport {
-            Transport::Http(h) => {
-                h.call::<(), serde_json::Value>(
-                    Method::POST,
-                    &format!("/v1/sessions/{id}/reset"),
-                    None,
-                    Some(id),
-                    CALL_TIMEOUT,
-                )
-                .await?;
-                Ok(())
-            }
-            Transport::Zenoh(z) => {
-                let key = format!("{}/sessions/{id}/reset", z.prefix());
-                z.query::<(), serde_json::Value>(key, None, Some(id), CALL_TIMEOUT)
-                    .await?;
-                Ok(())
-            }
-        }
+        self.act(id, Method::POST, "/reset", "reset").await
     }
 
     /// Closes the transport (bounded in time).

@@ -267,13 +267,19 @@ proptest! {
     }
 }
 
-/// A closed loop of the adaptive law on the Euler model with the true inverse depths `truth`.
-/// Returns the mean absolute inverse-depth error before and after.
-fn adaptive_run(gamma2: f64, steps: usize) -> (f64, f64) {
+/// A closed loop of the adaptive law on the Euler model (4) with the true inverse depths,
+/// with an actuation delay in the plant: over each period the previous twist acts for the
+/// fraction `plant_delay` and the new one for the rest (0: the model (4) itself). The law is
+/// told `law_delay` seconds. Returns the mean inverse-depth error before and after.
+fn adaptive_run_with(gamma2: f64, steps: usize, plant_delay: f64, law_delay: f64) -> (f64, f64) {
     let start = object(0.35);
     let goal = displaced(&start, 0.2, [0.03, -0.02, 0.12]);
     let truth: Vec<f64> = start.iter().map(|p| 1.0 / p[2]).collect();
-    let law = ServoLaw::new(config(ADAPTIVE, 0.1)).unwrap();
+    let law = ServoLaw::new(ServoConfig {
+        actuation_delay: law_delay,
+        ..config(ADAPTIVE, 0.1)
+    })
+    .unwrap();
     let estimator = NonlinearDepthAdaptation::new(adaptation(1e-5, gamma2), &[0.2; 12]).unwrap();
     let mut state = ServoState::new(&law, 12, Some(estimator)).unwrap();
     law.set_desired(&mut state, &pixels(&goal)).unwrap();
@@ -287,6 +293,7 @@ fn adaptive_run(gamma2: f64, steps: usize) -> (f64, f64) {
     };
     let before = error(&state);
     let mut p = image_plane(&pixels(&start));
+    let mut previous = Twist::ZERO;
     for k in 0..steps {
         let px = to_pixels(&p);
         let out = law
@@ -299,9 +306,18 @@ fn adaptive_run(gamma2: f64, steps: usize) -> (f64, f64) {
                 },
             )
             .unwrap();
-        p = euler_step(&p, &truth, &out.twist);
+        let acting = Twist {
+            linear: previous.linear * plant_delay + out.twist.linear * (1.0 - plant_delay),
+            angular: previous.angular * plant_delay + out.twist.angular * (1.0 - plant_delay),
+        };
+        p = euler_step(&p, &truth, &acting);
+        previous = out.twist;
     }
     (before, error(&state))
+}
+
+fn adaptive_run(gamma2: f64, steps: usize) -> (f64, f64) {
+    adaptive_run_with(gamma2, steps, 0.0, 0.0)
 }
 
 #[test]
@@ -1316,52 +1332,8 @@ fn reset_returns_to_the_initial_estimates() {
     assert_eq!(state.last_sequence(), None);
 }
 
-/// The Euler model with an actuation delay: over each period the previous twist acts for
-/// the fraction `a` and the new one for the rest. Returns the mean inverse-depth error
-/// before and after, for a law told `law_delay` seconds of delay.
 fn delayed_run(law_delay: f64) -> (f64, f64) {
-    let a = 0.7;
-    let start = object(0.35);
-    let goal = displaced(&start, 0.2, [0.03, -0.02, 0.12]);
-    let truth: Vec<f64> = start.iter().map(|p| 1.0 / p[2]).collect();
-    let law = ServoLaw::new(ServoConfig {
-        actuation_delay: law_delay,
-        ..config(ADAPTIVE, 0.1)
-    })
-    .unwrap();
-    let estimator = NonlinearDepthAdaptation::new(adaptation(1e-5, 1e6), &[0.2; 12]).unwrap();
-    let mut state = ServoState::new(&law, 12, Some(estimator)).unwrap();
-    law.set_desired(&mut state, &pixels(&goal)).unwrap();
-    let error = |s: &ServoState<NonlinearDepthAdaptation>| {
-        s.inverse_depths()
-            .iter()
-            .zip(&truth)
-            .map(|(x, y)| (x - y).abs())
-            .sum::<f64>()
-            / 12.0
-    };
-    let before = error(&state);
-    let mut p = image_plane(&pixels(&start));
-    let mut previous = Twist::ZERO;
-    for k in 0..60u64 {
-        let out = law
-            .step(
-                &mut state,
-                &Measurement {
-                    sequence: k,
-                    points: &seen(&to_pixels(&p)),
-                    depths: None,
-                },
-            )
-            .unwrap();
-        let acting = Twist {
-            linear: previous.linear * a + out.twist.linear * (1.0 - a),
-            angular: previous.angular * a + out.twist.angular * (1.0 - a),
-        };
-        p = euler_step(&p, &truth, &acting);
-        previous = out.twist;
-    }
-    (before, error(&state))
+    adaptive_run_with(1e6, 60, 0.7, law_delay)
 }
 
 #[test]
