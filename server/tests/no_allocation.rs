@@ -1,0 +1,123 @@
+//! The control law allocates nothing per step: a counting global allocator watches 200 steps
+//! of each law (after the state was built), for 4, 12 and 64 points.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use servo_server::control::*;
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn frame(n: usize, shift: f64) -> Vec<Option<PixelPoint>> {
+    let k = Intrinsics::new(800.0, 800.0, 320.0, 240.0).unwrap();
+    (0..n)
+        .map(|i| {
+            let a = i as f64 * std::f64::consts::TAU / n as f64;
+            let r = if i % 2 == 0 { 0.08 } else { 0.05 };
+            k.project([
+                r * a.cos() + shift,
+                r * a.sin(),
+                0.4 + 0.05 * ((i % 3) as f64 - 1.0) - shift,
+            ])
+        })
+        .collect()
+}
+
+#[test]
+fn a_step_allocates_nothing() {
+    let laws = [
+        Law::KnownDepth,
+        Law::Adaptive {
+            difference: FlowDifference::Forward,
+        },
+        Law::Adaptive {
+            difference: FlowDifference::Lagged,
+        },
+        Law::FixedDepth {
+            depth: 0.4,
+            at: InteractionAt::Mean,
+        },
+    ];
+    for kind in laws {
+        for n in [4usize, 12, 64] {
+            let law = ServoLaw::new(ServoConfig {
+                intrinsics: Intrinsics::new(800.0, 800.0, 320.0, 240.0).unwrap(),
+                period: 0.08,
+                sigma: 0.1,
+                law: kind,
+                limits: VelocityLimits {
+                    max_linear: 0.1,
+                    max_angular: 0.5,
+                },
+                singularity: SingularityThresholds {
+                    slow: 1e4,
+                    halt: 1e6,
+                },
+                hold_samples: 1,
+                actuation_delay: 0.05,
+                filter: Some(LowPass::new(0.3).unwrap()),
+                convergence_tolerance: 0.01,
+            })
+            .unwrap();
+            let estimator = matches!(kind, Law::Adaptive { .. }).then(|| {
+                let cfg = AdaptationConfig {
+                    gamma1: 1e-5,
+                    gamma2: 2e5,
+                    freeze_below: 1e-4,
+                    min_flow: 1e-6,
+                    z_min: 0.05,
+                    z_max: 5.0,
+                };
+                NonlinearDepthAdaptation::new(cfg, &vec![0.2; n]).unwrap()
+            });
+            let mut state = ServoState::new(&law, n, estimator).unwrap();
+            let goal: Vec<PixelPoint> = frame(n, 0.03).into_iter().map(Option::unwrap).collect();
+            law.set_desired(&mut state, &goal).unwrap();
+            // Every other frame misses a point (with n = 4 that leaves too few: no update).
+            let mut frames = [frame(n, 0.0), frame(n, 0.002)];
+            frames[1][1] = None;
+            let depths = vec![Some(0.4); n];
+            let before = ALLOCATIONS.load(Ordering::Relaxed);
+            let mut updated = 0;
+            for seq in 0..200u64 {
+                let m = Measurement {
+                    sequence: seq,
+                    points: &frames[(seq % 2) as usize],
+                    depths: Some(&depths),
+                };
+                let out = law.step(&mut state, &m).unwrap();
+                updated += usize::from(matches!(out.estimator, EstimatorOutcome::Updated { .. }));
+            }
+            let allocations = ALLOCATIONS.load(Ordering::Relaxed) - before;
+            assert_eq!(
+                allocations, 0,
+                "{kind:?}, n = {n}: {allocations} allocations in 200 steps"
+            );
+            if matches!(kind, Law::Adaptive { .. }) {
+                assert!(
+                    updated >= 50,
+                    "the estimator really ran ({updated} updates)"
+                );
+            }
+        }
+    }
+}
