@@ -14,7 +14,7 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 use tokio::sync::{mpsc, oneshot};
 use zenoh::Wait;
-use zenoh::pubsub::Subscriber;
+use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
 
 use crate::error::ClientError;
@@ -73,6 +73,8 @@ struct Waiters {
 
 struct SessionTwists {
     waiters: Arc<Mutex<Waiters>>,
+    /// Declared once: putting through a declared publisher skips resolving the key each time.
+    features: Publisher<'static>,
     _subscriber: Subscriber<()>,
 }
 
@@ -139,8 +141,19 @@ impl ZenohTransport {
             })
             .await
             .map_err(|e| ClientError::Unreachable(format!("subscribing to twists: {e}")))?;
+        let features = self
+            .session
+            .declare_publisher(keys::features(&self.prefix, id))
+            .priority(Priority::RealTime)
+            .express(true)
+            .congestion_control(CongestionControl::Drop)
+            .await
+            .map_err(|e| {
+                ClientError::Unreachable(format!("declaring the measurement publisher: {e}"))
+            })?;
         let t = Arc::new(SessionTwists {
             waiters,
+            features,
             _subscriber: subscriber,
         });
         map.insert(id.to_string(), t.clone());
@@ -159,13 +172,7 @@ impl ZenohTransport {
         locked(&twists.waiters).by_seq.insert(m.seq, tx);
         let payload =
             serde_json::to_vec(m).map_err(|e| ClientError::InvalidArgument(e.to_string()))?;
-        let sent = self
-            .session
-            .put(keys::features(&self.prefix, id), payload)
-            .priority(Priority::RealTime)
-            .express(true)
-            .congestion_control(CongestionControl::Drop)
-            .await;
+        let sent = twists.features.put(payload).await;
         if let Err(e) = sent {
             locked(&twists.waiters).by_seq.remove(&m.seq);
             return Err(ClientError::Unreachable(format!(

@@ -31,7 +31,16 @@ pub fn binary(name: &str) -> PathBuf {
             .to_path_buf();
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut build = Command::new(cargo);
-        build.args(["build", "--bins", "-p", "servo-server", "-p", "sim-robot"]);
+        build.args([
+            "build",
+            "--bins",
+            "-p",
+            "servo-server",
+            "-p",
+            "sim-robot",
+            "-p",
+            "servo-e2e",
+        ]);
         if dir.file_name().is_some_and(|p| p == "release") {
             build.arg("--release");
         }

@@ -1,0 +1,535 @@
+//! `servo-bench`: the control path measured against the network floor, and at fleet scale.
+//!
+//! In one run, on loopback, with the real `servo-server` process:
+//! 1. the floor: a zenoh ping-pong with a separate process that echoes from its subscriber
+//!    callback (as the service answers from its own), and an HTTP echo route on the same
+//!    axum stack; payloads are the benchmark's measurement JSON;
+//! 2. the service's round trip, measurement out and twist back, for one session, over zenoh
+//!    and over HTTP, as latency histograms, with the ratio of each percentile to the floor;
+//! 3. N simulated robots at 12.5 Hz each against one service: per-robot round trips, twists
+//!    lost (no answer within a period) or late, the service's CPU use, and the largest N
+//!    that keeps p99 below 5 ms with nothing lost.
+//!
+//! `cargo run --release -p servo-e2e --bin servo-bench -- --robots 100,1000,5000`
+//! (`--quick` is the small case the test suite runs).
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use hdrhistogram::Histogram;
+use servo_client::{Client, ZenohOptions};
+use zenoh::Wait;
+use zenoh::qos::{CongestionControl, Priority};
+
+#[derive(Debug, Parser)]
+#[command(name = "servo-bench")]
+struct Args {
+    /// Round trips per single-session measurement.
+    #[arg(long, default_value_t = 2000)]
+    samples: usize,
+    /// Fleet sizes to run, robots at 12.5 Hz each.
+    #[arg(long, value_delimiter = ',', default_value = "100,1000")]
+    robots: Vec<usize>,
+    /// Seconds each fleet size runs.
+    #[arg(long, default_value_t = 10.0)]
+    duration: f64,
+    /// The small case: 200 samples, 5 robots for 1 s.
+    #[arg(long)]
+    quick: bool,
+    /// Also write the results as JSON here.
+    #[arg(long)]
+    json: Option<std::path::PathBuf>,
+    #[command(subcommand)]
+    role: Option<Role>,
+}
+
+#[derive(Debug, Subcommand)]
+enum Role {
+    /// The floor's far side (started by the benchmark itself): zenoh pong and HTTP echo.
+    Floor {
+        #[arg(long)]
+        zenoh: String,
+        #[arg(long)]
+        http: String,
+    },
+}
+
+const PERIOD: Duration = Duration::from_millis(80);
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn zenoh_config(listen: Option<&str>, connect: Option<&str>) -> anyhow::Result<zenoh::Config> {
+    let mut c = zenoh::Config::default();
+    let mut set = |k: &str, v: String| {
+        c.insert_json5(k, &v)
+            .map_err(|e| anyhow::anyhow!("{k}: {e}"))
+    };
+    set("scouting/multicast/enabled", "false".into())?;
+    set(
+        "listen/endpoints",
+        serde_json::to_string(&listen.map_or(vec![], |l| vec![l]))?,
+    )?;
+    set(
+        "connect/endpoints",
+        serde_json::to_string(&connect.map_or(vec![], |c| vec![c]))?,
+    )?;
+    set("transport/link/tx/queue/size/real_time", "16".into())?;
+    Ok(c)
+}
+
+/// The far side of the floor measurements.
+async fn floor(zenoh_listen: String, http: String) -> anyhow::Result<()> {
+    let session = zenoh::open(zenoh_config(Some(&zenoh_listen), None)?)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let pong = session
+        .declare_publisher("bench/pong")
+        .priority(Priority::RealTime)
+        .express(true)
+        .congestion_control(CongestionControl::Drop)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let _ping = session
+        .declare_subscriber("bench/ping")
+        .callback(move |sample| {
+            let _ = pong.put(sample.payload().clone()).wait();
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let app = axum::Router::new().route(
+        "/echo",
+        axum::routing::post(
+            |axum::Json(v): axum::Json<serde_json::Value>| async move { axum::Json(v) },
+        ),
+    );
+    let listener = tokio::net::TcpListener::bind(&http).await?;
+    println!("floor ready");
+    axum::serve(listener, app).await?;
+    Ok(())
+}
+
+struct Killed(Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn wait_ready(child: &mut Child, line: &str) -> anyhow::Result<()> {
+    let stdout = child.stdout.take().context("stdout")?;
+    let (tx, rx) = std::sync::mpsc::channel();
+    let line = line.to_string();
+    std::thread::spawn(move || {
+        for l in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if l.starts_with(&line) {
+                let _ = tx.send(());
+            }
+        }
+    });
+    rx.recv_timeout(Duration::from_secs(30))
+        .context("process ready")
+}
+
+fn spawn_server(http: u16, zenoh: u16) -> anyhow::Result<Killed> {
+    let exe = std::env::current_exe()?;
+    let server = exe.parent().context("target dir")?.join("servo-server");
+    let mut child = Command::new(&server)
+        .args([
+            "--http-listen",
+            &format!("127.0.0.1:{http}"),
+            "--zenoh-listen",
+            &format!("tcp/127.0.0.1:{zenoh}"),
+        ])
+        .args(["--no-store", "--max-sessions", "100000"])
+        .env("RUST_LOG", "error")
+        .stdout(Stdio::piped())
+        .spawn()
+        .with_context(|| {
+            format!(
+                "starting {} (build it: cargo build --release -p servo-server)",
+                server.display()
+            )
+        })?;
+    wait_ready(&mut child, "servo-server ready")?;
+    Ok(Killed(child))
+}
+
+/// CPU seconds (user + system) the process has used.
+fn cpu_seconds(pid: u32) -> Option<f64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let fields: Vec<&str> = stat.rsplit(')').next()?.split_whitespace().collect();
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
+fn histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 60_000_000, 3).expect("histogram bounds")
+}
+
+fn us(d: Duration) -> u64 {
+    (d.as_nanos() / 1000).max(1) as u64
+}
+
+#[derive(serde::Serialize, Clone, Copy, Default)]
+struct Percentiles {
+    p50_us: u64,
+    p99_us: u64,
+    p999_us: u64,
+    max_us: u64,
+}
+
+fn percentiles(h: &Histogram<u64>) -> Percentiles {
+    Percentiles {
+        p50_us: h.value_at_quantile(0.5),
+        p99_us: h.value_at_quantile(0.99),
+        p999_us: h.value_at_quantile(0.999),
+        max_us: h.max(),
+    }
+}
+
+fn camera() -> proto::Camera {
+    proto::Camera {
+        fx: 800.0,
+        fy: 800.0,
+        cx: 320.0,
+        cy: 240.0,
+    }
+}
+
+fn scene(shift: f64) -> Vec<[f64; 2]> {
+    (0..12)
+        .map(|i| {
+            let a = i as f64 * std::f64::consts::TAU / 12.0;
+            let r = if i % 2 == 0 { 0.08 } else { 0.05 };
+            let z = 0.4 + 0.04 * ((i % 3) as f64 - 1.0);
+            [
+                800.0 * (r * a.cos() + shift) / z + 320.0,
+                800.0 * (r * a.sin()) / z + 240.0,
+            ]
+        })
+        .collect()
+}
+
+fn session_config(id: &str) -> proto::SessionConfig {
+    let mut c = proto::SessionConfig::new(camera(), 12);
+    c.id = Some(id.into());
+    c.setpoint = Some(scene(0.0));
+    c.watchdog = 5.0;
+    c.history = 16;
+    c
+}
+
+fn measurement(seq: u64) -> proto::Measurement {
+    let shift = 0.01 + 0.0005 * (seq % 2) as f64;
+    proto::Measurement {
+        seq,
+        points: scene(shift).into_iter().map(Some).collect(),
+        depths: None,
+    }
+}
+
+async fn zenoh_floor(
+    endpoint: &str,
+    samples: usize,
+    payload: &[u8],
+) -> anyhow::Result<Histogram<u64>> {
+    let session = zenoh::open(zenoh_config(None, Some(endpoint))?)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<()>();
+    let _pong = session
+        .declare_subscriber("bench/pong")
+        .callback(move |_| {
+            let _ = tx.send(());
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let ping = session
+        .declare_publisher("bench/ping")
+        .priority(Priority::RealTime)
+        .express(true)
+        .congestion_control(CongestionControl::Drop)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let mut h = histogram();
+    for i in 0..samples + samples / 10 {
+        let t = Instant::now();
+        ping.put(payload.to_vec())
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        tokio::time::timeout(Duration::from_secs(2), rx.recv())
+            .await
+            .context("pong within 2 s")?;
+        if i >= samples / 10 {
+            h.record(us(t.elapsed()))?;
+        }
+    }
+    let _ = session.close().await;
+    Ok(h)
+}
+
+async fn http_floor(
+    base: &str,
+    samples: usize,
+    body: &serde_json::Value,
+) -> anyhow::Result<Histogram<u64>> {
+    let client = servo_client::http::HttpTransport::new(base, None)?;
+    let mut h = histogram();
+    for i in 0..samples + samples / 10 {
+        let t = Instant::now();
+        let _: Option<serde_json::Value> = client
+            .call(
+                hyper::Method::POST,
+                "/echo",
+                Some(body),
+                None,
+                Duration::from_secs(2),
+            )
+            .await?;
+        if i >= samples / 10 {
+            h.record(us(t.elapsed()))?;
+        }
+    }
+    Ok(h)
+}
+
+async fn service_round_trips(
+    client: &Client,
+    id: &str,
+    samples: usize,
+) -> anyhow::Result<Histogram<u64>> {
+    client.configure(id, &session_config(id)).await?;
+    let mut h = histogram();
+    for seq in 0..(samples + samples / 10) as u64 {
+        let m = measurement(seq);
+        let t = Instant::now();
+        client.step(id, &m, Duration::from_secs(2)).await?;
+        if seq as usize >= samples / 10 {
+            h.record(us(t.elapsed()))?;
+        }
+    }
+    Ok(h)
+}
+
+#[derive(serde::Serialize)]
+struct FleetResult {
+    robots: usize,
+    steps_per_second: f64,
+    round_trip: Percentiles,
+    sent: u64,
+    /// Measurements the service stepped: `sent - service_steps` were lost on the way in.
+    service_steps: u64,
+    lost: u64,
+    late: u64,
+    service_cpu_percent: Option<f64>,
+}
+
+async fn fleet(robots: usize, duration: f64) -> anyhow::Result<FleetResult> {
+    let (hp, zp) = (free_port(), free_port());
+    let server = spawn_server(hp, zp)?;
+    let http = Client::http(&format!("http://127.0.0.1:{hp}"), None)?;
+    for i in 0..robots {
+        http.create(&session_config(&format!("r{i}"))).await?;
+    }
+    let client =
+        Arc::new(Client::zenoh(&ZenohOptions::connect(format!("tcp/127.0.0.1:{zp}"))).await?);
+    // Declare every robot's twist subscription before the clock starts.
+    for i in 0..robots {
+        client
+            .step(&format!("r{i}"), &measurement(0), Duration::from_secs(5))
+            .await?;
+    }
+    let cpu_before = cpu_seconds(server.0.id());
+    let started = Instant::now();
+    let frames = (duration / PERIOD.as_secs_f64()).round() as u64;
+    let mut tasks = Vec::new();
+    for i in 0..robots {
+        let client = client.clone();
+        let phase = PERIOD.mul_f64(i as f64 / robots as f64);
+        tasks.push(tokio::spawn(async move {
+            let id = format!("r{i}");
+            let mut h = histogram();
+            let (mut lost, mut late) = (0u64, 0u64);
+            let start = tokio::time::Instant::now() + phase;
+            let mut ticker = tokio::time::interval_at(start, PERIOD);
+            ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+            for seq in 1..=frames {
+                ticker.tick().await;
+                let t = Instant::now();
+                match client.step(&id, &measurement(seq), PERIOD).await {
+                    Ok(_) => {
+                        let rtt = t.elapsed();
+                        let _ = h.record(us(rtt));
+                        if rtt > PERIOD {
+                            late += 1;
+                        }
+                    }
+                    Err(_) => lost += 1,
+                }
+            }
+            (h, lost, late)
+        }));
+    }
+    let mut all = histogram();
+    let (mut lost, mut late) = (0, 0);
+    for t in tasks {
+        let (h, l, la) = t.await?;
+        all.add(&h)?;
+        lost += l;
+        late += la;
+    }
+    let elapsed = started.elapsed().as_secs_f64();
+    // What the service itself stepped (the warm-up step of each session included).
+    let service_steps: u64 = http
+        .list()
+        .await?
+        .sessions
+        .iter()
+        .map(|s| s.steps)
+        .sum::<u64>()
+        - robots as u64;
+    let cpu = match (cpu_before, cpu_seconds(server.0.id())) {
+        (Some(a), Some(b)) => Some(100.0 * (b - a) / elapsed),
+        _ => None,
+    };
+    drop(server);
+    Ok(FleetResult {
+        robots,
+        steps_per_second: all.len() as f64 / elapsed,
+        round_trip: percentiles(&all),
+        sent: robots as u64 * frames,
+        service_steps,
+        lost,
+        late,
+        service_cpu_percent: cpu,
+    })
+}
+
+fn ratio(a: Percentiles, floor: Percentiles) -> [f64; 4] {
+    let r = |x: u64, y: u64| x as f64 / y.max(1) as f64;
+    [
+        r(a.p50_us, floor.p50_us),
+        r(a.p99_us, floor.p99_us),
+        r(a.p999_us, floor.p999_us),
+        r(a.max_us, floor.max_us),
+    ]
+}
+
+#[tokio::main(flavor = "multi_thread")]
+async fn main() -> anyhow::Result<()> {
+    let mut args = Args::parse();
+    if let Some(Role::Floor { zenoh, http }) = args.role {
+        return floor(zenoh, http).await;
+    }
+    if args.quick {
+        args.samples = 200;
+        args.robots = vec![5];
+        args.duration = 1.0;
+    }
+    let payload = serde_json::to_vec(&measurement(1))?;
+    let body: serde_json::Value = serde_json::from_slice(&payload)?;
+
+    let (fz, fh) = (free_port(), free_port());
+    let mut far = Command::new(std::env::current_exe()?)
+        .args([
+            "floor",
+            "--zenoh",
+            &format!("tcp/127.0.0.1:{fz}"),
+            "--http",
+            &format!("127.0.0.1:{fh}"),
+        ])
+        .stdout(Stdio::piped())
+        .spawn()?;
+    wait_ready(&mut far, "floor ready")?;
+    let far = Killed(far);
+    let zf =
+        percentiles(&zenoh_floor(&format!("tcp/127.0.0.1:{fz}"), args.samples, &payload).await?);
+    let hf =
+        percentiles(&http_floor(&format!("http://127.0.0.1:{fh}"), args.samples, &body).await?);
+    drop(far);
+
+    let (hp, zp) = (free_port(), free_port());
+    let server = spawn_server(hp, zp)?;
+    let zc = Client::zenoh(&ZenohOptions::connect(format!("tcp/127.0.0.1:{zp}"))).await?;
+    let hc = Client::http(&format!("http://127.0.0.1:{hp}"), None)?;
+    let zs = percentiles(&service_round_trips(&zc, "bench-zenoh", args.samples).await?);
+    let hs = percentiles(&service_round_trips(&hc, "bench-http", args.samples).await?);
+    zc.close().await;
+    drop(server);
+
+    println!(
+        "round trips on loopback, {} samples each, microseconds:",
+        args.samples
+    );
+    println!("| path | p50 | p99 | p99.9 | max | ratio to floor (p50 / p99 / p99.9 / max) |");
+    println!("| --- | --- | --- | --- | --- | --- |");
+    let row = |name: &str, p: Percentiles, r: Option<[f64; 4]>| {
+        let r = r.map_or("-".to_string(), |r| {
+            format!("{:.2} / {:.2} / {:.2} / {:.2}", r[0], r[1], r[2], r[3])
+        });
+        println!(
+            "| {name} | {} | {} | {} | {} | {r} |",
+            p.p50_us, p.p99_us, p.p999_us, p.max_us
+        );
+    };
+    row("zenoh ping-pong (floor)", zf, None);
+    row("service over zenoh", zs, Some(ratio(zs, zf)));
+    row("HTTP echo (floor)", hf, None);
+    row("service over HTTP", hs, Some(ratio(hs, hf)));
+
+    println!("\nrobots at 12.5 Hz over zenoh, {} s each:", args.duration);
+    println!(
+        "| robots | twists/s back | p50 us | p99 us | p99.9 us | max us | sent | stepped by the service | lost | late | service CPU |"
+    );
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    let mut fleets = Vec::new();
+    for &n in &args.robots {
+        let f = fleet(n, args.duration).await?;
+        println!(
+            "| {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            f.robots,
+            f.steps_per_second,
+            f.round_trip.p50_us,
+            f.round_trip.p99_us,
+            f.round_trip.p999_us,
+            f.round_trip.max_us,
+            f.sent,
+            f.service_steps,
+            f.lost,
+            f.late,
+            f.service_cpu_percent
+                .map_or("-".into(), |c| format!("{c:.0} %"))
+        );
+        fleets.push(f);
+    }
+    let holding = fleets
+        .iter()
+        .filter(|f| f.round_trip.p99_us < 5000 && f.lost == 0 && f.late == 0)
+        .map(|f| f.robots)
+        .max();
+    println!(
+        "\nlargest fleet with p99 < 5 ms and nothing lost: {}",
+        holding.map_or("none of those run".into(), |n| n.to_string())
+    );
+    if let Some(path) = &args.json {
+        let out = serde_json::json!({
+            "zenoh_floor": zf, "zenoh_service": zs, "http_floor": hf, "http_service": hs,
+            "fleets": fleets, "largest_fleet_holding": holding,
+        });
+        std::fs::write(path, serde_json::to_vec_pretty(&out)?)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,34 @@
+//! The benchmark program keeps working: its small case (a few robots for a second) runs to
+//! the end and reports every figure. The heavy cases are a benchmark, not a test.
+
+use std::process::Command;
+
+#[test]
+fn servo_bench_quick_runs_and_reports() {
+    let bench = servo_e2e::binary("servo-bench");
+    let dir = servo_e2e::temp_dir("bench");
+    let json = dir.join("bench.json");
+    let out = Command::new(bench)
+        .arg("--quick")
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .expect("servo-bench runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    for path in ["zenoh_floor", "zenoh_service", "http_floor", "http_service"] {
+        assert!(
+            report[path]["p50_us"].as_u64().unwrap() > 0,
+            "{path}: {report}"
+        );
+    }
+    let fleet = &report["fleets"][0];
+    assert_eq!(fleet["robots"], 5);
+    assert!(fleet["sent"].as_u64().unwrap() >= 60, "{fleet}");
+    let _ = std::fs::remove_dir_all(dir);
+}
