@@ -92,12 +92,20 @@ async fn a_restart_and_a_burst_of_garbage_during_servoing_are_survived() {
                 .is_err()
         );
     }
-    let before = http.state("arm").await.unwrap();
+    // 50 wrong point counts over zenoh and 50 over HTTP reach the session (the rest is not
+    // even JSON of a measurement); zenoh's may still be on their way.
     assert!(
-        before.rejected >= 100,
+        eventually(Duration::from_secs(10), async || http
+            .state("arm")
+            .await
+            .unwrap()
+            .rejected
+            >= 100)
+        .await,
         "the refusals were counted: {}",
-        before.rejected
+        http.state("arm").await.unwrap().rejected
     );
+    let before = http.state("arm").await.unwrap();
     vandal.close().await;
 
     // The service dies in the middle of servoing, and comes back on the same ports.
