@@ -105,7 +105,10 @@ pub struct Session {
     history: HistoryRing,
     steps: u64,
     rejected: u64,
-    last: Option<StepResult>,
+    /// The last step's output and the inverse depths it left, kept without allocating; the
+    /// wire result is built from them only when it is asked for.
+    last: Option<StepOutput>,
+    last_inverse_depths: Vec<f64>,
     last_seen: Option<Instant>,
     stale: bool,
     /// Estimates changed since they were last written to the store.
@@ -208,6 +211,7 @@ impl Session {
     pub fn new(id: String, mut config: SessionConfig) -> Result<Self, ServiceError> {
         let (law, state) = build(&config)?;
         config.id = Some(id.clone());
+        let n = config.points;
         Ok(Self {
             history: HistoryRing::new(config.history, config.points),
             id,
@@ -217,6 +221,7 @@ impl Session {
             steps: 0,
             rejected: 0,
             last: None,
+            last_inverse_depths: vec![0.0; n],
             last_seen: None,
             stale: false,
             dirty: false,
@@ -267,7 +272,7 @@ impl Session {
         if self.state.estimator().is_some() && out.estimator != EstimatorOutcome::NotRun {
             self.dirty = true;
         }
-        let result = self.result(&out);
+        let result = self.result(&out, self.state.inverse_depths());
         self.history.push(
             Record {
                 seq: out.sequence,
@@ -278,11 +283,13 @@ impl Session {
             },
             self.state.inverse_depths(),
         );
-        self.last = Some(result.clone());
+        self.last = Some(out);
+        self.last_inverse_depths
+            .copy_from_slice(self.state.inverse_depths());
         Ok(result)
     }
 
-    fn result(&self, out: &StepOutput) -> StepResult {
+    fn result(&self, out: &StepOutput, inverse_depths: &[f64]) -> StepResult {
         let cond = out.conditioning.condition_number;
         StepResult {
             session: self.id.clone(),
@@ -310,7 +317,7 @@ impl Session {
                 EstimatorOutcome::Frozen => EstimatorStatus::Frozen,
                 EstimatorOutcome::NotRun => EstimatorStatus::NotRun,
             },
-            depths: depths_of(self.state.inverse_depths()),
+            depths: depths_of(inverse_depths),
             error: None,
         }
     }
@@ -383,7 +390,9 @@ impl Session {
             rejected: self.rejected,
             setpoint: self.config.setpoint.clone(),
             depths: depths_of(self.state.inverse_depths()),
-            last: self.last.clone(),
+            last: self
+                .last
+                .map(|o| self.result(&o, &self.last_inverse_depths)),
         }
     }
 
@@ -394,8 +403,8 @@ impl Session {
             points: self.config.points,
             liveness: self.liveness(),
             steps: self.steps,
-            last_status: self.last.as_ref().map(|l| l.status),
-            last_rms_px: self.last.as_ref().map(|l| l.image_error.rms_px),
+            last_status: self.last.map(|o| status(o.status)),
+            last_rms_px: self.last.map(|o| o.error_rms),
         }
     }
 
