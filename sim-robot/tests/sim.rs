@@ -145,3 +145,36 @@ async fn without_twists_the_arm_stops() {
             .is_err()
     );
 }
+
+#[tokio::test(flavor = "multi_thread")]
+async fn paper_fig2_keeps_every_point_in_view_from_start_to_goal() {
+    let (service, client) = service().await;
+    let s = Scenario::load("paper-fig2").unwrap();
+    let outcome = run(&client, "in-view", &s, Pace::Fast, Duration::from_secs(5))
+        .await
+        .unwrap();
+    assert_eq!(outcome.records.len(), 250);
+    for r in &outcome.records {
+        assert!(
+            r.points.iter().all(Option::is_some),
+            "t {}: a point left the image",
+            r.t
+        );
+        for (z, estimate) in r.true_depths.iter().zip(&r.estimated_depths) {
+            assert!(estimate.is_some(), "t {}: an estimate is missing", r.t);
+            assert!((0.2..0.34).contains(z));
+        }
+    }
+    // The initial estimates are 0.2 m, up to 50 % from the true depths.
+    let worst = outcome.records[0]
+        .true_depths
+        .iter()
+        .map(|z| (z - 0.2) / 0.2)
+        .fold(0.0, f64::max);
+    assert!(
+        worst > 0.4 && worst <= 0.65,
+        "largest initial error {worst}"
+    );
+    client.close().await;
+    service.shutdown().await.unwrap();
+}
