@@ -58,9 +58,9 @@ impl ZenohOptions {
             "scouting/multicast/enabled",
             self.multicast_scouting.to_string(),
         )?;
-        // Measurements are express and dropped under congestion, like the service's twists:
-        // room for bursts (zenoh's default is 2 real-time batches).
-        set("transport/link/tx/queue/size/real_time", "16".into())?;
+        for (key, value) in keys::LINK_TUNING {
+            set(key, value.to_string())?;
+        }
         Ok(c)
     }
 }

@@ -11,6 +11,22 @@
 //! | `<prefix>/service` | service liveliness token | |
 //! | `<prefix>/robots/<id>` | robot liveliness token (optional) | |
 
+/// zenoh link settings that the service, the client and the benchmark all apply, as
+/// `(config key, JSON5 value)` pairs for `zenoh::Config::insert_json5`.
+///
+/// Measurements and twists are real-time, express and droppable under congestion: a late
+/// twist is worth less than the next one. zenoh's defaults are tuned for a quiet, fast
+/// host (2 real-time batches, a message dropped after waiting 1 ms for one); on a busy
+/// 2-core control PC a few robots stepping at once meet both. 16 batches is zenoh's
+/// maximum; 20 ms is a quarter of the paper's 80 ms period, still in time to act on.
+pub const LINK_TUNING: &[(&str, &str)] = &[
+    ("transport/link/tx/queue/size/real_time", "16"),
+    (
+        "transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+        "20000",
+    ),
+];
+
 /// The prefix when none is configured.
 pub const DEFAULT_PREFIX: &str = "servo";
 

@@ -96,13 +96,9 @@ impl ZenohSettings {
             "scouting/multicast/enabled",
             self.multicast_scouting.to_string(),
         )?;
-        // Twists are express (one message a batch) and dropped under congestion; zenoh's
-        // default of 2 real-time batches drops them as soon as a few robots step at once.
-        set(
-            &mut config,
-            "transport/link/tx/queue/size/real_time",
-            "16".into(),
-        )?;
+        for (key, value) in keys::LINK_TUNING {
+            set(&mut config, key, value.to_string())?;
+        }
         Ok(config)
     }
 }

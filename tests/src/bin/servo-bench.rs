@@ -83,7 +83,9 @@ fn zenoh_config(listen: Option<&str>, connect: Option<&str>) -> anyhow::Result<z
         "connect/endpoints",
         serde_json::to_string(&connect.map_or(vec![], |c| vec![c]))?,
     )?;
-    set("transport/link/tx/queue/size/real_time", "16".into())?;
+    for (key, value) in proto::keys::LINK_TUNING {
+        set(key, value.to_string())?;
+    }
     Ok(c)
 }
 
