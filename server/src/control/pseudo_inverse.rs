@@ -38,6 +38,7 @@ const ROUNDS: [[(usize, usize); 3]; 5] = [
 /// The relative test (Demmel and Veselic) keeps small eigenvalues accurate to that relative
 /// precision however large the others are, which is what a condition number needs.
 const RELATIVE_TOLERANCE: f64 = 1e-10;
+const TOLERANCE_SQUARED: f64 = RELATIVE_TOLERANCE * RELATIVE_TOLERANCE;
 
 /// Eigenvalues of a symmetric positive semi-definite 6x6 matrix, ascending, by parallel-order
 /// cyclic Jacobi rotations.
@@ -56,43 +57,56 @@ pub fn symmetric_eigenvalues(m: &Matrix6<f64>) -> [f64; 6] {
         let mut rotated = false;
         for round in &ROUNDS {
             // Angles first, from the matrix as it is before this round.
-            let mut rotations = [(0.0f64, 0.0f64, 0.0f64); 3];
+            // (cos, sin, tan * a_pq); the identity for a pair left alone.
+            let mut rotations = [(1.0f64, 0.0f64, 0.0f64); 3];
             let mut any = false;
             for (r, &(p, q)) in rotations.iter_mut().zip(round) {
                 let apq = a[p][q];
                 let (app, aqq) = (a[p][p], a[q][q]);
-                if apq.abs() <= RELATIVE_TOLERANCE * (app * aqq).abs().sqrt() {
+                if apq * apq <= TOLERANCE_SQUARED * (app * aqq).abs() {
                     continue;
                 }
-                // t = tan(angle), the smaller root of t^2 + 2 theta t - 1 = 0.
-                let theta = (aqq - app) / (2.0 * apq);
-                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
-                let c = 1.0 / (t * t + 1.0).sqrt();
-                *r = (t, c, t * c);
+                // The smaller of the two angles that zero a_pq: with d = a_qq - a_pp,
+                // h = sqrt(d^2 + 4 a_pq^2) and w = |d| + h, tan = 2 a_pq sgn(d) / w,
+                // cos = w / sqrt(2 h w), sin = 2 a_pq sgn(d) / sqrt(2 h w). Two square roots
+                // and one division in a row, where the textbook form chains five.
+                let d = aqq - app;
+                let h = (d * d + 4.0 * apq * apq).sqrt();
+                let w = d.abs() + h;
+                let inv = 1.0 / (2.0 * h * w).sqrt();
+                let two_apq = 2.0 * apq * 1.0f64.copysign(d);
+                // tan * a_pq, with 1 / w = 2 h inv^2.
+                let shift = two_apq * apq * (2.0 * h) * inv * inv;
+                *r = (w * inv, two_apq * inv, shift);
                 any = true;
             }
             if !any {
                 continue;
             }
             rotated = true;
-            for (&(t, c, s), &(p, q)) in rotations.iter().zip(round) {
-                if t == 0.0 {
-                    continue;
+            // The three rotations are disjoint, so the round is one similarity J^T A J: each
+            // 2x2 block between two pairs becomes R_a^T X R_b (independent, all 24 products
+            // at once), and each pair's own block is diagonalised exactly.
+            for (x, y) in [(0, 1), (0, 2), (1, 2)] {
+                let ((p, q), (pb, qb)) = (round[x], round[y]);
+                let ((ca, sa, _), (cb, sb, _)) = (rotations[x], rotations[y]);
+                let (x00, x01, x10, x11) = (a[p][pb], a[p][qb], a[q][pb], a[q][qb]);
+                let (y00, y01) = (x00 * cb - x01 * sb, x00 * sb + x01 * cb);
+                let (y10, y11) = (x10 * cb - x11 * sb, x10 * sb + x11 * cb);
+                let (z00, z01) = (ca * y00 - sa * y10, ca * y01 - sa * y11);
+                let (z10, z11) = (sa * y00 + ca * y10, sa * y01 + ca * y11);
+                (a[p][pb], a[pb][p]) = (z00, z00);
+                (a[p][qb], a[qb][p]) = (z01, z01);
+                (a[q][pb], a[pb][q]) = (z10, z10);
+                (a[q][qb], a[qb][q]) = (z11, z11);
+            }
+            for (&(_, s, shift), &(p, q)) in rotations.iter().zip(round) {
+                if s != 0.0 {
+                    a[p][p] -= shift;
+                    a[q][q] += shift;
+                    a[p][q] = 0.0;
+                    a[q][p] = 0.0;
                 }
-                let (app, aqq, apq) = (a[p][p], a[q][q], a[p][q]);
-                // Rotate columns p and q of every row (branch-free), then set the 2x2 block
-                // the one-sided update got wrong to its exact rotated value.
-                for row in a.iter_mut() {
-                    let (arp, arq) = (row[p], row[q]);
-                    row[p] = c * arp - s * arq;
-                    row[q] = s * arp + c * arq;
-                }
-                a[p] = [a[0][p], a[1][p], a[2][p], a[3][p], a[4][p], a[5][p]];
-                a[q] = [a[0][q], a[1][q], a[2][q], a[3][q], a[4][q], a[5][q]];
-                a[p][p] = app - t * apq;
-                a[q][q] = aqq + t * apq;
-                a[p][q] = 0.0;
-                a[q][p] = 0.0;
             }
         }
         if !rotated {
