@@ -145,7 +145,7 @@ impl ZenohTransport {
             .session
             .declare_publisher(keys::features(&self.prefix, id))
             .priority(Priority::RealTime)
-            .express(true)
+            .express(false)
             .congestion_control(CongestionControl::Drop)
             .await
             .map_err(|e| {

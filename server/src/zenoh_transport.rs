@@ -5,8 +5,11 @@
 //! - Measurements arrive on `<prefix>/sessions/*/features` and are stepped in the subscriber
 //!   callback itself (a step is microseconds; a hop through a task would cost more than the
 //!   work). The result goes out on `<prefix>/sessions/<id>/twist` through a publisher
-//!   declared once per session, with real-time priority, express delivery and drop-on-
-//!   congestion: a late twist is worth less than the next one.
+//!   declared once per session, with real-time priority and drop-on-congestion: a late
+//!   twist is worth less than the next one. Not `express`: zenoh then batches what is
+//!   waiting when the link is busy (and sends at once when it is idle), which under a
+//!   fleet's load halves the service's CPU per step and the syscalls; at one robot the
+//!   round trip is the same (docs/benchmarks.md).
 //! - A measurement that cannot be read or is refused gets a `rejected` result with a zero
 //!   twist on the twist key: a robot never waits on silence.
 //! - Set-points arrive on `<prefix>/sessions/*/setpoint`.
@@ -114,11 +117,21 @@ pub struct ZenohDoor {
 struct Twists {
     session: zenoh::Session,
     prefix: String,
-    publishers: ShardedMap<Arc<Publisher<'static>>>,
-    /// Ids whose publisher is to be declared. Declaring from inside a subscriber callback
+    publishers: ShardedMap<Arc<Declared>>,
+    /// Ids whose keys are to be declared. Declaring from inside a subscriber callback
     /// can stall zenoh's receive path, so a task of ours does it; until it has, twists go
     /// out through `Session::put` with the same QoS.
     declare: tokio::sync::mpsc::UnboundedSender<String>,
+}
+
+/// What the door declares for each session it has seen a message for.
+struct Declared {
+    twist: Publisher<'static>,
+    /// The session's features key, declared only so that zenoh keeps a resource for it:
+    /// a measurement on a key without one is routed by walking every resource under
+    /// `sessions/` (the wildcard subscriber's matches), which made each measurement cost
+    /// time in proportion to the number of sessions. With it, the route is cached.
+    features: zenoh::key_expr::KeyExpr<'static>,
 }
 
 impl Twists {
@@ -128,13 +141,13 @@ impl Twists {
             Err(e) => return tracing::error!(session = %id, error = %e, "cannot encode result"),
         };
         let sent = match self.publishers.get(id) {
-            Some(publisher) => publisher.put(bytes).wait(),
+            Some(declared) => declared.twist.put(bytes).wait(),
             None => {
                 let _ = self.declare.send(id.to_string());
                 self.session
                     .put(keys::twist(&self.prefix, id), bytes)
                     .priority(Priority::RealTime)
-                    .express(true)
+                    .express(false)
                     .congestion_control(CongestionControl::Drop)
                     .wait()
             }
@@ -152,26 +165,35 @@ impl Twists {
             if self.publishers.get(&id).is_some() {
                 continue;
             }
-            let declared = self
+            let twist = self
                 .session
                 .declare_publisher(keys::twist(&self.prefix, &id))
                 .priority(Priority::RealTime)
-                .express(true)
+                .express(false)
                 .congestion_control(CongestionControl::Drop)
                 .await;
-            match declared {
-                Ok(p) => {
-                    self.publishers.insert(id, Arc::new(p));
+            let features = self
+                .session
+                .declare_keyexpr(keys::features(&self.prefix, &id))
+                .await;
+            match (twist, features) {
+                (Ok(twist), Ok(features)) => {
+                    self.publishers
+                        .insert(id, Arc::new(Declared { twist, features }));
                 }
-                Err(e) => {
-                    tracing::warn!(session = %id, error = %e, "cannot declare twist publisher")
+                (Err(e), _) | (_, Err(e)) => {
+                    tracing::warn!(session = %id, error = %e, "cannot declare the session's keys")
                 }
             }
         }
     }
 
-    fn forget(&self, id: &str) {
-        self.publishers.remove(id);
+    async fn forget(&self, id: &str) {
+        if let Some(declared) = self.publishers.remove(id)
+            && let Err(e) = self.session.undeclare(declared.features.clone()).await
+        {
+            tracing::warn!(session = %id, error = %e, "cannot undeclare the features key");
+        }
     }
 }
 
@@ -407,7 +429,7 @@ async fn answer_session_query(
         "delete" => {
             let outcome = engine.delete(id);
             if outcome.is_ok() {
-                twists.forget(id);
+                twists.forget(id).await;
             }
             reply(query, outcome.map(|()| serde_json::json!({"deleted": id}))).await
         }

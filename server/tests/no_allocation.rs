@@ -1,7 +1,11 @@
 //! The control law allocates nothing per step: a counting global allocator watches 200 steps
 //! of each law (after the state was built), for 4, 12 and 64 points.
+//!
+//! Only the stepping thread is watched: the test harness allocates on its own threads
+//! (output capture, bookkeeping) at moments of its choosing.
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use servo_server::control::*;
@@ -10,16 +14,27 @@ struct Counting;
 
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    // Const-initialised with no destructor: reading it never allocates.
+    static WATCHED: Cell<bool> = const { Cell::new(false) };
+}
+
+fn count() {
+    if WATCHED.try_with(Cell::get).unwrap_or(false) {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count();
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count();
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -44,6 +59,14 @@ fn frame(n: usize, shift: f64) -> Vec<Option<PixelPoint>> {
 
 #[test]
 fn a_step_allocates_nothing() {
+    // The watch sees an allocation when there is one.
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    WATCHED.set(true);
+    let boxed = std::hint::black_box(Box::new([0u8; 64]));
+    WATCHED.set(false);
+    drop(boxed);
+    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed) - before, 1);
+
     let laws = [
         Law::KnownDepth,
         Law::Adaptive {
@@ -98,6 +121,7 @@ fn a_step_allocates_nothing() {
             let depths = vec![Some(0.4); n];
             let before = ALLOCATIONS.load(Ordering::Relaxed);
             let mut updated = 0;
+            WATCHED.set(true);
             for seq in 0..200u64 {
                 let m = Measurement {
                     sequence: seq,
@@ -107,6 +131,7 @@ fn a_step_allocates_nothing() {
                 let out = law.step(&mut state, &m).unwrap();
                 updated += usize::from(matches!(out.estimator, EstimatorOutcome::Updated { .. }));
             }
+            WATCHED.set(false);
             let allocations = ALLOCATIONS.load(Ordering::Relaxed) - before;
             assert_eq!(
                 allocations, 0,

@@ -60,6 +60,11 @@ enum Role {
 
 const PERIOD: Duration = Duration::from_millis(80);
 
+/// Robots that share one zenoh session (one TCP link) in a fleet run. Real robots each
+/// have their own; a few hundred per link keeps the benchmark process light while the
+/// service still sees many links, as it would in a workshop.
+const ROBOTS_PER_LINK: usize = 250;
+
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
@@ -97,7 +102,7 @@ async fn floor(zenoh_listen: String, http: String) -> anyhow::Result<()> {
     let pong = session
         .declare_publisher("bench/pong")
         .priority(Priority::RealTime)
-        .express(true)
+        .express(false)
         .congestion_control(CongestionControl::Drop)
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -261,7 +266,7 @@ async fn zenoh_floor(
     let ping = session
         .declare_publisher("bench/ping")
         .priority(Priority::RealTime)
-        .express(true)
+        .express(false)
         .congestion_control(CongestionControl::Drop)
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -346,11 +351,15 @@ async fn fleet(robots: usize, duration: f64) -> anyhow::Result<FleetResult> {
     for i in 0..robots {
         http.create(&session_config(&format!("r{i}"))).await?;
     }
-    let client =
-        Arc::new(Client::zenoh(&ZenohOptions::connect(format!("tcp/127.0.0.1:{zp}"))).await?);
+    let links = robots.div_ceil(ROBOTS_PER_LINK);
+    let mut clients = Vec::with_capacity(links);
+    for _ in 0..links {
+        let options = ZenohOptions::connect(format!("tcp/127.0.0.1:{zp}"));
+        clients.push(Arc::new(Client::zenoh(&options).await?));
+    }
     // Declare every robot's twist subscription before the clock starts.
     for i in 0..robots {
-        client
+        clients[i % links]
             .step(&format!("r{i}"), &measurement(0), Duration::from_secs(5))
             .await?;
     }
@@ -359,7 +368,7 @@ async fn fleet(robots: usize, duration: f64) -> anyhow::Result<FleetResult> {
     let frames = (duration / PERIOD.as_secs_f64()).round() as u64;
     let mut tasks = Vec::new();
     for i in 0..robots {
-        let client = client.clone();
+        let client = clients[i % links].clone();
         let phase = PERIOD.mul_f64(i as f64 / robots as f64);
         tasks.push(tokio::spawn(async move {
             let id = format!("r{i}");
