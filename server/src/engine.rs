@@ -33,13 +33,28 @@ impl Default for EngineLimits {
     }
 }
 
-/// Told of every step result, whichever door it came through (the zenoh door publishes them
-/// on the session's twist key, so a watcher sees every step).
-pub type StepObserver = Box<dyn Fn(&str, &StepResult) + Send + Sync>;
+/// Told of what happens to sessions whichever door caused it: the zenoh door publishes every
+/// step result on the session's twist key (so a watcher sees every step) and undeclares a
+/// deleted session's keys.
+pub trait EngineObserver: Send + Sync {
+    /// A measurement was stepped.
+    fn stepped(&self, id: &str, result: &StepResult);
+    /// A session was deleted.
+    fn deleted(&self, id: &str);
+}
+
+impl<T: EngineObserver> EngineObserver for Arc<T> {
+    fn stepped(&self, id: &str, result: &StepResult) {
+        (**self).stepped(id, result)
+    }
+    fn deleted(&self, id: &str) {
+        (**self).deleted(id)
+    }
+}
 
 pub struct Engine {
     sessions: ShardedMap<Arc<Mutex<Session>>>,
-    observer: std::sync::OnceLock<StepObserver>,
+    observer: std::sync::OnceLock<Box<dyn EngineObserver>>,
     count: AtomicUsize,
     next_id: AtomicU64,
     limits: EngineLimits,
@@ -208,6 +223,9 @@ impl Engine {
             return Err(ServiceError::UnknownSession(id.to_string()));
         }
         self.count.fetch_sub(1, Ordering::Relaxed);
+        if let Some(observer) = self.observer.get() {
+            observer.deleted(id);
+        }
         if let Some(store) = &self.store {
             store.remove(id)?;
         }
@@ -215,8 +233,8 @@ impl Engine {
         Ok(())
     }
 
-    /// Sets the step observer; only the first call takes effect.
-    pub fn observe(&self, observer: StepObserver) {
+    /// Sets the observer; only the first call takes effect.
+    pub fn observe(&self, observer: Box<dyn EngineObserver>) {
         let _ = self.observer.set(observer);
     }
 
@@ -229,7 +247,7 @@ impl Engine {
             Ok(r) => {
                 self.metrics.count_step(started.elapsed());
                 if let Some(observer) = self.observer.get() {
-                    observer(id, r);
+                    observer.stepped(id, r);
                 }
             }
             Err(_) => self.metrics.count_error(),

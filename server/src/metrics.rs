@@ -14,6 +14,7 @@ pub struct Metrics {
     errors: AtomicU64,
     buckets: [AtomicU64; BUCKETS.len()],
     latency_ns_sum: AtomicU64,
+    zenoh_declared: AtomicU64,
 }
 
 impl Metrics {
@@ -33,6 +34,12 @@ impl Metrics {
         self.errors.fetch_add(1, Ordering::Relaxed);
     }
 
+    /// How many sessions the zenoh door holds declared keys for.
+    pub fn set_zenoh_declared(&self, sessions: usize) {
+        self.zenoh_declared
+            .store(sessions as u64, Ordering::Relaxed);
+    }
+
     pub fn steps(&self) -> u64 {
         self.steps.load(Ordering::Relaxed)
     }
@@ -47,6 +54,16 @@ impl Metrics {
         let _ = writeln!(out, "# HELP servo_sessions Sessions held by the service.");
         let _ = writeln!(out, "# TYPE servo_sessions gauge");
         let _ = writeln!(out, "servo_sessions {sessions}");
+        let _ = writeln!(
+            out,
+            "# HELP servo_zenoh_declared_sessions Sessions whose twist publisher and features key the zenoh door has declared."
+        );
+        let _ = writeln!(out, "# TYPE servo_zenoh_declared_sessions gauge");
+        let _ = writeln!(
+            out,
+            "servo_zenoh_declared_sessions {}",
+            self.zenoh_declared.load(Ordering::Relaxed)
+        );
         let _ = writeln!(out, "# HELP servo_steps_total Measurements stepped.");
         let _ = writeln!(out, "# TYPE servo_steps_total counter");
         let _ = writeln!(out, "servo_steps_total {}", self.steps());

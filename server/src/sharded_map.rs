@@ -48,6 +48,17 @@ impl<V: Clone> ShardedMap<V> {
         self.with_shard(key, |m| m.remove(key))
     }
 
+    pub fn len(&self) -> usize {
+        self.shards
+            .iter()
+            .map(|s| s.read().unwrap_or_else(|p| p.into_inner()).len())
+            .sum()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
     /// A snapshot of every value.
     pub fn values(&self) -> Vec<V> {
         self.shards

@@ -10,6 +10,9 @@
 //!   waiting when the link is busy (and sends at once when it is idle), which under a
 //!   fleet's load halves the service's CPU per step and the syscalls; at one robot the
 //!   round trip is the same (docs/benchmarks.md).
+//! - For each session it has stepped, the door declares the twist publisher and the
+//!   features key (see [`Declared`] for why the key) and undeclares both when the session
+//!   is deleted through either door; `/metrics` counts them.
 //! - A measurement that cannot be read or is refused gets a `rejected` result with a zero
 //!   twist on the twist key: a robot never waits on silence.
 //! - Set-points arrive on `<prefix>/sessions/*/setpoint`.
@@ -29,7 +32,7 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::Query;
 use zenoh::sample::SampleKind;
 
-use crate::engine::Engine;
+use crate::engine::{Engine, EngineObserver};
 use crate::error::ServiceError;
 use crate::sharded_map::ShardedMap;
 
@@ -118,10 +121,15 @@ struct Twists {
     session: zenoh::Session,
     prefix: String,
     publishers: ShardedMap<Arc<Declared>>,
-    /// Ids whose keys are to be declared. Declaring from inside a subscriber callback
-    /// can stall zenoh's receive path, so a task of ours does it; until it has, twists go
-    /// out through `Session::put` with the same QoS.
-    declare: tokio::sync::mpsc::UnboundedSender<String>,
+    /// Sessions whose keys are to be declared or undeclared. Declaring from inside a
+    /// subscriber callback can stall zenoh's receive path, so a task of ours does it, in
+    /// order; until it has, twists go out through `Session::put` with the same QoS.
+    keys: tokio::sync::mpsc::UnboundedSender<KeyChange>,
+}
+
+enum KeyChange {
+    Declare(String),
+    Undeclare(String),
 }
 
 /// What the door declares for each session it has seen a message for.
@@ -143,7 +151,7 @@ impl Twists {
         let sent = match self.publishers.get(id) {
             Some(declared) => declared.twist.put(bytes).wait(),
             None => {
-                let _ = self.declare.send(id.to_string());
+                let _ = self.keys.send(KeyChange::Declare(id.to_string()));
                 self.session
                     .put(keys::twist(&self.prefix, id), bytes)
                     .priority(Priority::RealTime)
@@ -157,43 +165,62 @@ impl Twists {
         }
     }
 
-    async fn declare_publishers(
+    async fn maintain_keys(
         self: Arc<Self>,
-        mut ids: tokio::sync::mpsc::UnboundedReceiver<String>,
+        mut changes: tokio::sync::mpsc::UnboundedReceiver<KeyChange>,
+        engine: Arc<Engine>,
     ) {
-        while let Some(id) = ids.recv().await {
-            if self.publishers.get(&id).is_some() {
-                continue;
+        while let Some(change) = changes.recv().await {
+            match change {
+                KeyChange::Declare(id) if self.publishers.get(&id).is_none() => {
+                    self.declare(id).await
+                }
+                KeyChange::Declare(_) => continue,
+                KeyChange::Undeclare(id) => self.undeclare(&id).await,
             }
-            let twist = self
-                .session
-                .declare_publisher(keys::twist(&self.prefix, &id))
-                .priority(Priority::RealTime)
-                .express(false)
-                .congestion_control(CongestionControl::Drop)
-                .await;
-            let features = self
-                .session
-                .declare_keyexpr(keys::features(&self.prefix, &id))
-                .await;
-            match (twist, features) {
-                (Ok(twist), Ok(features)) => {
-                    self.publishers
-                        .insert(id, Arc::new(Declared { twist, features }));
-                }
-                (Err(e), _) | (_, Err(e)) => {
-                    tracing::warn!(session = %id, error = %e, "cannot declare the session's keys")
-                }
+            engine.metrics.set_zenoh_declared(self.publishers.len());
+        }
+    }
+
+    async fn declare(&self, id: String) {
+        let twist = self
+            .session
+            .declare_publisher(keys::twist(&self.prefix, &id))
+            .priority(Priority::RealTime)
+            .express(false)
+            .congestion_control(CongestionControl::Drop)
+            .await;
+        let features = self
+            .session
+            .declare_keyexpr(keys::features(&self.prefix, &id))
+            .await;
+        match (twist, features) {
+            (Ok(twist), Ok(features)) => {
+                self.publishers
+                    .insert(id, Arc::new(Declared { twist, features }));
+            }
+            (Err(e), _) | (_, Err(e)) => {
+                tracing::warn!(session = %id, error = %e, "cannot declare the session's keys")
             }
         }
     }
 
-    async fn forget(&self, id: &str) {
+    async fn undeclare(&self, id: &str) {
         if let Some(declared) = self.publishers.remove(id)
             && let Err(e) = self.session.undeclare(declared.features.clone()).await
         {
             tracing::warn!(session = %id, error = %e, "cannot undeclare the features key");
         }
+    }
+}
+
+impl EngineObserver for Twists {
+    fn stepped(&self, id: &str, result: &StepResult) {
+        self.send(id, result);
+    }
+
+    fn deleted(&self, id: &str) {
+        let _ = self.keys.send(KeyChange::Undeclare(id.to_string()));
     }
 }
 
@@ -224,16 +251,17 @@ impl ZenohDoor {
             .await
             .map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
         let prefix = settings.prefix.clone();
-        let (declare, to_declare) = tokio::sync::mpsc::unbounded_channel();
+        let (keys_tx, keys_rx) = tokio::sync::mpsc::unbounded_channel();
         let twists = Arc::new(Twists {
             session: session.clone(),
             prefix: prefix.clone(),
             publishers: ShardedMap::default(),
-            declare,
+            keys: keys_tx,
         });
-        let mut tasks = vec![tokio::spawn(twists.clone().declare_publishers(to_declare))];
-        let tw = twists.clone();
-        engine.observe(Box::new(move |id, result| tw.send(id, result)));
+        let mut tasks = vec![tokio::spawn(
+            twists.clone().maintain_keys(keys_rx, engine.clone()),
+        )];
+        engine.observe(Box::new(twists.clone()));
         let z = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
         let mut declared: Vec<Box<dyn Send + Sync>> = Vec::new();
 
@@ -315,10 +343,10 @@ impl ZenohDoor {
                 .declare_queryable(keys::any_session(&prefix, leaf))
                 .await
                 .map_err(z)?;
-            let (eng, tw, pre) = (engine.clone(), twists.clone(), prefix.clone());
+            let (eng, pre) = (engine.clone(), prefix.clone());
             tasks.push(tokio::spawn(async move {
                 while let Ok(query) = queryable.recv_async().await {
-                    answer_session_query(&eng, &tw, &pre, leaf, &query).await;
+                    answer_session_query(&eng, &pre, leaf, &query).await;
                 }
             }));
         }
@@ -382,13 +410,7 @@ async fn reply<T: Serialize>(query: &Query, outcome: Result<T, ServiceError>) {
     }
 }
 
-async fn answer_session_query(
-    engine: &Engine,
-    twists: &Twists,
-    prefix: &str,
-    leaf: &str,
-    query: &Query,
-) {
+async fn answer_session_query(engine: &Engine, prefix: &str, leaf: &str, query: &Query) {
     let Some(id) = keys::session_of(prefix, query.key_expr().as_str()) else {
         return reply(
             query,
@@ -428,9 +450,6 @@ async fn answer_session_query(
         }
         "delete" => {
             let outcome = engine.delete(id);
-            if outcome.is_ok() {
-                twists.forget(id).await;
-            }
             reply(query, outcome.map(|()| serde_json::json!({"deleted": id}))).await
         }
         "reset" => {

@@ -121,6 +121,53 @@ async fn create_step_query_delete_over_both_doors_with_identical_twists() {
     running.service.shutdown().await.unwrap();
 }
 
+/// The value of one Prometheus sample in `GET /metrics`.
+async fn metric(base: &str, name: &str) -> Option<f64> {
+    let (status, body) = raw(base, "GET", "/metrics", "", "").await;
+    assert_eq!(status, 200);
+    body.lines()
+        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
+}
+
+/// Polls a metric until it has the value (at most 5 s).
+async fn await_metric(base: &str, name: &str, value: f64) {
+    for _ in 0..100 {
+        if metric(base, name).await == Some(value) {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    panic!(
+        "{name} never became {value}: {:?}",
+        metric(base, name).await
+    );
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn the_zenoh_door_declares_a_session_s_keys_and_forgets_them_when_it_is_deleted() {
+    const GAUGE: &str = "servo_zenoh_declared_sessions";
+    let running = start(|_| {}).await;
+    let http = Client::http(&running.http, None).unwrap();
+    let zenoh = zenoh_client(&running.zenoh).await;
+    assert_eq!(metric(&running.http, GAUGE).await, Some(0.0));
+    for round in 0..2u64 {
+        http.create(&config("keyed")).await.unwrap();
+        for k in 0..3 {
+            let r = zenoh
+                .step("keyed", &measurement(k, 0.01), STEP_TIMEOUT)
+                .await
+                .unwrap();
+            assert_ne!(r.status, StepStatus::Rejected, "round {round}, step {k}");
+        }
+        await_metric(&running.http, GAUGE, 1.0).await;
+        // Deleted through the other door: the zenoh door hears of it all the same.
+        http.delete("keyed").await.unwrap();
+        await_metric(&running.http, GAUGE, 0.0).await;
+    }
+    zenoh.close().await;
+    running.service.shutdown().await.unwrap();
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn every_http_error_path_says_what_it_is_and_changes_nothing() {
     let running = start(|s| s.http.body_limit = 4096).await;
