@@ -11,7 +11,7 @@
 //!   fleet's load halves the service's CPU per step and the syscalls; at one robot the
 //!   round trip is the same (docs/benchmarks.md).
 //! - For each session it has stepped, the door declares the twist publisher and the
-//!   features key (see [`Declared`] for why the key) and undeclares both when the session
+//!   features key (`Declared` says why the key) and undeclares both when the session
 //!   is deleted through either door; `/metrics` counts them.
 //! - A measurement that cannot be read or is refused gets a `rejected` result with a zero
 //!   twist on the twist key: a robot never waits on silence.
