@@ -404,15 +404,11 @@ impl ServoLaw {
                 }
             ) && state.has_prev
             {
-                prepare_flow(
+                state.transition.prepare(
                     state.chain_intact,
-                    &state.current,
-                    &state.prev_points,
-                    &mut state.flow,
+                    (&state.current, &state.visible),
+                    (&state.prev_points, &state.prev_visible),
                 );
-                for i in 0..state.usable.len() {
-                    state.usable[i] = state.visible[i] && state.prev_visible[i];
-                }
                 // The twist that acted over the transition: u(k-1) until the delay, then u(k).
                 let a = cfg.actuation_delay / period;
                 let acting = Twist {
@@ -424,8 +420,8 @@ impl ServoLaw {
                     period,
                     points: &state.prev_points,
                     errors: &state.prev_errors,
-                    flow: state.chain_intact.then_some(&state.flow[..]),
-                    usable: &state.usable,
+                    flow: state.chain_intact.then_some(&state.transition.flow[..]),
+                    usable: &state.transition.usable,
                     twist: &acting,
                 });
             }
@@ -498,22 +494,18 @@ impl ServoLaw {
             )
             && state.has_prev
         {
-            prepare_flow(
+            state.transition.prepare(
                 state.chain_intact,
-                &state.current,
-                &state.prev_points,
-                &mut state.flow,
+                (&state.current, &state.visible),
+                (&state.prev_points, &state.prev_visible),
             );
-            for i in 0..state.usable.len() {
-                state.usable[i] = state.visible[i] && state.prev_visible[i];
-            }
             out.estimator = candidate.update(&Transition {
                 focal: f,
                 period,
                 points: &state.current,
                 errors: &state.errors,
-                flow: state.chain_intact.then_some(&state.flow[..]),
-                usable: &state.usable,
+                flow: state.chain_intact.then_some(&state.transition.flow[..]),
+                usable: &state.transition.usable,
                 twist: &twist,
             });
         }
@@ -547,16 +539,36 @@ impl ServoLaw {
     }
 }
 
-/// `p(now) - p(previous)` for the estimator (only read when the chain of samples is intact).
-fn prepare_flow(
-    intact: bool,
-    current: &[ImagePoint],
-    previous: &[ImagePoint],
-    flow: &mut [ImagePoint],
-) {
-    if intact {
-        for ((d, c), p) in flow.iter_mut().zip(current).zip(previous) {
-            *d = [c[0] - p[0], c[1] - p[1]];
+/// What the estimator reads of a transition between two samples, kept in buffers sized once.
+#[derive(Debug, Clone, PartialEq)]
+struct TransitionBuffers {
+    /// `p(now) - p(previous)` (only read when the chain of samples is intact).
+    flow: Vec<ImagePoint>,
+    /// Visible in both samples.
+    usable: Vec<bool>,
+}
+
+impl TransitionBuffers {
+    fn new(n: usize) -> Self {
+        Self {
+            flow: vec![[0.0; 2]; n],
+            usable: vec![false; n],
+        }
+    }
+
+    fn prepare(
+        &mut self,
+        intact: bool,
+        (current, visible): (&[ImagePoint], &[bool]),
+        (previous, previously_visible): (&[ImagePoint], &[bool]),
+    ) {
+        if intact {
+            for ((d, c), p) in self.flow.iter_mut().zip(current).zip(previous) {
+                *d = [c[0] - p[0], c[1] - p[1]];
+            }
+        }
+        for ((u, now), before) in self.usable.iter_mut().zip(visible).zip(previously_visible) {
+            *u = *now && *before;
         }
     }
 }
@@ -584,8 +596,7 @@ pub struct ServoState<E> {
     /// The twist before `prev_twist`: what still acted for the actuation delay after `k`.
     acting_before: Twist,
     has_prev: bool,
-    flow: Vec<ImagePoint>,
-    usable: Vec<bool>,
+    transition: TransitionBuffers,
     last_sequence: Option<u64>,
     /// Every sample since the last computed twist was consecutive, with no reset or new
     /// set-point: the measured displacement can be trusted.
@@ -636,8 +647,7 @@ impl<E: DepthEstimator> ServoState<E> {
             prev_twist: Twist::ZERO,
             acting_before: Twist::ZERO,
             has_prev: false,
-            flow: vec![[0.0; 2]; n],
-            usable: vec![false; n],
+            transition: TransitionBuffers::new(n),
             last_sequence: None,
             chain_intact: false,
             hold_remaining: 0,
