@@ -130,13 +130,14 @@ impl ZenohTransport {
                     return;
                 };
                 let mut w = locked(&w);
-                if let Some(tx) = result.seq.and_then(|s| w.by_seq.remove(&s)) {
-                    let _ = tx.send(result.clone());
-                }
                 w.streams.retain(|tx| !tx.is_closed());
                 for tx in &w.streams {
                     // A slow reader loses old twists rather than holding up zenoh.
                     let _ = tx.try_send(result.clone());
+                }
+                // The waiting step, if any, takes the result itself.
+                if let Some(tx) = result.seq.and_then(|s| w.by_seq.remove(&s)) {
+                    let _ = tx.send(result);
                 }
             })
             .await
