@@ -30,6 +30,10 @@ pub struct ZenohOptions {
     pub multicast_scouting: bool,
     /// Key prefix; default `servo`.
     pub prefix: String,
+    /// Measurements with zenoh's express flag (each sent at once in a batch of its own);
+    /// on by default. Off lets zenoh batch what is queued while the link is busy, for many
+    /// robots sharing one session.
+    pub express: bool,
 }
 
 impl ZenohOptions {
@@ -39,6 +43,7 @@ impl ZenohOptions {
             mode: "peer".into(),
             multicast_scouting: false,
             prefix: keys::DEFAULT_PREFIX.into(),
+            express: true,
         }
     }
 
@@ -81,6 +86,7 @@ struct SessionTwists {
 pub struct ZenohTransport {
     session: zenoh::Session,
     prefix: String,
+    express: bool,
     twists: tokio::sync::Mutex<HashMap<String, Arc<SessionTwists>>>,
 }
 
@@ -102,6 +108,7 @@ impl ZenohTransport {
         Ok(Self {
             session,
             prefix: options.prefix.clone(),
+            express: options.express,
             twists: tokio::sync::Mutex::new(HashMap::new()),
         })
     }
@@ -146,7 +153,7 @@ impl ZenohTransport {
             .session
             .declare_publisher(keys::features(&self.prefix, id))
             .priority(Priority::RealTime)
-            .express(false)
+            .express(self.express)
             .congestion_control(CongestionControl::Drop)
             .await
             .map_err(|e| {

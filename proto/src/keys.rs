@@ -14,7 +14,7 @@
 /// zenoh link settings that the service, the client and the benchmark all apply, as
 /// `(config key, JSON5 value)` pairs for `zenoh::Config::insert_json5`.
 ///
-/// Measurements and twists are real-time and droppable under congestion: a late
+/// Measurements and twists are real-time, express and droppable under congestion: a late
 /// twist is worth less than the next one. zenoh's defaults are tuned for a quiet, fast
 /// host (2 real-time batches, a message dropped after waiting 1 ms for one); on a busy
 /// 2-core control PC a few robots stepping at once meet both. 16 batches is zenoh's

@@ -134,6 +134,10 @@ pub struct Args {
     /// Key prefix for every zenoh key.
     #[arg(long, env = "SERVO_PREFIX")]
     pub prefix: Option<String>,
+    /// Twists with zenoh's express flag (default true; false batches under load, better
+    /// for large fleets).
+    #[arg(long, env = "SERVO_ZENOH_EXPRESS")]
+    pub zenoh_express: Option<bool>,
     /// The session store (redb file).
     #[arg(long, env = "SERVO_STORE")]
     pub store: Option<PathBuf>,
@@ -197,6 +201,9 @@ impl Args {
         if let Some(v) = &self.prefix {
             s.zenoh.zenoh.prefix = v.clone();
         }
+        if let Some(v) = self.zenoh_express {
+            s.zenoh.zenoh.express = v;
+        }
         if let Some(v) = &self.store {
             s.store.path = Some(v.clone());
         }
@@ -246,5 +253,22 @@ mod tests {
         assert!(toml::from_str::<Settings>("[http]\nlisten = 5\n").is_err());
         assert!(toml::from_str::<Settings>("[nonsense]\n").is_err());
         let _ = std::fs::remove_dir_all(dir);
+    }
+
+    #[test]
+    fn the_documented_settings_file_is_the_default_and_express_can_be_turned_off() {
+        let doc = include_str!("../../docs/protocol.md");
+        let (_, after) = doc
+            .split_once("## Settings of `servo-server`")
+            .expect("the settings section");
+        let (_, block) = after.split_once("```toml\n").expect("its TOML example");
+        let (example, _) = block.split_once("```").expect("the end of the example");
+        let documented: Settings = toml::from_str(example).expect("the example parses");
+        let defaults = Settings::default();
+        assert_eq!(documented.zenoh, defaults.zenoh);
+        assert_eq!(documented.limits, defaults.limits);
+        assert!(defaults.zenoh.zenoh.express);
+        let args = Args::parse_from(["servo-server", "--zenoh-express", "false"]);
+        assert!(!args.settings().unwrap().zenoh.zenoh.express);
     }
 }

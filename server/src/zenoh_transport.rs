@@ -5,11 +5,9 @@
 //! - Measurements arrive on `<prefix>/sessions/*/features` and are stepped in the subscriber
 //!   callback itself (a step is microseconds; a hop through a task would cost more than the
 //!   work). The result goes out on `<prefix>/sessions/<id>/twist` through a publisher
-//!   declared once per session, with real-time priority and drop-on-congestion: a late
-//!   twist is worth less than the next one. Not `express`: zenoh then batches what is
-//!   waiting when the link is busy (and sends at once when it is idle), which under a
-//!   fleet's load halves the service's CPU per step and the syscalls; at one robot the
-//!   round trip is the same (docs/benchmarks.md).
+//!   declared once per session, with real-time priority, express delivery (configurable,
+//!   see [`ZenohSettings::express`]) and drop-on-congestion: a late twist is worth less
+//!   than the next one.
 //! - For each session it has stepped, the door declares the twist publisher and the
 //!   features key (`Declared` says why the key) and undeclares both when the session
 //!   is deleted through either door; `/metrics` counts them.
@@ -52,6 +50,11 @@ pub struct ZenohSettings {
     pub config_file: Option<std::path::PathBuf>,
     /// Key prefix, default `servo`.
     pub prefix: String,
+    /// Twists with zenoh's express flag: each sent at once in a batch of its own. On by
+    /// default. A large fleet on a busy host does better with it off: zenoh then batches
+    /// what is queued while the link is busy, and still sends at once when it is idle
+    /// (docs/benchmarks.md has both).
+    pub express: bool,
 }
 
 impl Default for ZenohSettings {
@@ -63,6 +66,7 @@ impl Default for ZenohSettings {
             multicast_scouting: false,
             config_file: None,
             prefix: keys::DEFAULT_PREFIX.into(),
+            express: true,
         }
     }
 }
@@ -120,6 +124,7 @@ pub struct ZenohDoor {
 struct Twists {
     session: zenoh::Session,
     prefix: String,
+    express: bool,
     publishers: ShardedMap<Arc<Declared>>,
     /// Sessions whose keys are to be declared or undeclared. Declaring from inside a
     /// subscriber callback can stall zenoh's receive path, so a task of ours does it, in
@@ -155,7 +160,7 @@ impl Twists {
                 self.session
                     .put(keys::twist(&self.prefix, id), bytes)
                     .priority(Priority::RealTime)
-                    .express(false)
+                    .express(self.express)
                     .congestion_control(CongestionControl::Drop)
                     .wait()
             }
@@ -187,7 +192,7 @@ impl Twists {
             .session
             .declare_publisher(keys::twist(&self.prefix, &id))
             .priority(Priority::RealTime)
-            .express(false)
+            .express(self.express)
             .congestion_control(CongestionControl::Drop)
             .await;
         let features = self
@@ -255,6 +260,7 @@ impl ZenohDoor {
         let twists = Arc::new(Twists {
             session: session.clone(),
             prefix: prefix.clone(),
+            express: settings.express,
             publishers: ShardedMap::default(),
             keys: keys_tx,
         });

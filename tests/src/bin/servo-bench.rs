@@ -37,6 +37,11 @@ struct Args {
     /// Seconds each fleet size runs.
     #[arg(long, default_value_t = 10.0)]
     duration: f64,
+    /// zenoh's express flag for the fleets, on the service and the robots. Off by default
+    /// there, as a fleet should run (zenoh batches under load); the single-robot round
+    /// trips always use the service's default, on.
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    fleet_express: bool,
     /// The small case: 200 samples, 5 robots for 1 s.
     #[arg(long)]
     quick: bool,
@@ -102,7 +107,7 @@ async fn floor(zenoh_listen: String, http: String) -> anyhow::Result<()> {
     let pong = session
         .declare_publisher("bench/pong")
         .priority(Priority::RealTime)
-        .express(false)
+        .express(true)
         .congestion_control(CongestionControl::Drop)
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -149,7 +154,8 @@ fn wait_ready(child: &mut Child, line: &str) -> anyhow::Result<()> {
         .context("process ready")
 }
 
-fn spawn_server(http: u16, zenoh: u16) -> anyhow::Result<Killed> {
+/// The service on loopback; `express` is its `--zenoh-express`.
+fn spawn_server(http: u16, zenoh: u16, express: bool) -> anyhow::Result<Killed> {
     let exe = std::env::current_exe()?;
     let server = exe.parent().context("target dir")?.join("servo-server");
     let mut child = Command::new(&server)
@@ -160,6 +166,7 @@ fn spawn_server(http: u16, zenoh: u16) -> anyhow::Result<Killed> {
             &format!("tcp/127.0.0.1:{zenoh}"),
         ])
         .args(["--no-store", "--max-sessions", "100000"])
+        .args(["--zenoh-express", &express.to_string()])
         .env("RUST_LOG", "error")
         .stdout(Stdio::piped())
         .spawn()
@@ -266,7 +273,7 @@ async fn zenoh_floor(
     let ping = session
         .declare_publisher("bench/ping")
         .priority(Priority::RealTime)
-        .express(false)
+        .express(true)
         .congestion_control(CongestionControl::Drop)
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -344,9 +351,9 @@ struct FleetResult {
     service_cpu_percent: Option<f64>,
 }
 
-async fn fleet(robots: usize, duration: f64) -> anyhow::Result<FleetResult> {
+async fn fleet(robots: usize, duration: f64, express: bool) -> anyhow::Result<FleetResult> {
     let (hp, zp) = (free_port(), free_port());
-    let server = spawn_server(hp, zp)?;
+    let server = spawn_server(hp, zp, express)?;
     let http = Client::http(&format!("http://127.0.0.1:{hp}"), None)?;
     for i in 0..robots {
         http.create(&session_config(&format!("r{i}"))).await?;
@@ -354,7 +361,10 @@ async fn fleet(robots: usize, duration: f64) -> anyhow::Result<FleetResult> {
     let links = robots.div_ceil(ROBOTS_PER_LINK);
     let mut clients = Vec::with_capacity(links);
     for _ in 0..links {
-        let options = ZenohOptions::connect(format!("tcp/127.0.0.1:{zp}"));
+        let options = ZenohOptions {
+            express,
+            ..ZenohOptions::connect(format!("tcp/127.0.0.1:{zp}"))
+        };
         clients.push(Arc::new(Client::zenoh(&options).await?));
     }
     // Declare every robot's twist subscription before the clock starts.
@@ -473,7 +483,7 @@ async fn main() -> anyhow::Result<()> {
     drop(far);
 
     let (hp, zp) = (free_port(), free_port());
-    let server = spawn_server(hp, zp)?;
+    let server = spawn_server(hp, zp, true)?;
     let zc = Client::zenoh(&ZenohOptions::connect(format!("tcp/127.0.0.1:{zp}"))).await?;
     let hc = Client::http(&format!("http://127.0.0.1:{hp}"), None)?;
     let zs = percentiles(&service_round_trips(&zc, "bench-zenoh", args.samples).await?);
@@ -501,14 +511,17 @@ async fn main() -> anyhow::Result<()> {
     row("HTTP echo (floor)", hf, None);
     row("service over HTTP", hs, Some(ratio(hs, hf)));
 
-    println!("\nrobots at 12.5 Hz over zenoh, {} s each:", args.duration);
+    println!(
+        "\nrobots at 12.5 Hz over zenoh, {} s each, express {}:",
+        args.duration, args.fleet_express
+    );
     println!(
         "| robots | twists/s back | p50 us | p99 us | p99.9 us | max us | sent | stepped by the service | lost | late | service CPU |"
     );
     println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     let mut fleets = Vec::new();
     for &n in &args.robots {
-        let f = fleet(n, args.duration).await?;
+        let f = fleet(n, args.duration, args.fleet_express).await?;
         println!(
             "| {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             f.robots,
