@@ -40,6 +40,14 @@ const ROUNDS: [[(usize, usize); 3]; 5] = [
 const RELATIVE_TOLERANCE: f64 = 1e-10;
 const TOLERANCE_SQUARED: f64 = RELATIVE_TOLERANCE * RELATIVE_TOLERANCE;
 
+/// A coupling small against the gap between its two diagonal entries is also left alone:
+/// rotating it away would move them by about `a_pq^2 / |a_pp - a_qq|`, which the test
+/// `a_pq^2 <= GAP_TOLERANCE |a_pp - a_qq| min(|a_pp - a_qq|, a_pp, a_qq)` keeps below
+/// `GAP_TOLERANCE` of the smaller entry (and `|a_pq|` below `1e-6` of the gap, where that
+/// estimate holds). Well separated pairs stop one sweep earlier than under the relative
+/// test alone; close pairs still go to it.
+const GAP_TOLERANCE: f64 = 1e-12;
+
 /// Eigenvalues of a symmetric positive semi-definite 6x6 matrix, ascending, by parallel-order
 /// cyclic Jacobi rotations.
 ///
@@ -63,7 +71,10 @@ pub fn symmetric_eigenvalues(m: &Matrix6<f64>) -> [f64; 6] {
             for (r, &(p, q)) in rotations.iter_mut().zip(round) {
                 let apq = a[p][q];
                 let (app, aqq) = (a[p][p], a[q][q]);
-                if apq * apq <= TOLERANCE_SQUARED * (app * aqq).abs() {
+                let (apq2, gap) = (apq * apq, (aqq - app).abs());
+                if apq2 <= TOLERANCE_SQUARED * (app * aqq).abs()
+                    || apq2 <= GAP_TOLERANCE * gap * gap.min(app.abs().min(aqq.abs()))
+                {
                     continue;
                 }
                 // The smaller of the two angles that zero a_pq: with d = a_qq - a_pp,
@@ -231,8 +242,8 @@ mod tests {
             let (smax, smin) = (sv.max(), sv.min());
             prop_assume!(smax / smin < 1e6);
             let c = conditioning(&ne.gram, period);
-            prop_assert!((c.condition_number - smax / smin).abs() <= 1e-6 * smax / smin);
-            prop_assert!((c.min_singular_value - smin).abs() <= 1e-6 * smin);
+            prop_assert!((c.condition_number - smax / smin).abs() <= 1e-9 * smax / smin);
+            prop_assert!((c.min_singular_value - smin).abs() <= 1e-9 * smin);
             let reference = svd.pseudo_inverse(1e-300).unwrap() * DVector::from_vec(e);
             let ours = pseudo_inverse_times(&ne, period).unwrap();
             for i in 0..6 {
