@@ -148,7 +148,10 @@ struct Declared {
 }
 
 impl Twists {
-    fn send(&self, id: &str, result: &StepResult) {
+    /// Publishes a result on the session's twist key. Only a stepped session asks for its
+    /// keys to be declared: a refusal may be for an id nobody created, and declaring keys
+    /// for every id a sender makes up would grow without bound.
+    fn send(&self, id: &str, result: &StepResult, declare_if_missing: bool) {
         let bytes = match serde_json::to_vec(result) {
             Ok(bytes) => bytes,
             Err(e) => return tracing::error!(session = %id, error = %e, "cannot encode result"),
@@ -156,7 +159,9 @@ impl Twists {
         let sent = match self.publishers.get(id) {
             Some(declared) => declared.twist.put(bytes).wait(),
             None => {
-                let _ = self.keys.send(KeyChange::Declare(id.to_string()));
+                if declare_if_missing {
+                    let _ = self.keys.send(KeyChange::Declare(id.to_string()));
+                }
                 self.session
                     .put(keys::twist(&self.prefix, id), bytes)
                     .priority(Priority::RealTime)
@@ -221,7 +226,7 @@ impl Twists {
 
 impl EngineObserver for Twists {
     fn stepped(&self, id: &str, result: &StepResult) {
-        self.send(id, result);
+        self.send(id, result, true);
     }
 
     fn deleted(&self, id: &str) {
@@ -292,7 +297,7 @@ impl ZenohDoor {
                     }
                 };
                 if let Some(refusal) = refusal {
-                    tw.send(id, &refusal);
+                    tw.send(id, &refusal, false);
                 }
             })
             .await
@@ -312,7 +317,7 @@ impl ZenohDoor {
                         .and_then(|s| eng.set_setpoint(id, &s.points).map_err(|e| e.detail()));
                 if let Err(detail) = outcome {
                     tracing::info!(session = %id, error = %detail.message, "set-point refused");
-                    tw.send(id, &StepResult::rejected(id, None, detail));
+                    tw.send(id, &StepResult::rejected(id, None, detail), false);
                 }
             })
             .await

@@ -150,6 +150,13 @@ async fn the_zenoh_door_declares_a_session_s_keys_and_forgets_them_when_it_is_de
     let http = Client::http(&running.http, None).unwrap();
     let zenoh = zenoh_client(&running.zenoh).await;
     assert_eq!(metric(&running.http, GAUGE).await, Some(0.0));
+    // Measurements for ids nobody created are refused and declare nothing.
+    for k in 0..3 {
+        let refused = zenoh
+            .step(&format!("ghost-{k}"), &measurement(k, 0.01), STEP_TIMEOUT)
+            .await;
+        assert!(matches!(refused, Err(ClientError::UnknownSession(_))));
+    }
     for round in 0..2u64 {
         http.create(&config("keyed")).await.unwrap();
         for k in 0..3 {
