@@ -46,7 +46,8 @@ pub struct ZenohSettings {
     pub connect: Vec<String>,
     /// Multicast scouting (off by default: endpoints are explicit).
     pub multicast_scouting: bool,
-    /// A zenoh configuration file (JSON5 or YAML), applied first.
+    /// A zenoh configuration file (JSON5 or YAML), applied first. Its link settings are
+    /// kept: `proto::keys::LINK_TUNING` is applied only without a file.
     pub config_file: Option<std::path::PathBuf>,
     /// Key prefix, default `servo`.
     pub prefix: String,
@@ -106,8 +107,12 @@ impl ZenohSettings {
             "scouting/multicast/enabled",
             self.multicast_scouting.to_string(),
         )?;
-        for (key, value) in keys::LINK_TUNING {
-            set(&mut config, key, value.to_string())?;
+        // A zenoh configuration file of the user's owns the link settings; without one the
+        // service applies the tuning both ends share.
+        if self.config_file.is_none() {
+            for (key, value) in keys::LINK_TUNING {
+                set(&mut config, key, value.to_string())?;
+            }
         }
         Ok(config)
     }
@@ -481,5 +486,31 @@ async fn answer_session_query(engine: &Engine, prefix: &str, leaf: &str, query: 
             reply(query, outcome.map(|()| serde_json::json!({"setpoint": id}))).await
         }
         _ => {}
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const WAIT: &str = "transport/link/tx/queue/congestion_control/drop/wait_before_drop";
+
+    #[test]
+    fn the_link_tuning_applies_unless_the_user_gives_a_zenoh_file() {
+        let tuned = ZenohSettings::default().to_config().unwrap();
+        assert_eq!(tuned.get_json(WAIT).unwrap(), "20000");
+        let file = std::env::temp_dir().join(format!("servo-zenoh-{}.json5", std::process::id()));
+        std::fs::write(&file, "{}").unwrap();
+        let own = ZenohSettings {
+            config_file: Some(file.clone()),
+            ..ZenohSettings::default()
+        }
+        .to_config()
+        .unwrap();
+        let _ = std::fs::remove_file(&file);
+        assert_eq!(
+            own.get_json(WAIT).unwrap(),
+            zenoh::Config::default().get_json(WAIT).unwrap()
+        );
     }
 }
