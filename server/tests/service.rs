@@ -129,15 +129,14 @@ async fn metric(base: &str, name: &str) -> Option<f64> {
         .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
 }
 
-/// Polls a metric until it has the value (at most 5 s).
+/// Waits (at most 5 s) for a metric to have the value.
 async fn await_metric(base: &str, name: &str, value: f64) {
-    for _ in 0..100 {
-        if metric(base, name).await == Some(value) {
-            return;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    panic!(
+    let reached = eventually(Duration::from_secs(5), async || {
+        metric(base, name).await == Some(value)
+    })
+    .await;
+    assert!(
+        reached,
         "{name} never became {value}: {:?}",
         metric(base, name).await
     );
