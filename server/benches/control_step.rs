@@ -130,7 +130,7 @@ fn bench_parts(c: &mut Criterion) {
     group.bench_function("conditioning", |b| {
         b.iter(|| black_box(conditioning(black_box(&ne.gram), 0.08)))
     });
-    group.bench_function("cholesky_solve", |b| {
+    group.bench_function("ldl_solve", |b| {
         b.iter(|| black_box(pseudo_inverse_times(black_box(&ne), 0.08)))
     });
     group.finish();

@@ -247,7 +247,7 @@ proptest! {
         }
     }
 
-    /// The fast path (normal equations, Cholesky) gives the dense SVD pseudo-inverse's twist.
+    /// The fast path (normal equations, LDL^T) gives the dense SVD pseudo-inverse's twist.
     #[test]
     fn known_depth_twist_equals_the_svd_pseudo_inverse(
         angle in -0.5f64..0.5, sx in -0.05f64..0.05, sy in -0.05f64..0.05, sz in -0.1f64..0.1, sigma in 0.01f64..1.99,

@@ -23,17 +23,6 @@ pub struct Conditioning {
     pub min_singular_value: f64,
 }
 
-/// The 15 pairs of a 6x6 matrix in five rounds of three disjoint pairs (a round-robin
-/// tournament). Rotations in one round commute, so their angles are computed together, which
-/// lets the processor overlap their square roots and divisions.
-const ROUNDS: [[(usize, usize); 3]; 5] = [
-    [(0, 1), (2, 5), (3, 4)],
-    [(0, 2), (1, 3), (4, 5)],
-    [(0, 3), (2, 4), (1, 5)],
-    [(0, 4), (3, 5), (1, 2)],
-    [(0, 5), (1, 4), (2, 3)],
-];
-
 /// An off-diagonal entry is treated as zero once `|a_pq| <= RELATIVE_TOLERANCE sqrt(a_pp a_qq)`.
 /// The relative test (Demmel and Veselic) keeps small eigenvalues accurate to that relative
 /// precision however large the others are, which is what a condition number needs.
@@ -48,85 +37,128 @@ const TOLERANCE_SQUARED: f64 = RELATIVE_TOLERANCE * RELATIVE_TOLERANCE;
 /// test alone; close pairs still go to it.
 const GAP_TOLERANCE: f64 = 1e-12;
 
-/// Eigenvalues of a symmetric positive semi-definite 6x6 matrix, ascending, by parallel-order
+/// Eigenvalues of a symmetric positive semi-definite 6x6 matrix, unordered, by parallel-order
 /// cyclic Jacobi rotations.
 ///
 /// Jacobi is used because it is short, needs no allocation, and with a relative stopping test
 /// it finds the small eigenvalues of a badly graded matrix (translation columns of `G` are in
 /// px/m, rotation columns in px/rad) to high relative accuracy.
 pub fn symmetric_eigenvalues(m: &Matrix6<f64>) -> [f64; 6] {
-    let mut a = [[0.0f64; 6]; 6];
-    for (j, column) in m.column_iter().enumerate() {
-        for (i, value) in column.iter().enumerate() {
-            a[i][j] = *value;
+    let mut a = [0.0f64; 21];
+    for p in 0..6 {
+        for q in p..6 {
+            a[packed(p, q)] = m[(p, q)];
         }
     }
     for _sweep in 0..MAX_SWEEPS {
-        let mut rotated = false;
-        for round in &ROUNDS {
-            // Angles first, from the matrix as it is before this round.
-            // (cos, sin, tan * a_pq); the identity for a pair left alone.
-            let mut rotations = [(1.0f64, 0.0f64, 0.0f64); 3];
-            let mut any = false;
-            for (r, &(p, q)) in rotations.iter_mut().zip(round) {
-                let apq = a[p][q];
-                let (app, aqq) = (a[p][p], a[q][q]);
-                let (apq2, gap) = (apq * apq, (aqq - app).abs());
-                if apq2 <= TOLERANCE_SQUARED * (app * aqq).abs()
-                    || apq2 <= GAP_TOLERANCE * gap * gap.min(app.abs().min(aqq.abs()))
-                {
-                    continue;
-                }
-                // The smaller of the two angles that zero a_pq: with d = a_qq - a_pp,
-                // h = sqrt(d^2 + 4 a_pq^2) and w = |d| + h, tan = 2 a_pq sgn(d) / w,
-                // cos = w / sqrt(2 h w), sin = 2 a_pq sgn(d) / sqrt(2 h w). Two square roots
-                // and one division in a row, where the textbook form chains five.
-                let d = aqq - app;
-                let h = (d * d + 4.0 * apq * apq).sqrt();
-                let w = d.abs() + h;
-                let inv = 1.0 / (2.0 * h * w).sqrt();
-                let two_apq = 2.0 * apq * 1.0f64.copysign(d);
-                // tan * a_pq, with 1 / w = 2 h inv^2.
-                let shift = two_apq * apq * (2.0 * h) * inv * inv;
-                *r = (w * inv, two_apq * inv, shift);
-                any = true;
-            }
-            if !any {
-                continue;
-            }
-            rotated = true;
-            // The three rotations are disjoint, so the round is one similarity J^T A J: each
-            // 2x2 block between two pairs becomes R_a^T X R_b (independent, all 24 products
-            // at once), and each pair's own block is diagonalised exactly.
-            for (x, y) in [(0, 1), (0, 2), (1, 2)] {
-                let ((p, q), (pb, qb)) = (round[x], round[y]);
-                let ((ca, sa, _), (cb, sb, _)) = (rotations[x], rotations[y]);
-                let (x00, x01, x10, x11) = (a[p][pb], a[p][qb], a[q][pb], a[q][qb]);
-                let (y00, y01) = (x00 * cb - x01 * sb, x00 * sb + x01 * cb);
-                let (y10, y11) = (x10 * cb - x11 * sb, x10 * sb + x11 * cb);
-                let (z00, z01) = (ca * y00 - sa * y10, ca * y01 - sa * y11);
-                let (z10, z11) = (sa * y00 + ca * y10, sa * y01 + ca * y11);
-                (a[p][pb], a[pb][p]) = (z00, z00);
-                (a[p][qb], a[qb][p]) = (z01, z01);
-                (a[q][pb], a[pb][q]) = (z10, z10);
-                (a[q][qb], a[qb][q]) = (z11, z11);
-            }
-            for (&(_, s, shift), &(p, q)) in rotations.iter().zip(round) {
-                if s != 0.0 {
-                    a[p][p] -= shift;
-                    a[q][q] += shift;
-                    a[p][q] = 0.0;
-                    a[q][p] = 0.0;
-                }
-            }
-        }
+        // The 15 pairs in five rounds of three disjoint pairs (a round-robin tournament),
+        // written out so that every index is a constant: the 21 entries then stay in
+        // registers instead of going through memory between rounds. The first round takes
+        // the couplings that dominate every `G^T G` of eq. (2), translation along x with
+        // rotation about y and y with x (and z with rotation about z): about one round in
+        // five fewer on realistic matrices than starting with (0, 1), which is always zero.
+        let rotated = round::<0, 4, 1, 3, 2, 5>(&mut a)
+            | round::<0, 1, 2, 3, 4, 5>(&mut a)
+            | round::<0, 2, 1, 4, 3, 5>(&mut a)
+            | round::<0, 3, 1, 5, 2, 4>(&mut a)
+            | round::<0, 5, 1, 2, 3, 4>(&mut a);
         if !rotated {
             break;
         }
     }
-    let mut eig = [a[0][0], a[1][1], a[2][2], a[3][3], a[4][4], a[5][5]];
-    eig.sort_by(f64::total_cmp);
-    eig
+    std::array::from_fn(|i| a[packed(i, i)])
+}
+
+/// Where entry `(p, q)` of a symmetric 6x6 matrix is kept in its packed upper triangle.
+const fn packed(p: usize, q: usize) -> usize {
+    let (p, q) = if p <= q { (p, q) } else { (q, p) };
+    // Rows 0..p hold 6 + 5 + ... + (7 - p) entries.
+    6 * p - p * p.saturating_sub(1) / 2 + (q - p)
+}
+
+/// One rotation of a round: `(cos, sin, tan * a_pq)`, and whether the pair needed it.
+type Rotation = (f64, f64, f64, bool);
+
+/// The rotation that zeroes `a_pq`, or the identity when the stopping tests say it is zero.
+#[inline(always)]
+fn rotation(app: f64, aqq: f64, apq: f64) -> Rotation {
+    let (apq2, d) = (apq * apq, aqq - app);
+    let gap = d.abs();
+    let needed = !(apq2 <= TOLERANCE_SQUARED * (app * aqq).abs()
+        || apq2 <= GAP_TOLERANCE * gap * gap.min(app.abs().min(aqq.abs())));
+    // The smaller of the two angles that zero a_pq: with h = sqrt(d^2 + 4 a_pq^2) and
+    // w = |d| + h, tan = 2 a_pq sgn(d) / w, cos = w / sqrt(2 h w), sin = 2 a_pq sgn(d) /
+    // sqrt(2 h w). Two square roots and one division in a row, where the textbook form
+    // chains five. Computed whether needed or not (a pair left alone may give NaN here):
+    // a select costs less than a branch the predictor cannot learn.
+    let h = (d * d + 4.0 * apq2).sqrt();
+    let w = gap + h;
+    let inv = 1.0 / (2.0 * h * w).sqrt();
+    let two_apq = 2.0 * apq * 1.0f64.copysign(d);
+    // tan * a_pq, with 1 / w = 2 h inv^2.
+    let shift = two_apq * apq * (2.0 * h) * inv * inv;
+    if needed {
+        (w * inv, two_apq * inv, shift, true)
+    } else {
+        (1.0, 0.0, 0.0, false)
+    }
+}
+
+/// One round: the rotations of three disjoint pairs, whose angles are computed together (the
+/// processor overlaps their square roots and divisions), applied as one similarity `J^T A J`.
+/// Returns whether anything rotated.
+#[inline(always)]
+fn round<
+    const P0: usize,
+    const Q0: usize,
+    const P1: usize,
+    const Q1: usize,
+    const P2: usize,
+    const Q2: usize,
+>(
+    a: &mut [f64; 21],
+) -> bool {
+    let r0 = rotation(a[packed(P0, P0)], a[packed(Q0, Q0)], a[packed(P0, Q0)]);
+    let r1 = rotation(a[packed(P1, P1)], a[packed(Q1, Q1)], a[packed(P1, Q1)]);
+    let r2 = rotation(a[packed(P2, P2)], a[packed(Q2, Q2)], a[packed(P2, Q2)]);
+    if !(r0.3 | r1.3 | r2.3) {
+        return false;
+    }
+    // Each 2x2 block between two pairs becomes R_a^T X R_b (all 24 products independent);
+    // the identity leaves a block bit for bit as it was.
+    between::<P0, Q0, P1, Q1>(a, &r0, &r1);
+    between::<P0, Q0, P2, Q2>(a, &r0, &r2);
+    between::<P1, Q1, P2, Q2>(a, &r1, &r2);
+    // Each pair's own block is diagonalised exactly.
+    within::<P0, Q0>(a, &r0);
+    within::<P1, Q1>(a, &r1);
+    within::<P2, Q2>(a, &r2);
+    true
+}
+
+#[inline(always)]
+fn between<const P: usize, const Q: usize, const PB: usize, const QB: usize>(
+    a: &mut [f64; 21],
+    &(ca, sa, _, _): &Rotation,
+    &(cb, sb, _, _): &Rotation,
+) {
+    let (x00, x01) = (a[packed(P, PB)], a[packed(P, QB)]);
+    let (x10, x11) = (a[packed(Q, PB)], a[packed(Q, QB)]);
+    let (y00, y01) = (x00 * cb - x01 * sb, x00 * sb + x01 * cb);
+    let (y10, y11) = (x10 * cb - x11 * sb, x10 * sb + x11 * cb);
+    a[packed(P, PB)] = ca * y00 - sa * y10;
+    a[packed(P, QB)] = ca * y01 - sa * y11;
+    a[packed(Q, PB)] = sa * y00 + ca * y10;
+    a[packed(Q, QB)] = sa * y01 + ca * y11;
+}
+
+#[inline(always)]
+fn within<const P: usize, const Q: usize>(a: &mut [f64; 21], &(_, _, shift, needed): &Rotation) {
+    if needed {
+        a[packed(P, P)] -= shift;
+        a[packed(Q, Q)] += shift;
+        a[packed(P, Q)] = 0.0;
+    }
 }
 
 /// Jacobi converges quadratically; a 6x6 matrix needs three or four sweeps. The cap only
@@ -136,10 +168,14 @@ const MAX_SWEEPS: usize = 16;
 /// The conditioning of `G_d = T G` from the Gram matrix `G^T G`.
 pub fn conditioning(gram: &Matrix6<f64>, period: f64) -> Conditioning {
     let eig = symmetric_eigenvalues(gram);
-    let (min, max) = (eig[0], eig[5]);
+    let (min, max) = eig
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+            (lo.min(v), hi.max(v))
+        });
     // Rounding makes the eigenvalues of a rank-deficient Gram matrix tiny, of either sign;
     // anything at the level of rounding of the largest one is treated as zero.
-    if max.is_nan() || max <= 0.0 || min <= max * 1e-15 {
+    if eig.iter().any(|v| v.is_nan()) || max <= 0.0 || min <= max * 1e-15 {
         return Conditioning {
             condition_number: f64::INFINITY,
             min_singular_value: 0.0,
@@ -153,47 +189,50 @@ pub fn conditioning(gram: &Matrix6<f64>, period: f64) -> Conditioning {
 
 /// `G_d^+ e = (G^T G)^{-1} G^T e / T`, or `None` when the Gram matrix is not positive definite.
 ///
-/// A plain Cholesky factorisation on fixed 6x6 arrays: the matrix is symmetric positive
-/// definite whenever the conditioning check let the step through.
+/// A square-root-free Cholesky factorisation, `G^T G = L D L^T` with `L` unit lower
+/// triangular, on fixed 6x6 arrays: each column costs one division where `L L^T` costs a
+/// square root and a division in a row. The matrix is symmetric positive definite whenever
+/// the conditioning check let the step through, and then this is as stable as `L L^T`.
 pub fn pseudo_inverse_times(ne: &NormalEquations, period: f64) -> Option<Vector6<f64>> {
     let mut l = [[0.0f64; 6]; 6];
-    let mut inv_diag = [0.0f64; 6];
+    // d_k l_ik, kept so that the inner products below are plain dot products.
+    let mut ld = [[0.0f64; 6]; 6];
+    let mut inv_d = [0.0f64; 6];
     for j in 0..6 {
-        let mut diag = ne.gram[(j, j)];
+        let mut d = ne.gram[(j, j)];
         for k in 0..j {
-            diag -= l[j][k] * l[j][k];
+            d -= l[j][k] * ld[j][k];
         }
-        if diag.is_nan() || diag <= 0.0 {
+        if d.is_nan() || d <= 0.0 {
             return None;
         }
-        let ljj = diag.sqrt();
-        l[j][j] = ljj;
-        let inv = 1.0 / ljj;
-        inv_diag[j] = inv;
+        let inv = 1.0 / d;
+        inv_d[j] = inv;
         for i in (j + 1)..6 {
             let mut v = ne.gram[(i, j)];
             for k in 0..j {
-                v -= l[i][k] * l[j][k];
+                v -= l[i][k] * ld[j][k];
             }
+            ld[i][j] = v;
             l[i][j] = v * inv;
         }
     }
-    // L y = rhs, then L^T x = y.
+    // L y = rhs, then L^T x = D^{-1} y.
     let mut y = [0.0f64; 6];
     for i in 0..6 {
         let mut v = ne.rhs[i];
         for k in 0..i {
             v -= l[i][k] * y[k];
         }
-        y[i] = v * inv_diag[i];
+        y[i] = v;
     }
     let mut x = [0.0f64; 6];
     for i in (0..6).rev() {
-        let mut v = y[i];
+        let mut v = y[i] * inv_d[i];
         for k in (i + 1)..6 {
             v -= l[k][i] * x[k];
         }
-        x[i] = v * inv_diag[i];
+        x[i] = v;
     }
     Some(Vector6::from_column_slice(&x) / period)
 }
@@ -212,7 +251,8 @@ mod tests {
         fn eigenvalues_match_nalgebra(entries in proptest::collection::vec(-100.0f64..100.0, 36)) {
             let b = Matrix6::from_iterator(entries);
             let m = b.transpose() * b;
-            let ours = symmetric_eigenvalues(&m);
+            let mut ours = symmetric_eigenvalues(&m);
+            ours.sort_by(f64::total_cmp);
             let mut reference: Vec<f64> = m.symmetric_eigenvalues().iter().copied().collect();
             reference.sort_by(f64::total_cmp);
             let scale = reference[5].abs().max(1.0);
@@ -250,6 +290,29 @@ mod tests {
                 prop_assert!((ours[i] - reference[i]).abs() <= 1e-6 * (1.0 + reference.amax()));
             }
         }
+    }
+
+    #[test]
+    fn the_packed_triangle_holds_each_entry_once() {
+        let mut seen = [0; 21];
+        for p in 0..6 {
+            for q in 0..6 {
+                assert_eq!(packed(p, q), packed(q, p));
+                if p <= q {
+                    seen[packed(p, q)] += 1;
+                }
+            }
+        }
+        assert_eq!(seen, [1; 21]);
+    }
+
+    #[test]
+    fn a_nan_makes_the_condition_number_infinite() {
+        let mut gram = Matrix6::identity();
+        gram[(2, 3)] = f64::NAN;
+        gram[(3, 2)] = f64::NAN;
+        let c = conditioning(&gram, 0.08);
+        assert_eq!(c.condition_number, f64::INFINITY);
     }
 
     #[test]
