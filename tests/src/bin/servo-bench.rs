@@ -349,6 +349,8 @@ struct FleetResult {
     lost: u64,
     late: u64,
     service_cpu_percent: Option<f64>,
+    /// Seconds from the first warm-up step until the service had declared every session's keys.
+    keys_ready_s: f64,
 }
 
 async fn fleet(robots: usize, duration: f64, express: bool) -> anyhow::Result<FleetResult> {
@@ -367,12 +369,16 @@ async fn fleet(robots: usize, duration: f64, express: bool) -> anyhow::Result<Fl
         };
         clients.push(Arc::new(Client::zenoh(&options).await?));
     }
-    // Declare every robot's twist subscription before the clock starts.
+    // Declare every robot's twist subscription before the clock starts, and let the service
+    // declare every session's keys (it does so after a session's first step, one at a time).
+    let declaring = Instant::now();
     for i in 0..robots {
         clients[i % links]
             .step(&format!("r{i}"), &measurement(0), Duration::from_secs(5))
             .await?;
     }
+    wait_for_declared_keys(hp, robots).await?;
+    let keys_ready = declaring.elapsed().as_secs_f64();
     let cpu_before = cpu_seconds(server.0.id());
     let started = Instant::now();
     let frames = (duration / PERIOD.as_secs_f64()).round() as u64;
@@ -436,7 +442,36 @@ async fn fleet(robots: usize, duration: f64, express: bool) -> anyhow::Result<Fl
         lost,
         late,
         service_cpu_percent: cpu,
+        keys_ready_s: keys_ready,
     })
+}
+
+/// Polls the service's `/metrics` until its zenoh door has declared `sessions` sessions' keys.
+async fn wait_for_declared_keys(http_port: u16, sessions: usize) -> anyhow::Result<()> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    const GAUGE: &str = "servo_zenoh_declared_sessions ";
+    let deadline = Instant::now() + Duration::from_secs(300);
+    loop {
+        let mut stream = tokio::net::TcpStream::connect(("127.0.0.1", http_port)).await?;
+        stream
+            .write_all(b"GET /metrics HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n")
+            .await?;
+        let mut text = String::new();
+        stream.read_to_string(&mut text).await?;
+        let declared = text
+            .lines()
+            .find_map(|l| l.strip_prefix(GAUGE))
+            .and_then(|v| v.trim().parse::<usize>().ok())
+            .context("no servo_zenoh_declared_sessions in /metrics")?;
+        if declared >= sessions {
+            return Ok(());
+        }
+        anyhow::ensure!(
+            Instant::now() < deadline,
+            "only {declared} of {sessions} sessions' keys declared after 300 s"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
 }
 
 fn ratio(a: Percentiles, floor: Percentiles) -> [f64; 4] {
@@ -516,14 +551,14 @@ async fn main() -> anyhow::Result<()> {
         args.duration, args.fleet_express
     );
     println!(
-        "| robots | twists/s back | p50 us | p99 us | p99.9 us | max us | sent | stepped by the service | lost | late | service CPU |"
+        "| robots | twists/s back | p50 us | p99 us | p99.9 us | max us | sent | stepped by the service | lost | late | service CPU | keys ready |"
     );
-    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     let mut fleets = Vec::new();
     for &n in &args.robots {
         let f = fleet(n, args.duration, args.fleet_express).await?;
         println!(
-            "| {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} s |",
             f.robots,
             f.steps_per_second,
             f.round_trip.p50_us,
@@ -535,7 +570,8 @@ async fn main() -> anyhow::Result<()> {
             f.lost,
             f.late,
             f.service_cpu_percent
-                .map_or("-".into(), |c| format!("{c:.0} %"))
+                .map_or("-".into(), |c| format!("{c:.0} %")),
+            f.keys_ready_s
         );
         fleets.push(f);
     }
