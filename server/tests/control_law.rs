@@ -90,6 +90,18 @@ fn seen(px: &[PixelPoint]) -> Vec<Option<PixelPoint>> {
     px.iter().copied().map(Some).collect()
 }
 
+fn measurement<'a>(
+    sequence: u64,
+    points: &'a [Option<PixelPoint>],
+    depths: Option<&'a [Option<f64>]>,
+) -> Measurement<'a> {
+    Measurement {
+        sequence,
+        points,
+        depths,
+    }
+}
+
 /// The Euler model (4): `p(k+1) = p(k) + T G(p(k), theta) u(k)`, in image-plane coordinates.
 fn euler_step(p: &[ImagePoint], thetas: &[f64], u: &Twist) -> Vec<ImagePoint> {
     let g = interaction_matrix(p, thetas, intrinsics().focal());
@@ -146,6 +158,17 @@ fn depths_of(points: &[[f64; 3]]) -> Vec<Option<f64>> {
     points.iter().map(|p| Some(p[2])).collect()
 }
 
+/// The first step of a fresh state of a law without an estimator: the object seen where
+/// `start` puts it, the set-point where `goal` would, the true depths supplied.
+fn first_step(config: ServoConfig, start: &[[f64; 3]], goal: &[[f64; 3]]) -> StepOutput {
+    let law = ServoLaw::new(config).unwrap();
+    let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, start.len(), None).unwrap();
+    law.set_desired(&mut state, &pixels(goal)).unwrap();
+    let (points, depths) = (seen(&pixels(start)), depths_of(start));
+    law.step(&mut state, &measurement(0, &points, Some(&depths)))
+        .unwrap()
+}
+
 /// Runs Proposition 1's closed loop on the Euler model and returns V(k), k = 0..=steps, with
 /// the decrease eq. (7) predicts at each step.
 fn proposition_1_run(
@@ -169,11 +192,7 @@ fn proposition_1_run(
         let step = law
             .step(
                 &mut state,
-                &Measurement {
-                    sequence: k as u64,
-                    points: &seen(&px),
-                    depths: Some(&depths),
-                },
+                &measurement(k as u64, &seen(&px), Some(&depths)),
             )
             .unwrap();
         assert!(
@@ -240,7 +259,7 @@ proptest! {
         law.set_desired(&mut state, &pixels(&object(0.4))).unwrap();
         for (k, frame) in frames.iter().enumerate() {
             let points: Vec<Option<PixelPoint>> = frame.iter().map(|(u, v, s)| s.then_some([*u, *v])).collect();
-            law.step(&mut state, &Measurement { sequence: k as u64, points: &points, depths: None }).unwrap();
+            law.step(&mut state, &measurement(k as u64, &points, None)).unwrap();
             for theta in state.inverse_depths() {
                 prop_assert!(theta.is_finite() && *theta >= 1.0 / cfg.z_max && *theta <= 1.0 / cfg.z_min);
             }
@@ -254,12 +273,8 @@ proptest! {
     ) {
         let start = object(0.5);
         let goal = displaced(&start, angle, [sx, sy, sz]);
-        let law = ServoLaw::new(config(Law::KnownDepth, sigma)).unwrap();
-        let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, 12, None).unwrap();
-        law.set_desired(&mut state, &pixels(&goal)).unwrap();
-        let px = pixels(&start);
-        let out = law.step(&mut state, &Measurement { sequence: 0, points: &seen(&px), depths: Some(&depths_of(&start)) }).unwrap();
-        let p = image_plane(&px);
+        let out = first_step(config(Law::KnownDepth, sigma), &start, &goal);
+        let p = image_plane(&pixels(&start));
         let thetas: Vec<f64> = start.iter().map(|x| 1.0 / x[2]).collect();
         let gd = interaction_matrix(&p, &thetas, intrinsics().focal()) * T;
         let reference = reference_twist(&gd, &errors(&p, &image_plane(&pixels(&goal))), sigma);
@@ -297,14 +312,7 @@ fn adaptive_run_with(gamma2: f64, steps: usize, plant_delay: f64, law_delay: f64
     for k in 0..steps {
         let px = to_pixels(&p);
         let out = law
-            .step(
-                &mut state,
-                &Measurement {
-                    sequence: k as u64,
-                    points: &seen(&px),
-                    depths: None,
-                },
-            )
+            .step(&mut state, &measurement(k as u64, &seen(&px), None))
             .unwrap();
         let acting = Twist {
             linear: previous.linear * plant_delay + out.twist.linear * (1.0 - plant_delay),
@@ -350,24 +358,13 @@ fn adaptive_state(gamma2: f64) -> (ServoLaw, ServoState<NonlinearDepthAdaptation
 fn two_steps(gamma2: f64, second_sequence: u64) -> Vec<f64> {
     let (law, mut state) = adaptive_state(gamma2);
     let first = pixels(&object(0.3));
-    law.step(
-        &mut state,
-        &Measurement {
-            sequence: 0,
-            points: &seen(&first),
-            depths: None,
-        },
-    )
-    .unwrap();
+    law.step(&mut state, &measurement(0, &seen(&first), None))
+        .unwrap();
     let second = pixels(&displaced(&object(0.3), 0.01, [0.001, 0.0, 0.004]));
     let out = law
         .step(
             &mut state,
-            &Measurement {
-                sequence: second_sequence,
-                points: &seen(&second),
-                depths: None,
-            },
+            &measurement(second_sequence, &seen(&second), None),
         )
         .unwrap();
     assert!(
@@ -401,25 +398,11 @@ fn prediction_term_is_skipped_after_a_new_setpoint() {
     let second = pixels(&displaced(&object(0.3), 0.01, [0.001, 0.0, 0.004]));
     let goal = pixels(&displaced(&object(0.3), -0.1, [0.0, 0.02, 0.05]));
     for (law, state) in [(&law, &mut state), (&law0, &mut tracking)] {
-        law.step(
-            state,
-            &Measurement {
-                sequence: 0,
-                points: &seen(&first),
-                depths: None,
-            },
-        )
-        .unwrap();
+        law.step(state, &measurement(0, &seen(&first), None))
+            .unwrap();
         law.set_desired(state, &goal).unwrap();
-        law.step(
-            state,
-            &Measurement {
-                sequence: 1,
-                points: &seen(&second),
-                depths: None,
-            },
-        )
-        .unwrap();
+        law.step(state, &measurement(1, &seen(&second), None))
+            .unwrap();
     }
     assert_eq!(state.inverse_depths(), tracking.inverse_depths());
 }
@@ -448,14 +431,7 @@ fn estimates_freeze_while_translation_is_below_epsilon() {
             [0.001 * k as f64, 0.0, 0.004],
         ));
         let out = law
-            .step(
-                &mut state,
-                &Measurement {
-                    sequence: k,
-                    points: &seen(&px),
-                    depths: None,
-                },
-            )
+            .step(&mut state, &measurement(k, &seen(&px), None))
             .unwrap();
         if k > 0 {
             assert_eq!(out.estimator, EstimatorOutcome::Frozen);
@@ -470,25 +446,11 @@ fn estimates_freeze_while_translation_is_below_epsilon() {
     let goal = pixels(&displaced(&object(0.3), 0.1, [0.02, 0.0, 0.1]));
     law.set_desired(&mut state, &goal).unwrap();
     let out = law
-        .step(
-            &mut state,
-            &Measurement {
-                sequence: 0,
-                points: &seen(&goal),
-                depths: None,
-            },
-        )
+        .step(&mut state, &measurement(0, &seen(&goal), None))
         .unwrap();
     assert!(out.twist.is_zero());
     let out = law
-        .step(
-            &mut state,
-            &Measurement {
-                sequence: 1,
-                points: &seen(&goal),
-                depths: None,
-            },
-        )
+        .step(&mut state, &measurement(1, &seen(&goal), None))
         .unwrap();
     assert_eq!(out.estimator, EstimatorOutcome::Frozen);
 }
@@ -551,14 +513,7 @@ fn collinear_points_are_singular_with_a_zero_twist_and_untouched_estimates() {
     for k in 0..3 {
         let before = state.inverse_depths().to_vec();
         let out = law
-            .step(
-                &mut state,
-                &Measurement {
-                    sequence: k,
-                    points: &seen(&line),
-                    depths: None,
-                },
-            )
+            .step(&mut state, &measurement(k, &seen(&line), None))
             .unwrap();
         assert_eq!(out.status, Status::Singular);
         assert!(out.twist.is_zero());
@@ -576,30 +531,14 @@ fn collinear_points_are_singular_with_a_zero_twist_and_untouched_estimates() {
             ]
         })
         .collect();
-    let law = ServoLaw::new(ServoConfig {
+    let config = ServoConfig {
         singularity: SingularityThresholds {
             slow: 1e3,
             halt: 1e5,
         },
         ..config(Law::KnownDepth, 0.2)
-    })
-    .unwrap();
-    let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, 5, None).unwrap();
-    law.set_desired(
-        &mut state,
-        &pixels(&displaced(&points, 0.1, [0.01, 0.0, 0.0])),
-    )
-    .unwrap();
-    let out = law
-        .step(
-            &mut state,
-            &Measurement {
-                sequence: 0,
-                points: &seen(&pixels(&points)),
-                depths: Some(&depths_of(&points)),
-            },
-        )
-        .unwrap();
+    };
+    let out = first_step(config, &points, &displaced(&points, 0.1, [0.01, 0.0, 0.0]));
     assert_eq!(out.status, Status::Singular);
     assert!(out.twist.is_zero());
 }
@@ -608,24 +547,12 @@ fn collinear_points_are_singular_with_a_zero_twist_and_untouched_estimates() {
 fn slows_down_linearly_between_the_thresholds() {
     let start = object(0.5);
     let goal = displaced(&start, 0.2, [0.02, 0.01, 0.05]);
-    let px = pixels(&start);
     let run = |singularity| {
-        let law = ServoLaw::new(ServoConfig {
+        let config = ServoConfig {
             singularity,
             ..config(Law::KnownDepth, 0.5)
-        })
-        .unwrap();
-        let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, 12, None).unwrap();
-        law.set_desired(&mut state, &pixels(&goal)).unwrap();
-        law.step(
-            &mut state,
-            &Measurement {
-                sequence: 0,
-                points: &seen(&px),
-                depths: Some(&depths_of(&start)),
-            },
-        )
-        .unwrap()
+        };
+        first_step(config, &start, &goal)
     };
     let free = run(SingularityThresholds {
         slow: 1e9,
@@ -680,14 +607,7 @@ fn p_equal_to_pd_gives_a_zero_twist_for_every_law() {
         law.set_desired(&mut state, &goal).unwrap();
         let depths = depths_of(&object(0.4));
         let out = law
-            .step(
-                &mut state,
-                &Measurement {
-                    sequence: 7,
-                    points: &seen(&goal),
-                    depths: Some(&depths),
-                },
-            )
+            .step(&mut state, &measurement(7, &seen(&goal), Some(&depths)))
             .unwrap();
         assert!(out.twist.is_zero(), "{law_kind:?}: {:?}", out.twist);
         assert_eq!(out.lyapunov, 0.0);
@@ -698,24 +618,12 @@ fn p_equal_to_pd_gives_a_zero_twist_for_every_law() {
 fn saturation_scales_the_whole_twist_and_keeps_its_direction() {
     let start = object(0.5);
     let goal = displaced(&start, 0.3, [0.05, 0.02, 0.1]);
-    let px = pixels(&start);
     let run = |limits| {
-        let law = ServoLaw::new(ServoConfig {
+        let config = ServoConfig {
             limits,
             ..config(Law::KnownDepth, 1.0)
-        })
-        .unwrap();
-        let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, 12, None).unwrap();
-        law.set_desired(&mut state, &pixels(&goal)).unwrap();
-        law.step(
-            &mut state,
-            &Measurement {
-                sequence: 0,
-                points: &seen(&px),
-                depths: Some(&depths_of(&start)),
-            },
-        )
-        .unwrap()
+        };
+        first_step(config, &start, &goal)
     };
     let free = run(VelocityLimits::NONE);
     assert!(!free.saturated);
@@ -768,14 +676,7 @@ fn missing_points_are_left_out_and_keep_their_estimates() {
             before = state.inverse_depths().to_vec();
         }
         let out = law
-            .step(
-                &mut state,
-                &Measurement {
-                    sequence: k,
-                    points: &points,
-                    depths: None,
-                },
-            )
+            .step(&mut state, &measurement(k, &points, None))
             .unwrap();
         if k == 3 {
             assert_eq!(out.visible_points, 10);
@@ -807,29 +708,15 @@ fn missing_points_are_left_out_and_keep_their_estimates() {
 fn fewer_than_four_visible_points_stop_the_camera() {
     let (law, mut state) = adaptive_state(2.5e4);
     let px = pixels(&object(0.3));
-    law.step(
-        &mut state,
-        &Measurement {
-            sequence: 0,
-            points: &seen(&px),
-            depths: None,
-        },
-    )
-    .unwrap();
+    law.step(&mut state, &measurement(0, &seen(&px), None))
+        .unwrap();
     let before = state.inverse_depths().to_vec();
     let mut points = vec![None; 12];
     for i in 0..3 {
         points[i] = Some(px[i]);
     }
     let out = law
-        .step(
-            &mut state,
-            &Measurement {
-                sequence: 1,
-                points: &points,
-                depths: None,
-            },
-        )
+        .step(&mut state, &measurement(1, &points, None))
         .unwrap();
     assert_eq!(out.status, Status::TooFewPoints);
     assert!(out.twist.is_zero());
@@ -856,14 +743,7 @@ fn fixed_depth_evaluates_the_interaction_matrix_where_asked() {
         let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, 12, None).unwrap();
         law.set_desired(&mut state, &gpx).unwrap();
         let out = law
-            .step(
-                &mut state,
-                &Measurement {
-                    sequence: 0,
-                    points: &seen(&px),
-                    depths: None,
-                },
-            )
+            .step(&mut state, &measurement(0, &seen(&px), None))
             .unwrap();
         assert!(
             close(
@@ -895,11 +775,7 @@ fn a_held_twist_repeats_for_hold_samples() {
         let out = law
             .step(
                 &mut state,
-                &Measurement {
-                    sequence: k,
-                    points: &seen(&to_pixels(&p)),
-                    depths: Some(&depths_of(&start)),
-                },
+                &measurement(k, &seen(&to_pixels(&p)), Some(&depths_of(&start))),
             )
             .unwrap();
         assert_eq!(out.status == Status::Holding, k % 3 != 0, "sample {k}");
@@ -910,19 +786,7 @@ fn a_held_twist_repeats_for_hold_samples() {
     assert_eq!(twists[1], twists[2]);
     assert_ne!(twists[2], twists[3]);
     // The effective period is 3 T: the twist is a third of what the one-sample law gives.
-    let law1 = ServoLaw::new(config(Law::KnownDepth, 0.3)).unwrap();
-    let mut s1 = ServoState::<NonlinearDepthAdaptation>::new(&law1, 12, None).unwrap();
-    law1.set_desired(&mut s1, &pixels(&goal)).unwrap();
-    let one = law1
-        .step(
-            &mut s1,
-            &Measurement {
-                sequence: 0,
-                points: &seen(&pixels(&start)),
-                depths: Some(&depths_of(&start)),
-            },
-        )
-        .unwrap();
+    let one = first_step(config(Law::KnownDepth, 0.3), &start, &goal);
     assert!(close(
         &(twists[0].to_vector() * 3.0),
         &one.twist.to_vector(),
@@ -932,11 +796,7 @@ fn a_held_twist_repeats_for_hold_samples() {
     let out = law
         .step(
             &mut state,
-            &Measurement {
-                sequence: 20,
-                points: &seen(&to_pixels(&p)),
-                depths: Some(&depths_of(&start)),
-            },
+            &measurement(20, &seen(&to_pixels(&p)), Some(&depths_of(&start))),
         )
         .unwrap();
     assert_ne!(out.status, Status::Holding);
@@ -960,27 +820,13 @@ fn the_low_pass_filter_smooths_a_jump() {
     let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, 12, None).unwrap();
     law.set_desired(&mut state, &goal).unwrap();
     let out = law
-        .step(
-            &mut state,
-            &Measurement {
-                sequence: 0,
-                points: &seen(&goal),
-                depths: None,
-            },
-        )
+        .step(&mut state, &measurement(0, &seen(&goal), None))
         .unwrap();
     assert_eq!(out.error_rms, 0.0);
     let jumped: Vec<PixelPoint> = goal.iter().map(|p| [p[0] + 10.0, p[1]]).collect();
     for k in 1..6 {
         let out = law
-            .step(
-                &mut state,
-                &Measurement {
-                    sequence: k,
-                    points: &seen(&jumped),
-                    depths: None,
-                },
-            )
+            .step(&mut state, &measurement(k, &seen(&jumped), None))
             .unwrap();
         let expected = 10.0 * (1.0 - alpha.powi(k as i32));
         assert!(
@@ -1006,25 +852,11 @@ fn converged_below_the_tolerance() {
     let far: Vec<PixelPoint> = goal.iter().map(|p| [p[0] + 0.6, p[1]]).collect();
     let d = depths_of(&start);
     let out = law
-        .step(
-            &mut state,
-            &Measurement {
-                sequence: 0,
-                points: &seen(&far),
-                depths: Some(&d),
-            },
-        )
+        .step(&mut state, &measurement(0, &seen(&far), Some(&d)))
         .unwrap();
     assert_eq!(out.status, Status::Tracking);
     let out = law
-        .step(
-            &mut state,
-            &Measurement {
-                sequence: 1,
-                points: &seen(&near),
-                depths: Some(&d),
-            },
-        )
+        .step(&mut state, &measurement(1, &seen(&near), Some(&d)))
         .unwrap();
     assert_eq!(out.status, Status::Converged);
     assert!((out.error_rms - (0.3f64.hypot(0.2))).abs() < 1e-9);
@@ -1053,15 +885,8 @@ fn every_invalid_input_leaves_the_state_exactly_as_it_was() {
         &pixels(&displaced(&start, 0.1, [0.0, 0.01, 0.02])),
     )
     .unwrap();
-    law.step(
-        &mut state,
-        &Measurement {
-            sequence: 0,
-            points: &seen(&px),
-            depths: Some(&d),
-        },
-    )
-    .unwrap();
+    law.step(&mut state, &measurement(0, &seen(&px), Some(&d)))
+        .unwrap();
     let snapshot = state.clone();
 
     let mut nan = seen(&px);
@@ -1080,87 +905,48 @@ fn every_invalid_input_leaves_the_state_exactly_as_it_was() {
     let all = seen(&px);
     let cases: Vec<(Measurement, InputError)> = vec![
         (
-            Measurement {
-                sequence: 1,
-                points: &nan,
-                depths: Some(&d),
-            },
+            measurement(1, &nan, Some(&d)),
             InputError::NonFinitePoint { index: 4 },
         ),
         (
-            Measurement {
-                sequence: 1,
-                points: &inf,
-                depths: Some(&d),
-            },
+            measurement(1, &inf, Some(&d)),
             InputError::NonFinitePoint { index: 2 },
         ),
         (
-            Measurement {
-                sequence: 1,
-                points: &short,
-                depths: Some(&d),
-            },
+            measurement(1, &short, Some(&d)),
             InputError::PointCount {
                 expected: 12,
                 got: 11,
             },
         ),
         (
-            Measurement {
-                sequence: 1,
-                points: &all,
-                depths: Some(&negative),
-            },
+            measurement(1, &all, Some(&negative)),
             InputError::InvalidDepth {
                 index: 1,
                 value: -0.3,
             },
         ),
         (
-            Measurement {
-                sequence: 1,
-                points: &all,
-                depths: Some(&zero),
-            },
+            measurement(1, &all, Some(&zero)),
             InputError::InvalidDepth {
                 index: 0,
                 value: 0.0,
             },
         ),
         (
-            Measurement {
-                sequence: 1,
-                points: &all,
-                depths: Some(&d[..3]),
-            },
+            measurement(1, &all, Some(&d[..3])),
             InputError::DepthCount {
                 expected: 12,
                 got: 3,
             },
         ),
         (
-            Measurement {
-                sequence: 1,
-                points: &all,
-                depths: Some(&missing_depth),
-            },
+            measurement(1, &all, Some(&missing_depth)),
             InputError::MissingDepths,
         ),
+        (measurement(1, &all, None), InputError::MissingDepths),
         (
-            Measurement {
-                sequence: 1,
-                points: &all,
-                depths: None,
-            },
-            InputError::MissingDepths,
-        ),
-        (
-            Measurement {
-                sequence: 0,
-                points: &all,
-                depths: Some(&d),
-            },
+            measurement(0, &all, Some(&d)),
             InputError::DuplicateSequence(0),
         ),
     ];
@@ -1168,14 +954,7 @@ fn every_invalid_input_leaves_the_state_exactly_as_it_was() {
         assert_eq!(law.step(&mut state, m).as_ref().err(), Some(expected));
         assert_eq!(state, snapshot, "state changed by {expected:?}");
     }
-    match law.step(
-        &mut state,
-        &Measurement {
-            sequence: 1,
-            points: &seen(&px),
-            depths: Some(&nan_depth),
-        },
-    ) {
+    match law.step(&mut state, &measurement(1, &seen(&px), Some(&nan_depth))) {
         Err(InputError::InvalidDepth { index: 5, value }) => assert!(value.is_nan()),
         other => panic!("{other:?}"),
     }
@@ -1316,15 +1095,8 @@ fn reset_returns_to_the_initial_estimates() {
             0.01 * k as f64,
             [0.002 * k as f64, 0.0, 0.01 * k as f64],
         ));
-        law.step(
-            &mut state,
-            &Measurement {
-                sequence: k,
-                points: &seen(&px),
-                depths: None,
-            },
-        )
-        .unwrap();
+        law.step(&mut state, &measurement(k, &seen(&px), None))
+            .unwrap();
     }
     assert_ne!(state.inverse_depths(), &initial[..]);
     state.reset();
