@@ -54,9 +54,10 @@ pub fn symmetric_eigenvalues(m: &Matrix6<f64>) -> [f64; 6] {
         // The 15 pairs in five rounds of three disjoint pairs (a round-robin tournament),
         // written out so that every index is a constant: the 21 entries then stay in
         // registers instead of going through memory between rounds. The first round takes
-        // the couplings that dominate every `G^T G` of eq. (2), translation along x with
-        // rotation about y and y with x (and z with rotation about z): about one round in
-        // five fewer on realistic matrices than starting with (0, 1), which is always zero.
+        // the two couplings that dominate every `G^T G` of eq. (2), translation along x with
+        // rotation about y and along y with rotation about x, (0, 4) and (1, 3), with (2, 5)
+        // to complete it: about one rotating round in five fewer on realistic matrices than
+        // starting with (0, 1), which is always zero.
         let rotated = round::<0, 4, 1, 3, 2, 5>(&mut a)
             | round::<0, 1, 2, 3, 4, 5>(&mut a)
             | round::<0, 2, 1, 4, 3, 5>(&mut a)
@@ -89,8 +90,9 @@ fn rotation(app: f64, aqq: f64, apq: f64) -> Rotation {
     // The smaller of the two angles that zero a_pq: with h = sqrt(d^2 + 4 a_pq^2) and
     // w = |d| + h, tan = 2 a_pq sgn(d) / w, cos = w / sqrt(2 h w), sin = 2 a_pq sgn(d) /
     // sqrt(2 h w). Two square roots and one division in a row, where the textbook form
-    // chains five. Computed whether needed or not (a pair left alone may give NaN here):
-    // a select costs less than a branch the predictor cannot learn.
+    // chains five. Computed whether needed or not (a pair left alone may give NaN here,
+    // which the select below discards), so that a round branches only on whether anything
+    // in it rotates.
     let h = (d * d + 4.0 * apq2).sqrt();
     let w = gap + h;
     let inv = 1.0 / (2.0 * h * w).sqrt();
