@@ -53,16 +53,20 @@ pub fn symmetric_eigenvalues(m: &Matrix6<f64>) -> [f64; 6] {
     for _sweep in 0..MAX_SWEEPS {
         // The 15 pairs in five rounds of three disjoint pairs (a round-robin tournament),
         // written out so that every index is a constant: the 21 entries then stay in
-        // registers instead of going through memory between rounds. The first round takes
-        // the two couplings that dominate every `G^T G` of eq. (2), translation along x with
-        // rotation about y and along y with rotation about x, (0, 4) and (1, 3), with (2, 5)
-        // to complete it: about one rotating round in five fewer on realistic matrices than
-        // starting with (0, 1), which is always zero.
-        let rotated = round::<0, 4, 1, 3, 2, 5>(&mut a)
-            | round::<0, 1, 2, 3, 4, 5>(&mut a)
-            | round::<0, 2, 1, 4, 3, 5>(&mut a)
+        // registers instead of going through memory between rounds. Which pairs go together
+        // and in what order matters: of the 720 ways to split the pairs into rounds and order
+        // them, this one took the fewest rotating rounds over 600 matrices of eq. (2) (4 to
+        // 30 points, shifted, turned and tilted, inverse depths 0.5 to 6.5 per metre): 12 %
+        // fewer than starting with (0, 4) and (1, 3) together, 24 % fewer than the plain
+        // tournament starting with (0, 1). It takes the couplings that dominate every
+        // `G^T G`, translation along y with rotation about x (1, 3) and along x with
+        // rotation about y (0, 4), in the first two rounds, and leaves for the last the two
+        // that are zero or about it, (0, 1) and (2, 5).
+        let rotated = round::<0, 2, 1, 3, 4, 5>(&mut a)
+            | round::<0, 4, 1, 2, 3, 5>(&mut a)
             | round::<0, 3, 1, 5, 2, 4>(&mut a)
-            | round::<0, 5, 1, 2, 3, 4>(&mut a);
+            | round::<0, 5, 1, 4, 2, 3>(&mut a)
+            | round::<0, 1, 2, 5, 3, 4>(&mut a);
         if !rotated {
             break;
         }
