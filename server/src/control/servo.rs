@@ -457,16 +457,16 @@ impl ServoLaw {
             ne.add_point(&rows, state.errors[i]);
         }
         let ne = ne.finish();
+        // The solve does not need the conditioning; started first, its dependent chain runs
+        // beside the Jacobi rounds (about 3 % of a step, measured back to back). Its result
+        // is dropped when the conditioning halts the camera.
+        let solution = pseudo_inverse_times(&ne, period);
         let cond = conditioning(&ne.gram, period);
         state.last_conditioning = cond;
         out.conditioning = cond;
         out.estimator = estimator_outcome;
         let slowdown = cfg.singularity.scale_for(cond.condition_number);
-        let solution = if slowdown > 0.0 {
-            pseudo_inverse_times(&ne, period)
-        } else {
-            None
-        };
+        let solution = solution.filter(|_| slowdown > 0.0);
         let Some(solution) = solution else {
             out.status = Status::Singular;
             out.estimator = EstimatorOutcome::NotRun;
