@@ -135,6 +135,9 @@ struct Twists {
     /// subscriber callback can stall zenoh's receive path, so a task of ours does it, in
     /// order; until it has, twists go out through `Session::put` with the same QoS.
     keys: tokio::sync::mpsc::UnboundedSender<KeyChange>,
+    /// Sessions asked for and not yet declared: every measurement of such a session would
+    /// otherwise queue another request (and allocate its id) until the task gets to it.
+    requested: ShardedMap<()>,
 }
 
 enum KeyChange {
@@ -164,8 +167,13 @@ impl Twists {
         let sent = match self.publishers.get(id) {
             Some(declared) => declared.twist.put(bytes).wait(),
             None => {
-                if declare_if_missing {
-                    let _ = self.keys.send(KeyChange::Declare(id.to_string()));
+                if declare_if_missing && self.requested.get(id).is_none() {
+                    let first = self
+                        .requested
+                        .with_shard(id, |ids| ids.insert(id.to_string(), ()).is_none());
+                    if first {
+                        let _ = self.keys.send(KeyChange::Declare(id.to_string()));
+                    }
                 }
                 self.session
                     .put(keys::twist(&self.prefix, id), bytes)
@@ -187,32 +195,35 @@ impl Twists {
     ) {
         while let Some(change) = changes.recv().await {
             match change {
-                KeyChange::Declare(id) if self.publishers.get(&id).is_none() => {
-                    self.declare(id).await
+                KeyChange::Declare(id) => {
+                    if self.publishers.get(&id).is_none() {
+                        self.declare(&id).await;
+                    }
+                    // Declared, or failed and to be asked for again by a later step.
+                    self.requested.remove(&id);
                 }
-                KeyChange::Declare(_) => continue,
                 KeyChange::Undeclare(id) => self.undeclare(&id).await,
             }
             engine.metrics.set_zenoh_declared(self.publishers.len());
         }
     }
 
-    async fn declare(&self, id: String) {
+    async fn declare(&self, id: &str) {
         let twist = self
             .session
-            .declare_publisher(keys::twist(&self.prefix, &id))
+            .declare_publisher(keys::twist(&self.prefix, id))
             .priority(Priority::RealTime)
             .express(self.express)
             .congestion_control(CongestionControl::Drop)
             .await;
         let features = self
             .session
-            .declare_keyexpr(keys::features(&self.prefix, &id))
+            .declare_keyexpr(keys::features(&self.prefix, id))
             .await;
         match (twist, features) {
             (Ok(twist), Ok(features)) => {
                 self.publishers
-                    .insert(id, Arc::new(Declared { twist, features }));
+                    .insert(id.to_string(), Arc::new(Declared { twist, features }));
             }
             (Err(e), _) | (_, Err(e)) => {
                 tracing::warn!(session = %id, error = %e, "cannot declare the session's keys")
@@ -273,6 +284,7 @@ impl ZenohDoor {
             express: settings.express,
             publishers: ShardedMap::default(),
             keys: keys_tx,
+            requested: ShardedMap::default(),
         });
         let mut tasks = vec![tokio::spawn(
             twists.clone().maintain_keys(keys_rx, engine.clone()),
