@@ -64,32 +64,32 @@ impl NormalEquationsBuilder {
 
     /// Adds both rows of a point with its error `[e_x, e_y]`.
     ///
-    /// Every row pair of eq. (2) has the shape `[a, 0, b, c, d, e]`, `[0, a', g, h, i, j]`
-    /// (also when two are averaged, as the MEAN interaction matrix does); the known zeros
-    /// are skipped, which leaves 30 products for `G^T G` instead of 72.
+    /// Every row pair of eq. (2) has the shape `[a, 0, b, c, d, e]`, `[0, a, g, h, -c, j]`
+    /// with `b e + g j = 0` (`a = -f theta`, `b e = p_x p_y theta = -g j`), also when the
+    /// rows of the current and the desired points are averaged with one `theta`, as the
+    /// MEAN interaction matrix does. The known zeros are skipped and the entries that
+    /// repeat another are left to [`NormalEquationsBuilder::finish`]: 27 products for
+    /// `G^T G` instead of 72.
     #[inline]
     pub fn add_point(&mut self, rows: &([f64; 6], [f64; 6]), err: [f64; 2]) {
-        let ([ax, zx, b, c, d, e], [zy, ay, g, h, i, j]) = *rows;
+        let ([a, zx, b, c, d, e], [zy, ay, g, h, i, j]) = *rows;
         debug_assert!(zx == 0.0 && zy == 0.0, "rows of eq. (2) have these zeros");
-        let [ex, ey] = err;
+        debug_assert!(a == ay && i == -c, "rows of eq. (2) share these entries");
         let u = &mut self.upper;
         // Row 0: (0,0) .. (0,5); (0,1) is always 0.
-        u[0] += ax * ax;
-        u[2] += ax * b;
-        u[3] += ax * c;
-        u[4] += ax * d;
-        u[5] += ax * e;
-        // Row 1: (1,1) .. (1,5).
-        u[6] += ay * ay;
-        u[7] += ay * g;
-        u[8] += ay * h;
-        u[9] += ay * i;
-        u[10] += ay * j;
-        // Row 2: (2,2) .. (2,5).
+        u[0] += a * a;
+        u[2] += a * b;
+        u[3] += a * c;
+        u[4] += a * d;
+        u[5] += a * e;
+        // Row 1: (1,2) .. (1,5); (1,1) is (0,0) and (1,4) is -(0,3), bit for bit.
+        u[7] += a * g;
+        u[8] += a * h;
+        u[10] += a * j;
+        // Row 2: (2,2) .. (2,4); (2,5) is 0.
         u[11] += b * b + g * g;
         u[12] += b * c + g * h;
         u[13] += b * d + g * i;
-        u[14] += b * e + g * j;
         // Row 3: (3,3) .. (3,5).
         u[15] += c * c + h * h;
         u[16] += c * d + h * i;
@@ -99,9 +99,10 @@ impl NormalEquationsBuilder {
         u[19] += d * e + i * j;
         // Row 5: (5,5).
         u[20] += e * e + j * j;
+        let [ex, ey] = err;
         let r = &mut self.rhs;
-        r[0] += ax * ex;
-        r[1] += ay * ey;
+        r[0] += a * ex;
+        r[1] += a * ey;
         r[2] += b * ex + g * ey;
         r[3] += c * ex + h * ey;
         r[4] += d * ex + i * ey;
@@ -110,12 +111,16 @@ impl NormalEquationsBuilder {
 
     /// The symmetric matrix and right-hand side.
     pub fn finish(&self) -> NormalEquations {
+        let mut upper = self.upper;
+        upper[6] = upper[0];
+        upper[9] = -upper[3];
+        upper[14] = 0.0;
         let mut gram = Matrix6::zeros();
         let mut k = 0;
         for row in 0..6 {
             for col in row..6 {
-                gram[(row, col)] = self.upper[k];
-                gram[(col, row)] = self.upper[k];
+                gram[(row, col)] = upper[k];
+                gram[(col, row)] = upper[k];
                 k += 1;
             }
         }

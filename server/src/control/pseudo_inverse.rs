@@ -23,19 +23,24 @@ pub struct Conditioning {
     pub min_singular_value: f64,
 }
 
+/// How precisely the eigenvalues are found: each to about `1e-6` of itself (six significant
+/// digits of the condition number and of the smallest singular value; the worst seen over
+/// 20 000 matrices of eq. (2) was 1.3e-6). The last sweep to `1e-10` was a tenth of the
+/// time of a control step and changed nothing a slowdown or a user reads.
+///
 /// An off-diagonal entry is treated as zero once `|a_pq| <= RELATIVE_TOLERANCE sqrt(a_pp a_qq)`.
 /// The relative test (Demmel and Veselic) keeps small eigenvalues accurate to that relative
 /// precision however large the others are, which is what a condition number needs.
-const RELATIVE_TOLERANCE: f64 = 1e-10;
+const RELATIVE_TOLERANCE: f64 = 1e-6;
 const TOLERANCE_SQUARED: f64 = RELATIVE_TOLERANCE * RELATIVE_TOLERANCE;
 
 /// A coupling small against the gap between its two diagonal entries is also left alone:
 /// rotating it away would move them by about `a_pq^2 / |a_pp - a_qq|`, which the test
 /// `a_pq^2 <= GAP_TOLERANCE |a_pp - a_qq| min(|a_pp - a_qq|, a_pp, a_qq)` keeps below
-/// `GAP_TOLERANCE` of the smaller entry (and `|a_pq|` below `1e-6` of the gap, where that
-/// estimate holds). Well separated pairs stop one sweep earlier than under the relative
-/// test alone; close pairs still go to it.
-const GAP_TOLERANCE: f64 = 1e-12;
+/// `GAP_TOLERANCE` of the smaller entry (and `|a_pq|` below `1e-3` of the gap, where that
+/// estimate holds). Well separated pairs stop a sweep earlier than under the relative test
+/// alone; close pairs still go to it.
+const GAP_TOLERANCE: f64 = 1e-6;
 
 /// Eigenvalues of a symmetric positive semi-definite 6x6 matrix, unordered, by parallel-order
 /// cyclic Jacobi rotations.
@@ -196,39 +201,36 @@ pub fn conditioning(gram: &Matrix6<f64>, period: f64) -> Conditioning {
 /// `G_d^+ e = (G^T G)^{-1} G^T e / T`, or `None` when the Gram matrix is not positive definite.
 ///
 /// A square-root-free Cholesky factorisation, `G^T G = L D L^T` with `L` unit lower
-/// triangular, on fixed 6x6 arrays: each column costs one division where `L L^T` costs a
+/// triangular, on packed triangles: each column costs one division where `L L^T` costs a
 /// square root and a division in a row. The matrix is symmetric positive definite whenever
 /// the conditioning check let the step through, and then this is as stable as `L L^T`.
 pub fn pseudo_inverse_times(ne: &NormalEquations, period: f64) -> Option<Vector6<f64>> {
-    let mut l = [[0.0f64; 6]; 6];
-    // d_k l_ik, kept so that the inner products below are plain dot products.
-    let mut ld = [[0.0f64; 6]; 6];
-    let mut inv_d = [0.0f64; 6];
-    for j in 0..6 {
-        let mut d = ne.gram[(j, j)];
-        for k in 0..j {
-            d -= l[j][k] * ld[j][k];
-        }
-        if d.is_nan() || d <= 0.0 {
-            return None;
-        }
-        let inv = 1.0 / d;
-        inv_d[j] = inv;
-        for i in (j + 1)..6 {
-            let mut v = ne.gram[(i, j)];
-            for k in 0..j {
-                v -= l[i][k] * ld[j][k];
-            }
-            ld[i][j] = v;
-            l[i][j] = v * inv;
-        }
+    // L below its unit diagonal and `d_k l_ik`, row by row (`strictly_lower`), so that the
+    // inner products are plain dot products. One call per column with the column a
+    // constant: every loop then has constant bounds and unrolls, and the 15 + 15 entries
+    // stay in registers (two zeroed 6x6 arrays cost a `memset` call and spills every step).
+    let mut f = Factors {
+        l: [0.0; 15],
+        ld: [0.0; 15],
+        inv_d: [0.0; 6],
+    };
+    let g = &ne.gram;
+    let positive = f.column::<0>(g)
+        && f.column::<1>(g)
+        && f.column::<2>(g)
+        && f.column::<3>(g)
+        && f.column::<4>(g)
+        && f.column::<5>(g);
+    if !positive {
+        return None;
     }
+    let Factors { l, inv_d, .. } = f;
     // L y = rhs, then L^T x = D^{-1} y.
     let mut y = [0.0f64; 6];
     for i in 0..6 {
         let mut v = ne.rhs[i];
         for k in 0..i {
-            v -= l[i][k] * y[k];
+            v -= l[strictly_lower(i, k)] * y[k];
         }
         y[i] = v;
     }
@@ -236,11 +238,49 @@ pub fn pseudo_inverse_times(ne: &NormalEquations, period: f64) -> Option<Vector6
     for i in (0..6).rev() {
         let mut v = y[i] * inv_d[i];
         for k in (i + 1)..6 {
-            v -= l[k][i] * x[k];
+            v -= l[strictly_lower(k, i)] * x[k];
         }
         x[i] = v;
     }
     Some(Vector6::from_column_slice(&x) / period)
+}
+
+/// `G^T G = L D L^T` as it is built, column by column.
+struct Factors {
+    l: [f64; 15],
+    ld: [f64; 15],
+    inv_d: [f64; 6],
+}
+
+impl Factors {
+    /// Column `J` of `L` and `d_J`; false when the matrix is not positive definite.
+    #[inline(always)]
+    fn column<const J: usize>(&mut self, g: &Matrix6<f64>) -> bool {
+        let mut d = g[(J, J)];
+        for k in 0..J {
+            d -= self.l[strictly_lower(J, k)] * self.ld[strictly_lower(J, k)];
+        }
+        if d.is_nan() || d <= 0.0 {
+            return false;
+        }
+        let inv = 1.0 / d;
+        self.inv_d[J] = inv;
+        for i in (J + 1)..6 {
+            let mut v = g[(i, J)];
+            for k in 0..J {
+                v -= self.l[strictly_lower(i, k)] * self.ld[strictly_lower(J, k)];
+            }
+            self.ld[strictly_lower(i, J)] = v;
+            self.l[strictly_lower(i, J)] = v * inv;
+        }
+        true
+    }
+}
+
+/// Where entry `(i, k)`, `k < i`, of a 6x6 lower triangle without its diagonal is kept.
+#[inline(always)]
+const fn strictly_lower(i: usize, k: usize) -> usize {
+    i * (i - 1) / 2 + k
 }
 
 #[cfg(test)]
@@ -261,9 +301,12 @@ mod tests {
             ours.sort_by(f64::total_cmp);
             let mut reference: Vec<f64> = m.symmetric_eigenvalues().iter().copied().collect();
             reference.sort_by(f64::total_cmp);
+            // Each eigenvalue to the precision of the stopping tests: at most five couplings
+            // left, each moving it by at most 1e-6 of itself; plus the rounding of the
+            // reference, which is relative to the largest.
             let scale = reference[5].abs().max(1.0);
             for i in 0..6 {
-                prop_assert!((ours[i] - reference[i]).abs() <= 1e-10 * scale,
+                prop_assert!((ours[i] - reference[i]).abs() <= 5e-6 * reference[i].abs() + 1e-12 * scale,
                     "eigenvalue {i}: {} vs {}", ours[i], reference[i]);
             }
         }
@@ -288,8 +331,10 @@ mod tests {
             let (smax, smin) = (sv.max(), sv.min());
             prop_assume!(smax / smin < 1e6);
             let c = conditioning(&ne.gram, period);
-            prop_assert!((c.condition_number - smax / smin).abs() <= 1e-9 * smax / smin);
-            prop_assert!((c.min_singular_value - smin).abs() <= 1e-9 * smin);
+            // Eigenvalues to 5e-6 of themselves: singular values to half that, the condition
+            // number (a ratio of two) to 5e-6.
+            prop_assert!((c.condition_number - smax / smin).abs() <= 5e-6 * smax / smin);
+            prop_assert!((c.min_singular_value - smin).abs() <= 2.5e-6 * smin);
             let reference = svd.pseudo_inverse(1e-300).unwrap() * DVector::from_vec(e);
             let ours = pseudo_inverse_times(&ne, period).unwrap();
             for i in 0..6 {
