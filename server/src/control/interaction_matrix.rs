@@ -68,7 +68,7 @@ impl NormalEquationsBuilder {
     /// with `b e + g j = 0` (`a = -f theta`, `b e = p_x p_y theta = -g j`), also when the
     /// rows of the current and the desired points are averaged with one `theta`, as the
     /// MEAN interaction matrix does. The known zeros are skipped and the entries that
-    /// repeat another are left to [`NormalEquationsBuilder::finish`]: 27 products for
+    /// repeat another are left to [`NormalEquationsBuilder::finish`]: 26 products for
     /// `G^T G` instead of 72.
     #[inline]
     pub fn add_point(&mut self, rows: &([f64; 6], [f64; 6]), err: [f64; 2]) {
