@@ -63,7 +63,9 @@ pub fn symmetric_eigenvalues(m: &Matrix6<f64>) -> [f64; 6] {
         // them, this one took the fewest rotating rounds over 600 matrices of eq. (2) (4 to
         // 30 points, shifted, turned and tilted, inverse depths 0.5 to 6.5 per metre): 12 %
         // fewer than starting with (0, 4) and (1, 3) together, 24 % fewer than the plain
-        // tournament starting with (0, 1). It takes the couplings that dominate every
+        // tournament starting with (0, 1) (searched at the earlier stopping tolerance of
+        // 1e-10; searched again at 1e-6 it is second, 1.2 % behind the best, which is
+        // within the noise of a step). It takes the couplings that dominate every
         // `G^T G`, translation along y with rotation about x (1, 3) and along x with
         // rotation about y (0, 4), in the first two rounds, and leaves for the last the two
         // that are zero or about it, (0, 1) and (2, 5).
