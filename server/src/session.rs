@@ -306,7 +306,7 @@ impl Session {
             min_singular_value: out.conditioning.min_singular_value,
             slowdown: out.slowdown,
             saturated: out.saturated,
-            visible_points: out.visible_points,
+            visible_points: out.visible_points as usize,
             estimator: match out.estimator {
                 EstimatorOutcome::Updated {
                     prediction: true, ..

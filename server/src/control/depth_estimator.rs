@@ -38,7 +38,7 @@ pub struct Transition<'a> {
 pub enum EstimatorOutcome {
     /// Some estimates changed. `points` were updated; `prediction` says whether the
     /// prediction-error term was used.
-    Updated { points: usize, prediction: bool },
+    Updated { points: u32, prediction: bool },
     /// Every estimate was held: the camera did not translate enough for depth to be observable.
     Frozen,
     /// No update was attempted (no previous step, or the law does not estimate depth).

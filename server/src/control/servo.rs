@@ -135,7 +135,7 @@ pub struct StepOutput {
     pub sequence: u64,
     pub twist: Twist,
     pub status: Status,
-    pub visible_points: usize,
+    pub visible_points: u32,
     /// `|p~|` over the visible points, pixels.
     pub error_norm: f64,
     /// RMS of the per-point image error, pixels.
@@ -154,6 +154,10 @@ pub struct StepOutput {
     /// What the depth estimator did this step.
     pub estimator: EstimatorOutcome,
 }
+
+// Every caller moves the output out of the `Result`; up to 128 bytes the compiler copies it
+// with a few vector moves, above that with a call to `memcpy` (about 2 % of a step).
+const _: () = assert!(std::mem::size_of::<Result<StepOutput, InputError>>() <= 128);
 
 /// A validated configuration; steps any number of [`ServoState`]s.
 #[derive(Debug, Clone, PartialEq)]
@@ -321,7 +325,7 @@ impl ServoLaw {
 
         // Image-plane points, filtered; errors; V.
         let mut same_visible_set = consecutive && state.last_lyapunov.is_some();
-        let mut visible_points = 0;
+        let mut visible_points = 0u32;
         let mut lyapunov = 0.0;
         let mut error_px_sq = 0.0;
         for i in 0..state.len() {
@@ -350,7 +354,7 @@ impl ServoLaw {
         state.last_lyapunov = Some(lyapunov);
         let error_norm = error_px_sq.sqrt();
         let error_rms = if visible_points > 0 {
-            (error_px_sq / visible_points as f64).sqrt()
+            (error_px_sq / f64::from(visible_points)).sqrt()
         } else {
             0.0
         };
@@ -376,7 +380,7 @@ impl ServoLaw {
             return Ok(out);
         }
 
-        if visible_points < MIN_POINTS {
+        if (visible_points as usize) < MIN_POINTS {
             out.status = Status::TooFewPoints;
             out.conditioning = NO_CONDITIONING;
             self.finish_without_motion(state, &mut out);
