@@ -29,10 +29,14 @@ fn servo_bench_quick_runs_and_reports() {
     }
     let fleet = &report["fleets"][0];
     assert_eq!(fleet["robots"], 5);
-    assert!(fleet["sent"].as_u64().unwrap() >= 60, "{fleet}");
+    let sent = fleet["sent"].as_u64().unwrap();
+    assert!(sent >= 60, "{fleet}");
+    assert!(fleet["service_steps"].as_u64().unwrap() <= sent, "{fleet}");
+    assert!(fleet["lost"].as_u64().unwrap() <= sent, "{fleet}");
     // The clock started only once the service had declared all five sessions' keys.
+    assert_eq!(fleet["declared_sessions"], 5, "{fleet}");
     assert!(
-        fleet["keys_ready_s"].as_f64().is_some_and(|s| s >= 0.0),
+        fleet["keys_ready_s"].as_f64().is_some_and(|s| s > 0.0),
         "{fleet}"
     );
     let _ = std::fs::remove_dir_all(dir);

@@ -351,6 +351,8 @@ struct FleetResult {
     service_cpu_percent: Option<f64>,
     /// Seconds from the first warm-up step until the service had declared every session's keys.
     keys_ready_s: f64,
+    /// The service's count of sessions with declared keys when the clock started.
+    declared_sessions: usize,
 }
 
 async fn fleet(robots: usize, duration: f64, express: bool) -> anyhow::Result<FleetResult> {
@@ -377,7 +379,7 @@ async fn fleet(robots: usize, duration: f64, express: bool) -> anyhow::Result<Fl
             .step(&format!("r{i}"), &measurement(0), Duration::from_secs(5))
             .await?;
     }
-    wait_for_declared_keys(hp, robots).await?;
+    let declared_sessions = wait_for_declared_keys(hp, robots).await?;
     let keys_ready = declaring.elapsed().as_secs_f64();
     let cpu_before = cpu_seconds(server.0.id());
     let started = Instant::now();
@@ -443,11 +445,13 @@ async fn fleet(robots: usize, duration: f64, express: bool) -> anyhow::Result<Fl
         late,
         service_cpu_percent: cpu,
         keys_ready_s: keys_ready,
+        declared_sessions,
     })
 }
 
-/// Polls the service's `/metrics` until its zenoh door has declared `sessions` sessions' keys.
-async fn wait_for_declared_keys(http_port: u16, sessions: usize) -> anyhow::Result<()> {
+/// Polls the service's `/metrics` until its zenoh door has declared `sessions` sessions' keys;
+/// returns the count it last read.
+async fn wait_for_declared_keys(http_port: u16, sessions: usize) -> anyhow::Result<usize> {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     const GAUGE: &str = "servo_zenoh_declared_sessions ";
     let deadline = Instant::now() + Duration::from_secs(300);
@@ -464,7 +468,7 @@ async fn wait_for_declared_keys(http_port: u16, sessions: usize) -> anyhow::Resu
             .and_then(|v| v.trim().parse::<usize>().ok())
             .context("no servo_zenoh_declared_sessions in /metrics")?;
         if declared >= sessions {
-            return Ok(());
+            return Ok(declared);
         }
         anyhow::ensure!(
             Instant::now() < deadline,
