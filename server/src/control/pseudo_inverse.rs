@@ -112,8 +112,16 @@ const fn packed(p: usize, q: usize) -> usize {
     6 * p - p * p.saturating_sub(1) / 2 + (q - p)
 }
 
-/// One rotation of a round: `(cos, sin, tan * a_pq)`, and whether the pair needed it.
-type Rotation = (f64, f64, f64, bool);
+/// One rotation of a round.
+#[derive(Clone, Copy)]
+struct Rotation {
+    cos: f64,
+    sin: f64,
+    /// `tan * a_pq`: how far the two diagonal entries move apart.
+    shift: f64,
+    /// The pair needed it (otherwise this is the identity).
+    needed: bool,
+}
 
 /// The rotation that zeroes `a_pq`, or the identity when the stopping tests say it is zero.
 #[inline(always)]
@@ -138,9 +146,19 @@ fn rotation(app: f64, aqq: f64, apq: f64) -> Rotation {
     // tan * a_pq, with 1 / w = 2 h inv^2.
     let shift = two_apq * apq * (2.0 * h) * inv * inv;
     if needed {
-        (w * inv, two_apq * inv, shift, true)
+        Rotation {
+            cos: w * inv,
+            sin: two_apq * inv,
+            shift,
+            needed,
+        }
     } else {
-        (1.0, 0.0, 0.0, false)
+        Rotation {
+            cos: 1.0,
+            sin: 0.0,
+            shift: 0.0,
+            needed,
+        }
     }
 }
 
@@ -161,7 +179,7 @@ fn round<
     let r0 = rotation(a[packed(P0, P0)], a[packed(Q0, Q0)], a[packed(P0, Q0)]);
     let r1 = rotation(a[packed(P1, P1)], a[packed(Q1, Q1)], a[packed(P1, Q1)]);
     let r2 = rotation(a[packed(P2, P2)], a[packed(Q2, Q2)], a[packed(P2, Q2)]);
-    if !(r0.3 | r1.3 | r2.3) {
+    if !(r0.needed | r1.needed | r2.needed) {
         return false;
     }
     // Each 2x2 block between two pairs becomes R_a^T X R_b (all 24 products independent);
@@ -179,9 +197,10 @@ fn round<
 #[inline(always)]
 fn between<const P: usize, const Q: usize, const PB: usize, const QB: usize>(
     a: &mut [f64; 21],
-    &(ca, sa, _, _): &Rotation,
-    &(cb, sb, _, _): &Rotation,
+    ra: &Rotation,
+    rb: &Rotation,
 ) {
+    let (ca, sa, cb, sb) = (ra.cos, ra.sin, rb.cos, rb.sin);
     let (x00, x01) = (a[packed(P, PB)], a[packed(P, QB)]);
     let (x10, x11) = (a[packed(Q, PB)], a[packed(Q, QB)]);
     let (y00, y01) = (x00 * cb - x01 * sb, x00 * sb + x01 * cb);
@@ -193,10 +212,10 @@ fn between<const P: usize, const Q: usize, const PB: usize, const QB: usize>(
 }
 
 #[inline(always)]
-fn within<const P: usize, const Q: usize>(a: &mut [f64; 21], &(_, _, shift, needed): &Rotation) {
-    if needed {
-        a[packed(P, P)] -= shift;
-        a[packed(Q, Q)] += shift;
+fn within<const P: usize, const Q: usize>(a: &mut [f64; 21], r: &Rotation) {
+    if r.needed {
+        a[packed(P, P)] -= r.shift;
+        a[packed(Q, Q)] += r.shift;
         a[packed(P, Q)] = 0.0;
     }
 }
