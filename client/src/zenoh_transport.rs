@@ -78,7 +78,8 @@ struct Waiters {
 
 struct SessionTwists {
     waiters: Arc<Mutex<Waiters>>,
-    /// Declared once: putting through a declared publisher skips resolving the key each time.
+    /// Declared once, on a declared key expression: putting through it skips resolving the
+    /// key each time, on both sides.
     features: Publisher<'static>,
     _subscriber: Subscriber<()>,
 }
@@ -149,16 +150,24 @@ impl ZenohTransport {
             })
             .await
             .map_err(|e| ClientError::Unreachable(format!("subscribing to twists: {e}")))?;
+        let declare = |e: zenoh::Error| {
+            ClientError::Unreachable(format!("declaring the measurement publisher: {e}"))
+        };
+        // A declared key expression: each measurement carries a number for its key instead
+        // of the key, and the service's zenoh finds the subscriber without reading the key.
+        let key = self
+            .session
+            .declare_keyexpr(keys::features(&self.prefix, id))
+            .await
+            .map_err(declare)?;
         let features = self
             .session
-            .declare_publisher(keys::features(&self.prefix, id))
+            .declare_publisher(key)
             .priority(Priority::RealTime)
             .express(self.express)
             .congestion_control(CongestionControl::Drop)
             .await
-            .map_err(|e| {
-                ClientError::Unreachable(format!("declaring the measurement publisher: {e}"))
-            })?;
+            .map_err(declare)?;
         let t = Arc::new(SessionTwists {
             waiters,
             features,

@@ -34,6 +34,8 @@ use crate::engine::{Engine, EngineObserver};
 use crate::error::ServiceError;
 use crate::sharded_map::ShardedMap;
 
+const RESULT_BYTES: usize = 1024;
+
 /// How the service joins zenoh.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
 #[serde(default, deny_unknown_fields)]
@@ -147,6 +149,8 @@ enum KeyChange {
 
 /// What the door declares for each session it has seen a message for.
 struct Declared {
+    /// On a declared key expression, so each twist carries a number for its key instead of
+    /// the key itself, and the robot's zenoh finds the subscriber without reading the key.
     twist: Publisher<'static>,
     /// The session's features key, declared only so that zenoh keeps a resource for it:
     /// a measurement on a key without one is routed by walking every resource under
@@ -160,10 +164,12 @@ impl Twists {
     /// keys to be declared: a refusal may be for an id nobody created, and declaring keys
     /// for every id a sender makes up would grow without bound.
     fn send(&self, id: &str, result: &StepResult, declare_if_missing: bool) {
-        let bytes = match serde_json::to_vec(result) {
-            Ok(bytes) => bytes,
-            Err(e) => return tracing::error!(session = %id, error = %e, "cannot encode result"),
-        };
+        // Sized for a 12-point result (about 800 bytes) so encoding does not regrow it; the
+        // buffer goes to zenoh as the payload.
+        let mut bytes = Vec::with_capacity(RESULT_BYTES);
+        if let Err(e) = serde_json::to_writer(&mut bytes, result) {
+            return tracing::error!(session = %id, error = %e, "cannot encode result");
+        }
         let sent = match self.publishers.get(id) {
             Some(declared) => declared.twist.put(bytes).wait(),
             None => {
@@ -209,13 +215,21 @@ impl Twists {
     }
 
     async fn declare(&self, id: &str) {
-        let twist = self
+        let twist = match self
             .session
-            .declare_publisher(keys::twist(&self.prefix, id))
-            .priority(Priority::RealTime)
-            .express(self.express)
-            .congestion_control(CongestionControl::Drop)
-            .await;
+            .declare_keyexpr(keys::twist(&self.prefix, id))
+            .await
+        {
+            Ok(key) => {
+                self.session
+                    .declare_publisher(key)
+                    .priority(Priority::RealTime)
+                    .express(self.express)
+                    .congestion_control(CongestionControl::Drop)
+                    .await
+            }
+            Err(e) => Err(e),
+        };
         let features = self
             .session
             .declare_keyexpr(keys::features(&self.prefix, id))
