@@ -164,6 +164,20 @@ impl StepResult {
     }
 }
 
+/// The part of a [`StepResult`] a robot acts on: which measurement it answers, what to do,
+/// and why not when refused. Decoding a step result's JSON as this reads the diagnostics
+/// past without converting their numbers, which is most of the decoding's cost
+/// (`cargo bench -p servo-proto`).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct StepReply {
+    #[serde(default)]
+    pub seq: Option<u64>,
+    pub status: StepStatus,
+    pub twist: Twist,
+    #[serde(default)]
+    pub error: Option<ErrorDetail>,
+}
+
 /// Whether a session is being servoed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
@@ -256,6 +270,57 @@ mod tests {
             serde_json::from_str::<Measurement>(r#"{"seq": 3, "points": [[1, 2, 3]]}"#).is_err()
         );
         assert!(serde_json::from_str::<Measurement>(r#"{"seq": -1, "points": []}"#).is_err());
+    }
+
+    fn tracking_result() -> StepResult {
+        let mut r = StepResult::rejected(
+            "a",
+            Some(9),
+            ErrorDetail {
+                code: String::new(),
+                message: String::new(),
+            },
+        );
+        r.status = StepStatus::Tracking;
+        r.error = None;
+        r.twist = Twist {
+            linear: [0.1, -2.5e-3, 1.0 / 3.0],
+            angular: [-0.0, 7.0e-12, -0.2],
+        };
+        r.depths = vec![Some(0.4), None, Some(0.38)];
+        r.condition_number = Some(12.5);
+        r
+    }
+
+    #[test]
+    fn a_step_result_read_as_a_reply_keeps_its_seq_status_twist_and_error() {
+        let tracking = tracking_result();
+        let refused = StepResult::rejected(
+            "a",
+            None,
+            ErrorDetail {
+                code: "bad_json".into(),
+                message: "m".into(),
+            },
+        );
+        for r in [tracking, refused] {
+            let reply: StepReply =
+                serde_json::from_slice(&serde_json::to_vec(&r).unwrap()).unwrap();
+            assert_eq!(reply.seq, r.seq);
+            assert_eq!(reply.status, r.status);
+            assert_eq!(reply.error, r.error);
+            // Bit for bit, the sign of zero included.
+            for (a, b) in reply
+                .twist
+                .linear
+                .iter()
+                .chain(&reply.twist.angular)
+                .zip(r.twist.linear.iter().chain(&r.twist.angular))
+            {
+                assert_eq!(a.to_bits(), b.to_bits());
+            }
+        }
+        assert!(serde_json::from_str::<StepReply>(r#"{"seq": 1, "status": "tracking"}"#).is_err());
     }
 
     #[test]

@@ -1,0 +1,62 @@
+//! What JSON costs per message on the zenoh door: a 12-point measurement and its step
+//! result, each encoded and decoded, and the result decoded as the robot's `StepReply`.
+//!
+//! `cargo bench -p servo-proto --bench wire`
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use servo_proto::*;
+use std::hint::black_box;
+
+/// Pixel coordinates with all the digits an f64 has, as a camera pipeline's would.
+fn measurement() -> Measurement {
+    Measurement {
+        seq: 123_456,
+        points: (0..12)
+            .map(|i| {
+                let a = i as f64 * std::f64::consts::TAU / 12.0;
+                Some([320.0 + 155.3 * a.cos(), 240.0 + 151.7 * a.sin()])
+            })
+            .collect(),
+        depths: None,
+    }
+}
+
+fn result() -> StepResult {
+    let json = serde_json::json!({
+        "session": "r1234", "seq": 123_456, "status": "tracking",
+        "twist": {"linear": [0.012_345_678_901_234_5, -0.003_141_592_653_589_793, 0.021_7], "angular": [0.001_234_567_890_123_4, -0.000_987_654_321_098_7, 0.045_6]},
+        "image_error": {"norm_px": 10.882_796_185_405_3, "rms_px": 3.276_438_914_520_147},
+        "lyapunov": 118.434_343_434_343_43, "lyapunov_decreased": true,
+        "condition_number": 12.345_678_901_234_56, "min_singular_value": 0.123_456_789_012_345_6,
+        "slowdown": 1.0, "saturated": false, "visible_points": 12,
+        "estimator": "updated",
+        "depths": (0..12).map(|i| 0.4 + 0.013_717_421_124_828_53 * i as f64).collect::<Vec<_>>(),
+    });
+    serde_json::from_value(json).expect("a step result")
+}
+
+fn wire(c: &mut Criterion) {
+    let (m, r) = (measurement(), result());
+    let (mb, rb) = (
+        serde_json::to_vec(&m).unwrap(),
+        serde_json::to_vec(&r).unwrap(),
+    );
+    c.bench_function("measurement/encode", |b| {
+        b.iter(|| serde_json::to_vec(black_box(&m)).unwrap())
+    });
+    c.bench_function("measurement/decode", |b| {
+        b.iter(|| serde_json::from_slice::<Measurement>(black_box(&mb)).unwrap())
+    });
+    c.bench_function("result/encode", |b| {
+        b.iter(|| serde_json::to_vec(black_box(&r)).unwrap())
+    });
+    c.bench_function("result/decode", |b| {
+        b.iter(|| serde_json::from_slice::<StepResult>(black_box(&rb)).unwrap())
+    });
+    c.bench_function("result/decode_as_reply", |b| {
+        b.iter(|| serde_json::from_slice::<StepReply>(black_box(&rb)).unwrap())
+    });
+}
+
+criterion_group!(benches, wire);
+criterion_main!(benches);
