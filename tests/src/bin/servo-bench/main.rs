@@ -13,9 +13,10 @@
 //! `cargo run --release -p servo-e2e --bin servo-bench -- --robots 100,1000,5000`
 //! (`--quick` is the small case the test suite runs).
 
+mod fleet;
+
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -64,11 +65,6 @@ enum Role {
 }
 
 const PERIOD: Duration = Duration::from_millis(80);
-
-/// Robots that share one zenoh session (one TCP link) in a fleet run. Real robots each
-/// have their own; a few hundred per link keeps the benchmark process light while the
-/// service still sees many links, as it would in a workshop.
-const ROBOTS_PER_LINK: usize = 250;
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
@@ -338,146 +334,6 @@ async fn service_round_trips(
     Ok(h)
 }
 
-#[derive(serde::Serialize)]
-struct FleetResult {
-    robots: usize,
-    steps_per_second: f64,
-    round_trip: Percentiles,
-    sent: u64,
-    /// Measurements the service stepped: `sent - service_steps` were lost on the way in.
-    service_steps: u64,
-    lost: u64,
-    late: u64,
-    service_cpu_percent: Option<f64>,
-    /// Seconds from the first warm-up step until the service had declared every session's keys.
-    keys_ready_s: f64,
-    /// The service's count of sessions with declared keys when the clock started.
-    declared_sessions: usize,
-}
-
-async fn fleet(robots: usize, duration: f64, express: bool) -> anyhow::Result<FleetResult> {
-    let (hp, zp) = (free_port(), free_port());
-    let server = spawn_server(hp, zp, express)?;
-    let http = Client::http(&format!("http://127.0.0.1:{hp}"), None)?;
-    for i in 0..robots {
-        http.create(&session_config(&format!("r{i}"))).await?;
-    }
-    let links = robots.div_ceil(ROBOTS_PER_LINK);
-    let mut clients = Vec::with_capacity(links);
-    for _ in 0..links {
-        let options = ZenohOptions {
-            express,
-            ..ZenohOptions::connect(format!("tcp/127.0.0.1:{zp}"))
-        };
-        clients.push(Arc::new(Client::zenoh(&options).await?));
-    }
-    // Declare every robot's twist subscription before the clock starts, and let the service
-    // declare every session's keys (it does so after a session's first step, one at a time).
-    let declaring = Instant::now();
-    for i in 0..robots {
-        clients[i % links]
-            .step(&format!("r{i}"), &measurement(0), Duration::from_secs(5))
-            .await?;
-    }
-    let declared_sessions = wait_for_declared_keys(hp, robots).await?;
-    let keys_ready = declaring.elapsed().as_secs_f64();
-    let cpu_before = cpu_seconds(server.0.id());
-    let started = Instant::now();
-    let frames = (duration / PERIOD.as_secs_f64()).round() as u64;
-    let mut tasks = Vec::new();
-    for i in 0..robots {
-        let client = clients[i % links].clone();
-        let phase = PERIOD.mul_f64(i as f64 / robots as f64);
-        tasks.push(tokio::spawn(async move {
-            let id = format!("r{i}");
-            let mut h = histogram();
-            let (mut lost, mut late) = (0u64, 0u64);
-            let start = tokio::time::Instant::now() + phase;
-            let mut ticker = tokio::time::interval_at(start, PERIOD);
-            ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-            for seq in 1..=frames {
-                ticker.tick().await;
-                let t = Instant::now();
-                match client.step(&id, &measurement(seq), PERIOD).await {
-                    Ok(_) => {
-                        let rtt = t.elapsed();
-                        let _ = h.record(us(rtt));
-                        if rtt > PERIOD {
-                            late += 1;
-                        }
-                    }
-                    Err(_) => lost += 1,
-                }
-            }
-            (h, lost, late)
-        }));
-    }
-    let mut all = histogram();
-    let (mut lost, mut late) = (0, 0);
-    for t in tasks {
-        let (h, l, la) = t.await?;
-        all.add(&h)?;
-        lost += l;
-        late += la;
-    }
-    let elapsed = started.elapsed().as_secs_f64();
-    // What the service itself stepped (the warm-up step of each session included).
-    let service_steps: u64 = http
-        .list()
-        .await?
-        .sessions
-        .iter()
-        .map(|s| s.steps)
-        .sum::<u64>()
-        - robots as u64;
-    let cpu = match (cpu_before, cpu_seconds(server.0.id())) {
-        (Some(a), Some(b)) => Some(100.0 * (b - a) / elapsed),
-        _ => None,
-    };
-    drop(server);
-    Ok(FleetResult {
-        robots,
-        steps_per_second: all.len() as f64 / elapsed,
-        round_trip: percentiles(&all),
-        sent: robots as u64 * frames,
-        service_steps,
-        lost,
-        late,
-        service_cpu_percent: cpu,
-        keys_ready_s: keys_ready,
-        declared_sessions,
-    })
-}
-
-/// Polls the service's `/metrics` until its zenoh door has declared `sessions` sessions' keys;
-/// returns the count it last read.
-async fn wait_for_declared_keys(http_port: u16, sessions: usize) -> anyhow::Result<usize> {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    const GAUGE: &str = "servo_zenoh_declared_sessions ";
-    let deadline = Instant::now() + Duration::from_secs(300);
-    loop {
-        let mut stream = tokio::net::TcpStream::connect(("127.0.0.1", http_port)).await?;
-        stream
-            .write_all(b"GET /metrics HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n")
-            .await?;
-        let mut text = String::new();
-        stream.read_to_string(&mut text).await?;
-        let declared = text
-            .lines()
-            .find_map(|l| l.strip_prefix(GAUGE))
-            .and_then(|v| v.trim().parse::<usize>().ok())
-            .context("no servo_zenoh_declared_sessions in /metrics")?;
-        if declared >= sessions {
-            return Ok(declared);
-        }
-        anyhow::ensure!(
-            Instant::now() < deadline,
-            "only {declared} of {sessions} sessions' keys declared after 300 s"
-        );
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-}
-
 fn ratio(a: Percentiles, floor: Percentiles) -> [f64; 4] {
     let r = |x: u64, y: u64| x as f64 / y.max(1) as f64;
     [
@@ -555,14 +411,14 @@ async fn main() -> anyhow::Result<()> {
         args.duration, args.fleet_express
     );
     println!(
-        "| robots | twists/s back | p50 us | p99 us | p99.9 us | max us | sent | stepped by the service | lost | late | service CPU | keys ready |"
+        "| robots | twists/s back | p50 us | p99 us | p99.9 us | max us | sent | stepped by the service | lost | late | service CPU | robots CPU | keys ready |"
     );
-    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     let mut fleets = Vec::new();
     for &n in &args.robots {
-        let f = fleet(n, args.duration, args.fleet_express).await?;
+        let f = fleet::run(n, args.duration, args.fleet_express).await?;
         println!(
-            "| {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} s |",
+            "| {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} s |",
             f.robots,
             f.steps_per_second,
             f.round_trip.p50_us,
@@ -574,6 +430,8 @@ async fn main() -> anyhow::Result<()> {
             f.lost,
             f.late,
             f.service_cpu_percent
+                .map_or("-".into(), |c| format!("{c:.0} %")),
+            f.robots_cpu_percent
                 .map_or("-".into(), |c| format!("{c:.0} %")),
             f.keys_ready_s
         );

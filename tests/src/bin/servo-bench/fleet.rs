@@ -1,0 +1,370 @@
+//! The fleet: N robots at 12.5 Hz, each its own session, against one service over zenoh.
+//!
+//! The robots speak the service's wire protocol (a measurement put on the session's
+//! features key, the result taken from its twist key, both JSON as in `proto`), but are
+//! driven lean, because they share the service's two cores: one task per link walks its
+//! robots in phase order and puts each measurement when it falls due, and each robot's
+//! twist subscriber timestamps the result in zenoh's callback, reading it as the
+//! `proto::StepReply` a robot acts on. A robot per tokio task
+//! through the client library (a timer, a timeout and a oneshot channel per step) cost more
+//! CPU than the service it was measuring.
+//!
+//! A measurement whose result never comes back is lost; a result back later than one
+//! period is late; a refusal counts as lost.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use hdrhistogram::Histogram;
+use servo_client::Client;
+use zenoh::Wait;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::{CongestionControl, Priority};
+
+use super::{
+    PERIOD, Percentiles, cpu_seconds, free_port, histogram, measurement, percentiles,
+    session_config, spawn_server, us, zenoh_config,
+};
+
+/// Robots that share one zenoh session (one TCP link). Real robots each have their own; a
+/// few hundred per link keeps the benchmark process light while the service still sees
+/// many links, as it would in a workshop.
+const ROBOTS_PER_LINK: usize = 250;
+
+/// Send times kept per robot, by `seq % SLOTS`: a result up to this many periods old still
+/// gets its round trip measured.
+const SLOTS: usize = 8;
+
+/// Room for a 12-point measurement's JSON (about 500 bytes), so encoding never regrows it.
+const MEASUREMENT_BYTES: usize = 640;
+
+#[derive(serde::Serialize)]
+pub struct FleetResult {
+    pub robots: usize,
+    pub steps_per_second: f64,
+    pub round_trip: Percentiles,
+    pub sent: u64,
+    /// Measurements the service stepped: `sent - service_steps` were lost on the way in.
+    pub service_steps: u64,
+    pub lost: u64,
+    pub late: u64,
+    pub service_cpu_percent: Option<f64>,
+    /// CPU of the benchmark process itself (the robots) over the same time.
+    pub robots_cpu_percent: Option<f64>,
+    /// Seconds from the first warm-up step until the service had declared every session's keys.
+    pub keys_ready_s: f64,
+    /// The service's count of sessions with declared keys when the clock started.
+    pub declared_sessions: usize,
+}
+
+/// One robot as the fleet sees it: its publisher, and when its recent measurements left.
+struct Robot {
+    features: Publisher<'static>,
+    /// Nanoseconds since the fleet's epoch at which measurement `seq` was put, at `seq % SLOTS`.
+    sent_ns: [AtomicU64; SLOTS],
+    /// The newest `seq` put.
+    latest: AtomicU64,
+}
+
+impl Robot {
+    /// Counts the result for measurement `seq`, received at `now` (ns since the epoch).
+    fn tally(&self, tally: &Mutex<Tally>, seq: u64, now: u64) {
+        let mut t = locked(tally);
+        if seq == 0 {
+            t.warm += 1;
+            return;
+        }
+        t.received += 1;
+        if self.latest.load(Ordering::Acquire).saturating_sub(seq) >= SLOTS as u64 {
+            t.late += 1;
+            return;
+        }
+        let sent = self.sent_ns[seq as usize % SLOTS].load(Ordering::Acquire);
+        let rtt = Duration::from_nanos(now.saturating_sub(sent));
+        if rtt > PERIOD {
+            t.late += 1;
+        }
+        if let Some(h) = t.round_trips.as_mut() {
+            let _ = h.record(us(rtt));
+        }
+    }
+}
+
+/// What a link's twist callbacks have seen; one lock per link, taken by its receive thread.
+#[derive(Default)]
+struct Tally {
+    round_trips: Option<Histogram<u64>>,
+    /// Results for measured steps (`seq >= 1`), refusals not included.
+    received: u64,
+    late: u64,
+    /// Results for the warm-up step (`seq == 0`).
+    warm: u64,
+}
+
+struct Link {
+    session: zenoh::Session,
+    /// This link's number, and how many links the fleet has: its robots are robots
+    /// `index`, `index + links`, ... of the fleet, in that (phase) order.
+    index: usize,
+    links: usize,
+    robots: Vec<Arc<Robot>>,
+    tally: Arc<Mutex<Tally>>,
+    _subscribers: Vec<Subscriber<()>>,
+}
+
+fn locked<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn robot_id(i: usize) -> String {
+    format!("r{i}")
+}
+
+fn since(epoch: Instant) -> u64 {
+    epoch.elapsed().as_nanos() as u64
+}
+
+impl Link {
+    async fn open(
+        endpoint: &str,
+        (index, links): (usize, usize),
+        robots: usize,
+        express: bool,
+        epoch: Instant,
+    ) -> anyhow::Result<Self> {
+        let z = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
+        let prefix = proto::keys::DEFAULT_PREFIX;
+        let session = zenoh::open(zenoh_config(None, Some(endpoint))?)
+            .await
+            .map_err(z)?;
+        let tally = Arc::new(Mutex::new(Tally {
+            round_trips: Some(histogram()),
+            ..Tally::default()
+        }));
+        let (mut members, mut subscribers) = (Vec::new(), Vec::new());
+        for i in (index..robots).step_by(links) {
+            let id = robot_id(i);
+            // As the client library does: a declared key, sent as a number.
+            let key = session
+                .declare_keyexpr(proto::keys::features(prefix, &id))
+                .await
+                .map_err(z)?;
+            let features = session
+                .declare_publisher(key)
+                .priority(Priority::RealTime)
+                .express(express)
+                .congestion_control(CongestionControl::Drop)
+                .await
+                .map_err(z)?;
+            let robot = Arc::new(Robot {
+                features,
+                sent_ns: Default::default(),
+                latest: AtomicU64::new(0),
+            });
+            let (r, t) = (robot.clone(), tally.clone());
+            let subscriber = session
+                .declare_subscriber(proto::keys::twist(prefix, &id))
+                .callback(move |sample| {
+                    let now = since(epoch);
+                    let reply =
+                        serde_json::from_slice::<proto::StepReply>(&sample.payload().to_bytes());
+                    let Some(seq) = reply.ok().filter(|r| r.error.is_none()).and_then(|r| r.seq)
+                    else {
+                        return;
+                    };
+                    r.tally(&t, seq, now);
+                })
+                .await
+                .map_err(z)?;
+            members.push(robot);
+            subscribers.push(subscriber);
+        }
+        Ok(Self {
+            session,
+            index,
+            links,
+            robots: members,
+            tally,
+            _subscribers: subscribers,
+        })
+    }
+
+    fn put(&self, robot: &Robot, m: &proto::Measurement, epoch: Instant) -> anyhow::Result<()> {
+        let mut bytes = Vec::with_capacity(MEASUREMENT_BYTES);
+        serde_json::to_writer(&mut bytes, m)?;
+        robot.sent_ns[m.seq as usize % SLOTS].store(since(epoch), Ordering::Release);
+        robot.latest.store(m.seq, Ordering::Release);
+        robot
+            .features
+            .put(bytes)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("putting a measurement: {e}"))
+    }
+
+    /// Puts `frames` measurements for each robot, robot `i` at `start + i / robots` of a
+    /// period into each frame. Returns how many it put.
+    async fn drive(
+        &self,
+        robots: usize,
+        frames: u64,
+        start: tokio::time::Instant,
+        epoch: Instant,
+    ) -> anyhow::Result<u64> {
+        // Two measurements that differ as the single-session ones do; only `seq` changes.
+        let mut shapes = [measurement(0), measurement(1)];
+        let mut sent = 0;
+        for seq in 1..=frames {
+            let frame = start + PERIOD * (seq - 1) as u32;
+            for (pos, robot) in self.robots.iter().enumerate() {
+                let i = pos * self.links + self.index;
+                let due = frame + PERIOD.mul_f64(i as f64 / robots as f64);
+                if due > tokio::time::Instant::now() {
+                    tokio::time::sleep_until(due).await;
+                }
+                let m = &mut shapes[seq as usize % 2];
+                m.seq = seq;
+                self.put(robot, m, epoch)?;
+                sent += 1;
+            }
+        }
+        Ok(sent)
+    }
+}
+
+/// Waits (bounded) until `done` holds, polling every 50 ms.
+async fn eventually(
+    limit: Duration,
+    what: &str,
+    mut done: impl FnMut() -> bool,
+) -> anyhow::Result<()> {
+    let deadline = Instant::now() + limit;
+    while !done() {
+        anyhow::ensure!(Instant::now() < deadline, "{what}: not within {limit:?}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    Ok(())
+}
+
+pub async fn run(robots: usize, duration: f64, express: bool) -> anyhow::Result<FleetResult> {
+    let (hp, zp) = (free_port(), free_port());
+    let server = spawn_server(hp, zp, express)?;
+    let http = Client::http(&format!("http://127.0.0.1:{hp}"), None)?;
+    let links = robots.div_ceil(ROBOTS_PER_LINK);
+    for i in 0..robots {
+        http.create(&session_config(&robot_id(i))).await?;
+    }
+    let epoch = Instant::now();
+    let endpoint = format!("tcp/127.0.0.1:{zp}");
+    let mut fleet = Vec::with_capacity(links);
+    for l in 0..links {
+        let link = Link::open(&endpoint, (l, links), robots, express, epoch).await?;
+        fleet.push(Arc::new(link));
+    }
+    // One step of every robot before the clock starts, and the service's declaration of
+    // every session's keys (it declares them after a session's first step, one at a time).
+    let declaring = Instant::now();
+    for link in &fleet {
+        for robot in link.robots.iter() {
+            link.put(robot, &measurement(0), epoch)?;
+        }
+    }
+    let warm = || fleet.iter().map(|l| locked(&l.tally).warm).sum::<u64>();
+    eventually(Duration::from_secs(60), "every robot's first step", || {
+        warm() >= robots as u64
+    })
+    .await?;
+    let declared_sessions = wait_for_declared_keys(hp, robots).await?;
+    let keys_ready = declaring.elapsed().as_secs_f64();
+
+    let own = std::process::id();
+    let cpu_before = (cpu_seconds(server.0.id()), cpu_seconds(own));
+    let started = Instant::now();
+    let frames = (duration / PERIOD.as_secs_f64()).round() as u64;
+    let start = tokio::time::Instant::now() + Duration::from_millis(10);
+    let drivers: Vec<_> = fleet
+        .iter()
+        .map(|link| {
+            let link = link.clone();
+            tokio::spawn(async move { link.drive(robots, frames, start, epoch).await })
+        })
+        .collect();
+    let mut sent = 0;
+    for d in drivers {
+        sent += d.await??;
+    }
+    // The last frame's results, or what is left of them after two periods.
+    let received = || fleet.iter().map(|l| locked(&l.tally).received).sum::<u64>();
+    let _ = eventually(2 * PERIOD, "", || received() >= sent).await;
+    let elapsed = started.elapsed().as_secs_f64();
+    let cpu_after = (cpu_seconds(server.0.id()), cpu_seconds(own));
+
+    let mut all = histogram();
+    let (mut received, mut late) = (0, 0);
+    for link in &fleet {
+        let mut t = locked(&link.tally);
+        if let Some(h) = t.round_trips.take() {
+            all.add(&h)?;
+        }
+        received += t.received;
+        late += t.late;
+    }
+    // What the service itself stepped (the warm-up step of each session not counted).
+    let service_steps: u64 = http
+        .list()
+        .await?
+        .sessions
+        .iter()
+        .map(|s| s.steps)
+        .sum::<u64>()
+        - robots as u64;
+    for link in fleet {
+        let _ = tokio::time::timeout(Duration::from_secs(3), link.session.close()).await;
+    }
+    drop(server);
+    let percent =
+        |before: Option<f64>, after: Option<f64>| Some(100.0 * (after? - before?) / elapsed);
+    Ok(FleetResult {
+        robots,
+        steps_per_second: received as f64 / elapsed,
+        round_trip: percentiles(&all),
+        sent,
+        service_steps,
+        lost: sent.saturating_sub(received),
+        late,
+        service_cpu_percent: percent(cpu_before.0, cpu_after.0),
+        robots_cpu_percent: percent(cpu_before.1, cpu_after.1),
+        keys_ready_s: keys_ready,
+        declared_sessions,
+    })
+}
+
+/// Polls the service's `/metrics` until its zenoh door has declared `sessions` sessions' keys;
+/// returns the count it last read.
+async fn wait_for_declared_keys(http_port: u16, sessions: usize) -> anyhow::Result<usize> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    const GAUGE: &str = "servo_zenoh_declared_sessions ";
+    let deadline = Instant::now() + Duration::from_secs(300);
+    loop {
+        let mut stream = tokio::net::TcpStream::connect(("127.0.0.1", http_port)).await?;
+        stream
+            .write_all(b"GET /metrics HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n")
+            .await?;
+        let mut text = String::new();
+        stream.read_to_string(&mut text).await?;
+        let declared = text
+            .lines()
+            .find_map(|l| l.strip_prefix(GAUGE))
+            .and_then(|v| v.trim().parse::<usize>().ok())
+            .context("no servo_zenoh_declared_sessions in /metrics")?;
+        if declared >= sessions {
+            return Ok(declared);
+        }
+        anyhow::ensure!(
+            Instant::now() < deadline,
+            "only {declared} of {sessions} sessions' keys declared after 300 s"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
