@@ -37,9 +37,6 @@ const ROBOTS_PER_LINK: usize = 250;
 /// gets its round trip measured.
 const SLOTS: usize = 8;
 
-/// Room for a 12-point measurement's JSON (about 500 bytes), so encoding never regrows it.
-const MEASUREMENT_BYTES: usize = 640;
-
 #[derive(serde::Serialize)]
 pub struct FleetResult {
     pub robots: usize,
@@ -191,11 +188,9 @@ impl Link {
         })
     }
 
-    fn put(&self, robot: &Robot, m: &proto::Measurement, epoch: Instant) -> anyhow::Result<()> {
-        let mut bytes = Vec::with_capacity(MEASUREMENT_BYTES);
-        serde_json::to_writer(&mut bytes, m)?;
-        robot.sent_ns[m.seq as usize % SLOTS].store(since(epoch), Ordering::Release);
-        robot.latest.store(m.seq, Ordering::Release);
+    fn put(&self, robot: &Robot, seq: u64, bytes: Vec<u8>, epoch: Instant) -> anyhow::Result<()> {
+        robot.sent_ns[seq as usize % SLOTS].store(since(epoch), Ordering::Release);
+        robot.latest.store(seq, Ordering::Release);
         robot
             .features
             .put(bytes)
@@ -213,7 +208,7 @@ impl Link {
         epoch: Instant,
     ) -> anyhow::Result<u64> {
         // Two measurements that differ as the single-session ones do; only `seq` changes.
-        let mut shapes = [measurement(0), measurement(1)];
+        let shapes = [Template::new(0)?, Template::new(1)?];
         let mut sent = 0;
         for seq in 1..=frames {
             let frame = start + PERIOD * (seq - 1) as u32;
@@ -223,13 +218,54 @@ impl Link {
                 if due > tokio::time::Instant::now() {
                     tokio::time::sleep_until(due).await;
                 }
-                let m = &mut shapes[seq as usize % 2];
-                m.seq = seq;
-                self.put(robot, m, epoch)?;
+                self.put(robot, seq, shapes[seq as usize % 2].with_seq(seq), epoch)?;
                 sent += 1;
             }
         }
         Ok(sent)
+    }
+}
+
+/// A measurement's JSON with its `seq` left to fill in: the robots' points do not change
+/// between frames, so the benchmark encodes them once instead of 62 500 times a second
+/// (1 us each) on the cores the service needs.
+struct Template {
+    /// Everything after `{"seq":<n>`.
+    rest: Vec<u8>,
+}
+
+impl Template {
+    const HEAD: &[u8] = b"{\"seq\":";
+
+    /// The template of `measurement(shape)`, checked against serde's encoding.
+    fn new(shape: u64) -> anyhow::Result<Self> {
+        let encoded = serde_json::to_vec(&measurement(shape))?;
+        let digits = shape.to_string();
+        let rest = encoded
+            .strip_prefix(Self::HEAD)
+            .and_then(|r| r.strip_prefix(digits.as_bytes()))
+            .context("a measurement's JSON starts with its seq")?;
+        let template = Self {
+            rest: rest.to_vec(),
+        };
+        for seq in [shape, shape + 2, 1_234_567 * 2 + shape] {
+            let mut m = measurement(shape);
+            m.seq = seq;
+            anyhow::ensure!(
+                template.with_seq(seq) == serde_json::to_vec(&m)?,
+                "the measurement template differs from serde's JSON"
+            );
+        }
+        Ok(template)
+    }
+
+    fn with_seq(&self, seq: u64) -> Vec<u8> {
+        use std::io::Write;
+        let mut bytes = Vec::with_capacity(Self::HEAD.len() + 20 + self.rest.len());
+        bytes.extend_from_slice(Self::HEAD);
+        let _ = write!(bytes, "{seq}");
+        bytes.extend_from_slice(&self.rest);
+        bytes
     }
 }
 
@@ -266,8 +302,9 @@ pub async fn run(robots: usize, duration: f64, express: bool) -> anyhow::Result<
     // every session's keys (it declares them after a session's first step, one at a time).
     let declaring = Instant::now();
     for link in &fleet {
+        let first = serde_json::to_vec(&measurement(0))?;
         for robot in link.robots.iter() {
-            link.put(robot, &measurement(0), epoch)?;
+            link.put(robot, 0, first.clone(), epoch)?;
         }
     }
     let warm = || fleet.iter().map(|l| locked(&l.tally).warm).sum::<u64>();
