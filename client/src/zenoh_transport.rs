@@ -9,7 +9,7 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use proto::{StepResult, keys};
+use proto::{StepResult, compact, keys};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use tokio::sync::{mpsc, oneshot};
@@ -34,6 +34,9 @@ pub struct ZenohOptions {
     /// on by default. Off lets zenoh batch what is queued while the link is busy, for many
     /// robots sharing one session.
     pub express: bool,
+    /// Measurements in the compact binary encoding (`proto::compact`) instead of JSON: the
+    /// same numbers, and the service reads them in a fraction of the time. Off by default.
+    pub compact: bool,
 }
 
 impl ZenohOptions {
@@ -44,6 +47,7 @@ impl ZenohOptions {
             multicast_scouting: false,
             prefix: keys::DEFAULT_PREFIX.into(),
             express: true,
+            compact: false,
         }
     }
 
@@ -88,6 +92,7 @@ pub struct ZenohTransport {
     session: zenoh::Session,
     prefix: String,
     express: bool,
+    compact: bool,
     twists: tokio::sync::Mutex<HashMap<String, Arc<SessionTwists>>>,
 }
 
@@ -110,6 +115,7 @@ impl ZenohTransport {
             session,
             prefix: options.prefix.clone(),
             express: options.express,
+            compact: options.compact,
             twists: tokio::sync::Mutex::new(HashMap::new()),
         })
     }
@@ -160,14 +166,16 @@ impl ZenohTransport {
             .declare_keyexpr(keys::features(&self.prefix, id))
             .await
             .map_err(declare)?;
-        let features = self
+        let mut features = self
             .session
             .declare_publisher(key)
             .priority(Priority::RealTime)
             .express(self.express)
-            .congestion_control(CongestionControl::Drop)
-            .await
-            .map_err(declare)?;
+            .congestion_control(CongestionControl::Drop);
+        if self.compact {
+            features = features.encoding(compact::ENCODING);
+        }
+        let features = features.await.map_err(declare)?;
         let t = Arc::new(SessionTwists {
             waiters,
             features,
@@ -187,8 +195,12 @@ impl ZenohTransport {
         let twists = self.twists(id).await?;
         let (tx, rx) = oneshot::channel();
         locked(&twists.waiters).by_seq.insert(m.seq, tx);
-        let payload =
-            serde_json::to_vec(m).map_err(|e| ClientError::InvalidArgument(e.to_string()))?;
+        let payload = if self.compact {
+            m.to_compact()
+                .map_err(|e| ClientError::InvalidArgument(e.to_string()))?
+        } else {
+            serde_json::to_vec(m).map_err(|e| ClientError::InvalidArgument(e.to_string()))?
+        };
         let sent = twists.features.put(payload).await;
         if let Err(e) = sent {
             locked(&twists.waiters).by_seq.remove(&m.seq);

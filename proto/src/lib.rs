@@ -1,9 +1,11 @@
 //! The wire protocol of the visual-servoing service: every type that crosses HTTP or zenoh,
-//! as JSON, and the zenoh key space. Nothing else in the workspace defines a wire type.
+//! as JSON, the compact binary form of a measurement, and the zenoh key space. Nothing else
+//! in the workspace defines a wire type.
 //!
 //! Units: pixels for image points, metres for depths, seconds for times, m/s and rad/s for
 //! twists (camera frame: z along the optical axis, x right, y down).
 
+pub mod compact;
 pub mod config;
 pub mod keys;
 pub mod messages;

@@ -2,8 +2,9 @@
 //!
 //! - Every step result, whichever door the measurement came through, is published on the
 //!   session's twist key (so `servo watch` over zenoh sees a robot that uses HTTP).
-//! - Measurements arrive on `<prefix>/sessions/*/features` and are stepped in the subscriber
-//!   callback itself (a step is microseconds; a hop through a task would cost more than the
+//! - Measurements arrive on `<prefix>/sessions/*/features`, as JSON or, when the sample's
+//!   encoding says so, in the compact binary form (`proto::compact`), and are stepped in the
+//!   subscriber callback itself (a step is microseconds; a hop through a task would cost more than the
 //!   work). The result goes out on `<prefix>/sessions/<id>/twist` through a publisher
 //!   declared once per session, with real-time priority, express delivery (configurable,
 //!   see [`ZenohSettings::express`]) and drop-on-congestion: a late twist is worth less
@@ -22,7 +23,7 @@
 
 use std::sync::Arc;
 
-use proto::{ErrorBody, ErrorDetail, StepResult, keys};
+use proto::{ErrorBody, ErrorDetail, StepResult, compact, keys};
 use serde::Serialize;
 use zenoh::Wait;
 use zenoh::pubsub::Publisher;
@@ -271,6 +272,13 @@ fn bad_json(e: &serde_json::Error) -> ErrorDetail {
     }
 }
 
+fn bad_compact(e: &compact::CompactError) -> ErrorDetail {
+    ErrorDetail {
+        code: "bad_compact".into(),
+        message: e.to_string(),
+    }
+}
+
 /// The `seq` of a payload that is JSON but not a valid measurement, so the refusal can say
 /// which sample it refuses.
 fn seq_of(bytes: &[u8]) -> Option<u64> {
@@ -308,6 +316,7 @@ impl ZenohDoor {
         let mut declared: Vec<Box<dyn Send + Sync>> = Vec::new();
 
         let (eng, tw, pre) = (engine.clone(), twists.clone(), prefix.clone());
+        let compact = zenoh::bytes::Encoding::from(compact::ENCODING);
         let features = session
             .declare_subscriber(keys::any_session(&prefix, "features"))
             .callback(move |sample| {
@@ -316,15 +325,22 @@ impl ZenohDoor {
                     return;
                 };
                 let bytes = sample.payload().to_bytes();
+                let measurement = if sample.encoding() == &compact {
+                    proto::Measurement::from_compact(&bytes)
+                        .map_err(|e| (compact::seq_of(&bytes), bad_compact(&e)))
+                } else {
+                    serde_json::from_slice::<proto::Measurement>(&bytes)
+                        .map_err(|e| (seq_of(&bytes), bad_json(&e)))
+                };
                 // A stepped result goes out through the engine's observer; a refusal here.
-                let refusal = match serde_json::from_slice::<proto::Measurement>(&bytes) {
+                let refusal = match measurement {
                     Ok(m) => eng
                         .step(id, &m)
                         .err()
                         .map(|e| StepResult::rejected(id, Some(m.seq), e.detail())),
-                    Err(e) => {
+                    Err((seq, detail)) => {
                         eng.metrics.count_error();
-                        Some(StepResult::rejected(id, seq_of(&bytes), bad_json(&e)))
+                        Some(StepResult::rejected(id, seq, detail))
                     }
                 };
                 if let Some(refusal) = refusal {

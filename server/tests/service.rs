@@ -7,7 +7,7 @@ mod support;
 use std::time::Duration;
 
 use proto::{Liveness, StepStatus};
-use servo_client::{Client, ClientError};
+use servo_client::{Client, ClientError, ZenohOptions};
 use support::*;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
@@ -406,6 +406,93 @@ async fn invalid_zenoh_input_gets_a_rejection_with_a_zero_twist() {
         .unwrap();
     assert_ne!(ok.status, StepStatus::Rejected);
     zenoh.close().await;
+    running.service.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn compact_measurements_step_exactly_as_json_and_broken_ones_are_refused() {
+    let running = start(|_| {}).await;
+    let json = zenoh_client(&running.zenoh).await;
+    let compact = Client::zenoh(&ZenohOptions {
+        compact: true,
+        ..ZenohOptions::connect(&running.zenoh)
+    })
+    .await
+    .unwrap();
+    json.create(&config("json")).await.unwrap();
+    json.create(&config("compact")).await.unwrap();
+    for k in 0..10u64 {
+        let mut m = measurement(k, 0.02 * (1.0 - k as f64 / 10.0));
+        let n = m.points.len();
+        if k >= 5 {
+            m.points[3] = None;
+        }
+        let a = json.step("json", &m, STEP_TIMEOUT).await.unwrap();
+        let b = compact.step("compact", &m, STEP_TIMEOUT).await.unwrap();
+        assert_eq!(b.seq, Some(k));
+        assert_ne!(b.status, StepStatus::Rejected);
+        assert_eq!(b.visible_points, if k >= 5 { n - 1 } else { n });
+        let bits = |t: proto::Twist| {
+            t.linear
+                .iter()
+                .chain(&t.angular)
+                .map(|x| x.to_bits())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(bits(a.twist), bits(b.twist), "step {k}");
+        assert_eq!(a.depths, b.depths);
+        assert_eq!(a.lyapunov.to_bits(), b.lyapunov.to_bits());
+    }
+
+    // Compact bytes that do not add up: a rejection that says why, with the seq when the
+    // header has one, a zero twist, and nothing changed.
+    let mut results = compact
+        .subscribe("compact", Duration::from_millis(50))
+        .await
+        .unwrap();
+    let session = compact.zenoh_transport().unwrap().session();
+    let mut truncated = measurement(10, 0.0).to_compact().unwrap();
+    truncated.pop();
+    for (payload, seq) in [(vec![1u8, 2, 3], None), (truncated, Some(10))] {
+        session
+            .put("servo/sessions/compact/features", payload)
+            .encoding(proto::compact::ENCODING)
+            .await
+            .unwrap();
+        let r = tokio::time::timeout(STEP_TIMEOUT, results.next())
+            .await
+            .unwrap()
+            .unwrap();
+        assert_eq!(r.status, StepStatus::Rejected);
+        assert_eq!(r.seq, seq);
+        assert_eq!(r.twist, proto::Twist::ZERO);
+        assert_eq!(r.error.as_ref().unwrap().code, "bad_compact");
+    }
+    // JSON sent as compact is refused too, not guessed at.
+    session
+        .put(
+            "servo/sessions/compact/features",
+            serde_json::to_vec(&measurement(10, 0.0)).unwrap(),
+        )
+        .encoding(proto::compact::ENCODING)
+        .await
+        .unwrap();
+    let r = tokio::time::timeout(STEP_TIMEOUT, results.next())
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(r.error.as_ref().unwrap().code, "bad_compact");
+    let state = json.state("compact").await.unwrap();
+    assert_eq!(state.steps, 10);
+    assert_eq!(state.depths, json.state("json").await.unwrap().depths);
+    let next = compact
+        .step("compact", &measurement(10, 0.0), STEP_TIMEOUT)
+        .await
+        .unwrap();
+    assert_eq!(next.seq, Some(10));
+    assert_ne!(next.status, StepStatus::Rejected);
+    json.close().await;
+    compact.close().await;
     running.service.shutdown().await.unwrap();
 }
 

@@ -32,6 +32,9 @@ struct Args {
     /// A running servo-server's HTTP address instead, e.g. http://127.0.0.1:8700.
     #[arg(long)]
     http: Option<String>,
+    /// Over zenoh, send measurements in the compact binary encoding instead of JSON.
+    #[arg(long, conflicts_with = "http")]
+    compact: bool,
     /// zenoh key prefix.
     #[arg(long, default_value = proto::keys::DEFAULT_PREFIX)]
     prefix: String,
@@ -82,6 +85,7 @@ async fn main() -> anyhow::Result<()> {
         (Some(endpoint), _) => {
             let mut o = ZenohOptions::connect(endpoint.clone());
             o.prefix = args.prefix.clone();
+            o.compact = args.compact;
             Client::zenoh(&o).await?
         }
         (None, Some(url)) => Client::http(url, None)?,
@@ -102,6 +106,7 @@ async fn main() -> anyhow::Result<()> {
             );
             let mut o = ZenohOptions::connect(endpoint);
             o.prefix = args.prefix.clone();
+            o.compact = args.compact;
             Client::zenoh(&o).await?
         }
     };

@@ -32,10 +32,13 @@ fn every_scenario_converges_through_the_real_service_over_zenoh_and_http() {
     let dir = temp_dir("closed-loop");
     let zenoh = ["--connect", server.zenoh.as_str()];
     let http = ["--http", server.http.as_str()];
+    // Compact measurements carry the known depths too.
+    let compact = ["--connect", server.zenoh.as_str(), "--compact"];
     let runs: Vec<(&str, &[&str], &str)> = vec![
         ("paper-fig2", &zenoh, "z"),
         ("paper-fig2", &http, "h"),
         ("known-depth", &zenoh, "z"),
+        ("known-depth", &compact, "c"),
         ("fixed-depth", &zenoh, "z"),
     ];
     let handles: Vec<_> = runs

@@ -1,0 +1,256 @@
+//! The compact encoding of a [`Measurement`]: fixed little-endian binary, for robots that
+//! send many measurements a second over zenoh. The service reads it when the sample's
+//! zenoh encoding is [`ENCODING`]; results still come back as JSON.
+//!
+//! Decoding a 12-point measurement's JSON is the largest single cost of a step in the
+//! service at fleet scale (about a sixth of its CPU at 5000 robots): 24 numbers parsed
+//! exactly from their decimal digits. This encoding carries the same `f64`s bit for bit
+//! and decodes in tens of nanoseconds.
+//!
+//! Layout (`n` points, all integers and floats little-endian):
+//!
+//! | offset | size | field |
+//! | --- | --- | --- |
+//! | 0 | 8 | `seq`, u64 |
+//! | 8 | 2 | `n`, u16 |
+//! | 10 | 1 | flags: bit 0 set when depths follow; other bits zero |
+//! | 11 | 1 | zero |
+//! | 12 | 16 n | each point's `u`, `v` as f64; both NaN for a point out of view |
+//! | 12 + 16 n | 8 n | with flag bit 0 only: each point's depth (m) as f64, NaN where unknown |
+//!
+//! The length must be exactly what the header says.
+
+use crate::messages::Measurement;
+
+/// The zenoh encoding of a compact measurement (`application/octet-stream` with this schema).
+pub const ENCODING: &str = "application/octet-stream;servo.measurement.v1";
+
+const HEADER: usize = 12;
+const DEPTHS: u8 = 1;
+
+/// Why bytes are not a compact measurement.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum CompactError {
+    #[error("a compact measurement has a {HEADER}-byte header; got {0} bytes")]
+    TooShort(usize),
+    #[error("unknown flags {0:#04x} in a compact measurement")]
+    Flags(u8),
+    #[error("a compact measurement of {points} points is {expected} bytes; got {got}")]
+    Length {
+        points: usize,
+        expected: usize,
+        got: usize,
+    },
+    #[error("at most 65535 points fit a compact measurement; got {0}")]
+    TooManyPoints(usize),
+    #[error("a compact measurement has one depth per point; got {depths} for {points} points")]
+    DepthCount { points: usize, depths: usize },
+}
+
+/// The `seq` in a compact measurement's header, if it has one (to say which sample a
+/// refusal refuses).
+pub fn seq_of(bytes: &[u8]) -> Option<u64> {
+    Some(u64::from_le_bytes(bytes.get(..8)?.try_into().ok()?))
+}
+
+fn f64_at(bytes: &[u8], at: usize) -> f64 {
+    let mut b = [0; 8];
+    b.copy_from_slice(&bytes[at..at + 8]);
+    f64::from_le_bytes(b)
+}
+
+impl Measurement {
+    /// This measurement in the compact encoding, appended to `out`.
+    pub fn encode_compact(&self, out: &mut Vec<u8>) -> Result<(), CompactError> {
+        let n = self.points.len();
+        let count = u16::try_from(n).map_err(|_| CompactError::TooManyPoints(n))?;
+        if let Some(depths) = &self.depths
+            && depths.len() != n
+        {
+            return Err(CompactError::DepthCount {
+                points: n,
+                depths: depths.len(),
+            });
+        }
+        let flags = if self.depths.is_some() { DEPTHS } else { 0 };
+        out.reserve(HEADER + 16 * n + if self.depths.is_some() { 8 * n } else { 0 });
+        out.extend_from_slice(&self.seq.to_le_bytes());
+        out.extend_from_slice(&count.to_le_bytes());
+        out.extend_from_slice(&[flags, 0]);
+        for point in &self.points {
+            let [u, v] = point.unwrap_or([f64::NAN; 2]);
+            out.extend_from_slice(&u.to_le_bytes());
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        for depth in self.depths.iter().flatten() {
+            out.extend_from_slice(&depth.unwrap_or(f64::NAN).to_le_bytes());
+        }
+        Ok(())
+    }
+
+    /// This measurement in the compact encoding.
+    pub fn to_compact(&self) -> Result<Vec<u8>, CompactError> {
+        let mut out = Vec::new();
+        self.encode_compact(&mut out)?;
+        Ok(out)
+    }
+
+    /// Reads a compact measurement. A point with both coordinates NaN is out of view (as
+    /// `null` in JSON); any other value, NaN or infinite among them, is kept for the
+    /// service's checks to refuse, as the same numbers in JSON would be.
+    pub fn from_compact(bytes: &[u8]) -> Result<Self, CompactError> {
+        if bytes.len() < HEADER {
+            return Err(CompactError::TooShort(bytes.len()));
+        }
+        let seq = seq_of(bytes).ok_or(CompactError::TooShort(bytes.len()))?;
+        let n = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+        let (flags, zero) = (bytes[10], bytes[11]);
+        if flags & !DEPTHS != 0 || zero != 0 {
+            return Err(CompactError::Flags(flags | zero));
+        }
+        let with_depths = flags & DEPTHS != 0;
+        let expected = HEADER + 16 * n + if with_depths { 8 * n } else { 0 };
+        if bytes.len() != expected {
+            return Err(CompactError::Length {
+                points: n,
+                expected,
+                got: bytes.len(),
+            });
+        }
+        let points = (0..n)
+            .map(|i| {
+                let at = HEADER + 16 * i;
+                let (u, v) = (f64_at(bytes, at), f64_at(bytes, at + 8));
+                (!(u.is_nan() && v.is_nan())).then_some([u, v])
+            })
+            .collect();
+        let depths = with_depths.then(|| {
+            (0..n)
+                .map(|i| {
+                    let d = f64_at(bytes, HEADER + 16 * n + 8 * i);
+                    (!d.is_nan()).then_some(d)
+                })
+                .collect()
+        });
+        Ok(Self {
+            seq,
+            points,
+            depths,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn bits(m: &Measurement) -> Vec<Option<[u64; 2]>> {
+        m.points
+            .iter()
+            .map(|p| p.map(|[u, v]| [u.to_bits(), v.to_bits()]))
+            .collect()
+    }
+
+    #[test]
+    fn a_measurement_comes_back_bit_for_bit() {
+        let m = Measurement {
+            seq: u64::MAX - 3,
+            points: vec![
+                Some([455.384_615_384_615_4, -0.0]),
+                None,
+                Some([1e-300, 640.0]),
+                Some([f64::NAN, 12.0]),
+            ],
+            depths: Some(vec![Some(0.4), None, Some(1.0 / 3.0), Some(-0.0)]),
+        };
+        let bytes = m.to_compact().unwrap();
+        assert_eq!(bytes.len(), 12 + 16 * 4 + 8 * 4);
+        let back = Measurement::from_compact(&bytes).unwrap();
+        assert_eq!(back.seq, m.seq);
+        assert_eq!(bits(&back), bits(&m));
+        let depth_bits = |m: &Measurement| {
+            m.depths
+                .as_ref()
+                .map(|d| d.iter().map(|d| d.map(f64::to_bits)).collect::<Vec<_>>())
+        };
+        assert_eq!(depth_bits(&back), depth_bits(&m));
+        assert_eq!(seq_of(&bytes), Some(m.seq));
+
+        let plain = Measurement {
+            seq: 7,
+            points: vec![Some([1.5, 2.5]); 12],
+            depths: None,
+        };
+        let bytes = plain.to_compact().unwrap();
+        assert_eq!(bytes.len(), 12 + 16 * 12);
+        assert_eq!(Measurement::from_compact(&bytes).unwrap(), plain);
+    }
+
+    #[test]
+    fn bytes_that_do_not_add_up_are_refused_with_the_reason() {
+        let m = Measurement {
+            seq: 9,
+            points: vec![Some([1.0, 2.0]); 3],
+            depths: None,
+        };
+        let good = m.to_compact().unwrap();
+        assert_eq!(
+            Measurement::from_compact(&good[..11]),
+            Err(CompactError::TooShort(11))
+        );
+        assert_eq!(
+            Measurement::from_compact(&good[..good.len() - 1]),
+            Err(CompactError::Length {
+                points: 3,
+                expected: 60,
+                got: 59
+            })
+        );
+        let mut longer = good.clone();
+        longer.push(0);
+        assert!(matches!(
+            Measurement::from_compact(&longer),
+            Err(CompactError::Length { got: 61, .. })
+        ));
+        // Depths announced but not there.
+        let mut flagged = good.clone();
+        flagged[10] = 1;
+        assert!(matches!(
+            Measurement::from_compact(&flagged),
+            Err(CompactError::Length { expected: 84, .. })
+        ));
+        for (at, value) in [(10, 2u8), (11, 1u8)] {
+            let mut bad = good.clone();
+            bad[at] = value;
+            assert_eq!(
+                Measurement::from_compact(&bad),
+                Err(CompactError::Flags(value))
+            );
+        }
+        // JSON is not a compact measurement.
+        assert!(Measurement::from_compact(br#"{"seq": 1, "points": []}"#).is_err());
+        assert_eq!(seq_of(b"short"), None);
+    }
+
+    #[test]
+    fn what_cannot_be_encoded_is_refused() {
+        let many = Measurement {
+            seq: 0,
+            points: vec![None; 65_536],
+            depths: None,
+        };
+        assert_eq!(many.to_compact(), Err(CompactError::TooManyPoints(65_536)));
+        let uneven = Measurement {
+            seq: 0,
+            points: vec![None; 2],
+            depths: Some(vec![None]),
+        };
+        assert_eq!(
+            uneven.to_compact(),
+            Err(CompactError::DepthCount {
+                points: 2,
+                depths: 1
+            })
+        );
+    }
+}
