@@ -1,5 +1,5 @@
-//! The benchmark program keeps working: its small case (a few robots for a second) runs to
-//! the end and reports every figure. The heavy cases are a benchmark, not a test.
+//! The benchmark program keeps working: its small case (a few robots for a second, with
+//! JSON and with compact measurements) runs to the end and reports every figure. The heavy cases are a benchmark, not a test.
 
 use std::process::Command;
 
@@ -27,17 +27,30 @@ fn servo_bench_quick_runs_and_reports() {
             "{path}: {report}"
         );
     }
-    let fleet = &report["fleets"][0];
-    assert_eq!(fleet["robots"], 5);
-    let sent = fleet["sent"].as_u64().unwrap();
-    assert!(sent >= 60, "{fleet}");
-    assert!(fleet["service_steps"].as_u64().unwrap() <= sent, "{fleet}");
-    assert!(fleet["lost"].as_u64().unwrap() <= sent, "{fleet}");
-    // The clock started only once the service had declared all five sessions' keys.
-    assert_eq!(fleet["declared_sessions"], 5, "{fleet}");
-    assert!(
-        fleet["keys_ready_s"].as_f64().is_some_and(|s| s > 0.0),
-        "{fleet}"
-    );
+    // The small fleet ran once with JSON measurements and once with compact ones.
+    let fleets = report["fleets"].as_array().unwrap();
+    let encodings: Vec<&str> = fleets
+        .iter()
+        .map(|f| f["wire"]["encoding"].as_str().unwrap())
+        .collect();
+    assert_eq!(encodings, ["json", "compact"], "{report}");
+    for fleet in fleets {
+        assert_eq!(fleet["robots"], 5);
+        let sent = fleet["sent"].as_u64().unwrap();
+        assert!(sent >= 60, "{fleet}");
+        assert!(fleet["service_steps"].as_u64().unwrap() <= sent, "{fleet}");
+        // Each encoding's measurements reached the service and were stepped.
+        assert!(fleet["steps_per_second"].as_f64().unwrap() > 0.0, "{fleet}");
+        assert!(
+            fleet["round_trip"]["p50_us"].as_u64().unwrap() > 0,
+            "{fleet}"
+        );
+        // The clock started only once the service had declared all five sessions' keys.
+        assert_eq!(fleet["declared_sessions"], 5, "{fleet}");
+        assert!(
+            fleet["keys_ready_s"].as_f64().is_some_and(|s| s > 0.0),
+            "{fleet}"
+        );
+    }
     let _ = std::fs::remove_dir_all(dir);
 }

@@ -1,13 +1,13 @@
 //! The fleet: N robots at 12.5 Hz, each its own session, against one service over zenoh.
 //!
 //! The robots speak the service's wire protocol (a measurement put on the session's
-//! features key, the result taken from its twist key, both JSON as in `proto`), but are
-//! driven lean, because they share the service's two cores: one task per link walks its
-//! robots in phase order and puts each measurement when it falls due, and each robot's
-//! twist subscriber timestamps the result in zenoh's callback, reading it as the
-//! `proto::StepReply` a robot acts on. A robot per tokio task
-//! through the client library (a timer, a timeout and a oneshot channel per step) cost more
-//! CPU than the service it was measuring.
+//! features key as JSON or in the compact encoding, the JSON result taken from its twist
+//! key), but are driven lean, because they share the service's two cores: one task puts
+//! every robot's measurement when it falls due (robots share links, a few hundred to a
+//! link, as robots behind one zenoh router would), and each robot's twist subscriber
+//! timestamps the result in zenoh's callback and reads it as the `proto::StepReply` a robot
+//! acts on. A robot per tokio task through the client library (a timer, a timeout and a
+//! oneshot channel per step) cost more CPU than the service it was measuring.
 //!
 //! A measurement whose result never comes back is lost; a result back later than one
 //! period is late; a refusal counts as lost.
@@ -28,17 +28,32 @@ use super::{
     session_config, spawn_server, us, zenoh_config,
 };
 
-/// Robots that share one zenoh session (one TCP link). Real robots each have their own; a
-/// few hundred per link keeps the benchmark process light while the service still sees
-/// many links, as it would in a workshop.
-const ROBOTS_PER_LINK: usize = 250;
-
 /// Send times kept per robot, by `seq % SLOTS`: a result up to this many periods old still
 /// gets its round trip measured.
 const SLOTS: usize = 8;
 
+/// How a fleet's robots encode their measurements.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Encoding {
+    Json,
+    /// `proto::compact`.
+    Compact,
+}
+
+/// How the fleet's robots talk to the service.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct Wire {
+    /// zenoh's express flag, on the robots' measurements and the service's twists.
+    pub express: bool,
+    pub encoding: Encoding,
+    /// Robots that share one zenoh session (one TCP link).
+    pub robots_per_link: usize,
+}
+
 #[derive(serde::Serialize)]
 pub struct FleetResult {
+    pub wire: Wire,
     pub robots: usize,
     pub steps_per_second: f64,
     pub round_trip: Percentiles,
@@ -102,10 +117,7 @@ struct Tally {
 
 struct Link {
     session: zenoh::Session,
-    /// This link's number, and how many links the fleet has: its robots are robots
-    /// `index`, `index + links`, ... of the fleet, in that (phase) order.
-    index: usize,
-    links: usize,
+    /// Robots `index`, `index + links`, ... of the fleet, for link `index` of `links`.
     robots: Vec<Arc<Robot>>,
     tally: Arc<Mutex<Tally>>,
     _subscribers: Vec<Subscriber<()>>,
@@ -128,7 +140,7 @@ impl Link {
         endpoint: &str,
         (index, links): (usize, usize),
         robots: usize,
-        express: bool,
+        wire: Wire,
         epoch: Instant,
     ) -> anyhow::Result<Self> {
         let z = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
@@ -148,13 +160,15 @@ impl Link {
                 .declare_keyexpr(proto::keys::features(prefix, &id))
                 .await
                 .map_err(z)?;
-            let features = session
+            let mut features = session
                 .declare_publisher(key)
                 .priority(Priority::RealTime)
-                .express(express)
-                .congestion_control(CongestionControl::Drop)
-                .await
-                .map_err(z)?;
+                .express(wire.express)
+                .congestion_control(CongestionControl::Drop);
+            if wire.encoding == Encoding::Compact {
+                features = features.encoding(proto::compact::ENCODING);
+            }
+            let features = features.await.map_err(z)?;
             let robot = Arc::new(Robot {
                 features,
                 sent_ns: Default::default(),
@@ -180,8 +194,6 @@ impl Link {
         }
         Ok(Self {
             session,
-            index,
-            links,
             robots: members,
             tally,
             _subscribers: subscribers,
@@ -197,75 +209,100 @@ impl Link {
             .wait()
             .map_err(|e| anyhow::anyhow!("putting a measurement: {e}"))
     }
-
-    /// Puts `frames` measurements for each robot, robot `i` at `start + i / robots` of a
-    /// period into each frame. Returns how many it put.
-    async fn drive(
-        &self,
-        robots: usize,
-        frames: u64,
-        start: tokio::time::Instant,
-        epoch: Instant,
-    ) -> anyhow::Result<u64> {
-        // Two measurements that differ as the single-session ones do; only `seq` changes.
-        let shapes = [Template::new(0)?, Template::new(1)?];
-        let mut sent = 0;
-        for seq in 1..=frames {
-            let frame = start + PERIOD * (seq - 1) as u32;
-            for (pos, robot) in self.robots.iter().enumerate() {
-                let i = pos * self.links + self.index;
-                let due = frame + PERIOD.mul_f64(i as f64 / robots as f64);
-                if due > tokio::time::Instant::now() {
-                    tokio::time::sleep_until(due).await;
-                }
-                self.put(robot, seq, shapes[seq as usize % 2].with_seq(seq), epoch)?;
-                sent += 1;
-            }
-        }
-        Ok(sent)
-    }
 }
 
-/// A measurement's JSON with its `seq` left to fill in: the robots' points do not change
-/// between frames, so the benchmark encodes them once instead of 62 500 times a second
-/// (1 us each) on the cores the service needs.
-struct Template {
+/// Puts `frames` measurements for each robot of the fleet, robot `i` (robot `i / links` of
+/// link `i % links`) at `start + i / robots` of a period into each frame. One task for the
+/// whole fleet: it wakes once a millisecond (tokio's timer resolution) whatever the number
+/// of links. Returns how many it put.
+async fn drive(
+    fleet: &[Arc<Link>],
+    frames: u64,
+    (start, epoch): (tokio::time::Instant, Instant),
+    encoding: Encoding,
+) -> anyhow::Result<u64> {
+    let links = fleet.len();
+    let robots: usize = fleet.iter().map(|l| l.robots.len()).sum();
+    // Two measurements that differ as the single-session ones do; only `seq` changes.
+    let shapes = [Template::new(0, encoding)?, Template::new(1, encoding)?];
+    let mut sent = 0;
+    for seq in 1..=frames {
+        let frame = start + PERIOD * (seq - 1) as u32;
+        for i in 0..robots {
+            let due = frame + PERIOD.mul_f64(i as f64 / robots as f64);
+            if due > tokio::time::Instant::now() {
+                tokio::time::sleep_until(due).await;
+            }
+            let link = &fleet[i % links];
+            let bytes = shapes[seq as usize % 2].with_seq(seq);
+            link.put(&link.robots[i / links], seq, bytes, epoch)?;
+            sent += 1;
+        }
+    }
+    Ok(sent)
+}
+
+/// A measurement's encoding with its `seq` left to fill in: the robots' points do not
+/// change between frames, so the benchmark encodes them once instead of 62 500 times a
+/// second (1 us each in JSON) on the cores the service needs.
+enum Template {
     /// Everything after `{"seq":<n>`.
-    rest: Vec<u8>,
+    Json { rest: Vec<u8> },
+    /// The whole measurement; `seq` is its first 8 bytes.
+    Compact(Vec<u8>),
 }
 
 impl Template {
     const HEAD: &[u8] = b"{\"seq\":";
 
-    /// The template of `measurement(shape)`, checked against serde's encoding.
-    fn new(shape: u64) -> anyhow::Result<Self> {
-        let encoded = serde_json::to_vec(&measurement(shape))?;
-        let digits = shape.to_string();
-        let rest = encoded
-            .strip_prefix(Self::HEAD)
-            .and_then(|r| r.strip_prefix(digits.as_bytes()))
-            .context("a measurement's JSON starts with its seq")?;
-        let template = Self {
-            rest: rest.to_vec(),
+    /// The template of `measurement(shape)`, checked against the real encoder.
+    fn new(shape: u64, encoding: Encoding) -> anyhow::Result<Self> {
+        let compact = encoding == Encoding::Compact;
+        let template = if compact {
+            Self::Compact(measurement(shape).to_compact()?)
+        } else {
+            let encoded = serde_json::to_vec(&measurement(shape))?;
+            let digits = shape.to_string();
+            let rest = encoded
+                .strip_prefix(Self::HEAD)
+                .and_then(|r| r.strip_prefix(digits.as_bytes()))
+                .context("a measurement's JSON starts with its seq")?;
+            Self::Json {
+                rest: rest.to_vec(),
+            }
         };
         for seq in [shape, shape + 2, 1_234_567 * 2 + shape] {
             let mut m = measurement(shape);
             m.seq = seq;
+            let real = if compact {
+                m.to_compact()?
+            } else {
+                serde_json::to_vec(&m)?
+            };
             anyhow::ensure!(
-                template.with_seq(seq) == serde_json::to_vec(&m)?,
-                "the measurement template differs from serde's JSON"
+                template.with_seq(seq) == real,
+                "the measurement template differs from the encoder's bytes"
             );
         }
         Ok(template)
     }
 
     fn with_seq(&self, seq: u64) -> Vec<u8> {
-        use std::io::Write;
-        let mut bytes = Vec::with_capacity(Self::HEAD.len() + 20 + self.rest.len());
-        bytes.extend_from_slice(Self::HEAD);
-        let _ = write!(bytes, "{seq}");
-        bytes.extend_from_slice(&self.rest);
-        bytes
+        match self {
+            Self::Json { rest } => {
+                use std::io::Write;
+                let mut bytes = Vec::with_capacity(Self::HEAD.len() + 20 + rest.len());
+                bytes.extend_from_slice(Self::HEAD);
+                let _ = write!(bytes, "{seq}");
+                bytes.extend_from_slice(rest);
+                bytes
+            }
+            Self::Compact(whole) => {
+                let mut bytes = whole.clone();
+                bytes[..8].copy_from_slice(&seq.to_le_bytes());
+                bytes
+            }
+        }
     }
 }
 
@@ -283,11 +320,11 @@ async fn eventually(
     Ok(())
 }
 
-pub async fn run(robots: usize, duration: f64, express: bool) -> anyhow::Result<FleetResult> {
+pub async fn run(robots: usize, duration: f64, wire: Wire) -> anyhow::Result<FleetResult> {
     let (hp, zp) = (free_port(), free_port());
-    let server = spawn_server(hp, zp, express)?;
+    let server = spawn_server(hp, zp, wire.express)?;
     let http = Client::http(&format!("http://127.0.0.1:{hp}"), None)?;
-    let links = robots.div_ceil(ROBOTS_PER_LINK);
+    let links = robots.div_ceil(wire.robots_per_link.max(1));
     for i in 0..robots {
         http.create(&session_config(&robot_id(i))).await?;
     }
@@ -295,14 +332,14 @@ pub async fn run(robots: usize, duration: f64, express: bool) -> anyhow::Result<
     let endpoint = format!("tcp/127.0.0.1:{zp}");
     let mut fleet = Vec::with_capacity(links);
     for l in 0..links {
-        let link = Link::open(&endpoint, (l, links), robots, express, epoch).await?;
+        let link = Link::open(&endpoint, (l, links), robots, wire, epoch).await?;
         fleet.push(Arc::new(link));
     }
     // One step of every robot before the clock starts, and the service's declaration of
     // every session's keys (it declares them after a session's first step, one at a time).
     let declaring = Instant::now();
     for link in &fleet {
-        let first = serde_json::to_vec(&measurement(0))?;
+        let first = Template::new(0, wire.encoding)?.with_seq(0);
         for robot in link.robots.iter() {
             link.put(robot, 0, first.clone(), epoch)?;
         }
@@ -320,17 +357,7 @@ pub async fn run(robots: usize, duration: f64, express: bool) -> anyhow::Result<
     let started = Instant::now();
     let frames = (duration / PERIOD.as_secs_f64()).round() as u64;
     let start = tokio::time::Instant::now() + Duration::from_millis(10);
-    let drivers: Vec<_> = fleet
-        .iter()
-        .map(|link| {
-            let link = link.clone();
-            tokio::spawn(async move { link.drive(robots, frames, start, epoch).await })
-        })
-        .collect();
-    let mut sent = 0;
-    for d in drivers {
-        sent += d.await??;
-    }
+    let sent = drive(&fleet, frames, (start, epoch), wire.encoding).await?;
     // The last frame's results, or what is left of them after two periods.
     let received = || fleet.iter().map(|l| locked(&l.tally).received).sum::<u64>();
     let _ = eventually(2 * PERIOD, "", || received() >= sent).await;
@@ -363,6 +390,7 @@ pub async fn run(robots: usize, duration: f64, express: bool) -> anyhow::Result<
     let percent =
         |before: Option<f64>, after: Option<f64>| Some(100.0 * (after? - before?) / elapsed);
     Ok(FleetResult {
+        wire,
         robots,
         steps_per_second: received as f64 / elapsed,
         round_trip: percentiles(&all),

@@ -43,7 +43,15 @@ struct Args {
     /// trips always use the service's default, on.
     #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
     fleet_express: bool,
-    /// The small case: 200 samples, 5 robots for 1 s.
+    /// How the fleets' robots encode measurements: `json`, `compact` (`proto::compact`), or
+    /// both, each fleet size run once per encoding.
+    #[arg(long, value_delimiter = ',', default_value = "json")]
+    fleet_encoding: Vec<fleet::Encoding>,
+    /// Robots that share one zenoh session (one TCP link), as robots behind one zenoh
+    /// router would.
+    #[arg(long, default_value_t = 250)]
+    robots_per_link: usize,
+    /// The small case: 200 samples, 5 robots for 1 s in each encoding.
     #[arg(long)]
     quick: bool,
     /// Also write the results as JSON here.
@@ -354,6 +362,7 @@ async fn main() -> anyhow::Result<()> {
         args.samples = 200;
         args.robots = vec![5];
         args.duration = 1.0;
+        args.fleet_encoding = vec![fleet::Encoding::Json, fleet::Encoding::Compact];
     }
     let payload = serde_json::to_vec(&measurement(1))?;
     let body: serde_json::Value = serde_json::from_slice(&payload)?;
@@ -407,45 +416,60 @@ async fn main() -> anyhow::Result<()> {
     row("service over HTTP", hs, Some(ratio(hs, hf)));
 
     println!(
-        "\nrobots at 12.5 Hz over zenoh, {} s each, express {}:",
-        args.duration, args.fleet_express
+        "\nrobots at 12.5 Hz over zenoh, {} s each, express {}, {} robots to a link:",
+        args.duration, args.fleet_express, args.robots_per_link
     );
     println!(
-        "| robots | twists/s back | p50 us | p99 us | p99.9 us | max us | sent | stepped by the service | lost | late | service CPU | robots CPU | keys ready |"
+        "| robots | measurements | twists/s back | p50 us | p99 us | p99.9 us | max us | sent | stepped by the service | lost | late | service CPU | robots CPU | keys ready |"
     );
-    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    println!(
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+    );
     let mut fleets = Vec::new();
     for &n in &args.robots {
-        let f = fleet::run(n, args.duration, args.fleet_express).await?;
-        println!(
-            "| {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} s |",
-            f.robots,
-            f.steps_per_second,
-            f.round_trip.p50_us,
-            f.round_trip.p99_us,
-            f.round_trip.p999_us,
-            f.round_trip.max_us,
-            f.sent,
-            f.service_steps,
-            f.lost,
-            f.late,
-            f.service_cpu_percent
-                .map_or("-".into(), |c| format!("{c:.0} %")),
-            f.robots_cpu_percent
-                .map_or("-".into(), |c| format!("{c:.0} %")),
-            f.keys_ready_s
-        );
-        fleets.push(f);
+        for &encoding in &args.fleet_encoding {
+            let wire = fleet::Wire {
+                express: args.fleet_express,
+                encoding,
+                robots_per_link: args.robots_per_link,
+            };
+            let f = fleet::run(n, args.duration, wire).await?;
+            println!(
+                "| {} | {:?} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} s |",
+                f.robots,
+                encoding,
+                f.steps_per_second,
+                f.round_trip.p50_us,
+                f.round_trip.p99_us,
+                f.round_trip.p999_us,
+                f.round_trip.max_us,
+                f.sent,
+                f.service_steps,
+                f.lost,
+                f.late,
+                f.service_cpu_percent
+                    .map_or("-".into(), |c| format!("{c:.0} %")),
+                f.robots_cpu_percent
+                    .map_or("-".into(), |c| format!("{c:.0} %")),
+                f.keys_ready_s
+            );
+            fleets.push(f);
+        }
     }
-    let holding = fleets
-        .iter()
-        .filter(|f| f.round_trip.p99_us < 5000 && f.lost == 0 && f.late == 0)
-        .map(|f| f.robots)
-        .max();
-    println!(
-        "\nlargest fleet with p99 < 5 ms and nothing lost: {}",
-        holding.map_or("none of those run".into(), |n| n.to_string())
-    );
+    let mut holding = serde_json::Map::new();
+    for &encoding in &args.fleet_encoding {
+        let largest = fleets
+            .iter()
+            .filter(|f| f.wire.encoding == encoding)
+            .filter(|f| f.round_trip.p99_us < 5000 && f.lost == 0 && f.late == 0)
+            .map(|f| f.robots)
+            .max();
+        println!(
+            "\nlargest fleet with p99 < 5 ms and nothing lost or late, {encoding:?} measurements: {}",
+            largest.map_or("none of those run".into(), |n| n.to_string())
+        );
+        holding.insert(format!("{encoding:?}").to_lowercase(), largest.into());
+    }
     if let Some(path) = &args.json {
         let out = serde_json::json!({
             "zenoh_floor": zf, "zenoh_service": zs, "http_floor": hf, "http_service": hs,
