@@ -1,5 +1,6 @@
-//! What JSON costs per message on the zenoh door: a 12-point measurement and its step
-//! result, each encoded and decoded, and the result decoded as the robot's `StepReply`.
+//! What encoding costs per message on the zenoh door: a 12-point measurement in JSON and in
+//! the compact form, and its step result, each encoded and decoded, and the result decoded
+//! as the robot's `StepReply`.
 //!
 //! `cargo bench -p servo-proto --bench wire`
 
@@ -46,6 +47,13 @@ fn wire(c: &mut Criterion) {
     });
     c.bench_function("measurement/decode", |b| {
         b.iter(|| serde_json::from_slice::<Measurement>(black_box(&mb)).unwrap())
+    });
+    let compact = m.to_compact().unwrap();
+    c.bench_function("measurement/encode_compact", |b| {
+        b.iter(|| black_box(&m).to_compact().unwrap())
+    });
+    c.bench_function("measurement/decode_compact", |b| {
+        b.iter(|| Measurement::from_compact(black_box(&compact)).unwrap())
     });
     c.bench_function("result/encode", |b| {
         b.iter(|| serde_json::to_vec(black_box(&r)).unwrap())

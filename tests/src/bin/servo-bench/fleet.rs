@@ -337,18 +337,20 @@ pub async fn run(robots: usize, duration: f64, wire: Wire) -> anyhow::Result<Fle
     }
     // One step of every robot before the clock starts, and the service's declaration of
     // every session's keys (it declares them after a session's first step, one at a time).
+    // A link at a time: thousands of first steps at once would be a burst no fleet in
+    // phase ever sends, and could overflow a queue that the measured run never fills.
     let declaring = Instant::now();
+    let first = Template::new(0, wire.encoding)?.with_seq(0);
     for link in &fleet {
-        let first = Template::new(0, wire.encoding)?.with_seq(0);
         for robot in link.robots.iter() {
             link.put(robot, 0, first.clone(), epoch)?;
         }
+        let members = link.robots.len() as u64;
+        eventually(Duration::from_secs(30), "a link's first steps", || {
+            locked(&link.tally).warm >= members
+        })
+        .await?;
     }
-    let warm = || fleet.iter().map(|l| locked(&l.tally).warm).sum::<u64>();
-    eventually(Duration::from_secs(60), "every robot's first step", || {
-        warm() >= robots as u64
-    })
-    .await?;
     let declared_sessions = wait_for_declared_keys(hp, robots).await?;
     let keys_ready = declaring.elapsed().as_secs_f64();
 
