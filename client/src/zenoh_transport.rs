@@ -83,7 +83,7 @@ struct Waiters {
 struct SessionTwists {
     waiters: Arc<Mutex<Waiters>>,
     /// Declared once, on a declared key expression: putting through it skips resolving the
-    /// key each time, on both sides.
+    /// key each time.
     features: Publisher<'static>,
     _subscriber: Subscriber<()>,
 }
@@ -159,8 +159,8 @@ impl ZenohTransport {
         let declare = |e: zenoh::Error| {
             ClientError::Unreachable(format!("declaring the measurement publisher: {e}"))
         };
-        // A declared key expression: each measurement carries a number for its key instead
-        // of the key, and the service's zenoh finds the subscriber without reading the key.
+        // A declared key expression, as zenoh advises for a key put at a high rate: it lets
+        // zenoh refer to the key by a number instead of resolving the string each time.
         let key = self
             .session
             .declare_keyexpr(keys::features(&self.prefix, id))
@@ -192,15 +192,16 @@ impl ZenohTransport {
         m: &proto::Measurement,
         timeout: Duration,
     ) -> Result<StepResult, ClientError> {
-        let twists = self.twists(id).await?;
-        let (tx, rx) = oneshot::channel();
-        locked(&twists.waiters).by_seq.insert(m.seq, tx);
+        // Encoded first: a measurement that cannot be sent leaves no waiter behind.
         let payload = if self.compact {
             m.to_compact()
                 .map_err(|e| ClientError::InvalidArgument(e.to_string()))?
         } else {
             serde_json::to_vec(m).map_err(|e| ClientError::InvalidArgument(e.to_string()))?
         };
+        let twists = self.twists(id).await?;
+        let (tx, rx) = oneshot::channel();
+        locked(&twists.waiters).by_seq.insert(m.seq, tx);
         let sent = twists.features.put(payload).await;
         if let Err(e) = sent {
             locked(&twists.waiters).by_seq.remove(&m.seq);

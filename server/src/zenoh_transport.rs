@@ -3,12 +3,12 @@
 //! - Every step result, whichever door the measurement came through, is published on the
 //!   session's twist key (so `servo watch` over zenoh sees a robot that uses HTTP).
 //! - Measurements arrive on `<prefix>/sessions/*/features`, as JSON or, when the sample's
-//!   encoding says so, in the compact binary form (`proto::compact`), and are stepped in the
-//!   subscriber callback itself (a step is microseconds; a hop through a task would cost more than the
-//!   work). The result goes out on `<prefix>/sessions/<id>/twist` through a publisher
-//!   declared once per session, with real-time priority, express delivery (configurable,
-//!   see [`ZenohSettings::express`]) and drop-on-congestion: a late twist is worth less
-//!   than the next one.
+//!   encoding says so, in the compact binary form (`proto::compact`), and are stepped in
+//!   the subscriber callback itself (a step is microseconds; a hop through a task would
+//!   cost more than the work). The result goes out on `<prefix>/sessions/<id>/twist`
+//!   through a publisher declared once per session, with real-time priority, express
+//!   delivery (configurable, see [`ZenohSettings::express`]) and drop-on-congestion: a late
+//!   twist is worth less than the next one.
 //! - For each session it has stepped, the door declares the twist publisher and the
 //!   features key (`Declared` says why the key) and undeclares both when the session
 //!   is deleted through either door; `/metrics` counts them.
@@ -150,8 +150,8 @@ enum KeyChange {
 
 /// What the door declares for each session it has seen a message for.
 struct Declared {
-    /// On a declared key expression, so each twist carries a number for its key instead of
-    /// the key itself, and the robot's zenoh finds the subscriber without reading the key.
+    /// On a declared key expression, as zenoh advises for a key put at a high rate: it lets
+    /// zenoh refer to the key by a number instead of resolving the string each time.
     twist: Publisher<'static>,
     /// The session's features key, declared only so that zenoh keeps a resource for it:
     /// a measurement on a key without one is routed by walking every resource under

@@ -81,6 +81,16 @@ struct Robot {
 }
 
 impl Robot {
+    /// Puts measurement `seq`, noting when it left.
+    fn put(&self, seq: u64, bytes: Vec<u8>, epoch: Instant) -> anyhow::Result<()> {
+        self.sent_ns[seq as usize % SLOTS].store(since(epoch), Ordering::Release);
+        self.latest.store(seq, Ordering::Release);
+        self.features
+            .put(bytes)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("putting a measurement: {e}"))
+    }
+
     /// Counts the result for measurement `seq`, received at `now` (ns since the epoch).
     fn tally(&self, tally: &Mutex<Tally>, seq: u64, now: u64) {
         let mut t = locked(tally);
@@ -155,7 +165,7 @@ impl Link {
         let (mut members, mut subscribers) = (Vec::new(), Vec::new());
         for i in (index..robots).step_by(links) {
             let id = robot_id(i);
-            // As the client library does: a declared key, sent as a number.
+            // As the client library does: the key declared once, then a publisher on it.
             let key = session
                 .declare_keyexpr(proto::keys::features(prefix, &id))
                 .await
@@ -199,16 +209,6 @@ impl Link {
             _subscribers: subscribers,
         })
     }
-
-    fn put(&self, robot: &Robot, seq: u64, bytes: Vec<u8>, epoch: Instant) -> anyhow::Result<()> {
-        robot.sent_ns[seq as usize % SLOTS].store(since(epoch), Ordering::Release);
-        robot.latest.store(seq, Ordering::Release);
-        robot
-            .features
-            .put(bytes)
-            .wait()
-            .map_err(|e| anyhow::anyhow!("putting a measurement: {e}"))
-    }
 }
 
 /// Puts `frames` measurements for each robot of the fleet, robot `i` (robot `i / links` of
@@ -233,9 +233,8 @@ async fn drive(
             if due > tokio::time::Instant::now() {
                 tokio::time::sleep_until(due).await;
             }
-            let link = &fleet[i % links];
             let bytes = shapes[seq as usize % 2].with_seq(seq);
-            link.put(&link.robots[i / links], seq, bytes, epoch)?;
+            fleet[i % links].robots[i / links].put(seq, bytes, epoch)?;
             sent += 1;
         }
     }
@@ -342,8 +341,8 @@ pub async fn run(robots: usize, duration: f64, wire: Wire) -> anyhow::Result<Fle
     let declaring = Instant::now();
     let first = Template::new(0, wire.encoding)?.with_seq(0);
     for link in &fleet {
-        for robot in link.robots.iter() {
-            link.put(robot, 0, first.clone(), epoch)?;
+        for robot in &link.robots {
+            robot.put(0, first.clone(), epoch)?;
         }
         let members = link.robots.len() as u64;
         eventually(Duration::from_secs(30), "a link's first steps", || {

@@ -6,9 +6,10 @@
 //!    axum stack; payloads are the benchmark's measurement JSON;
 //! 2. the service's round trip, measurement out and twist back, for one session, over zenoh
 //!    and over HTTP, as latency histograms, with the ratio of each percentile to the floor;
-//! 3. N simulated robots at 12.5 Hz each against one service: per-robot round trips, twists
-//!    lost (no answer within a period) or late, the service's CPU use, and the largest N
-//!    that keeps p99 below 5 ms with nothing lost.
+//! 3. N simulated robots at 12.5 Hz each against one service ([`fleet`]): per-robot round
+//!    trips, twists lost (never answered) or late (answered more than a period after the
+//!    measurement), the CPU of the service and of the robots, and, for JSON and compact
+//!    measurements, the largest N that keeps p99 below 5 ms with nothing lost or late.
 //!
 //! `cargo run --release -p servo-e2e --bin servo-bench -- --robots 100,1000,5000`
 //! (`--quick` is the small case the test suite runs).
