@@ -482,6 +482,13 @@ async fn compact_measurements_step_exactly_as_json_and_broken_ones_are_refused()
         .unwrap()
         .unwrap();
     assert_eq!(r.error.as_ref().unwrap().code, "bad_compact");
+    // What the compact form cannot carry never leaves the client.
+    let mut uneven = measurement(10, 0.0);
+    uneven.depths = Some(vec![Some(0.5)]);
+    assert!(matches!(
+        compact.step("compact", &uneven, STEP_TIMEOUT).await,
+        Err(ClientError::InvalidArgument(_))
+    ));
     let state = json.state("compact").await.unwrap();
     assert_eq!(state.steps, 10);
     assert_eq!(state.depths, json.state("json").await.unwrap().depths);
