@@ -451,36 +451,28 @@ async fn compact_measurements_step_exactly_as_json_and_broken_ones_are_refused()
         .await
         .unwrap();
     let session = compact.zenoh_transport().unwrap().session();
-    let mut truncated = measurement(10, 0.0).to_compact().unwrap();
-    truncated.pop();
-    for (payload, seq) in [(vec![1u8, 2, 3], None), (truncated, Some(10))] {
+    let mut put_as_compact = async |payload: Vec<u8>| {
         session
             .put("servo/sessions/compact/features", payload)
             .encoding(proto::compact::ENCODING)
             .await
             .unwrap();
-        let r = tokio::time::timeout(STEP_TIMEOUT, results.next())
+        tokio::time::timeout(STEP_TIMEOUT, results.next())
             .await
             .unwrap()
-            .unwrap();
+            .unwrap()
+    };
+    let mut truncated = measurement(10, 0.0).to_compact().unwrap();
+    truncated.pop();
+    for (payload, seq) in [(vec![1u8, 2, 3], None), (truncated, Some(10))] {
+        let r = put_as_compact(payload).await;
         assert_eq!(r.status, StepStatus::Rejected);
         assert_eq!(r.seq, seq);
         assert_eq!(r.twist, proto::Twist::ZERO);
         assert_eq!(r.error.as_ref().unwrap().code, "bad_compact");
     }
     // JSON sent as compact is refused too, not guessed at.
-    session
-        .put(
-            "servo/sessions/compact/features",
-            serde_json::to_vec(&measurement(10, 0.0)).unwrap(),
-        )
-        .encoding(proto::compact::ENCODING)
-        .await
-        .unwrap();
-    let r = tokio::time::timeout(STEP_TIMEOUT, results.next())
-        .await
-        .unwrap()
-        .unwrap();
+    let r = put_as_compact(serde_json::to_vec(&measurement(10, 0.0)).unwrap()).await;
     assert_eq!(r.error.as_ref().unwrap().code, "bad_compact");
     // What the compact form cannot carry never leaves the client.
     let mut uneven = measurement(10, 0.0);

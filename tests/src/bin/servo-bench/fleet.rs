@@ -23,9 +23,11 @@ use zenoh::Wait;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
 
+use servo_e2e::free_port;
+
 use super::{
-    PERIOD, Percentiles, cpu_seconds, free_port, histogram, measurement, percentiles,
-    session_config, spawn_server, us, zenoh_config,
+    PERIOD, Percentiles, cpu_seconds, histogram, measurement, percentiles, session_config,
+    spawn_server, us, zenoh_config,
 };
 
 /// Send times kept per robot, by `seq % SLOTS`: a result up to this many periods old still
@@ -108,16 +110,13 @@ impl Robot {
         if rtt > PERIOD {
             t.late += 1;
         }
-        if let Some(h) = t.round_trips.as_mut() {
-            let _ = h.record(us(rtt));
-        }
+        let _ = t.round_trips.record(us(rtt));
     }
 }
 
 /// What a link's twist callbacks have seen; one lock per link, taken by its receive thread.
-#[derive(Default)]
 struct Tally {
-    round_trips: Option<Histogram<u64>>,
+    round_trips: Histogram<u64>,
     /// Results for measured steps (`seq >= 1`), refusals not included.
     received: u64,
     late: u64,
@@ -159,8 +158,10 @@ impl Link {
             .await
             .map_err(z)?;
         let tally = Arc::new(Mutex::new(Tally {
-            round_trips: Some(histogram()),
-            ..Tally::default()
+            round_trips: histogram(),
+            received: 0,
+            late: 0,
+            warm: 0,
         }));
         let (mut members, mut subscribers) = (Vec::new(), Vec::new());
         for i in (index..robots).step_by(links) {
@@ -368,10 +369,8 @@ pub async fn run(robots: usize, duration: f64, wire: Wire) -> anyhow::Result<Fle
     let mut all = histogram();
     let (mut received, mut late) = (0, 0);
     for link in &fleet {
-        let mut t = locked(&link.tally);
-        if let Some(h) = t.round_trips.take() {
-            all.add(&h)?;
-        }
+        let t = locked(&link.tally);
+        all.add(&t.round_trips)?;
         received += t.received;
         late += t.late;
     }

@@ -24,6 +24,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use hdrhistogram::Histogram;
 use servo_client::{Client, ZenohOptions};
+use servo_e2e::free_port;
 use zenoh::Wait;
 use zenoh::qos::{CongestionControl, Priority};
 
@@ -74,14 +75,6 @@ enum Role {
 }
 
 const PERIOD: Duration = Duration::from_millis(80);
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 fn zenoh_config(listen: Option<&str>, connect: Option<&str>) -> anyhow::Result<zenoh::Config> {
     let mut c = zenoh::Config::default();
