@@ -34,8 +34,9 @@ pub struct ZenohOptions {
     /// on by default. Off lets zenoh batch what is queued while the link is busy, for many
     /// robots sharing one session.
     pub express: bool,
-    /// Measurements in the compact binary encoding (`proto::compact`) instead of JSON: the
-    /// same numbers, and the service reads them in a fraction of the time. Off by default.
+    /// Measurements in the compact binary encoding (`proto::compact`) instead of JSON, and
+    /// their results asked for in the compact form: the same values, read and written in a
+    /// fraction of the time. Off by default. Results in either form are read either way.
     pub compact: bool,
 }
 
@@ -135,13 +136,20 @@ impl ZenohTransport {
         }
         let waiters: Arc<Mutex<Waiters>> = Arc::default();
         let w = waiters.clone();
+        let compact_result = zenoh::bytes::Encoding::from(compact::RESULT_ENCODING);
         let subscriber = self
             .session
             .declare_subscriber(keys::twist(&self.prefix, id))
             .callback(move |sample| {
-                let Ok(result) = serde_json::from_slice::<StepResult>(&sample.payload().to_bytes())
-                else {
-                    return;
+                let bytes = sample.payload().to_bytes();
+                let result = if sample.encoding() == &compact_result {
+                    StepResult::from_compact(&bytes).map_err(|e| e.to_string())
+                } else {
+                    serde_json::from_slice::<StepResult>(&bytes).map_err(|e| e.to_string())
+                };
+                let result = match result {
+                    Ok(result) => result,
+                    Err(e) => return tracing::warn!(error = %e, "unreadable result skipped"),
                 };
                 let mut w = locked(&w);
                 w.streams.retain(|tx| !tx.is_closed());
@@ -173,7 +181,7 @@ impl ZenohTransport {
             .express(self.express)
             .congestion_control(CongestionControl::Drop);
         if self.compact {
-            features = features.encoding(compact::ENCODING);
+            features = features.encoding(compact::MEASUREMENT_ENCODING);
         }
         let features = features.await.map_err(declare)?;
         let t = Arc::new(SessionTwists {
@@ -194,7 +202,7 @@ impl ZenohTransport {
     ) -> Result<StepResult, ClientError> {
         // Encoded first: a measurement that cannot be sent leaves no waiter behind.
         let payload = if self.compact {
-            m.to_compact()
+            m.to_compact(compact::Reply::Compact)
                 .map_err(|e| ClientError::InvalidArgument(e.to_string()))?
         } else {
             serde_json::to_vec(m).map_err(|e| ClientError::InvalidArgument(e.to_string()))?

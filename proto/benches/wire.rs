@@ -1,6 +1,6 @@
-//! What encoding costs per message on the zenoh door: a 12-point measurement in JSON and in
-//! the compact form, and its step result, each encoded and decoded, and the result decoded
-//! as the robot's `StepReply`.
+//! What encoding costs per message on the zenoh door: a 12-point measurement and its step
+//! result, in JSON and in the compact forms, each encoded and decoded, and the result
+//! decoded as the robot's `StepReply`.
 //!
 //! `cargo bench -p servo-proto --bench wire`
 
@@ -48,9 +48,9 @@ fn wire(c: &mut Criterion) {
     c.bench_function("measurement/decode", |b| {
         b.iter(|| serde_json::from_slice::<Measurement>(black_box(&mb)).unwrap())
     });
-    let compact = m.to_compact().unwrap();
+    let compact = m.to_compact(compact::Reply::Compact).unwrap();
     c.bench_function("measurement/encode_compact", |b| {
-        b.iter(|| black_box(&m).to_compact().unwrap())
+        b.iter(|| black_box(&m).to_compact(compact::Reply::Compact).unwrap())
     });
     c.bench_function("measurement/decode_compact", |b| {
         b.iter(|| Measurement::from_compact(black_box(&compact)).unwrap())
@@ -63,6 +63,16 @@ fn wire(c: &mut Criterion) {
     });
     c.bench_function("result/decode_as_reply", |b| {
         b.iter(|| serde_json::from_slice::<StepReply>(black_box(&rb)).unwrap())
+    });
+    let compact_result = r.to_compact().unwrap();
+    c.bench_function("result/encode_compact", |b| {
+        b.iter(|| black_box(&r).to_compact().unwrap())
+    });
+    c.bench_function("result/decode_compact", |b| {
+        b.iter(|| StepResult::from_compact(black_box(&compact_result)).unwrap())
+    });
+    c.bench_function("result/decode_compact_as_reply", |b| {
+        b.iter(|| StepReply::from_compact(black_box(&compact_result)).unwrap())
     });
 }
 

@@ -33,19 +33,27 @@ impl Default for EngineLimits {
     }
 }
 
-/// Told of what happens to sessions whichever door caused it: the zenoh door publishes every
-/// step result on the session's twist key (so a watcher sees every step) and undeclares a
-/// deleted session's keys.
+/// The door a measurement came through.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Door {
+    Http,
+    Zenoh,
+}
+
+/// Told of what happens to sessions whichever door caused it: the zenoh door publishes on the
+/// session's twist key the result of every step that came through another door (so a watcher
+/// sees every step; its own it sends itself, in the encoding the robot asked for) and
+/// undeclares a deleted session's keys.
 pub trait EngineObserver: Send + Sync {
-    /// A measurement was stepped.
-    fn stepped(&self, id: &str, result: &StepResult);
+    /// A measurement that came through `door` was stepped.
+    fn stepped(&self, id: &str, result: &StepResult, door: Door);
     /// A session was deleted.
     fn deleted(&self, id: &str);
 }
 
 impl<T: EngineObserver> EngineObserver for Arc<T> {
-    fn stepped(&self, id: &str, result: &StepResult) {
-        (**self).stepped(id, result)
+    fn stepped(&self, id: &str, result: &StepResult, door: Door) {
+        (**self).stepped(id, result, door)
     }
     fn deleted(&self, id: &str) {
         (**self).deleted(id)
@@ -238,8 +246,13 @@ impl Engine {
         let _ = self.observer.set(observer);
     }
 
-    /// One measurement through the session's law.
-    pub fn step(&self, id: &str, m: &proto::Measurement) -> Result<StepResult, ServiceError> {
+    /// One measurement, come through `door`, through the session's law.
+    pub fn step(
+        &self,
+        id: &str,
+        m: &proto::Measurement,
+        door: Door,
+    ) -> Result<StepResult, ServiceError> {
         let started = Instant::now();
         let session = self.get(id).inspect_err(|_| self.metrics.count_error())?;
         let result = lock(&session).step(m, started);
@@ -247,7 +260,7 @@ impl Engine {
             Ok(r) => {
                 self.metrics.count_step(started.elapsed());
                 if let Some(observer) = self.observer.get() {
-                    observer.stepped(id, r);
+                    observer.stepped(id, r, door);
                 }
             }
             Err(_) => self.metrics.count_error(),

@@ -20,7 +20,7 @@ use proto::{
 use serde::Deserialize;
 use utoipa::OpenApi;
 
-use crate::engine::Engine;
+use crate::engine::{Door, Engine};
 use crate::error::ServiceError;
 
 /// What the routes share.
@@ -269,7 +269,7 @@ async fn post_measurement(
     Path(id): Path<String>,
     ApiJson(m): ApiJson<Measurement>,
 ) -> Result<Json<StepResult>, ApiError> {
-    Ok(Json(s.engine.step(&id, &m)?))
+    Ok(Json(s.engine.step(&id, &m, Door::Http)?))
 }
 
 /// Back to the initial depth estimates; the set-point is kept.

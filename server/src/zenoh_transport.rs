@@ -8,7 +8,9 @@
 //!   cost more than the work). The result goes out on `<prefix>/sessions/<id>/twist`
 //!   through a publisher declared once per session, with real-time priority, express
 //!   delivery (configurable, see [`ZenohSettings::express`]) and drop-on-congestion: a late
-//!   twist is worth less than the next one.
+//!   twist is worth less than the next one. It is JSON unless the compact measurement asked
+//!   for the compact result (`proto::compact::Reply`); results of steps through HTTP, and
+//!   refusals of payloads that cannot be read, are JSON.
 //! - For each session it has stepped, the door declares the twist publisher and the
 //!   features key (`Declared` says why the key) and undeclares both when the session
 //!   is deleted through either door; `/metrics` counts them.
@@ -23,7 +25,8 @@
 
 use std::sync::Arc;
 
-use proto::{ErrorBody, ErrorDetail, StepResult, compact, keys};
+use proto::compact::{self, Reply};
+use proto::{ErrorBody, ErrorDetail, StepResult, keys};
 use serde::Serialize;
 use zenoh::Wait;
 use zenoh::pubsub::Publisher;
@@ -31,10 +34,12 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::Query;
 use zenoh::sample::SampleKind;
 
-use crate::engine::{Engine, EngineObserver};
+use crate::engine::{Door, Engine, EngineObserver};
 use crate::error::ServiceError;
 use crate::sharded_map::ShardedMap;
 
+/// Room for a 12-point result in JSON (about 800 bytes) so that encoding does not regrow
+/// the buffer; the compact form is about 220.
 const RESULT_BYTES: usize = 1024;
 
 /// How the service joins zenoh.
@@ -133,6 +138,7 @@ struct Twists {
     session: zenoh::Session,
     prefix: String,
     express: bool,
+    compact: zenoh::bytes::Encoding,
     publishers: ShardedMap<Arc<Declared>>,
     /// Sessions whose keys are to be declared or undeclared. Declaring from inside a
     /// subscriber callback can stall zenoh's receive path, so a task of ours does it, in
@@ -161,18 +167,43 @@ struct Declared {
 }
 
 impl Twists {
+    /// `result` as `reply` asks, or as JSON when it has no compact form.
+    fn encode(&self, id: &str, result: &StepResult, reply: Reply) -> Option<(Vec<u8>, Reply)> {
+        // The buffer goes to zenoh as the payload.
+        let mut bytes = Vec::with_capacity(RESULT_BYTES);
+        if reply == Reply::Compact {
+            match result.encode_compact(&mut bytes) {
+                Ok(()) => return Some((bytes, Reply::Compact)),
+                Err(e) => {
+                    tracing::warn!(session = %id, error = %e, "result sent as JSON");
+                    bytes.clear();
+                }
+            }
+        }
+        match serde_json::to_writer(&mut bytes, result) {
+            Ok(()) => Some((bytes, Reply::Json)),
+            Err(e) => {
+                tracing::error!(session = %id, error = %e, "cannot encode result");
+                None
+            }
+        }
+    }
+
     /// Publishes a result on the session's twist key. Only a stepped session asks for its
     /// keys to be declared: a refusal may be for an id nobody created, and declaring keys
     /// for every id a sender makes up would grow without bound.
-    fn send(&self, id: &str, result: &StepResult, declare_if_missing: bool) {
-        // Sized for a 12-point result (about 800 bytes) so encoding does not regrow it; the
-        // buffer goes to zenoh as the payload.
-        let mut bytes = Vec::with_capacity(RESULT_BYTES);
-        if let Err(e) = serde_json::to_writer(&mut bytes, result) {
-            return tracing::error!(session = %id, error = %e, "cannot encode result");
-        }
+    fn send(&self, id: &str, result: &StepResult, reply: Reply, declare_if_missing: bool) {
+        let Some((bytes, reply)) = self.encode(id, result, reply) else {
+            return;
+        };
         let sent = match self.publishers.get(id) {
-            Some(declared) => declared.twist.put(bytes).wait(),
+            Some(declared) => {
+                let put = declared.twist.put(bytes);
+                match reply {
+                    Reply::Compact => put.encoding(self.compact.clone()).wait(),
+                    Reply::Json => put.wait(),
+                }
+            }
             None => {
                 if declare_if_missing && self.requested.get(id).is_none() {
                     let first = self
@@ -182,12 +213,16 @@ impl Twists {
                         let _ = self.keys.send(KeyChange::Declare(id.to_string()));
                     }
                 }
-                self.session
+                let put = self
+                    .session
                     .put(keys::twist(&self.prefix, id), bytes)
                     .priority(Priority::RealTime)
                     .express(self.express)
-                    .congestion_control(CongestionControl::Drop)
-                    .wait()
+                    .congestion_control(CongestionControl::Drop);
+                match reply {
+                    Reply::Compact => put.encoding(self.compact.clone()).wait(),
+                    Reply::Json => put.wait(),
+                }
             }
         };
         if let Err(e) = sent {
@@ -256,8 +291,11 @@ impl Twists {
 }
 
 impl EngineObserver for Twists {
-    fn stepped(&self, id: &str, result: &StepResult) {
-        self.send(id, result, true);
+    fn stepped(&self, id: &str, result: &StepResult, door: Door) {
+        // The zenoh door's own steps are sent by its subscriber, as the robot asked.
+        if door != Door::Zenoh {
+            self.send(id, result, Reply::Json, true);
+        }
     }
 
     fn deleted(&self, id: &str) {
@@ -304,6 +342,7 @@ impl ZenohDoor {
             session: session.clone(),
             prefix: prefix.clone(),
             express: settings.express,
+            compact: zenoh::bytes::Encoding::from(compact::RESULT_ENCODING),
             publishers: ShardedMap::default(),
             keys: keys_tx,
             requested: ShardedMap::default(),
@@ -316,7 +355,7 @@ impl ZenohDoor {
         let mut declared: Vec<Box<dyn Send + Sync>> = Vec::new();
 
         let (eng, tw, pre) = (engine.clone(), twists.clone(), prefix.clone());
-        let compact = zenoh::bytes::Encoding::from(compact::ENCODING);
+        let compact = zenoh::bytes::Encoding::from(compact::MEASUREMENT_ENCODING);
         let features = session
             .declare_subscriber(keys::any_session(&prefix, "features"))
             .callback(move |sample| {
@@ -330,21 +369,26 @@ impl ZenohDoor {
                         .map_err(|e| (compact::seq_of(&bytes), bad_compact(&e)))
                 } else {
                     serde_json::from_slice::<proto::Measurement>(&bytes)
+                        .map(|m| (m, Reply::Json))
                         .map_err(|e| (seq_of(&bytes), bad_json(&e)))
                 };
-                // A stepped result goes out through the engine's observer; a refusal here.
-                let refusal = match measurement {
-                    Ok(m) => eng
-                        .step(id, &m)
-                        .err()
-                        .map(|e| StepResult::rejected(id, Some(m.seq), e.detail())),
+                match measurement {
+                    Ok((m, reply)) => match eng.step(id, &m, Door::Zenoh) {
+                        Ok(result) => tw.send(id, &result, reply, true),
+                        Err(e) => {
+                            let refusal = StepResult::rejected(id, Some(m.seq), e.detail());
+                            tw.send(id, &refusal, reply, false)
+                        }
+                    },
                     Err((seq, detail)) => {
                         eng.metrics.count_error();
-                        Some(StepResult::rejected(id, seq, detail))
+                        tw.send(
+                            id,
+                            &StepResult::rejected(id, seq, detail),
+                            Reply::Json,
+                            false,
+                        );
                     }
-                };
-                if let Some(refusal) = refusal {
-                    tw.send(id, &refusal, false);
                 }
             })
             .await
@@ -364,7 +408,8 @@ impl ZenohDoor {
                         .and_then(|s| eng.set_setpoint(id, &s.points).map_err(|e| e.detail()));
                 if let Err(detail) = outcome {
                     tracing::info!(session = %id, error = %detail.message, "set-point refused");
-                    tw.send(id, &StepResult::rejected(id, None, detail), false);
+                    let refusal = StepResult::rejected(id, None, detail);
+                    tw.send(id, &refusal, Reply::Json, false);
                 }
             })
             .await

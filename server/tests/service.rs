@@ -410,7 +410,7 @@ async fn invalid_zenoh_input_gets_a_rejection_with_a_zero_twist() {
 }
 
 #[tokio::test(flavor = "multi_thread")]
-async fn compact_measurements_step_exactly_as_json_and_broken_ones_are_refused() {
+async fn compact_messages_step_exactly_as_json_and_broken_ones_are_refused() {
     let running = start(|_| {}).await;
     let json = zenoh_client(&running.zenoh).await;
     let compact = Client::zenoh(&ZenohOptions {
@@ -421,6 +421,25 @@ async fn compact_measurements_step_exactly_as_json_and_broken_ones_are_refused()
     .unwrap();
     json.create(&config("json")).await.unwrap();
     json.create(&config("compact")).await.unwrap();
+    // What went out on the compact session's twist key, as zenoh's encoding says.
+    let (tx, mut encodings) = tokio::sync::mpsc::unbounded_channel();
+    let _wire = json
+        .zenoh_transport()
+        .unwrap()
+        .session()
+        .declare_subscriber("servo/sessions/compact/twist")
+        .callback(move |sample| {
+            let _ = tx.send(sample.encoding().to_string());
+        })
+        .await
+        .unwrap();
+    let mut next_encoding = async || {
+        tokio::time::timeout(STEP_TIMEOUT, encodings.recv())
+            .await
+            .expect("a result on the twist key")
+            .unwrap()
+    };
+    let result_encoding = proto::compact::RESULT_ENCODING;
     for k in 0..10u64 {
         let mut m = measurement(k, 0.02 * (1.0 - k as f64 / 10.0));
         let n = m.points.len();
@@ -440,9 +459,26 @@ async fn compact_measurements_step_exactly_as_json_and_broken_ones_are_refused()
                 .collect::<Vec<_>>()
         };
         assert_eq!(bits(a.twist), bits(b.twist), "step {k}");
-        assert_eq!(a.depths, b.depths);
         assert_eq!(a.lyapunov.to_bits(), b.lyapunov.to_bits());
+        // The whole result, diagnostics and depths included, came back compact and whole.
+        assert_eq!(next_encoding().await, result_encoding);
+        let same = |r: &proto::StepResult| proto::StepResult {
+            session: String::new(),
+            ..r.clone()
+        };
+        assert_eq!(same(&a), same(&b), "step {k}");
+        assert_eq!(b.session, "compact");
     }
+    // A compact measurement the session refuses (a repeated seq) is answered compact, with
+    // the reason.
+    let repeated = compact
+        .step("compact", &measurement(9, 0.0), STEP_TIMEOUT)
+        .await;
+    assert!(
+        matches!(&repeated, Err(ClientError::Rejected { code, .. }) if code == "invalid_input"),
+        "{repeated:?}"
+    );
+    assert_eq!(next_encoding().await, result_encoding);
 
     // Compact bytes that do not add up: a rejection that says why, with the seq when the
     // header has one, a zero twist, and nothing changed.
@@ -454,7 +490,7 @@ async fn compact_measurements_step_exactly_as_json_and_broken_ones_are_refused()
     let mut put_as_compact = async |payload: Vec<u8>| {
         session
             .put("servo/sessions/compact/features", payload)
-            .encoding(proto::compact::ENCODING)
+            .encoding(proto::compact::MEASUREMENT_ENCODING)
             .await
             .unwrap();
         tokio::time::timeout(STEP_TIMEOUT, results.next())
@@ -462,7 +498,9 @@ async fn compact_measurements_step_exactly_as_json_and_broken_ones_are_refused()
             .unwrap()
             .unwrap()
     };
-    let mut truncated = measurement(10, 0.0).to_compact().unwrap();
+    let mut truncated = measurement(10, 0.0)
+        .to_compact(proto::compact::Reply::Compact)
+        .unwrap();
     truncated.pop();
     for (payload, seq) in [(vec![1u8, 2, 3], None), (truncated, Some(10))] {
         let r = put_as_compact(payload).await;
@@ -470,10 +508,14 @@ async fn compact_measurements_step_exactly_as_json_and_broken_ones_are_refused()
         assert_eq!(r.seq, seq);
         assert_eq!(r.twist, proto::Twist::ZERO);
         assert_eq!(r.error.as_ref().unwrap().code, "bad_compact");
+        // Bytes the service cannot read are answered in JSON: their flags are not to be
+        // trusted.
+        assert_ne!(next_encoding().await, result_encoding);
     }
     // JSON sent as compact is refused too, not guessed at.
     let r = put_as_compact(serde_json::to_vec(&measurement(10, 0.0)).unwrap()).await;
     assert_eq!(r.error.as_ref().unwrap().code, "bad_compact");
+    assert_ne!(next_encoding().await, result_encoding);
     // What the compact form cannot carry never leaves the client.
     let mut uneven = measurement(10, 0.0);
     uneven.depths = Some(vec![Some(0.5)]);
@@ -490,6 +532,13 @@ async fn compact_measurements_step_exactly_as_json_and_broken_ones_are_refused()
         .unwrap();
     assert_eq!(next.seq, Some(10));
     assert_ne!(next.status, StepStatus::Rejected);
+    assert_eq!(next_encoding().await, result_encoding);
+    // A step of the same session through HTTP is published in JSON, for any watcher.
+    let http = Client::http(&running.http, None).unwrap();
+    http.step("compact", &measurement(11, 0.0), STEP_TIMEOUT)
+        .await
+        .unwrap();
+    assert_ne!(next_encoding().await, result_encoding);
     json.close().await;
     compact.close().await;
     running.service.shutdown().await.unwrap();

@@ -32,7 +32,8 @@ struct Args {
     /// A running servo-server's HTTP address instead, e.g. http://127.0.0.1:8700.
     #[arg(long)]
     http: Option<String>,
-    /// Over zenoh, send measurements in the compact binary encoding instead of JSON.
+    /// Over zenoh, exchange measurements and results in the compact binary encodings
+    /// instead of JSON.
     #[arg(long, conflicts_with = "http")]
     compact: bool,
     /// zenoh key prefix.

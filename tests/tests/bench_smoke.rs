@@ -21,19 +21,30 @@ fn servo_bench_quick_runs_and_reports() {
     );
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    for path in ["zenoh_floor", "zenoh_service", "http_floor", "http_service"] {
+    for path in [
+        "zenoh_floor",
+        "zenoh_service",
+        "zenoh_compact_floor",
+        "zenoh_compact_service",
+        "http_floor",
+        "http_service",
+    ] {
         assert!(
             report[path]["p50_us"].as_u64().unwrap() > 0,
             "{path}: {report}"
         );
     }
-    // The small fleet ran once with JSON measurements and once with compact ones.
+    // The small fleet ran once in each encoding.
     let fleets = report["fleets"].as_array().unwrap();
     let encodings: Vec<&str> = fleets
         .iter()
         .map(|f| f["wire"]["encoding"].as_str().unwrap())
         .collect();
-    assert_eq!(encodings, ["json", "compact"], "{report}");
+    assert_eq!(
+        encodings,
+        ["json", "compact-measurements", "compact"],
+        "{report}"
+    );
     for fleet in fleets {
         assert_eq!(fleet["robots"], 5);
         let sent = fleet["sent"].as_u64().unwrap();

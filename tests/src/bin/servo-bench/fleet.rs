@@ -1,8 +1,8 @@
 //! The fleet: N robots at 12.5 Hz, each its own session, against one service over zenoh.
 //!
 //! The robots speak the service's wire protocol (a measurement put on the session's
-//! features key as JSON or in the compact encoding, the JSON result taken from its twist
-//! key), but are driven lean, because they share the service's two cores: one task puts
+//! features key as JSON or in the compact encoding, the result, JSON or compact, taken from
+//! its twist key), but are driven lean, because they share the service's two cores: one task puts
 //! every robot's measurement when it falls due (robots share links, a few hundred to a
 //! link, as robots behind one zenoh router would), and each robot's twist subscriber
 //! timestamps the result in zenoh's callback and reads it as the `proto::StepReply` a robot
@@ -34,13 +34,38 @@ use super::{
 /// gets its round trip measured.
 const SLOTS: usize = 8;
 
-/// How a fleet's robots encode their measurements.
+/// How a fleet's robots and the service encode measurements and results.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
+#[serde(rename_all = "kebab-case")]
 pub enum Encoding {
+    /// JSON both ways.
     Json,
-    /// `proto::compact`.
+    /// Compact measurements (`proto::compact`), JSON results.
+    CompactMeasurements,
+    /// Compact both ways.
     Compact,
+}
+
+impl Encoding {
+    /// As on the command line and in the JSON report.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Json => "json",
+            Self::CompactMeasurements => "compact-measurements",
+            Self::Compact => "compact",
+        }
+    }
+
+    fn compact_measurements(self) -> bool {
+        self != Self::Json
+    }
+
+    fn reply(self) -> proto::compact::Reply {
+        match self {
+            Self::Compact => proto::compact::Reply::Compact,
+            _ => proto::compact::Reply::Json,
+        }
+    }
 }
 
 /// How the fleet's robots talk to the service.
@@ -176,8 +201,8 @@ impl Link {
                 .priority(Priority::RealTime)
                 .express(wire.express)
                 .congestion_control(CongestionControl::Drop);
-            if wire.encoding == Encoding::Compact {
-                features = features.encoding(proto::compact::ENCODING);
+            if wire.encoding.compact_measurements() {
+                features = features.encoding(proto::compact::MEASUREMENT_ENCODING);
             }
             let features = features.await.map_err(z)?;
             let robot = Arc::new(Robot {
@@ -186,14 +211,18 @@ impl Link {
                 latest: AtomicU64::new(0),
             });
             let (r, t) = (robot.clone(), tally.clone());
+            let compact = zenoh::bytes::Encoding::from(proto::compact::RESULT_ENCODING);
             let subscriber = session
                 .declare_subscriber(proto::keys::twist(prefix, &id))
                 .callback(move |sample| {
                     let now = since(epoch);
-                    let reply =
-                        serde_json::from_slice::<proto::StepReply>(&sample.payload().to_bytes());
-                    let Some(seq) = reply.ok().filter(|r| r.error.is_none()).and_then(|r| r.seq)
-                    else {
+                    let bytes = sample.payload().to_bytes();
+                    let reply = if sample.encoding() == &compact {
+                        proto::StepReply::from_compact(&bytes).ok()
+                    } else {
+                        serde_json::from_slice::<proto::StepReply>(&bytes).ok()
+                    };
+                    let Some(seq) = reply.filter(|r| r.error.is_none()).and_then(|r| r.seq) else {
                         return;
                     };
                     r.tally(&t, seq, now);
@@ -257,9 +286,9 @@ impl Template {
 
     /// The template of `measurement(shape)`, checked against the real encoder.
     fn new(shape: u64, encoding: Encoding) -> anyhow::Result<Self> {
-        let compact = encoding == Encoding::Compact;
+        let compact = encoding.compact_measurements();
         let template = if compact {
-            Self::Compact(measurement(shape).to_compact()?)
+            Self::Compact(measurement(shape).to_compact(encoding.reply())?)
         } else {
             let encoded = serde_json::to_vec(&measurement(shape))?;
             let digits = shape.to_string();
@@ -275,7 +304,7 @@ impl Template {
             let mut m = measurement(shape);
             m.seq = seq;
             let real = if compact {
-                m.to_compact()?
+                m.to_compact(encoding.reply())?
             } else {
                 serde_json::to_vec(&m)?
             };

@@ -3,9 +3,10 @@
 //! In one run, on loopback, with the real `servo-server` process:
 //! 1. the floor: a zenoh ping-pong with a separate process that echoes from its subscriber
 //!    callback (as the service answers from its own), and an HTTP echo route on the same
-//!    axum stack; payloads are the benchmark's measurement JSON;
+//!    axum stack; payloads are the benchmark's measurement, in JSON and (zenoh) compact;
 //! 2. the service's round trip, measurement out and twist back, for one session, over zenoh
-//!    and over HTTP, as latency histograms, with the ratio of each percentile to the floor;
+//!    (JSON, and compact both ways) and over HTTP, as latency histograms, with the ratio of
+//!    each percentile to the floor of the same payload;
 //! 3. N simulated robots at 12.5 Hz each against one service ([`fleet`]): per-robot round
 //!    trips, twists lost (never answered) or late (answered more than a period after the
 //!    measurement), the CPU of the service and of the robots, and, for JSON and compact
@@ -45,8 +46,9 @@ struct Args {
     /// trips always use the service's default, on.
     #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
     fleet_express: bool,
-    /// How the fleets' robots encode measurements: `json`, `compact` (`proto::compact`), or
-    /// both, each fleet size run once per encoding.
+    /// How the fleets' robots and the service encode messages: `json`, `compact`
+    /// (`proto::compact` both ways), `compact-measurements` (compact measurements, JSON
+    /// results), or several, each fleet size run once per encoding.
     #[arg(long, value_delimiter = ',', default_value = "json")]
     fleet_encoding: Vec<fleet::Encoding>,
     /// Robots that share one zenoh session (one TCP link), as robots behind one zenoh
@@ -356,9 +358,14 @@ async fn main() -> anyhow::Result<()> {
         args.samples = 200;
         args.robots = vec![5];
         args.duration = 1.0;
-        args.fleet_encoding = vec![fleet::Encoding::Json, fleet::Encoding::Compact];
+        args.fleet_encoding = vec![
+            fleet::Encoding::Json,
+            fleet::Encoding::CompactMeasurements,
+            fleet::Encoding::Compact,
+        ];
     }
     let payload = serde_json::to_vec(&measurement(1))?;
+    let compact_payload = measurement(1).to_compact(proto::compact::Reply::Compact)?;
     let body: serde_json::Value = serde_json::from_slice(&payload)?;
 
     let (fz, fh) = (free_port(), free_port());
@@ -374,19 +381,28 @@ async fn main() -> anyhow::Result<()> {
         .spawn()?;
     wait_ready(&mut far, "floor ready")?;
     let far = Killed(far);
-    let zf =
-        percentiles(&zenoh_floor(&format!("tcp/127.0.0.1:{fz}"), args.samples, &payload).await?);
+    let far_zenoh = format!("tcp/127.0.0.1:{fz}");
+    let zf = percentiles(&zenoh_floor(&far_zenoh, args.samples, &payload).await?);
+    let zcf = percentiles(&zenoh_floor(&far_zenoh, args.samples, &compact_payload).await?);
     let hf =
         percentiles(&http_floor(&format!("http://127.0.0.1:{fh}"), args.samples, &body).await?);
     drop(far);
 
     let (hp, zp) = (free_port(), free_port());
     let server = spawn_server(hp, zp, true)?;
-    let zc = Client::zenoh(&ZenohOptions::connect(format!("tcp/127.0.0.1:{zp}"))).await?;
+    let service_zenoh = ZenohOptions::connect(format!("tcp/127.0.0.1:{zp}"));
+    let zc = Client::zenoh(&service_zenoh).await?;
+    let zcc = Client::zenoh(&ZenohOptions {
+        compact: true,
+        ..service_zenoh
+    })
+    .await?;
     let hc = Client::http(&format!("http://127.0.0.1:{hp}"), None)?;
     let zs = percentiles(&service_round_trips(&zc, "bench-zenoh", args.samples).await?);
+    let zcs = percentiles(&service_round_trips(&zcc, "bench-compact", args.samples).await?);
     let hs = percentiles(&service_round_trips(&hc, "bench-http", args.samples).await?);
     zc.close().await;
+    zcc.close().await;
     drop(server);
 
     println!(
@@ -404,8 +420,10 @@ async fn main() -> anyhow::Result<()> {
             p.p50_us, p.p99_us, p.p999_us, p.max_us
         );
     };
-    row("zenoh ping-pong (floor)", zf, None);
-    row("service over zenoh", zs, Some(ratio(zs, zf)));
+    row("zenoh ping-pong, JSON measurement (floor)", zf, None);
+    row("service over zenoh, JSON", zs, Some(ratio(zs, zf)));
+    row("zenoh ping-pong, compact measurement (floor)", zcf, None);
+    row("service over zenoh, compact", zcs, Some(ratio(zcs, zcf)));
     row("HTTP echo (floor)", hf, None);
     row("service over HTTP", hs, Some(ratio(hs, hf)));
 
@@ -414,7 +432,7 @@ async fn main() -> anyhow::Result<()> {
         args.duration, args.fleet_express, args.robots_per_link
     );
     println!(
-        "| robots | measurements | twists/s back | p50 us | p99 us | p99.9 us | max us | sent | stepped by the service | lost | late | service CPU | robots CPU | keys ready |"
+        "| robots | encoding | twists/s back | p50 us | p99 us | p99.9 us | max us | sent | stepped by the service | lost | late | service CPU | robots CPU | keys ready |"
     );
     println!(
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
@@ -429,9 +447,9 @@ async fn main() -> anyhow::Result<()> {
             };
             let f = fleet::run(n, args.duration, wire).await?;
             println!(
-                "| {} | {:?} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} s |",
+                "| {} | {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} s |",
                 f.robots,
-                encoding,
+                encoding.name(),
                 f.steps_per_second,
                 f.round_trip.p50_us,
                 f.round_trip.p99_us,
@@ -459,14 +477,17 @@ async fn main() -> anyhow::Result<()> {
             .map(|f| f.robots)
             .max();
         println!(
-            "\nlargest fleet with p99 < 5 ms and nothing lost or late, {encoding:?} measurements: {}",
+            "\nlargest fleet with p99 < 5 ms and nothing lost or late, {}: {}",
+            encoding.name(),
             largest.map_or("none of those run".into(), |n| n.to_string())
         );
-        holding.insert(format!("{encoding:?}").to_lowercase(), largest.into());
+        holding.insert(encoding.name().into(), largest.into());
     }
     if let Some(path) = &args.json {
         let out = serde_json::json!({
-            "zenoh_floor": zf, "zenoh_service": zs, "http_floor": hf, "http_service": hs,
+            "zenoh_floor": zf, "zenoh_service": zs,
+            "zenoh_compact_floor": zcf, "zenoh_compact_service": zcs,
+            "http_floor": hf, "http_service": hs,
             "fleets": fleets, "largest_fleet_holding": holding,
         });
         std::fs::write(path, serde_json::to_vec_pretty(&out)?)?;

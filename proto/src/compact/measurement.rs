@@ -1,11 +1,4 @@
-//! The compact encoding of a [`Measurement`]: fixed little-endian binary, for robots that
-//! send many measurements a second over zenoh. The service reads it when the sample's
-//! zenoh encoding is [`ENCODING`]; results still come back as JSON.
-//!
-//! Decoding a 12-point measurement's JSON is the largest single cost of a step in the
-//! service at fleet scale (about a sixth of its CPU at 5000 robots): 24 numbers parsed
-//! exactly from their decimal digits. This encoding carries the same `f64`s bit for bit
-//! and decodes in tens of nanoseconds.
+//! The compact measurement (`servo.measurement.v1`).
 //!
 //! Layout (`n` points, all integers and floats little-endian):
 //!
@@ -13,39 +6,19 @@
 //! | --- | --- | --- |
 //! | 0 | 8 | `seq`, u64 |
 //! | 8 | 2 | `n`, u16 |
-//! | 10 | 1 | flags: bit 0 set when depths follow; other bits zero |
+//! | 10 | 1 | flags: bit 0 set when depths follow; bit 1 set to have results in the compact form ([`Reply::Compact`]); other bits zero |
 //! | 11 | 1 | zero |
 //! | 12 | 16 n | each point's `u`, `v` as f64; both NaN for a point out of view |
 //! | 12 + 16 n | 8 n | with flag bit 0 only: each point's depth (m) as f64, NaN where unknown |
 //!
 //! The length must be exactly what the header says.
 
+use super::{CompactError, Reply, count};
 use crate::messages::Measurement;
-
-/// The zenoh encoding of a compact measurement (`application/octet-stream` with this schema).
-pub const ENCODING: &str = "application/octet-stream;servo.measurement.v1";
 
 const HEADER: usize = 12;
 const DEPTHS: u8 = 1;
-
-/// Why bytes are not a compact measurement.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum CompactError {
-    #[error("a compact measurement has a {HEADER}-byte header; got {0} bytes")]
-    TooShort(usize),
-    #[error("unknown flags {0:#04x} in a compact measurement")]
-    Flags(u8),
-    #[error("a compact measurement of {points} points is {expected} bytes; got {got}")]
-    Length {
-        points: usize,
-        expected: usize,
-        got: usize,
-    },
-    #[error("at most 65535 points fit a compact measurement; got {0}")]
-    TooManyPoints(usize),
-    #[error("a compact measurement has one depth per point; got {depths} for {points} points")]
-    DepthCount { points: usize, depths: usize },
-}
+const REPLY_COMPACT: u8 = 2;
 
 /// The `seq` in a compact measurement's header, if it has one (to say which sample a
 /// refusal refuses).
@@ -60,10 +33,11 @@ fn f64_at(bytes: &[u8], at: usize) -> f64 {
 }
 
 impl Measurement {
-    /// This measurement in the compact encoding, appended to `out`.
-    pub fn encode_compact(&self, out: &mut Vec<u8>) -> Result<(), CompactError> {
+    /// This measurement in the compact encoding, appended to `out`, asking for its result
+    /// as `reply` says.
+    pub fn encode_compact(&self, reply: Reply, out: &mut Vec<u8>) -> Result<(), CompactError> {
         let n = self.points.len();
-        let count = u16::try_from(n).map_err(|_| CompactError::TooManyPoints(n))?;
+        let points: u16 = count("points", n)?;
         if let Some(depths) = &self.depths
             && depths.len() != n
         {
@@ -72,10 +46,15 @@ impl Measurement {
                 depths: depths.len(),
             });
         }
-        let flags = if self.depths.is_some() { DEPTHS } else { 0 };
+        let flags = if self.depths.is_some() { DEPTHS } else { 0 }
+            | if reply == Reply::Compact {
+                REPLY_COMPACT
+            } else {
+                0
+            };
         out.reserve(HEADER + 16 * n + if self.depths.is_some() { 8 * n } else { 0 });
         out.extend_from_slice(&self.seq.to_le_bytes());
-        out.extend_from_slice(&count.to_le_bytes());
+        out.extend_from_slice(&points.to_le_bytes());
         out.extend_from_slice(&[flags, 0]);
         for point in &self.points {
             let [u, v] = point.unwrap_or([f64::NAN; 2]);
@@ -89,23 +68,24 @@ impl Measurement {
     }
 
     /// This measurement in the compact encoding.
-    pub fn to_compact(&self) -> Result<Vec<u8>, CompactError> {
+    pub fn to_compact(&self, reply: Reply) -> Result<Vec<u8>, CompactError> {
         let mut out = Vec::new();
-        self.encode_compact(&mut out)?;
+        self.encode_compact(reply, &mut out)?;
         Ok(out)
     }
 
     /// Reads a compact measurement. A point with both coordinates NaN is out of view (as
     /// `null` in JSON); any other value, NaN or infinite among them, is kept for the
-    /// service's checks to refuse, as the same numbers in JSON would be.
-    pub fn from_compact(bytes: &[u8]) -> Result<Self, CompactError> {
+    /// service's checks to refuse, as the same numbers in JSON would be. Also returns how
+    /// the sender wants the result.
+    pub fn from_compact(bytes: &[u8]) -> Result<(Self, Reply), CompactError> {
         if bytes.len() < HEADER {
             return Err(CompactError::TooShort(bytes.len()));
         }
         let seq = seq_of(bytes).ok_or(CompactError::TooShort(bytes.len()))?;
         let n = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
         let (flags, zero) = (bytes[10], bytes[11]);
-        if flags & !DEPTHS != 0 || zero != 0 {
+        if flags & !(DEPTHS | REPLY_COMPACT) != 0 || zero != 0 {
             return Err(CompactError::Flags(flags | zero));
         }
         let with_depths = flags & DEPTHS != 0;
@@ -132,11 +112,19 @@ impl Measurement {
                 })
                 .collect()
         });
-        Ok(Self {
-            seq,
-            points,
-            depths,
-        })
+        let reply = if flags & REPLY_COMPACT != 0 {
+            Reply::Compact
+        } else {
+            Reply::Json
+        };
+        Ok((
+            Self {
+                seq,
+                points,
+                depths,
+            },
+            reply,
+        ))
     }
 }
 
@@ -163,9 +151,10 @@ mod tests {
             ],
             depths: Some(vec![Some(0.4), None, Some(1.0 / 3.0), Some(-0.0)]),
         };
-        let bytes = m.to_compact().unwrap();
+        let bytes = m.to_compact(Reply::Compact).unwrap();
         assert_eq!(bytes.len(), 12 + 16 * 4 + 8 * 4);
-        let back = Measurement::from_compact(&bytes).unwrap();
+        let (back, reply) = Measurement::from_compact(&bytes).unwrap();
+        assert_eq!(reply, Reply::Compact);
         assert_eq!(back.seq, m.seq);
         assert_eq!(bits(&back), bits(&m));
         let depth_bits = |m: &Measurement| {
@@ -181,9 +170,12 @@ mod tests {
             points: vec![Some([1.5, 2.5]); 12],
             depths: None,
         };
-        let bytes = plain.to_compact().unwrap();
+        let bytes = plain.to_compact(Reply::Json).unwrap();
         assert_eq!(bytes.len(), 12 + 16 * 12);
-        assert_eq!(Measurement::from_compact(&bytes).unwrap(), plain);
+        assert_eq!(
+            Measurement::from_compact(&bytes).unwrap(),
+            (plain, Reply::Json)
+        );
     }
 
     #[test]
@@ -193,7 +185,7 @@ mod tests {
             points: vec![Some([1.0, 2.0]); 3],
             depths: None,
         };
-        let good = m.to_compact().unwrap();
+        let good = m.to_compact(Reply::Json).unwrap();
         assert_eq!(
             Measurement::from_compact(&good[..11]),
             Err(CompactError::TooShort(11))
@@ -219,7 +211,7 @@ mod tests {
             Measurement::from_compact(&flagged),
             Err(CompactError::Length { expected: 84, .. })
         ));
-        for (at, value) in [(10, 2u8), (11, 1u8)] {
+        for (at, value) in [(10, 4u8), (10, 0x80), (11, 1u8)] {
             let mut bad = good.clone();
             bad[at] = value;
             assert_eq!(
@@ -239,14 +231,21 @@ mod tests {
             points: vec![None; 65_536],
             depths: None,
         };
-        assert_eq!(many.to_compact(), Err(CompactError::TooManyPoints(65_536)));
+        assert_eq!(
+            many.to_compact(Reply::Json),
+            Err(CompactError::TooMany {
+                what: "points",
+                max: 65_535,
+                got: 65_536
+            })
+        );
         let uneven = Measurement {
             seq: 0,
             points: vec![None; 2],
             depths: Some(vec![None]),
         };
         assert_eq!(
-            uneven.to_compact(),
+            uneven.to_compact(Reply::Json),
             Err(CompactError::DepthCount {
                 points: 2,
                 depths: 1
