@@ -8,9 +8,9 @@
 //!   cost more than the work). The result goes out on `<prefix>/sessions/<id>/twist`
 //!   through a publisher declared once per session, with real-time priority, express
 //!   delivery (configurable, see [`ZenohSettings::express`]) and drop-on-congestion: a late
-//!   twist is worth less than the next one. It is JSON unless the compact measurement asked
-//!   for the compact result (`proto::compact::Reply`); results of steps through HTTP, and
-//!   refusals of payloads that cannot be read, are JSON.
+//!   twist is worth less than the next one. It is JSON (encoding `application/json`) unless
+//!   the compact measurement asked for the compact result (`proto::compact::Reply`);
+//!   results of steps through HTTP, and refusals of payloads that cannot be read, are JSON.
 //! - For each session it has stepped, the door declares the twist publisher and the
 //!   features key (`Declared` says why the key) and undeclares both when the session
 //!   is deleted through either door; `/metrics` counts them.
@@ -29,6 +29,7 @@ use proto::compact::{self, Reply};
 use proto::{ErrorBody, ErrorDetail, StepResult, keys};
 use serde::Serialize;
 use zenoh::Wait;
+use zenoh::bytes::Encoding;
 use zenoh::pubsub::Publisher;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::Query;
@@ -138,7 +139,9 @@ struct Twists {
     session: zenoh::Session,
     prefix: String,
     express: bool,
-    compact: zenoh::bytes::Encoding,
+    /// The encodings of results, JSON and compact.
+    json: Encoding,
+    compact: Encoding,
     publishers: ShardedMap<Arc<Declared>>,
     /// Sessions whose keys are to be declared or undeclared. Declaring from inside a
     /// subscriber callback can stall zenoh's receive path, so a task of ours does it, in
@@ -196,14 +199,12 @@ impl Twists {
         let Some((bytes, reply)) = self.encode(id, result, reply) else {
             return;
         };
+        let encoding = match reply {
+            Reply::Json => self.json.clone(),
+            Reply::Compact => self.compact.clone(),
+        };
         let sent = match self.publishers.get(id) {
-            Some(declared) => {
-                let put = declared.twist.put(bytes);
-                match reply {
-                    Reply::Compact => put.encoding(self.compact.clone()).wait(),
-                    Reply::Json => put.wait(),
-                }
-            }
+            Some(declared) => declared.twist.put(bytes).encoding(encoding).wait(),
             None => {
                 if declare_if_missing && self.requested.get(id).is_none() {
                     let first = self
@@ -213,16 +214,13 @@ impl Twists {
                         let _ = self.keys.send(KeyChange::Declare(id.to_string()));
                     }
                 }
-                let put = self
-                    .session
+                self.session
                     .put(keys::twist(&self.prefix, id), bytes)
+                    .encoding(encoding)
                     .priority(Priority::RealTime)
                     .express(self.express)
-                    .congestion_control(CongestionControl::Drop);
-                match reply {
-                    Reply::Compact => put.encoding(self.compact.clone()).wait(),
-                    Reply::Json => put.wait(),
-                }
+                    .congestion_control(CongestionControl::Drop)
+                    .wait()
             }
         };
         if let Err(e) = sent {
@@ -342,7 +340,8 @@ impl ZenohDoor {
             session: session.clone(),
             prefix: prefix.clone(),
             express: settings.express,
-            compact: zenoh::bytes::Encoding::from(compact::RESULT_ENCODING),
+            json: Encoding::APPLICATION_JSON,
+            compact: Encoding::from(compact::RESULT_ENCODING),
             publishers: ShardedMap::default(),
             keys: keys_tx,
             requested: ShardedMap::default(),
@@ -355,7 +354,7 @@ impl ZenohDoor {
         let mut declared: Vec<Box<dyn Send + Sync>> = Vec::new();
 
         let (eng, tw, pre) = (engine.clone(), twists.clone(), prefix.clone());
-        let compact = zenoh::bytes::Encoding::from(compact::MEASUREMENT_ENCODING);
+        let compact = Encoding::from(compact::MEASUREMENT_ENCODING);
         let features = session
             .declare_subscriber(keys::any_session(&prefix, "features"))
             .callback(move |sample| {

@@ -510,12 +510,12 @@ async fn compact_messages_step_exactly_as_json_and_broken_ones_are_refused() {
         assert_eq!(r.error.as_ref().unwrap().code, "bad_compact");
         // Bytes the service cannot read are answered in JSON: their flags are not to be
         // trusted.
-        assert_ne!(next_encoding().await, result_encoding);
+        assert_eq!(next_encoding().await, "application/json");
     }
     // JSON sent as compact is refused too, not guessed at.
     let r = put_as_compact(serde_json::to_vec(&measurement(10, 0.0)).unwrap()).await;
     assert_eq!(r.error.as_ref().unwrap().code, "bad_compact");
-    assert_ne!(next_encoding().await, result_encoding);
+    assert_eq!(next_encoding().await, "application/json");
     // What the compact form cannot carry never leaves the client.
     let mut uneven = measurement(10, 0.0);
     uneven.depths = Some(vec![Some(0.5)]);
@@ -538,7 +538,7 @@ async fn compact_messages_step_exactly_as_json_and_broken_ones_are_refused() {
     http.step("compact", &measurement(11, 0.0), STEP_TIMEOUT)
         .await
         .unwrap();
-    assert_ne!(next_encoding().await, result_encoding);
+    assert_eq!(next_encoding().await, "application/json");
     json.close().await;
     compact.close().await;
     running.service.shutdown().await.unwrap();
