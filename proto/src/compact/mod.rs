@@ -92,6 +92,18 @@ impl<'a> Reader<'a> {
         Self { bytes, at: 0 }
     }
 
+    /// Fails unless `n` more bytes are there.
+    fn ensure(&self, n: usize) -> Result<(), CompactError> {
+        let end = self.at.saturating_add(n);
+        if end > self.bytes.len() {
+            return Err(CompactError::Truncated {
+                needed: end,
+                got: self.bytes.len(),
+            });
+        }
+        Ok(())
+    }
+
     fn take(&mut self, n: usize) -> Result<&'a [u8], CompactError> {
         let end = self.at.saturating_add(n);
         let taken = self

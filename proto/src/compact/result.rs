@@ -81,7 +81,7 @@ impl Header {
         if flags & !FLAGS != 0 {
             return Err(CompactError::Flags(flags));
         }
-        Ok(Self {
+        let header = Self {
             seq: (flags & SEQ != 0).then_some(seq),
             status,
             estimator,
@@ -89,7 +89,11 @@ impl Header {
             id_len: r.u8()? as usize,
             depths: r.u16()? as usize,
             visible_points: r.u16()? as usize,
-        })
+        };
+        // Everything up to the error at once, so that a short result is refused with what
+        // its header says it needs, whichever reader reads it.
+        r.ensure(FIXED - 16 + 8 * header.depths + header.id_len)?;
+        Ok(header)
     }
 }
 
