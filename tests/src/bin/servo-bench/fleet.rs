@@ -2,11 +2,11 @@
 //!
 //! The robots speak the service's wire protocol (a measurement put on the session's
 //! features key as JSON or in the compact encoding, the result, JSON or compact, taken from
-//! its twist key), but are driven lean, because they share the service's two cores: one task puts
-//! every robot's measurement when it falls due (robots share links, a few hundred to a
-//! link, as robots behind one zenoh router would), and each robot's twist subscriber
-//! timestamps the result in zenoh's callback and reads it as the `proto::StepReply` a robot
-//! acts on. A robot per tokio task through the client library (a timer, a timeout and a
+//! its twist key), but are driven lean, because they share the service's two cores: one
+//! task puts every robot's measurement when it falls due (robots share links, a few
+//! hundred to a link, as robots behind one zenoh router would), and each robot's twist
+//! subscriber timestamps the result in zenoh's callback and reads it as the
+//! `proto::StepReply` a robot acts on. A robot per tokio task through the client library (a timer, a timeout and a
 //! oneshot channel per step) cost more CPU than the service it was measuring.
 //!
 //! A measurement whose result never comes back is lost; a result back later than one

@@ -9,8 +9,9 @@
 //!    each percentile to the floor of the same payload;
 //! 3. N simulated robots at 12.5 Hz each against one service ([`fleet`]): per-robot round
 //!    trips, twists lost (never answered) or late (answered more than a period after the
-//!    measurement), the CPU of the service and of the robots, and, for JSON and compact
-//!    measurements, the largest N that keeps p99 below 5 ms with nothing lost or late.
+//!    measurement), the CPU of the service and of the robots, and, for each encoding
+//!    (JSON, compact measurements, compact both ways), the largest N that keeps p99 below
+//!    5 ms with nothing lost or late.
 //!
 //! `cargo run --release -p servo-e2e --bin servo-bench -- --robots 100,1000,5000`
 //! (`--quick` is the small case the test suite runs).
