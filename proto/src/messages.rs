@@ -61,6 +61,19 @@ pub enum StepStatus {
     Rejected,
 }
 
+impl StepStatus {
+    /// Every status, in the order of their codes in the compact result.
+    pub const ALL: [StepStatus; 7] = [
+        StepStatus::Tracking,
+        StepStatus::Converged,
+        StepStatus::Frozen,
+        StepStatus::Holding,
+        StepStatus::Singular,
+        StepStatus::TooFewPoints,
+        StepStatus::Rejected,
+    ];
+}
+
 /// What the depth estimator did at a step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
@@ -71,6 +84,16 @@ pub enum EstimatorStatus {
     TrackingOnly,
     Frozen,
     NotRun,
+}
+
+impl EstimatorStatus {
+    /// Every status, in the order of their codes in the compact result.
+    pub const ALL: [EstimatorStatus; 4] = [
+        EstimatorStatus::Updated,
+        EstimatorStatus::TrackingOnly,
+        EstimatorStatus::Frozen,
+        EstimatorStatus::NotRun,
+    ];
 }
 
 /// The image error of a step, pixels.

@@ -44,23 +44,6 @@ fn measurement() -> impl Strategy<Value = (Measurement, Reply)> {
     })
 }
 
-const STATUSES: [StepStatus; 7] = [
-    StepStatus::Tracking,
-    StepStatus::Converged,
-    StepStatus::Frozen,
-    StepStatus::Holding,
-    StepStatus::Singular,
-    StepStatus::TooFewPoints,
-    StepStatus::Rejected,
-];
-
-const ESTIMATORS: [EstimatorStatus; 4] = [
-    EstimatorStatus::Updated,
-    EstimatorStatus::TrackingOnly,
-    EstimatorStatus::Frozen,
-    EstimatorStatus::NotRun,
-];
-
 fn text(max: usize) -> impl Strategy<Value = String> {
     prop::collection::vec(any::<char>(), 0..max)
         .prop_map(|chars| chars.into_iter().collect::<String>())
@@ -92,7 +75,7 @@ fn step_result() -> impl Strategy<Value = StepResult> {
             )| StepResult {
                 session,
                 seq,
-                status: STATUSES[status],
+                status: StepStatus::ALL[status],
                 twist: Twist {
                     linear: [twist[0], twist[1], twist[2]],
                     angular: [twist[3], twist[4], twist[5]],
@@ -108,7 +91,7 @@ fn step_result() -> impl Strategy<Value = StepResult> {
                 slowdown: floats[4],
                 saturated,
                 visible_points: visible,
-                estimator: ESTIMATORS[estimator],
+                estimator: EstimatorStatus::ALL[estimator],
                 depths,
                 error: error.map(|(code, message)| ErrorDetail { code, message }),
             },

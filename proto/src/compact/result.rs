@@ -34,23 +34,6 @@ const SATURATED: u8 = 16;
 const ERROR: u8 = 32;
 const FLAGS: u8 = SEQ | DECREASED_KNOWN | DECREASED | CONDITION | SATURATED | ERROR;
 
-const STATUSES: [StepStatus; 7] = [
-    StepStatus::Tracking,
-    StepStatus::Converged,
-    StepStatus::Frozen,
-    StepStatus::Holding,
-    StepStatus::Singular,
-    StepStatus::TooFewPoints,
-    StepStatus::Rejected,
-];
-
-const ESTIMATORS: [EstimatorStatus; 4] = [
-    EstimatorStatus::Updated,
-    EstimatorStatus::TrackingOnly,
-    EstimatorStatus::Frozen,
-    EstimatorStatus::NotRun,
-];
-
 fn code_of<T: PartialEq>(all: &[T], value: &T) -> u8 {
     all.iter().position(|v| v == value).unwrap_or_default() as u8
 }
@@ -75,8 +58,8 @@ struct Header {
 impl Header {
     fn read(r: &mut Reader) -> Result<Self, CompactError> {
         let seq = r.u64()?;
-        let status = value_of(&STATUSES, "status", r.u8()?)?;
-        let estimator = value_of(&ESTIMATORS, "estimator", r.u8()?)?;
+        let status = value_of(&StepStatus::ALL, "status", r.u8()?)?;
+        let estimator = value_of(&EstimatorStatus::ALL, "estimator", r.u8()?)?;
         let flags = r.u8()?;
         if flags & !FLAGS != 0 {
             return Err(CompactError::Flags(flags));
@@ -147,8 +130,8 @@ impl StepResult {
         );
         out.extend_from_slice(&self.seq.unwrap_or(0).to_le_bytes());
         out.extend_from_slice(&[
-            code_of(&STATUSES, &self.status),
-            code_of(&ESTIMATORS, &self.estimator),
+            code_of(&StepStatus::ALL, &self.status),
+            code_of(&EstimatorStatus::ALL, &self.estimator),
             flags,
             id,
         ]);
@@ -310,10 +293,10 @@ mod tests {
     #[test]
     fn a_result_comes_back_bit_for_bit_and_as_a_reply() {
         let mut variants = vec![tracking(), refused()];
-        for (i, status) in STATUSES.iter().enumerate() {
+        for (i, status) in StepStatus::ALL.iter().enumerate() {
             let mut r = tracking();
             r.status = *status;
-            r.estimator = ESTIMATORS[i % ESTIMATORS.len()];
+            r.estimator = EstimatorStatus::ALL[i % EstimatorStatus::ALL.len()];
             r.lyapunov_decreased = [None, Some(true), Some(false)][i % 3];
             r.condition_number = (i % 2 == 0).then_some(1e6);
             r.saturated = i % 2 == 1;
@@ -347,6 +330,12 @@ mod tests {
             t.to_compact().unwrap().len(),
             112 + 8 * t.depths.len() + t.session.len()
         );
+        // The codes docs/protocol.md gives: status, estimator, flags.
+        assert_eq!(
+            t.to_compact().unwrap()[8..11],
+            [0, 1, SEQ | DECREASED_KNOWN | CONDITION | SATURATED]
+        );
+        assert_eq!(refused().to_compact().unwrap()[8..11], [6, 3, ERROR]);
     }
 
     #[test]
