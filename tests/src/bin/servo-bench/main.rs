@@ -100,18 +100,27 @@ fn zenoh_config(listen: Option<&str>, connect: Option<&str>) -> anyhow::Result<z
     Ok(c)
 }
 
+/// A publisher with the QoS the service gives twists (real-time, express, drop on
+/// congestion), so that the floor pays what the service's path pays.
+async fn realtime_publisher(
+    session: &zenoh::Session,
+    key: &'static str,
+) -> anyhow::Result<zenoh::pubsub::Publisher<'static>> {
+    session
+        .declare_publisher(key)
+        .priority(Priority::RealTime)
+        .express(true)
+        .congestion_control(CongestionControl::Drop)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+}
+
 /// The far side of the floor measurements.
 async fn floor(zenoh_listen: String, http: String) -> anyhow::Result<()> {
     let session = zenoh::open(zenoh_config(Some(&zenoh_listen), None)?)
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let pong = session
-        .declare_publisher("bench/pong")
-        .priority(Priority::RealTime)
-        .express(true)
-        .congestion_control(CongestionControl::Drop)
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let pong = realtime_publisher(&session, "bench/pong").await?;
     let _ping = session
         .declare_subscriber("bench/ping")
         .callback(move |sample| {
@@ -271,13 +280,7 @@ async fn zenoh_floor(
         })
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let ping = session
-        .declare_publisher("bench/ping")
-        .priority(Priority::RealTime)
-        .express(true)
-        .congestion_control(CongestionControl::Drop)
-        .await
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let ping = realtime_publisher(&session, "bench/ping").await?;
     tokio::time::sleep(Duration::from_millis(300)).await;
     let mut h = histogram();
     for i in 0..samples + samples / 10 {
