@@ -9,9 +9,14 @@ pub enum ClientError {
     /// The service did not answer in time.
     #[error("no answer within {0:?}")]
     Timeout(Duration),
-    /// The service refused the request; `code` is one of `proto::ErrorDetail`'s codes.
+    /// The service refused the request, with its stable code and a message for people.
     #[error("rejected by the service ({code}): {message}")]
-    Rejected { code: String, message: String },
+    Rejected {
+        /// Why, for programs: the code every door of the service reports.
+        code: proto::ErrorCode,
+        /// Why, for people.
+        message: String,
+    },
     /// The session does not exist.
     #[error("no session {0:?}")]
     UnknownSession(String),
@@ -29,8 +34,10 @@ pub enum ClientError {
 impl ClientError {
     /// From the service's error body; `unknown_session` becomes [`ClientError::UnknownSession`].
     pub(crate) fn from_detail(detail: proto::ErrorDetail, id: Option<&str>) -> Self {
-        match (detail.code.as_str(), id) {
-            ("unknown_session", Some(id)) => ClientError::UnknownSession(id.to_string()),
+        match (detail.code, id) {
+            (proto::ErrorCode::UnknownSession, Some(id)) => {
+                ClientError::UnknownSession(id.to_string())
+            }
             _ => ClientError::Rejected {
                 code: detail.code,
                 message: detail.message,

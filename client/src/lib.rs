@@ -42,6 +42,7 @@ pub mod zenoh_transport;
 use std::time::Duration;
 
 use hyper::Method;
+use proto::keys::SessionQuery;
 use proto::{
     History, Measurement, SessionConfig, SessionInfo, SessionList, Setpoint, StepResult, keys,
 };
@@ -169,17 +170,19 @@ impl Client {
     }
 
     pub async fn delete(&self, id: &str) -> Result<(), ClientError> {
-        self.act(id, Method::DELETE, "", "delete").await
+        self.act::<proto::Deleted>(id, Method::DELETE, "", SessionQuery::Delete)
+            .await
     }
 
-    /// A call that changes a session and answers nothing worth reading: HTTP `method` on
-    /// `/v1/sessions/{id}{http_suffix}`, or a `get` on `<prefix>/sessions/<id>/<zenoh_leaf>`.
-    async fn act(
+    /// A call that changes a session: HTTP `method` on `/v1/sessions/{id}{http_suffix}`
+    /// (answered with no body), or a `get` on `<prefix>/sessions/<id>/<leaf>` answered with
+    /// an `A`.
+    async fn act<A: serde::de::DeserializeOwned>(
         &self,
         id: &str,
         method: Method,
         http_suffix: &str,
-        zenoh_leaf: &str,
+        query: SessionQuery,
     ) -> Result<(), ClientError> {
         let id = checked(id)?;
         match &self.transport {
@@ -189,9 +192,8 @@ impl Client {
                     .await?;
             }
             Transport::Zenoh(z) => {
-                let key = format!("{}/sessions/{id}/{zenoh_leaf}", z.prefix());
-                z.query::<(), serde_json::Value>(key, None, Some(id), CALL_TIMEOUT)
-                    .await?;
+                let key = keys::session_query(z.prefix(), id, query);
+                z.query::<(), A>(key, None, Some(id), CALL_TIMEOUT).await?;
             }
         }
         Ok(())
@@ -213,7 +215,7 @@ impl Client {
                 Ok(())
             }
             Transport::Zenoh(z) => {
-                z.query::<_, serde_json::Value>(
+                z.query::<_, proto::SetpointAccepted>(
                     keys::setpoint(z.prefix(), id),
                     Some(setpoint),
                     Some(id),
@@ -339,10 +341,10 @@ impl Client {
                 .await?,
             ),
             Transport::Zenoh(z) => {
-                let key = format!("{}/sessions/{id}/history", z.prefix());
+                let key = keys::session_query(z.prefix(), id, SessionQuery::History);
                 z.query(
                     key,
-                    Some(&serde_json::json!({ "last": last })),
+                    Some(&proto::HistoryQuery { last: Some(last) }),
                     Some(id),
                     CALL_TIMEOUT,
                 )
@@ -353,7 +355,8 @@ impl Client {
 
     /// Back to the initial depth estimates.
     pub async fn reset(&self, id: &str) -> Result<(), ClientError> {
-        self.act(id, Method::POST, "/reset", "reset").await
+        self.act::<proto::Reset>(id, Method::POST, "/reset", SessionQuery::Reset)
+            .await
     }
 
     /// Closes the transport (bounded in time).

@@ -1,20 +1,11 @@
 //! The `servo` command as a user runs it: a spawned process against a real service on
 //! loopback; its output and its exit codes.
 
-use std::net::TcpListener;
 use std::process::{Command, Output};
 use std::time::Duration;
 
 use servo_server::service::Service;
-use servo_server::settings::Settings;
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
+use servo_testkit::{free_port, loopback_settings};
 
 async fn servo(args: Vec<String>) -> Output {
     tokio::task::spawn_blocking(move || {
@@ -34,10 +25,7 @@ fn text(o: &Output) -> String {
 #[tokio::test(flavor = "multi_thread")]
 async fn the_cli_over_both_doors() {
     let (hp, zp) = (free_port(), free_port());
-    let mut s = Settings::default();
-    s.http.listen = format!("127.0.0.1:{hp}").parse().unwrap();
-    s.zenoh.zenoh.listen = vec![format!("tcp/127.0.0.1:{zp}")];
-    s.store.path = None;
+    let s = loopback_settings(hp, zp);
     let service = Service::start(&s).await.unwrap();
     let dir = std::env::temp_dir().join(format!("servo-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

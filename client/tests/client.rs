@@ -1,26 +1,16 @@
 //! The client library against a real service on loopback, over both transports: every
 //! call, the error paths, and a service restart in the middle of a stream.
 
-use std::net::TcpListener;
 use std::time::Duration;
 
+use proto::ErrorCode;
 use proto::{Liveness, StepStatus};
 use servo_client::{Client, ClientError, ZenohOptions};
 use servo_server::service::Service;
-use servo_server::settings::Settings;
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
+use servo_testkit::{free_port, loopback_settings};
 
 async fn service(http_port: u16, zenoh_port: u16, store: Option<std::path::PathBuf>) -> Service {
-    let mut s = Settings::default();
-    s.http.listen = format!("127.0.0.1:{http_port}").parse().unwrap();
-    s.zenoh.zenoh.listen = vec![format!("tcp/127.0.0.1:{zenoh_port}")];
+    let mut s = loopback_settings(http_port, zenoh_port);
     s.store.path = store;
     s.store.flush_interval = 0.05;
     Service::start(&s).await.expect("service starts")
@@ -111,7 +101,7 @@ async fn exercise(client: &Client, id: &str) {
     );
     match client.step(id, &m(1, 5.0), T).await {
         Err(ClientError::Rejected { code, message }) => {
-            assert_eq!(code, "invalid_input");
+            assert_eq!(code, ErrorCode::InvalidInput);
             assert!(message.contains("already"), "{message}");
         }
         other => panic!("duplicate: {other:?}"),
@@ -130,7 +120,7 @@ async fn exercise(client: &Client, id: &str) {
     let mut bad = config(id);
     bad.points = 2;
     assert!(
-        matches!(client.configure(id, &bad).await, Err(ClientError::Rejected { code, .. }) if code == "invalid_config")
+        matches!(client.configure(id, &bad).await, Err(ClientError::Rejected { code, .. }) if code == ErrorCode::InvalidConfig)
     );
     client.delete(id).await.unwrap();
     assert!(matches!(

@@ -7,6 +7,10 @@
 //! | `<prefix>/sessions/<id>/setpoint` | robot puts | [`crate::Setpoint`] |
 //! | `<prefix>/sessions/<id>/state` | service answers `get` | [`crate::SessionInfo`] |
 //! | `<prefix>/sessions/<id>/config` | service answers `get`; with a [`crate::SessionConfig`] payload it creates or reconfigures | [`crate::SessionInfo`] |
+//! | `<prefix>/sessions/<id>/setpoint` | service answers `get` with a [`crate::Setpoint`] payload | [`crate::SetpointAccepted`] |
+//! | `<prefix>/sessions/<id>/history` | service answers `get`, optional [`crate::HistoryQuery`] payload | [`crate::History`] |
+//! | `<prefix>/sessions/<id>/delete` | service answers `get` | [`crate::Deleted`] |
+//! | `<prefix>/sessions/<id>/reset` | service answers `get` | [`crate::Reset`] |
 //! | `<prefix>/sessions` | service answers `get` | [`crate::SessionList`] |
 //! | `<prefix>/service` | service liveliness token | |
 //! | `<prefix>/robots/<id>` | robot liveliness token (optional) | |
@@ -48,36 +52,101 @@ pub fn valid_prefix(prefix: &str) -> bool {
     !prefix.is_empty() && prefix.split('/').all(valid_session_id)
 }
 
+/// The key a robot puts its measurements on.
 pub fn features(prefix: &str, id: &str) -> String {
     format!("{prefix}/sessions/{id}/features")
 }
 
+/// The key the service puts a session's step results on.
 pub fn twist(prefix: &str, id: &str) -> String {
     format!("{prefix}/sessions/{id}/twist")
 }
 
+/// The key a robot puts a new set-point on (or queries, to have it confirmed).
 pub fn setpoint(prefix: &str, id: &str) -> String {
-    format!("{prefix}/sessions/{id}/setpoint")
+    session_query(prefix, id, SessionQuery::Setpoint)
 }
 
+/// The key of a session's state.
 pub fn state(prefix: &str, id: &str) -> String {
-    format!("{prefix}/sessions/{id}/state")
+    session_query(prefix, id, SessionQuery::State)
 }
 
+/// The key of a session's configuration.
 pub fn config(prefix: &str, id: &str) -> String {
-    format!("{prefix}/sessions/{id}/config")
+    session_query(prefix, id, SessionQuery::Config)
 }
 
+/// The key of the list of sessions.
 pub fn sessions(prefix: &str) -> String {
     format!("{prefix}/sessions")
 }
 
+/// The service's liveliness token.
 pub fn service(prefix: &str) -> String {
     format!("{prefix}/service")
 }
 
+/// A robot's liveliness token.
 pub fn robot(prefix: &str, id: &str) -> String {
     format!("{prefix}/robots/{id}")
+}
+
+/// Every robot's liveliness token: `<prefix>/robots/*`.
+pub fn any_robot(prefix: &str) -> String {
+    format!("{prefix}/robots/*")
+}
+
+/// What a `get` on `<prefix>/sessions/<id>/<leaf>` asks of the service.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum SessionQuery {
+    /// The session's [`crate::SessionInfo`].
+    State,
+    /// Without a payload the session's [`crate::SessionInfo`]; with a
+    /// [`crate::SessionConfig`] it creates or reconfigures the session.
+    Config,
+    /// With a [`crate::Setpoint`] payload: sets it and confirms.
+    Setpoint,
+    /// The session's [`crate::History`], with an optional [`crate::HistoryQuery`].
+    History,
+    /// Deletes the session.
+    Delete,
+    /// Back to the initial depth estimates.
+    Reset,
+}
+
+impl SessionQuery {
+    /// Every query the service answers per session.
+    pub const ALL: [SessionQuery; 6] = [
+        SessionQuery::State,
+        SessionQuery::Config,
+        SessionQuery::Setpoint,
+        SessionQuery::History,
+        SessionQuery::Delete,
+        SessionQuery::Reset,
+    ];
+
+    /// The key's last chunk.
+    pub fn leaf(self) -> &'static str {
+        match self {
+            SessionQuery::State => "state",
+            SessionQuery::Config => "config",
+            SessionQuery::Setpoint => "setpoint",
+            SessionQuery::History => "history",
+            SessionQuery::Delete => "delete",
+            SessionQuery::Reset => "reset",
+        }
+    }
+}
+
+/// The key of a query about session `id`.
+///
+/// ```
+/// use servo_proto::keys::{self, SessionQuery};
+/// assert_eq!(keys::session_query("servo", "arm1", SessionQuery::Reset), "servo/sessions/arm1/reset");
+/// ```
+pub fn session_query(prefix: &str, id: &str, query: SessionQuery) -> String {
+    format!("{prefix}/sessions/{id}/{}", query.leaf())
 }
 
 /// Every session's `<leaf>` key: `<prefix>/sessions/*/<leaf>`.
@@ -86,6 +155,12 @@ pub fn any_session(prefix: &str, leaf: &str) -> String {
 }
 
 /// The session id in a key `<prefix>/sessions/<id>/<leaf>`, if it is one.
+///
+/// ```
+/// use servo_proto::keys;
+/// assert_eq!(keys::session_of("servo", "servo/sessions/arm1/features"), Some("arm1"));
+/// assert_eq!(keys::session_of("servo", "other/sessions/arm1/features"), None);
+/// ```
 pub fn session_of<'a>(prefix: &str, key: &'a str) -> Option<&'a str> {
     let rest = key.strip_prefix(prefix)?.strip_prefix("/sessions/")?;
     let (id, _leaf) = rest.split_once('/')?;
@@ -120,5 +195,12 @@ mod tests {
         assert_eq!(session_of("servo", &k), None);
         assert_eq!(robot_of("servo", &robot("servo", "arm1")), Some("arm1"));
         assert_eq!(session_of("servo", "servo/sessions/a*b/features"), None);
+        for q in SessionQuery::ALL {
+            let key = session_query("servo", "arm1", q);
+            assert_eq!(key, format!("servo/sessions/arm1/{}", q.leaf()));
+            assert_eq!(session_of("servo", &key), Some("arm1"));
+        }
+        assert_eq!(any_session("servo", "state"), "servo/sessions/*/state");
+        assert_eq!(any_robot("servo"), "servo/robots/*");
     }
 }

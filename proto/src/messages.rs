@@ -103,28 +103,133 @@ pub struct ImageError {
     pub rms_px: f64,
 }
 
+/// Why a request or a measurement was refused: the stable code every door reports (HTTP in
+/// its error body, zenoh in a query's error reply and in a rejected step result), for
+/// programs to act on. The message beside it is for people.
+///
+/// ```
+/// use servo_proto::ErrorCode;
+/// let code: ErrorCode = serde_json::from_str("\"unknown_session\"").unwrap();
+/// assert_eq!(code, ErrorCode::UnknownSession);
+/// assert_eq!(code.as_str(), "unknown_session");
+/// // A code from a newer service reads as `Unknown` instead of failing.
+/// let newer: ErrorCode = serde_json::from_str("\"quota_exceeded\"").unwrap();
+/// assert_eq!(newer, ErrorCode::Unknown);
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorCode {
+    /// The payload is not valid JSON, or not of the expected shape.
+    BadJson,
+    /// A compact payload whose bytes do not add up (`proto::compact`).
+    BadCompact,
+    /// A query's parameters cannot be read (HTTP query string, zenoh history payload).
+    BadQuery,
+    /// A measurement or set-point with values the session cannot take.
+    InvalidInput,
+    /// A configuration that cannot run (or an invalid session id).
+    InvalidConfig,
+    /// No session with that id.
+    UnknownSession,
+    /// A session with that id already exists.
+    DuplicateSession,
+    /// The request is larger than the service accepts.
+    TooLarge,
+    /// The request lacks valid credentials.
+    Unauthorized,
+    /// A limit of the service (sessions, points) is reached.
+    LimitReached,
+    /// No such route or key.
+    NotFound,
+    /// The service failed (storage, encoding); the request may be retried.
+    Internal,
+    /// A code this version does not know (from a newer service).
+    #[serde(other)]
+    Unknown,
+}
+
+impl ErrorCode {
+    /// Every code but [`ErrorCode::Unknown`].
+    pub const ALL: [ErrorCode; 12] = [
+        ErrorCode::BadJson,
+        ErrorCode::BadCompact,
+        ErrorCode::BadQuery,
+        ErrorCode::InvalidInput,
+        ErrorCode::InvalidConfig,
+        ErrorCode::UnknownSession,
+        ErrorCode::DuplicateSession,
+        ErrorCode::TooLarge,
+        ErrorCode::Unauthorized,
+        ErrorCode::LimitReached,
+        ErrorCode::NotFound,
+        ErrorCode::Internal,
+    ];
+
+    /// The code as it is written on the wire, e.g. `"bad_json"`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ErrorCode::BadJson => "bad_json",
+            ErrorCode::BadCompact => "bad_compact",
+            ErrorCode::BadQuery => "bad_query",
+            ErrorCode::InvalidInput => "invalid_input",
+            ErrorCode::InvalidConfig => "invalid_config",
+            ErrorCode::UnknownSession => "unknown_session",
+            ErrorCode::DuplicateSession => "duplicate_session",
+            ErrorCode::TooLarge => "too_large",
+            ErrorCode::Unauthorized => "unauthorized",
+            ErrorCode::LimitReached => "limit_reached",
+            ErrorCode::NotFound => "not_found",
+            ErrorCode::Internal => "internal",
+            ErrorCode::Unknown => "unknown",
+        }
+    }
+
+    /// The code written as `text`; [`ErrorCode::Unknown`] for any other text.
+    pub fn parse(text: &str) -> ErrorCode {
+        ErrorCode::ALL
+            .into_iter()
+            .find(|c| c.as_str() == text)
+            .unwrap_or(ErrorCode::Unknown)
+    }
+}
+
+impl std::fmt::Display for ErrorCode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// An error as every door reports it: `{"error": {"code": "...", "message": "..."}}`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 pub struct ErrorBody {
+    /// What went wrong.
     pub error: ErrorDetail,
 }
 
+/// A refusal: its stable code and a message for people.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 pub struct ErrorDetail {
-    /// Stable, for programs: `bad_json`, `invalid_input`, `invalid_config`, `unknown_session`,
-    /// `duplicate_session`, `too_large`, `unauthorized`, `limit_reached`, `internal`.
-    pub code: String,
+    /// Stable, for programs.
+    pub code: ErrorCode,
     /// For people.
     pub message: String,
 }
 
-impl ErrorBody {
-    pub fn new(code: impl Into<String>, message: impl Into<String>) -> Self {
+impl ErrorDetail {
+    /// A refusal with `code` and `message`.
+    pub fn new(code: ErrorCode, message: impl Into<String>) -> Self {
         Self {
-            error: ErrorDetail {
-                code: code.into(),
-                message: message.into(),
-            },
+            code,
+            message: message.into(),
+        }
+    }
+}
+
+impl ErrorBody {
+    /// The body of a refusal with `code` and `message`.
+    pub fn new(code: ErrorCode, message: impl Into<String>) -> Self {
+        Self {
+            error: ErrorDetail::new(code, message),
         }
     }
 }
@@ -271,6 +376,43 @@ pub struct History {
     pub steps: Vec<HistoryEntry>,
 }
 
+/// The parameters of a history query: `GET /v1/sessions/{id}/history?last=N`, or the
+/// payload of a `get` on `<prefix>/sessions/<id>/history`.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema, utoipa::IntoParams,
+)]
+#[serde(deny_unknown_fields)]
+pub struct HistoryQuery {
+    /// How many of the last steps (default: all the history keeps).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last: Option<usize>,
+}
+
+/// The answer to a zenoh `delete` query: the session is gone.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Deleted {
+    /// The session that was deleted.
+    pub deleted: String,
+}
+
+/// The answer to a zenoh `reset` query: the session's estimates are back to their initial
+/// values.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Reset {
+    /// The session that was reset.
+    pub reset: String,
+}
+
+/// The answer to a zenoh `setpoint` query: the set-point was taken.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SetpointAccepted {
+    /// The session whose set-point was set.
+    pub setpoint: String,
+}
+
 /// `GET /healthz`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Health {
@@ -296,14 +438,7 @@ mod tests {
     }
 
     fn tracking_result() -> StepResult {
-        let mut r = StepResult::rejected(
-            "a",
-            Some(9),
-            ErrorDetail {
-                code: String::new(),
-                message: String::new(),
-            },
-        );
+        let mut r = StepResult::rejected("a", Some(9), ErrorDetail::new(ErrorCode::Internal, ""));
         r.status = StepStatus::Tracking;
         r.error = None;
         r.twist = Twist {
@@ -318,14 +453,7 @@ mod tests {
     #[test]
     fn a_step_result_read_as_a_reply_keeps_its_seq_status_twist_and_error() {
         let tracking = tracking_result();
-        let refused = StepResult::rejected(
-            "a",
-            None,
-            ErrorDetail {
-                code: "bad_json".into(),
-                message: "m".into(),
-            },
-        );
+        let refused = StepResult::rejected("a", None, ErrorDetail::new(ErrorCode::BadJson, "m"));
         for r in [tracking, refused] {
             let reply: StepReply =
                 serde_json::from_slice(&serde_json::to_vec(&r).unwrap()).unwrap();
@@ -348,17 +476,21 @@ mod tests {
 
     #[test]
     fn rejection_has_a_zero_twist_and_the_reason() {
-        let r = StepResult::rejected(
-            "a",
-            Some(4),
-            ErrorDetail {
-                code: "invalid_input".into(),
-                message: "m".into(),
-            },
-        );
+        let r = StepResult::rejected("a", Some(4), ErrorDetail::new(ErrorCode::InvalidInput, "m"));
         let json = serde_json::to_value(&r).unwrap();
         assert_eq!(json["status"], "rejected");
         assert_eq!(json["twist"]["linear"], serde_json::json!([0.0, 0.0, 0.0]));
         assert_eq!(json["error"]["code"], "invalid_input");
+    }
+
+    #[test]
+    fn every_error_code_is_written_as_its_name_and_read_back() {
+        for code in ErrorCode::ALL {
+            let json = serde_json::to_string(&code).unwrap();
+            assert_eq!(json, format!("\"{}\"", code.as_str()));
+            assert_eq!(serde_json::from_str::<ErrorCode>(&json).unwrap(), code);
+            assert_eq!(ErrorCode::parse(code.as_str()), code);
+        }
+        assert_eq!(ErrorCode::parse("no_such_code"), ErrorCode::Unknown);
     }
 }

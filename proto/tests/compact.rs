@@ -65,7 +65,7 @@ fn step_result() -> impl Strategy<Value = StepResult> {
             any::<bool>(),
             0usize..=256,
             prop::collection::vec(prop::option::of(any_f64()), 0..40),
-            prop::option::of((text(20), text(200))),
+            prop::option::of((prop::sample::select(ErrorCode::ALL.to_vec()), text(200))),
         ),
     )
         .prop_map(

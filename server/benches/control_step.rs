@@ -29,22 +29,12 @@ fn intrinsics() -> Intrinsics {
 
 fn law(kind: Law) -> ServoLaw {
     ServoLaw::new(ServoConfig {
-        intrinsics: intrinsics(),
-        period: 0.08,
-        sigma: 0.1,
-        law: kind,
-        limits: VelocityLimits {
-            max_linear: 0.1,
-            max_angular: 0.5,
-        },
         singularity: SingularityThresholds {
             slow: 1e4,
             halt: 1e6,
         },
-        hold_samples: 1,
-        actuation_delay: 0.0,
-        filter: None,
         convergence_tolerance: 0.01,
+        ..ServoConfig::new(intrinsics(), kind)
     })
     .unwrap()
 }
@@ -72,12 +62,10 @@ fn bench_step(c: &mut Criterion) {
             let law = law(kind);
             let estimator = matches!(kind, Law::Adaptive { .. }).then(|| {
                 let cfg = AdaptationConfig {
-                    gamma1: 1e-5,
-                    gamma2: 2e5,
                     freeze_below: 1e-4,
                     min_flow: 1e-6,
-                    z_min: 0.05,
                     z_max: 5.0,
+                    ..AdaptationConfig::default()
                 };
                 NonlinearDepthAdaptation::new(cfg, &vec![0.2; n]).unwrap()
             });

@@ -17,34 +17,25 @@ fn main() {
     let sigma = args.get(2).copied().unwrap_or(0.1);
     let period = 0.08;
     let k = Intrinsics::new(800.0, 800.0, 320.0, 240.0).expect("valid intrinsics");
+    let adaptive = Law::Adaptive {
+        difference: FlowDifference::Forward,
+    };
     let law = ServoLaw::new(ServoConfig {
-        intrinsics: k,
         period,
         sigma,
-        law: Law::Adaptive {
-            difference: FlowDifference::Forward,
-        },
-        limits: VelocityLimits {
-            max_linear: 0.1,
-            max_angular: 0.5,
-        },
         singularity: SingularityThresholds {
             slow: 1e4,
             halt: 1e6,
         },
-        hold_samples: 1,
-        actuation_delay: 0.0,
-        filter: None,
-        convergence_tolerance: 0.5,
+        ..ServoConfig::new(k, adaptive)
     })
     .expect("valid configuration");
     let adaptation = AdaptationConfig {
         gamma1,
         gamma2,
         freeze_below: 1e-4,
-        min_flow: 1e-3,
-        z_min: 0.05,
         z_max: 5.0,
+        ..AdaptationConfig::default()
     };
     let n = 12;
     let estimator = NonlinearDepthAdaptation::new(adaptation, &vec![0.2; n]).expect("valid gains");

@@ -1,21 +1,23 @@
 //! The session engine: every session of the service, behind one API that both doors (HTTP
 //! and zenoh) call, so the same measurement gives the same twist whichever way it came.
 //!
-//! Sessions live in a sharded map: a measurement takes a shard's read lock just long enough
-//! to clone the session's `Arc`, then locks only its own session. There is no global lock on
-//! the per-measurement path, and sessions never wait on one another.
+//! Sessions live in a sharded map (`dashmap`): a measurement takes a shard's read lock just
+//! long enough to clone the session's `Arc`, then locks only its own session. There is no
+//! global lock on the per-measurement path, and sessions never wait on one another.
 
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::Instant;
+use std::time::{Instant, SystemTime};
+
+use dashmap::DashMap;
+use dashmap::mapref::entry::Entry;
 
 use proto::{HistoryEntry, SessionConfig, SessionInfo, SessionSummary, StepResult};
 
 use crate::error::ServiceError;
 use crate::metrics::Metrics;
 use crate::session::Session;
-use crate::sharded_map::ShardedMap;
-use crate::store::{PersistedSession, Store};
+use crate::store::{Change, PersistedSession, StoreWriter};
 
 /// Limits that protect the service.
 #[derive(Debug, Clone, Copy)]
@@ -33,40 +35,25 @@ impl Default for EngineLimits {
     }
 }
 
-/// The door a measurement came through.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Door {
-    Http,
-    Zenoh,
-}
-
-/// Told of what happens to sessions whichever door caused it: the zenoh door publishes on the
-/// session's twist key the result of every step that came through another door (so a watcher
-/// sees every step; its own it sends itself, in the encoding the robot asked for) and
-/// undeclares a deleted session's keys.
-pub trait EngineObserver: Send + Sync {
-    /// A measurement that came through `door` was stepped.
-    fn stepped(&self, id: &str, result: &StepResult, door: Door);
-    /// A session was deleted.
-    fn deleted(&self, id: &str);
-}
-
-impl<T: EngineObserver> EngineObserver for Arc<T> {
-    fn stepped(&self, id: &str, result: &StepResult, door: Door) {
-        (**self).stepped(id, result, door)
-    }
-    fn deleted(&self, id: &str) {
-        (**self).deleted(id)
-    }
+/// What the engine tells whoever listens (the zenoh door): the result of a step that a
+/// door announced, and deleted sessions. The flow is one-way: the engine never calls back
+/// into a door.
+#[derive(Debug, Clone, PartialEq)]
+pub enum EngineEvent {
+    /// A step made through a door that does not publish its own results (HTTP), so that
+    /// the session's twist key carries every step.
+    Stepped { id: String, result: Box<StepResult> },
+    /// The session is gone.
+    Deleted { id: String },
 }
 
 pub struct Engine {
-    sessions: ShardedMap<Arc<Mutex<Session>>>,
-    observer: std::sync::OnceLock<Box<dyn EngineObserver>>,
+    sessions: DashMap<String, Arc<Mutex<Session>>>,
+    events: std::sync::OnceLock<tokio::sync::mpsc::UnboundedSender<EngineEvent>>,
     count: AtomicUsize,
     next_id: AtomicU64,
     limits: EngineLimits,
-    store: Option<Store>,
+    store: Option<StoreWriter>,
     pub metrics: Metrics,
 }
 
@@ -78,32 +65,37 @@ fn lock(session: &Mutex<Session>) -> MutexGuard<'_, Session> {
 }
 
 impl Engine {
-    /// An engine, with its sessions loaded from `store` if there is one.
-    pub fn new(limits: EngineLimits, store: Option<Store>) -> Result<Self, ServiceError> {
+    /// An engine with the `saved` sessions, writing changes through `store` if there is one.
+    pub fn new(
+        limits: EngineLimits,
+        saved: Vec<PersistedSession>,
+        store: Option<StoreWriter>,
+    ) -> Result<Self, ServiceError> {
         let engine = Self {
-            sessions: ShardedMap::default(),
-            observer: std::sync::OnceLock::new(),
+            sessions: DashMap::new(),
+            events: std::sync::OnceLock::new(),
             count: AtomicUsize::new(0),
             next_id: AtomicU64::new(1),
             limits,
             store,
             metrics: Metrics::default(),
         };
-        if let Some(store) = &engine.store {
-            for saved in store.load_all()? {
-                let id = saved.config.id.clone().unwrap_or_default();
-                match Session::new(id.clone(), saved.config) {
-                    Ok(mut session) => {
-                        if let Some(estimates) = &saved.inverse_depths {
-                            session.restore_estimates(estimates)?;
-                        }
-                        engine.insert(id, session);
+        let restoring = !saved.is_empty();
+        for saved in saved {
+            let id = saved.config.id.clone().unwrap_or_default();
+            match Session::new(id.clone(), saved.config) {
+                Ok(mut session) => {
+                    if let Some(estimates) = &saved.inverse_depths {
+                        session.restore_estimates(estimates)?;
                     }
-                    Err(e) => {
-                        tracing::warn!(session = %id, error = %e, "stored session not restored")
-                    }
+                    engine.insert(id, session);
+                }
+                Err(e) => {
+                    tracing::warn!(session = %id, error = %e, "stored session not restored")
                 }
             }
+        }
+        if restoring {
             tracing::info!(sessions = engine.len(), "sessions restored");
         }
         Ok(engine)
@@ -120,8 +112,10 @@ impl Engine {
     }
 
     fn get(&self, id: &str) -> Result<Arc<Mutex<Session>>, ServiceError> {
+        // The shard's read lock is held only for the clone of the `Arc`.
         self.sessions
             .get(id)
+            .map(|s| s.value().clone())
             .ok_or_else(|| ServiceError::UnknownSession(id.to_string()))
     }
 
@@ -162,11 +156,25 @@ impl Engine {
         Ok(())
     }
 
-    fn persist(&self, session: &Session) -> Result<(), ServiceError> {
+    /// Queues the session's record for the store; called under the session's lock (or, for
+    /// a new session, its shard's), so that one session's records reach the disk in order.
+    fn persist(&self, session: &Session) {
         if let Some(store) = &self.store {
-            store.save(&PersistedSession::of(session))?;
+            store.send(Change::Save(Box::new(PersistedSession::of(session))));
         }
-        Ok(())
+    }
+
+    /// A session's lock, or `UnknownSession` if it was deleted after it was looked up.
+    fn live<'a>(
+        &self,
+        id: &str,
+        session: &'a Mutex<Session>,
+    ) -> Result<MutexGuard<'a, Session>, ServiceError> {
+        let guard = lock(session);
+        if guard.is_deleted() {
+            return Err(ServiceError::UnknownSession(id.to_string()));
+        }
+        Ok(guard)
     }
 
     /// Creates a session; 409 if the id is taken.
@@ -177,21 +185,20 @@ impl Engine {
         let info = session.info();
         // Checked and inserted under the shard's lock, so that two creations of one id
         // cannot both succeed, nor the loser's configuration reach the store.
-        self.sessions.with_shard(&id, |shard| {
-            if shard.contains_key(&id) {
-                return Err(ServiceError::DuplicateSession(id.clone()));
-            }
-            if self.len() >= self.limits.max_sessions {
+        match self.sessions.entry(id.clone()) {
+            Entry::Occupied(_) => return Err(ServiceError::DuplicateSession(id)),
+            Entry::Vacant(_) if self.len() >= self.limits.max_sessions => {
                 return Err(ServiceError::LimitReached(format!(
                     "this service holds at most {} sessions",
                     self.limits.max_sessions
                 )));
             }
-            self.persist(&session)?;
-            shard.insert(id.clone(), Arc::new(Mutex::new(session)));
-            self.count.fetch_add(1, Ordering::Relaxed);
-            Ok(())
-        })?;
+            Entry::Vacant(slot) => {
+                self.persist(&session);
+                slot.insert(Arc::new(Mutex::new(session)));
+                self.count.fetch_add(1, Ordering::Relaxed);
+            }
+        }
         tracing::info!(session = %id, "session created");
         Ok(info)
     }
@@ -215,71 +222,83 @@ impl Engine {
             return self.create(config);
         };
         self.check_points(&config)?;
-        let mut session = lock(&existing);
+        let mut session = self.live(id, &existing)?;
         if config.setpoint.is_none() && config.points == session.config().points {
             config.setpoint = session.config().setpoint.clone();
         }
         let replacement = Session::new(id.to_string(), config)?;
-        self.persist(&replacement)?;
+        self.persist(&replacement);
         *session = replacement;
         tracing::info!(session = %id, "session reconfigured");
         Ok(session.info())
     }
 
     pub fn delete(&self, id: &str) -> Result<(), ServiceError> {
-        if self.sessions.remove(id).is_none() {
+        let Some((_, session)) = self.sessions.remove(id) else {
             return Err(ServiceError::UnknownSession(id.to_string()));
-        }
+        };
         self.count.fetch_sub(1, Ordering::Relaxed);
-        if let Some(observer) = self.observer.get() {
-            observer.deleted(id);
-        }
+        self.tell(EngineEvent::Deleted { id: id.to_string() });
+        // Under the session's lock: no record of it can be queued after its removal.
+        let mut session = lock(&session);
+        session.mark_deleted();
         if let Some(store) = &self.store {
-            store.remove(id)?;
+            store.send(Change::Remove(id.to_string()));
         }
         tracing::info!(session = %id, "session deleted");
         Ok(())
     }
 
-    /// Sets the observer; only the first call takes effect.
-    pub fn observe(&self, observer: Box<dyn EngineObserver>) {
-        let _ = self.observer.set(observer);
+    /// The engine's events, for the one listener there may be (the zenoh door); `None`
+    /// after the first call.
+    pub fn events(&self) -> Option<tokio::sync::mpsc::UnboundedReceiver<EngineEvent>> {
+        let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
+        self.events.set(tx).ok().map(|()| rx)
     }
 
-    /// One measurement, come through `door`, through the session's law.
-    pub fn step(
-        &self,
-        id: &str,
-        m: &proto::Measurement,
-        door: Door,
-    ) -> Result<StepResult, ServiceError> {
+    fn tell(&self, event: EngineEvent) {
+        if let Some(events) = self.events.get() {
+            let _ = events.send(event);
+        }
+    }
+
+    /// One measurement through the session's law.
+    pub fn step(&self, id: &str, m: &proto::Measurement) -> Result<StepResult, ServiceError> {
         let started = Instant::now();
         let session = self.get(id).inspect_err(|_| self.metrics.count_error())?;
         let result = lock(&session).step(m, started);
         match &result {
-            Ok(r) => {
-                self.metrics.count_step(started.elapsed());
-                if let Some(observer) = self.observer.get() {
-                    observer.stepped(id, r, door);
-                }
-            }
+            Ok(_) => self.metrics.count_step(started.elapsed()),
             Err(_) => self.metrics.count_error(),
         }
         result
     }
 
+    /// Tells the listener of a step's result: for a door that does not publish results
+    /// itself, so that the session's twist key carries every step.
+    pub fn announce(&self, id: &str, result: &StepResult) {
+        if self.events.get().is_some() {
+            self.tell(EngineEvent::Stepped {
+                id: id.to_string(),
+                result: Box::new(result.clone()),
+            });
+        }
+    }
+
     pub fn set_setpoint(&self, id: &str, points: &[[f64; 2]]) -> Result<(), ServiceError> {
         let session = self.get(id)?;
-        let mut session = lock(&session);
+        let mut session = self.live(id, &session)?;
         session.set_setpoint(points)?;
-        self.persist(&session)
+        self.persist(&session);
+        Ok(())
     }
 
     pub fn reset(&self, id: &str) -> Result<(), ServiceError> {
         let session = self.get(id)?;
-        let mut session = lock(&session);
+        let mut session = self.live(id, &session)?;
         session.reset();
-        self.persist(&session)
+        self.persist(&session);
+        Ok(())
     }
 
     pub fn mark_stale(&self, id: &str) -> Result<(), ServiceError> {
@@ -295,8 +314,9 @@ impl Engine {
         Ok(lock(&*self.get(id)?).history(last))
     }
 
+    /// A snapshot of every session, so that none is locked while the map is.
     fn all(&self) -> Vec<Arc<Mutex<Session>>> {
-        self.sessions.values()
+        self.sessions.iter().map(|s| s.value().clone()).collect()
     }
 
     /// Every session, sorted by id.
@@ -314,21 +334,36 @@ impl Engine {
             .count()
     }
 
-    /// Writes the estimates of every session whose estimates changed since the last flush
-    /// (all of them with `everything`).
-    pub fn flush(&self, everything: bool) -> Result<usize, ServiceError> {
+    /// Queues for the store the record of every session whose estimates changed since the
+    /// last flush (all of them with `everything`); returns how many.
+    pub fn flush(&self, everything: bool) -> usize {
         let Some(store) = &self.store else {
-            return Ok(0);
+            return 0;
         };
-        let batch: Vec<PersistedSession> = self
-            .all()
-            .iter()
-            .filter_map(|s| {
-                let mut s = lock(s);
-                (s.take_dirty() || everything).then(|| PersistedSession::of(&s))
-            })
-            .collect();
-        store.save_all(&batch)?;
-        Ok(batch.len())
+        let started = SystemTime::now();
+        let mut queued = 0;
+        for session in self.all() {
+            let mut s = lock(&session);
+            if !s.is_deleted() && (s.take_dirty() || everything) {
+                store.send(Change::Save(Box::new(PersistedSession::of(&s))));
+                queued += 1;
+            }
+        }
+        store.mark(started);
+        queued
+    }
+
+    /// Blocks until the store has committed everything queued so far (never on an async
+    /// worker).
+    pub fn sync_store(&self) {
+        if let Some(store) = &self.store {
+            store.sync();
+        }
+    }
+
+    /// The Prometheus text of `/metrics`.
+    pub fn render_metrics(&self) -> String {
+        self.metrics
+            .render(self.len(), self.store.as_ref().map(|s| &*s.stats))
     }
 }

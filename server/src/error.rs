@@ -1,11 +1,21 @@
-//! The service's typed errors, each with the stable code every door reports.
+//! The service's typed errors, each with the stable [`ErrorCode`] every door reports.
 
+use proto::ErrorCode;
 use thiserror::Error;
 
 use crate::control::{ConfigError, InputError};
 
 #[derive(Debug, Error)]
 pub enum ServiceError {
+    /// A payload that is not JSON (a syntax error, or it ends too soon).
+    #[error("unreadable JSON: {0}")]
+    BadJson(String),
+    /// A compact payload whose bytes do not add up.
+    #[error("unreadable compact payload: {0}")]
+    BadCompact(#[from] proto::compact::CompactError),
+    /// Query parameters that cannot be read.
+    #[error("unreadable query: {0}")]
+    BadQuery(String),
     #[error("no session {0:?}")]
     UnknownSession(String),
     #[error("session {0:?} already exists")]
@@ -14,6 +24,9 @@ pub enum ServiceError {
     InvalidId(String),
     #[error("invalid configuration: {0}")]
     InvalidConfig(String),
+    /// A measurement or set-point that is JSON but not of the expected shape.
+    #[error("invalid input: {0}")]
+    InvalidPayload(String),
     #[error(transparent)]
     InvalidInput(#[from] InputError),
     #[error("limit reached: {0}")]
@@ -30,21 +43,23 @@ impl From<ConfigError> for ServiceError {
 
 impl ServiceError {
     /// The stable code of [`proto::ErrorDetail`].
-    pub fn code(&self) -> &'static str {
+    pub fn code(&self) -> ErrorCode {
         match self {
-            ServiceError::UnknownSession(_) => "unknown_session",
-            ServiceError::DuplicateSession(_) => "duplicate_session",
-            ServiceError::InvalidId(_) | ServiceError::InvalidConfig(_) => "invalid_config",
-            ServiceError::InvalidInput(_) => "invalid_input",
-            ServiceError::LimitReached(_) => "limit_reached",
-            ServiceError::Storage(_) => "internal",
+            ServiceError::BadJson(_) => ErrorCode::BadJson,
+            ServiceError::BadCompact(_) => ErrorCode::BadCompact,
+            ServiceError::BadQuery(_) => ErrorCode::BadQuery,
+            ServiceError::UnknownSession(_) => ErrorCode::UnknownSession,
+            ServiceError::DuplicateSession(_) => ErrorCode::DuplicateSession,
+            ServiceError::InvalidId(_) | ServiceError::InvalidConfig(_) => ErrorCode::InvalidConfig,
+            ServiceError::InvalidPayload(_) | ServiceError::InvalidInput(_) => {
+                ErrorCode::InvalidInput
+            }
+            ServiceError::LimitReached(_) => ErrorCode::LimitReached,
+            ServiceError::Storage(_) => ErrorCode::Internal,
         }
     }
 
     pub fn detail(&self) -> proto::ErrorDetail {
-        proto::ErrorDetail {
-            code: self.code().to_string(),
-            message: self.to_string(),
-        }
+        proto::ErrorDetail::new(self.code(), self.to_string())
     }
 }

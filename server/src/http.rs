@@ -1,13 +1,16 @@
 //! The HTTP door (axum): JSON routes under `/v1`, `/healthz`, `/metrics`, and the OpenAPI
 //! document generated from the types. A thin adapter: every route is one engine call.
 //!
-//! Errors are `{"error": {"code", "message"}}`: 400 malformed JSON, 401 missing or wrong
-//! token, 404 unknown session or route, 409 duplicate id, 413 body over the limit, 415 not
-//! JSON, 422 well-formed but invalid values, 429 a service limit reached.
+//! Errors are `{"error": {"code", "message"}}` with the same [`ErrorCode`] the zenoh door
+//! gives for the same fault ([`crate::payload`] reads bodies for both); the status follows
+//! the code: 400 unreadable JSON or query, 401 missing or wrong token, 404 unknown session or
+//! route, 409 duplicate id, 413 body over the limit, 415 not JSON, 422 well-formed but
+//! invalid values, 429 a service limit reached.
 
 use std::sync::Arc;
 
-use axum::extract::rejection::{JsonRejection, QueryRejection};
+use axum::body::Bytes;
+use axum::extract::rejection::QueryRejection;
 use axum::extract::{DefaultBodyLimit, FromRequest, FromRequestParts, Path, Request, State};
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::middleware::{self, Next};
@@ -15,13 +18,14 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post, put};
 use axum::{Json, Router};
 use proto::{
-    ErrorBody, History, Measurement, SessionConfig, SessionInfo, SessionList, Setpoint, StepResult,
+    ErrorBody, ErrorCode, History, HistoryQuery, Measurement, SessionConfig, SessionInfo,
+    SessionList, Setpoint, StepResult,
 };
-use serde::Deserialize;
 use utoipa::OpenApi;
 
-use crate::engine::{Door, Engine};
+use crate::engine::Engine;
 use crate::error::ServiceError;
+use crate::payload::{self, Payload};
 
 /// What the routes share.
 #[derive(Clone)]
@@ -31,12 +35,26 @@ pub struct HttpState {
     pub token: Option<Arc<str>>,
 }
 
-/// An error response.
+/// An error response: the status for its code, and the body every door reports.
 pub struct ApiError(StatusCode, ErrorBody);
 
 impl ApiError {
-    fn new(status: StatusCode, code: &str, message: impl Into<String>) -> Self {
-        Self(status, ErrorBody::new(code, message))
+    fn new(code: ErrorCode, message: impl Into<String>) -> Self {
+        Self(status_of(code), ErrorBody::new(code, message))
+    }
+}
+
+/// The HTTP status of each error code.
+fn status_of(code: ErrorCode) -> StatusCode {
+    match code {
+        ErrorCode::BadJson | ErrorCode::BadCompact | ErrorCode::BadQuery => StatusCode::BAD_REQUEST,
+        ErrorCode::InvalidInput | ErrorCode::InvalidConfig => StatusCode::UNPROCESSABLE_ENTITY,
+        ErrorCode::UnknownSession | ErrorCode::NotFound => StatusCode::NOT_FOUND,
+        ErrorCode::DuplicateSession => StatusCode::CONFLICT,
+        ErrorCode::TooLarge => StatusCode::PAYLOAD_TOO_LARGE,
+        ErrorCode::Unauthorized => StatusCode::UNAUTHORIZED,
+        ErrorCode::LimitReached => StatusCode::TOO_MANY_REQUESTS,
+        ErrorCode::Internal | ErrorCode::Unknown => StatusCode::INTERNAL_SERVER_ERROR,
     }
 }
 
@@ -48,45 +66,38 @@ impl IntoResponse for ApiError {
 
 impl From<ServiceError> for ApiError {
     fn from(e: ServiceError) -> Self {
-        let status = match e {
-            ServiceError::UnknownSession(_) => StatusCode::NOT_FOUND,
-            ServiceError::DuplicateSession(_) => StatusCode::CONFLICT,
-            ServiceError::InvalidId(_)
-            | ServiceError::InvalidConfig(_)
-            | ServiceError::InvalidInput(_) => StatusCode::UNPROCESSABLE_ENTITY,
-            ServiceError::LimitReached(_) => StatusCode::TOO_MANY_REQUESTS,
-            ServiceError::Storage(_) => StatusCode::INTERNAL_SERVER_ERROR,
-        };
-        let body = ErrorBody { error: e.detail() };
-        Self(status, body)
+        let detail = e.detail();
+        Self(status_of(detail.code), ErrorBody { error: detail })
     }
 }
 
-/// Maps a rejected body or query to our error shape, keeping axum's status.
-fn rejection(status: StatusCode, message: String) -> ApiError {
-    let code = match status {
-        StatusCode::PAYLOAD_TOO_LARGE => "too_large",
-        StatusCode::UNPROCESSABLE_ENTITY => "invalid_input",
-        _ => "bad_json",
-    };
-    ApiError::new(status, code, message)
-}
-
-/// `axum::Json` with errors in our shape.
+/// A JSON body, read by [`payload::decode`] as the zenoh door reads the same payload; a body
+/// that does not say it is JSON is 415.
 pub struct ApiJson<T>(pub T);
 
-impl<T, S> FromRequest<S> for ApiJson<T>
-where
-    Json<T>: FromRequest<S, Rejection = JsonRejection>,
-    S: Send + Sync,
-{
+impl<T: Payload, S: Send + Sync> FromRequest<S> for ApiJson<T> {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
-        match Json::<T>::from_request(req, state).await {
-            Ok(Json(value)) => Ok(Self(value)),
-            Err(r) => Err(rejection(r.status(), r.body_text())),
+        let is_json = req
+            .headers()
+            .get(header::CONTENT_TYPE)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.split(';').next())
+            .is_some_and(|mime| mime.trim().eq_ignore_ascii_case("application/json"));
+        if !is_json {
+            let mut e = ApiError::new(ErrorCode::BadJson, "the body must be application/json");
+            e.0 = StatusCode::UNSUPPORTED_MEDIA_TYPE;
+            return Err(e);
         }
+        let bytes = Bytes::from_request(req, state).await.map_err(|r| {
+            if r.status() == StatusCode::PAYLOAD_TOO_LARGE {
+                ApiError::new(ErrorCode::TooLarge, r.body_text())
+            } else {
+                ApiError::new(ErrorCode::BadJson, r.body_text())
+            }
+        })?;
+        Ok(Self(payload::decode(&bytes)?))
     }
 }
 
@@ -106,11 +117,7 @@ where
     ) -> Result<Self, Self::Rejection> {
         match axum::extract::Query::<T>::from_request_parts(parts, state).await {
             Ok(axum::extract::Query(value)) => Ok(Self(value)),
-            Err(r) => Err(ApiError::new(
-                StatusCode::BAD_REQUEST,
-                "bad_query",
-                r.body_text(),
-            )),
+            Err(r) => Err(ApiError::new(ErrorCode::BadQuery, r.body_text())),
         }
     }
 }
@@ -168,7 +175,7 @@ pub fn router(state: HttpState, body_limit: usize) -> Router {
         .merge(v1)
         .route("/healthz", get(healthz))
         .route("/metrics", get(metrics))
-        .fallback(|| async { ApiError::new(StatusCode::NOT_FOUND, "not_found", "no such route") })
+        .fallback(|| async { ApiError::new(ErrorCode::NotFound, "no such route") })
         .layer(DefaultBodyLimit::max(body_limit))
         .with_state(state)
 }
@@ -190,12 +197,8 @@ async fn require_token(
             .and_then(|v| v.to_str().ok())
             .and_then(|v| v.strip_prefix("Bearer "));
         if !given.is_some_and(|g| same_secret(g.as_bytes(), token.as_bytes())) {
-            return ApiError::new(
-                StatusCode::UNAUTHORIZED,
-                "unauthorized",
-                "a valid bearer token is required",
-            )
-            .into_response();
+            return ApiError::new(ErrorCode::Unauthorized, "a valid bearer token is required")
+                .into_response();
         }
     }
     next.run(request).await
@@ -269,7 +272,9 @@ async fn post_measurement(
     Path(id): Path<String>,
     ApiJson(m): ApiJson<Measurement>,
 ) -> Result<Json<StepResult>, ApiError> {
-    Ok(Json(s.engine.step(&id, &m, Door::Http)?))
+    let result = s.engine.step(&id, &m)?;
+    s.engine.announce(&id, &result);
+    Ok(Json(result))
 }
 
 /// Back to the initial depth estimates; the set-point is kept.
@@ -281,12 +286,6 @@ async fn reset_session(
 ) -> Result<StatusCode, ApiError> {
     s.engine.reset(&id)?;
     Ok(StatusCode::NO_CONTENT)
-}
-
-#[derive(Debug, Deserialize, utoipa::IntoParams)]
-struct HistoryQuery {
-    /// How many of the last steps (default: all the history keeps).
-    last: Option<usize>,
 }
 
 #[utoipa::path(get, path = "/v1/sessions/{id}/history", params(("id" = String, Path), HistoryQuery),
@@ -314,7 +313,7 @@ async fn healthz(State(s): State<HttpState>) -> Json<proto::Health> {
 async fn metrics(State(s): State<HttpState>) -> impl IntoResponse {
     (
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
-        s.engine.metrics.render(s.engine.len()),
+        s.engine.render_metrics(),
     )
 }
 

@@ -1,10 +1,11 @@
 //! `servo-server`: adaptive image-based visual servoing as a service.
 //!
 //! - [`control`]: the control law, a pure library (no I/O, no async, no clock).
-//! - [`session`]: one session: configuration, law state, history.
+//! - [`session`]: one session: configuration, law state, history; [`wire`]: its conversion
+//!   between `proto` and the control library.
 //! - [`engine`]: every session, behind the one API both doors call.
 //! - [`store`]: sessions kept across restarts (redb).
-//! - [`http`], [`zenoh_transport`]: the two doors.
+//! - [`http`], [`zenoh_transport`]: the two doors; [`payload`]: how both read JSON.
 //! - [`metrics`], [`settings`], [`service`]: counting, configuring, running it all.
 
 pub mod control;
@@ -12,9 +13,10 @@ pub mod engine;
 pub mod error;
 pub mod http;
 pub mod metrics;
+pub mod payload;
 pub mod service;
 pub mod session;
 pub mod settings;
-pub mod sharded_map;
 pub mod store;
+pub mod wire;
 pub mod zenoh_transport;

@@ -1,9 +1,13 @@
 //! Counters and a step-latency histogram, rendered as Prometheus text for `GET /metrics`.
-//! Everything is a relaxed atomic: counting costs the measurement path a few nanoseconds.
+//! Everything is a relaxed atomic: counting costs the measurement path a few nanoseconds and
+//! takes no lock (the `prometheus-client` crate's histogram locks a mutex per observation;
+//! docs/performance-log.md has the measurement that keeps these).
 
 use std::fmt::Write;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
+
+use crate::store::StoreStats;
 
 /// Upper bounds of the latency buckets, seconds.
 const BUCKETS: [f64; 10] = [1e-6, 2e-6, 5e-6, 1e-5, 2e-5, 5e-5, 1e-4, 1e-3, 1e-2, 1e-1];
@@ -48,51 +52,87 @@ impl Metrics {
         self.errors.load(Ordering::Relaxed)
     }
 
-    /// The Prometheus text exposition.
-    pub fn render(&self, sessions: usize) -> String {
+    /// The Prometheus text exposition; `store` when the service has one.
+    pub fn render(&self, sessions: usize, store: Option<&StoreStats>) -> String {
         let mut out = String::new();
-        let _ = writeln!(out, "# HELP servo_sessions Sessions held by the service.");
-        let _ = writeln!(out, "# TYPE servo_sessions gauge");
-        let _ = writeln!(out, "servo_sessions {sessions}");
-        let _ = writeln!(
-            out,
-            "# HELP servo_zenoh_declared_sessions Sessions whose twist publisher and features key the zenoh door has declared."
+        if let Some(store) = store {
+            render_store(&mut out, store);
+        }
+        let o = &mut out;
+        metric(
+            o,
+            "servo_sessions",
+            "gauge",
+            "Sessions held by the service.",
+            sessions,
         );
-        let _ = writeln!(out, "# TYPE servo_zenoh_declared_sessions gauge");
-        let _ = writeln!(
-            out,
-            "servo_zenoh_declared_sessions {}",
-            self.zenoh_declared.load(Ordering::Relaxed)
+        metric(
+            o,
+            "servo_zenoh_declared_sessions",
+            "gauge",
+            "Sessions whose twist publisher and features key the zenoh door has declared.",
+            self.zenoh_declared.load(Ordering::Relaxed),
         );
-        let _ = writeln!(out, "# HELP servo_steps_total Measurements stepped.");
-        let _ = writeln!(out, "# TYPE servo_steps_total counter");
-        let _ = writeln!(out, "servo_steps_total {}", self.steps());
-        let _ = writeln!(out, "# HELP servo_errors_total Measurements refused.");
-        let _ = writeln!(out, "# TYPE servo_errors_total counter");
-        let _ = writeln!(out, "servo_errors_total {}", self.errors());
-        let _ = writeln!(
-            out,
-            "# HELP servo_step_seconds Time to step one measurement in the engine."
+        metric(
+            o,
+            "servo_steps_total",
+            "counter",
+            "Measurements stepped.",
+            self.steps(),
         );
-        let _ = writeln!(out, "# TYPE servo_step_seconds histogram");
+        metric(
+            o,
+            "servo_errors_total",
+            "counter",
+            "Measurements refused.",
+            self.errors(),
+        );
+        self.render_histogram(o);
+        out
+    }
+
+    fn render_histogram(&self, out: &mut String) {
+        let name = "servo_step_seconds";
+        family(
+            out,
+            name,
+            "histogram",
+            "Time to step one measurement in the engine.",
+        );
         let mut cumulative = 0;
         for (bound, count) in BUCKETS.iter().zip(&self.buckets) {
             cumulative += count.load(Ordering::Relaxed);
-            let _ = writeln!(
-                out,
-                "servo_step_seconds_bucket{{le=\"{bound}\"}} {cumulative}"
-            );
+            let _ = writeln!(out, "{name}_bucket{{le=\"{bound}\"}} {cumulative}");
         }
-        let _ = writeln!(
-            out,
-            "servo_step_seconds_bucket{{le=\"+Inf\"}} {}",
-            self.steps()
-        );
+        let _ = writeln!(out, "{name}_bucket{{le=\"+Inf\"}} {}", self.steps());
         let sum = self.latency_ns_sum.load(Ordering::Relaxed) as f64 * 1e-9;
-        let _ = writeln!(out, "servo_step_seconds_sum {sum}");
-        let _ = writeln!(out, "servo_step_seconds_count {}", self.steps());
-        out
+        let _ = writeln!(out, "{name}_sum {sum}");
+        let _ = writeln!(out, "{name}_count {}", self.steps());
     }
+}
+
+fn render_store(out: &mut String, store: &StoreStats) {
+    let commits = store.commits.load(Ordering::Relaxed);
+    let failures = store.failures.load(Ordering::Relaxed);
+    let help = "Transactions the store writer committed.";
+    metric(out, "servo_store_commits_total", "counter", help, commits);
+    let help = "Transactions the store writer could not commit.";
+    metric(out, "servo_store_failures_total", "counter", help, failures);
+    let help = "Unix time up to which every change is on disk.";
+    let synced = format!("{:.3}", store.synced_seconds());
+    metric(out, "servo_store_synced_seconds", "gauge", help, synced);
+}
+
+/// One metric without labels: its family's lines and its value.
+fn metric(out: &mut String, name: &str, kind: &str, help: &str, value: impl std::fmt::Display) {
+    family(out, name, kind, help);
+    let _ = writeln!(out, "{name} {value}");
+}
+
+/// The `# HELP` and `# TYPE` lines of a metric family.
+fn family(out: &mut String, name: &str, kind: &str, help: &str) {
+    let _ = writeln!(out, "# HELP {name} {help}");
+    let _ = writeln!(out, "# TYPE {name} {kind}");
 }
 
 #[cfg(test)]
@@ -105,7 +145,7 @@ mod tests {
         m.count_step(Duration::from_nanos(1500));
         m.count_step(Duration::from_micros(30));
         m.count_error();
-        let text = m.render(3);
+        let text = m.render(3, None);
         assert!(text.contains("servo_sessions 3"));
         assert!(text.contains("servo_steps_total 2"));
         assert!(text.contains("servo_errors_total 1"));

@@ -12,7 +12,7 @@ use tokio::sync::watch;
 use crate::engine::{Engine, EngineLimits};
 use crate::http::{HttpState, router};
 use crate::settings::Settings;
-use crate::store::Store;
+use crate::store::{RedbDisk, StoreWriter};
 use crate::zenoh_transport::ZenohDoor;
 
 /// A running service.
@@ -27,99 +27,51 @@ pub struct Service {
 }
 
 impl Service {
+    /// Opens the store, the doors the settings ask for, and the background work.
     pub async fn start(settings: &Settings) -> anyhow::Result<Self> {
-        let store = match &settings.store.path {
-            Some(path) => Some(
-                Store::open(path)
-                    .with_context(|| format!("opening the store {}", path.display()))?,
-            ),
-            None => None,
-        };
         let limits = EngineLimits {
             max_sessions: settings.limits.max_sessions,
             max_points: settings.limits.max_points.min(crate::control::MAX_POINTS),
         };
-        let engine = Arc::new(Engine::new(limits, store)?);
+        let (saved, store) = match settings.store.path.clone() {
+            Some(path) => open_store(path).await?,
+            None => (Vec::new(), None),
+        };
+        let engine = Arc::new(Engine::new(limits, saved, store)?);
         let (stop, stopped) = watch::channel(false);
-
-        let mut http_addr = None;
-        let mut http = None;
-        if settings.http.enabled {
-            let listener = tokio::net::TcpListener::bind(settings.http.listen)
-                .await
-                .with_context(|| format!("binding HTTP to {}", settings.http.listen))?;
-            let addr = listener.local_addr()?;
-            let app = router(
-                HttpState {
-                    engine: engine.clone(),
-                    token: settings.http.token.as_deref().map(Arc::from),
-                },
-                settings.http.body_limit,
-            );
-            let mut stopped = stopped.clone();
-            http = Some(tokio::spawn(async move {
-                let shutdown = async move {
-                    let _ = stopped.wait_for(|s| *s).await;
-                };
-                if let Err(e) = axum::serve(listener, app)
-                    .with_graceful_shutdown(shutdown)
-                    .await
-                {
-                    tracing::error!(error = %e, "HTTP server failed");
-                }
-            }));
-            tracing::info!(%addr, "HTTP door open");
-            http_addr = Some(addr);
-        }
-
+        let (http_addr, http) = if settings.http.enabled {
+            let (addr, task) = serve_http(&engine, settings, stopped.clone()).await?;
+            (Some(addr), Some(task))
+        } else {
+            (None, None)
+        };
         let zenoh = if settings.zenoh.enabled {
-            Some(ZenohDoor::start(engine.clone(), &settings.zenoh.zenoh).await?)
+            Some(ZenohDoor::start(engine.clone(), &settings.zenoh).await?)
         } else {
             None
         };
-
-        let mut background = Vec::new();
-        let eng = engine.clone();
-        let mut stopped_w = stopped.clone();
-        background.push(tokio::spawn(async move {
-            let mut tick = tokio::time::interval(Duration::from_millis(100));
-            loop {
-                tokio::select! {
-                    _ = tick.tick() => {
-                        let stale = eng.sweep_watchdogs(Instant::now());
-                        if stale > 0 {
-                            tracing::info!(sessions = stale, "sessions went stale");
-                        }
-                    }
-                    _ = async { let _ = stopped_w.wait_for(|s| *s).await; } => break,
+        let watchdog = every(Duration::from_millis(100), stopped.clone(), {
+            let engine = engine.clone();
+            move || {
+                let stale = engine.sweep_watchdogs(Instant::now());
+                if stale > 0 {
+                    tracing::info!(sessions = stale, "sessions went stale");
                 }
             }
-        }));
-        let eng = engine.clone();
-        let every = Duration::from_secs_f64(settings.store.flush_interval.clamp(0.01, 3600.0));
-        let mut stopped_f = stopped;
-        background.push(tokio::spawn(async move {
-            let mut tick = tokio::time::interval(every);
-            loop {
-                tokio::select! {
-                    _ = tick.tick() => {
-                        let eng = eng.clone();
-                        match tokio::task::spawn_blocking(move || eng.flush(false)).await {
-                            Ok(Err(e)) => tracing::error!(error = %e, "flushing estimates failed"),
-                            Err(e) => tracing::error!(error = %e, "flush task failed"),
-                            Ok(Ok(_)) => {}
-                        }
-                    }
-                    _ = async { let _ = stopped_f.wait_for(|s| *s).await; } => break,
-                }
+        });
+        let interval = Duration::from_secs_f64(settings.store.flush_interval.clamp(0.01, 3600.0));
+        let flush = every(interval, stopped, {
+            let engine = engine.clone();
+            move || {
+                engine.flush(false);
             }
-        }));
+        });
         Ok(Self {
             engine,
             http_addr,
             stop,
             http,
-            background,
+            background: vec![watchdog, flush],
             zenoh,
         })
     }
@@ -136,8 +88,82 @@ impl Service {
         if let Some(zenoh) = self.zenoh.take() {
             zenoh.close().await;
         }
-        let written = self.engine.flush(true)?;
+        let engine = self.engine.clone();
+        let written = tokio::task::spawn_blocking(move || {
+            let written = engine.flush(true);
+            engine.sync_store();
+            written
+        })
+        .await?;
         tracing::info!(sessions = written, "sessions saved; stopped");
         Ok(())
     }
+}
+
+/// Opens the store and reads its sessions, off the async workers.
+async fn open_store(
+    path: std::path::PathBuf,
+) -> anyhow::Result<(Vec<crate::store::PersistedSession>, Option<StoreWriter>)> {
+    tokio::task::spawn_blocking(move || {
+        let disk = RedbDisk::open(&path)
+            .with_context(|| format!("opening the store {}", path.display()))?;
+        let saved = disk
+            .load_all()
+            .with_context(|| format!("reading the store {}", path.display()))?;
+        Ok((saved, Some(StoreWriter::start(disk)?)))
+    })
+    .await?
+}
+
+/// Binds the HTTP door and serves it until `stopped`.
+async fn serve_http(
+    engine: &Arc<Engine>,
+    settings: &Settings,
+    mut stopped: watch::Receiver<bool>,
+) -> anyhow::Result<(SocketAddr, tokio::task::JoinHandle<()>)> {
+    let listener = tokio::net::TcpListener::bind(settings.http.listen)
+        .await
+        .with_context(|| format!("binding HTTP to {}", settings.http.listen))?;
+    let addr = listener.local_addr()?;
+    let state = HttpState {
+        engine: engine.clone(),
+        token: settings.http.token.as_deref().map(Arc::from),
+    };
+    let app = router(state, settings.http.body_limit);
+    let task = tokio::spawn(async move {
+        let shutdown = async move {
+            let _ = stopped.wait_for(|s| *s).await;
+        };
+        if let Err(e) = axum::serve(listener, app)
+            .with_graceful_shutdown(shutdown)
+            .await
+        {
+            tracing::error!(error = %e, "HTTP server failed");
+        }
+    });
+    tracing::info!(%addr, "HTTP door open");
+    Ok((addr, task))
+}
+
+/// Runs `work` every `period` until `stopped`, each time on a blocking thread: the watchdog
+/// sweep and the flush visit every session, which is linear in sessions.
+fn every(
+    period: Duration,
+    mut stopped: watch::Receiver<bool>,
+    work: impl Fn() + Clone + Send + Sync + 'static,
+) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        let mut tick = tokio::time::interval(period);
+        loop {
+            tokio::select! {
+                _ = tick.tick() => {
+                    if let Err(e) = tokio::task::spawn_blocking(work.clone()).await {
+                        tracing::error!(error = %e, "background task failed");
+                    }
+                }
+                // The guard `wait_for` returns is not `Send`: dropped inside.
+                _ = async { let _ = stopped.wait_for(|s| *s).await; } => break,
+            }
+        }
+    })
 }

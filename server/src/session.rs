@@ -1,5 +1,5 @@
-//! One session: its configuration, the control law and its state, a bounded history, and
-//! the conversion between the wire types and the control library.
+//! One session: its configuration, the control law and its state, and a bounded history.
+//! The conversion between the wire types and the control library is [`crate::wire`].
 //!
 //! A `Session` knows nothing of transports or of other sessions; the engine owns the map of
 //! them and the locking.
@@ -7,20 +7,12 @@
 use std::time::Instant;
 
 use proto::{
-    EstimatorStatus, HistoryEntry, ImageError, LawConfig, Liveness, SessionConfig, SessionInfo,
-    SessionSummary, StepResult, StepStatus,
+    HistoryEntry, Liveness, SessionConfig, SessionInfo, SessionSummary, StepResult, StepStatus,
 };
 
-use crate::control::DepthEstimator;
-use crate::control::{
-    self, AdaptationConfig, EstimatorOutcome, Intrinsics, Law, LowPass, Measurement,
-    NonlinearDepthAdaptation, ServoConfig, ServoLaw, ServoState, SingularityThresholds, Status,
-    StepOutput, Twist, VelocityLimits,
-};
+use crate::control::{DepthEstimator, EstimatorOutcome, ServoLaw, ServoState, StepOutput};
 use crate::error::ServiceError;
-
-/// The estimator the service runs for the adaptive law.
-pub type Estimator = NonlinearDepthAdaptation;
+use crate::wire::{self, Estimator};
 
 /// One step, as the history keeps it (depths are kept beside, in one flat ring).
 #[derive(Debug, Clone, Copy)]
@@ -113,103 +105,14 @@ pub struct Session {
     stale: bool,
     /// Estimates changed since they were last written to the store.
     dirty: bool,
-}
-
-/// Checks a configuration and builds the law and state it describes.
-pub fn build(config: &SessionConfig) -> Result<(ServoLaw, ServoState<Estimator>), ServiceError> {
-    let n = config.points;
-    if !(control::MIN_POINTS..=control::MAX_POINTS).contains(&n) {
-        return Err(control::ConfigError::PointCount(n).into());
-    }
-    if !(config.watchdog.is_finite() && config.watchdog > 0.0) {
-        return Err(ServiceError::InvalidConfig(
-            "watchdog must be finite and positive".into(),
-        ));
-    }
-    if !(1..=proto::MAX_HISTORY).contains(&config.history) {
-        return Err(ServiceError::InvalidConfig(format!(
-            "history must be from 1 to {}",
-            proto::MAX_HISTORY
-        )));
-    }
-    let c = config.camera;
-    let intrinsics = Intrinsics::new(c.fx, c.fy, c.cx, c.cy)?;
-    let (law, estimator) = match &config.law {
-        LawConfig::KnownDepth => (Law::KnownDepth, None),
-        LawConfig::FixedDepth { depth, at } => (
-            Law::FixedDepth {
-                depth: *depth,
-                at: match at {
-                    proto::InteractionAt::Current => control::InteractionAt::Current,
-                    proto::InteractionAt::Desired => control::InteractionAt::Desired,
-                    proto::InteractionAt::Mean => control::InteractionAt::Mean,
-                },
-            },
-            None,
-        ),
-        LawConfig::Adaptive(a) => {
-            let initial = match &a.initial_depths {
-                Some(depths) if depths.len() != n => {
-                    return Err(ServiceError::InvalidConfig(format!(
-                        "initial_depths has {} entries for {n} points",
-                        depths.len()
-                    )));
-                }
-                Some(depths) => depths.clone(),
-                None => vec![a.initial_depth; n],
-            };
-            let estimator = NonlinearDepthAdaptation::new(
-                AdaptationConfig {
-                    gamma1: a.gamma1,
-                    gamma2: a.gamma2,
-                    freeze_below: a.freeze_below,
-                    min_flow: a.min_flow,
-                    z_min: a.z_min,
-                    z_max: a.z_max,
-                },
-                &initial,
-            )?;
-            let difference = match a.difference {
-                proto::FlowDifference::Forward => control::FlowDifference::Forward,
-                proto::FlowDifference::Lagged => control::FlowDifference::Lagged,
-            };
-            (Law::Adaptive { difference }, Some(estimator))
-        }
-    };
-    let filter = if config.filter_alpha == 0.0 {
-        None
-    } else {
-        Some(LowPass::new(config.filter_alpha)?)
-    };
-    let law = ServoLaw::new(ServoConfig {
-        intrinsics,
-        period: config.period,
-        sigma: config.sigma,
-        law,
-        limits: VelocityLimits {
-            max_linear: config.limits.max_linear,
-            max_angular: config.limits.max_angular,
-        },
-        singularity: SingularityThresholds {
-            slow: config.singularity.slow,
-            halt: config.singularity.halt,
-        },
-        hold_samples: config.hold_samples,
-        actuation_delay: config.actuation_delay,
-        filter,
-        convergence_tolerance: config.convergence_tolerance,
-    })?;
-    let mut state = ServoState::new(&law, n, estimator)?;
-    if let Some(setpoint) = &config.setpoint {
-        law.set_desired(&mut state, setpoint)?;
-    }
-    Ok((law, state))
+    /// Deleted: nothing may be written to the store for it any more.
+    deleted: bool,
 }
 
 impl Session {
     /// A new session; `config.id` must already be set and valid.
     pub fn new(id: String, mut config: SessionConfig) -> Result<Self, ServiceError> {
-        let (law, state) = build(&config)?;
+        let (law, state) = wire::law_and_state(&config)?;
         config.id = Some(id.clone());
         let n = config.points;
         Ok(Self {
@@ -225,6 +128,7 @@ impl Session {
             last_seen: None,
             stale: false,
             dirty: false,
+            deleted: false,
         })
     }
 
@@ -246,11 +150,7 @@ impl Session {
         let gap = self
             .last_seen
             .is_some_and(|t| now.duration_since(t).as_secs_f64() > self.config.watchdog);
-        let measurement = Measurement {
-            sequence: m.seq,
-            points: &m.points,
-            depths: m.depths.as_deref(),
-        };
+        let measurement = wire::measurement(m);
         if gap || self.stale {
             // Checked first, so that a refused measurement changes nothing at all.
             if let Err(e) = self.law.check(&self.state, &measurement) {
@@ -290,36 +190,7 @@ impl Session {
     }
 
     fn result(&self, out: &StepOutput, inverse_depths: &[f64]) -> StepResult {
-        let cond = out.conditioning.condition_number;
-        StepResult {
-            session: self.id.clone(),
-            seq: Some(out.sequence),
-            status: status(out.status),
-            twist: wire_twist(&out.twist),
-            image_error: ImageError {
-                norm_px: out.error_norm,
-                rms_px: out.error_rms,
-            },
-            lyapunov: out.lyapunov,
-            lyapunov_decreased: out.lyapunov_decreased,
-            condition_number: cond.is_finite().then_some(cond),
-            min_singular_value: out.conditioning.min_singular_value,
-            slowdown: out.slowdown,
-            saturated: out.saturated,
-            visible_points: out.visible_points as usize,
-            estimator: match out.estimator {
-                EstimatorOutcome::Updated {
-                    prediction: true, ..
-                } => EstimatorStatus::Updated,
-                EstimatorOutcome::Updated {
-                    prediction: false, ..
-                } => EstimatorStatus::TrackingOnly,
-                EstimatorOutcome::Frozen => EstimatorStatus::Frozen,
-                EstimatorOutcome::NotRun => EstimatorStatus::NotRun,
-            },
-            depths: depths_of(inverse_depths),
-            error: None,
-        }
+        wire::step_result(&self.id, out, depths_of(inverse_depths))
     }
 
     /// Sets the desired points; the configuration remembers them (and is persisted).
@@ -376,6 +247,15 @@ impl Session {
         Ok(())
     }
 
+    /// Marks the session deleted (the engine has removed it).
+    pub fn mark_deleted(&mut self) {
+        self.deleted = true;
+    }
+
+    pub fn is_deleted(&self) -> bool {
+        self.deleted
+    }
+
     /// Takes the dirty flag: true if the estimates changed since the last call.
     pub fn take_dirty(&mut self) -> bool {
         std::mem::take(&mut self.dirty)
@@ -403,30 +283,12 @@ impl Session {
             points: self.config.points,
             liveness: self.liveness(),
             steps: self.steps,
-            last_status: self.last.map(|o| status(o.status)),
+            last_status: self.last.map(|o| wire::step_status(o.status)),
             last_rms_px: self.last.map(|o| o.error_rms),
         }
     }
 
     pub fn history(&self, last: usize) -> Vec<HistoryEntry> {
         self.history.last(last)
-    }
-}
-
-fn status(s: Status) -> StepStatus {
-    match s {
-        Status::Tracking => StepStatus::Tracking,
-        Status::Converged => StepStatus::Converged,
-        Status::Frozen => StepStatus::Frozen,
-        Status::Holding => StepStatus::Holding,
-        Status::Singular => StepStatus::Singular,
-        Status::TooFewPoints => StepStatus::TooFewPoints,
-    }
-}
-
-fn wire_twist(t: &Twist) -> proto::Twist {
-    proto::Twist {
-        linear: [t.linear.x, t.linear.y, t.linear.z],
-        angular: [t.angular.x, t.angular.y, t.angular.z],
     }
 }

@@ -8,7 +8,6 @@ use clap::Parser;
 use serde::{Deserialize, Serialize};
 
 use crate::engine::EngineLimits;
-use crate::zenoh_transport::ZenohSettings;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -33,20 +32,90 @@ impl Default for HttpSettings {
     }
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// How the service joins zenoh.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct ZenohDoorSettings {
+pub struct ZenohSettings {
+    /// The zenoh door is open (default).
     pub enabled: bool,
-    #[serde(flatten)]
-    pub zenoh: ZenohSettings,
+    /// `peer` or `client`.
+    pub mode: String,
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
+    pub listen: Vec<String>,
+    /// Endpoints to connect to.
+    pub connect: Vec<String>,
+    /// Multicast scouting (off by default: endpoints are explicit).
+    pub multicast_scouting: bool,
+    /// A zenoh configuration file (JSON5 or YAML), applied first. Its link settings are
+    /// kept: `proto::keys::LINK_TUNING` is applied only without a file.
+    pub config_file: Option<std::path::PathBuf>,
+    /// Key prefix, default `servo`.
+    pub prefix: String,
+    /// Twists with zenoh's express flag: each sent at once in a batch of its own. On by
+    /// default. A large fleet on a busy host does better with it off: zenoh then batches
+    /// what is queued while the link is busy, and still sends at once when it is idle
+    /// (docs/benchmarks.md has both).
+    pub express: bool,
 }
 
-impl Default for ZenohDoorSettings {
+impl Default for ZenohSettings {
     fn default() -> Self {
         Self {
             enabled: true,
-            zenoh: ZenohSettings::default(),
+            mode: "peer".into(),
+            listen: vec!["tcp/127.0.0.1:7447".into()],
+            connect: Vec::new(),
+            multicast_scouting: false,
+            config_file: None,
+            prefix: proto::keys::DEFAULT_PREFIX.into(),
+            express: true,
         }
+    }
+}
+
+impl ZenohSettings {
+    /// The zenoh configuration these settings describe.
+    pub fn to_config(&self) -> anyhow::Result<zenoh::Config> {
+        use anyhow::Context;
+        let mut config = match &self.config_file {
+            Some(path) => zenoh::Config::from_file(path)
+                .map_err(|e| anyhow::anyhow!("{e}"))
+                .with_context(|| format!("reading zenoh config {}", path.display()))?,
+            None => zenoh::Config::default(),
+        };
+        let set = |config: &mut zenoh::Config, key: &str, value: String| {
+            config
+                .insert_json5(key, &value)
+                .map_err(|e| anyhow::anyhow!("zenoh config {key} = {value}: {e}"))
+        };
+        set(&mut config, "mode", serde_json::to_string(&self.mode)?)?;
+        if !self.listen.is_empty() {
+            set(
+                &mut config,
+                "listen/endpoints",
+                serde_json::to_string(&self.listen)?,
+            )?;
+        }
+        if !self.connect.is_empty() {
+            set(
+                &mut config,
+                "connect/endpoints",
+                serde_json::to_string(&self.connect)?,
+            )?;
+        }
+        set(
+            &mut config,
+            "scouting/multicast/enabled",
+            self.multicast_scouting.to_string(),
+        )?;
+        // A zenoh configuration file of the user's owns the link settings; without one the
+        // service applies the tuning both ends share.
+        if self.config_file.is_none() {
+            for (key, value) in proto::keys::LINK_TUNING {
+                set(&mut config, key, value.to_string())?;
+            }
+        }
+        Ok(config)
     }
 }
 
@@ -89,7 +158,7 @@ impl Default for LimitSettings {
 #[serde(default, deny_unknown_fields)]
 pub struct Settings {
     pub http: HttpSettings,
-    pub zenoh: ZenohDoorSettings,
+    pub zenoh: ZenohSettings,
     pub store: StoreSettings,
     pub limits: LimitSettings,
 }
@@ -184,25 +253,25 @@ impl Args {
             s.zenoh.enabled = false;
         }
         if let Some(v) = &self.zenoh_mode {
-            s.zenoh.zenoh.mode = v.clone();
+            s.zenoh.mode = v.clone();
         }
         if !self.zenoh_listen.is_empty() {
-            s.zenoh.zenoh.listen = self.zenoh_listen.clone();
+            s.zenoh.listen = self.zenoh_listen.clone();
         }
         if !self.zenoh_connect.is_empty() {
-            s.zenoh.zenoh.connect = self.zenoh_connect.clone();
+            s.zenoh.connect = self.zenoh_connect.clone();
         }
         if let Some(v) = &self.zenoh_config {
-            s.zenoh.zenoh.config_file = Some(v.clone());
+            s.zenoh.config_file = Some(v.clone());
         }
         if let Some(v) = self.multicast_scouting {
-            s.zenoh.zenoh.multicast_scouting = v;
+            s.zenoh.multicast_scouting = v;
         }
         if let Some(v) = &self.prefix {
-            s.zenoh.zenoh.prefix = v.clone();
+            s.zenoh.prefix = v.clone();
         }
         if let Some(v) = self.zenoh_express {
-            s.zenoh.zenoh.express = v;
+            s.zenoh.express = v;
         }
         if let Some(v) = &self.store {
             s.store.path = Some(v.clone());
@@ -247,8 +316,8 @@ mod tests {
         ]);
         let s = args.settings().unwrap();
         assert_eq!(s.http.listen, SocketAddr::from(([127, 0, 0, 1], 9000)));
-        assert_eq!(s.zenoh.zenoh.prefix, "lab2");
-        assert_eq!(s.zenoh.zenoh.listen, vec!["tcp/127.0.0.1:7500".to_string()]);
+        assert_eq!(s.zenoh.prefix, "lab2");
+        assert_eq!(s.zenoh.listen, vec!["tcp/127.0.0.1:7500".to_string()]);
         assert_eq!(s.store.path, None);
         assert!(toml::from_str::<Settings>("[http]\nlisten = 5\n").is_err());
         assert!(toml::from_str::<Settings>("[nonsense]\n").is_err());
@@ -267,8 +336,29 @@ mod tests {
         let defaults = Settings::default();
         assert_eq!(documented.zenoh, defaults.zenoh);
         assert_eq!(documented.limits, defaults.limits);
-        assert!(defaults.zenoh.zenoh.express);
+        assert!(defaults.zenoh.express);
         let args = Args::parse_from(["servo-server", "--zenoh-express", "false"]);
-        assert!(!args.settings().unwrap().zenoh.zenoh.express);
+        assert!(!args.settings().unwrap().zenoh.express);
+    }
+
+    const WAIT: &str = "transport/link/tx/queue/congestion_control/drop/wait_before_drop";
+
+    #[test]
+    fn the_link_tuning_applies_unless_the_user_gives_a_zenoh_file() {
+        let tuned = ZenohSettings::default().to_config().unwrap();
+        assert_eq!(tuned.get_json(WAIT).unwrap(), "20000");
+        let file = std::env::temp_dir().join(format!("servo-zenoh-{}.json5", std::process::id()));
+        std::fs::write(&file, "{}").unwrap();
+        let own = ZenohSettings {
+            config_file: Some(file.clone()),
+            ..ZenohSettings::default()
+        }
+        .to_config()
+        .unwrap();
+        let _ = std::fs::remove_file(&file);
+        assert_eq!(
+            own.get_json(WAIT).unwrap(),
+            zenoh::Config::default().get_json(WAIT).unwrap()
+        );
     }
 }

@@ -1,11 +1,20 @@
-//! Sessions that survive a restart: configurations, set-points and depth estimates in an
-//! embedded redb database, one JSON record per session.
+//! Sessions that survive a restart: configurations, set-points and depth estimates, one
+//! record per session, written by one thread that owns the disk.
 //!
-//! The engine writes a record when a configuration or set-point changes, the estimates of
-//! changed sessions at a bounded interval, and everything on graceful shutdown. redb commits
-//! are durable (fsynced), so a killed service restarts from its last write.
+//! Nothing on the control path waits for a disk: the engine hands each record to the
+//! [`StoreWriter`] over a channel (under the session's lock, so that the records of one
+//! session reach the disk in the order they were made) and goes on. The writer commits what
+//! has queued up in one transaction; a commit is durable (redb fsyncs), so a killed service
+//! restarts from its last commit. A failed write is logged and counted in `/metrics`.
+//!
+//! [`Disk`] is what the writer writes to: [`RedbDisk`] in the service, anything slower or
+//! failing in tests.
 
 use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc;
+use std::time::SystemTime;
 
 use redb::{Database, ReadableDatabase, ReadableTable, TableDefinition};
 use serde::{Deserialize, Serialize};
@@ -31,9 +40,27 @@ impl PersistedSession {
             inverse_depths: session.estimates().map(<[f64]>::to_vec),
         }
     }
+
+    fn id(&self) -> &str {
+        self.config.id.as_deref().unwrap_or_default()
+    }
 }
 
-pub struct Store {
+/// One change to the stored sessions.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Change {
+    Save(Box<PersistedSession>),
+    Remove(String),
+}
+
+/// Where the writer puts the sessions.
+pub trait Disk: Send + 'static {
+    /// Applies `changes`, in order, durably and all together.
+    fn commit(&mut self, changes: &[Change]) -> Result<(), ServiceError>;
+}
+
+/// The service's disk: an embedded redb database, one JSON record per session.
+pub struct RedbDisk {
     db: Database,
 }
 
@@ -41,7 +68,7 @@ fn storage<E: std::fmt::Display>(e: E) -> ServiceError {
     ServiceError::Storage(e.to_string())
 }
 
-impl Store {
+impl RedbDisk {
     /// Opens (or creates) the database file.
     pub fn open(path: &Path) -> Result<Self, ServiceError> {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -52,36 +79,6 @@ impl Store {
         txn.open_table(SESSIONS).map_err(storage)?;
         txn.commit().map_err(storage)?;
         Ok(Self { db })
-    }
-
-    pub fn save(&self, session: &PersistedSession) -> Result<(), ServiceError> {
-        self.save_all(std::slice::from_ref(session))
-    }
-
-    /// Writes the records in one transaction.
-    pub fn save_all(&self, sessions: &[PersistedSession]) -> Result<(), ServiceError> {
-        if sessions.is_empty() {
-            return Ok(());
-        }
-        let txn = self.db.begin_write().map_err(storage)?;
-        {
-            let mut table = txn.open_table(SESSIONS).map_err(storage)?;
-            for s in sessions {
-                let id = s.config.id.as_deref().unwrap_or_default();
-                let bytes = serde_json::to_vec(s).map_err(storage)?;
-                table.insert(id, bytes.as_slice()).map_err(storage)?;
-            }
-        }
-        txn.commit().map_err(storage)
-    }
-
-    pub fn remove(&self, id: &str) -> Result<(), ServiceError> {
-        let txn = self.db.begin_write().map_err(storage)?;
-        {
-            let mut table = txn.open_table(SESSIONS).map_err(storage)?;
-            table.remove(id).map_err(storage)?;
-        }
-        txn.commit().map_err(storage)
     }
 
     /// Every stored session; unreadable records are skipped with a warning.
@@ -102,15 +99,160 @@ impl Store {
     }
 }
 
+impl Disk for RedbDisk {
+    fn commit(&mut self, changes: &[Change]) -> Result<(), ServiceError> {
+        let txn = self.db.begin_write().map_err(storage)?;
+        {
+            let mut table = txn.open_table(SESSIONS).map_err(storage)?;
+            for change in changes {
+                match change {
+                    Change::Save(s) => {
+                        let bytes = serde_json::to_vec(s).map_err(storage)?;
+                        table.insert(s.id(), bytes.as_slice()).map_err(storage)?;
+                    }
+                    Change::Remove(id) => {
+                        table.remove(id.as_str()).map_err(storage)?;
+                    }
+                }
+            }
+        }
+        txn.commit().map_err(storage)
+    }
+}
+
+/// What the writer is told.
+enum Job {
+    Change(Change),
+    /// Everything changed before this time has been queued: once committed, it is on disk.
+    Mark(SystemTime),
+    /// Answer once everything queued before has been committed.
+    Sync(mpsc::Sender<()>),
+}
+
+/// What the writer has done, for `/metrics`.
+#[derive(Debug, Default)]
+pub struct StoreStats {
+    pub commits: AtomicU64,
+    pub failures: AtomicU64,
+    /// Seconds since the Unix epoch up to which every change is on disk (0: none yet).
+    synced_ms: AtomicU64,
+}
+
+impl StoreStats {
+    /// Up to when (seconds since the Unix epoch) every change is known to be on disk.
+    pub fn synced_seconds(&self) -> f64 {
+        self.synced_ms.load(Ordering::Relaxed) as f64 / 1e3
+    }
+}
+
+/// The handle through which the engine sends records to the writer thread; dropping it
+/// lets the thread finish what is queued and stop.
+pub struct StoreWriter {
+    jobs: mpsc::Sender<Job>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    pub stats: Arc<StoreStats>,
+}
+
+/// Most changes one transaction takes.
+const BATCH: usize = 4096;
+
+impl StoreWriter {
+    /// Starts the thread that owns `disk`.
+    pub fn start(disk: impl Disk) -> Result<Self, ServiceError> {
+        let (jobs, queue) = mpsc::channel();
+        let stats = Arc::new(StoreStats::default());
+        let thread = std::thread::Builder::new()
+            .name("servo-store".into())
+            .spawn({
+                let stats = stats.clone();
+                move || write_until_closed(disk, &queue, &stats)
+            })
+            .map_err(storage)?;
+        Ok(Self {
+            jobs,
+            thread: Some(thread),
+            stats,
+        })
+    }
+
+    /// Queues a change; never blocks.
+    pub fn send(&self, change: Change) {
+        if self.jobs.send(Job::Change(change)).is_err() {
+            tracing::error!("the store writer has stopped: change not saved");
+        }
+    }
+
+    /// Marks that every change made before `at` has been queued.
+    pub fn mark(&self, at: SystemTime) {
+        let _ = self.jobs.send(Job::Mark(at));
+    }
+
+    /// Blocks until everything queued so far is committed (or failed). For shutdown, and
+    /// never on an async worker.
+    pub fn sync(&self) {
+        let (done, wait) = mpsc::channel();
+        if self.jobs.send(Job::Sync(done)).is_ok() {
+            let _ = wait.recv();
+        }
+    }
+}
+
+impl Drop for StoreWriter {
+    fn drop(&mut self) {
+        // Closing the channel ends the thread once the queue is empty.
+        let (closed, _) = mpsc::channel();
+        self.jobs = closed;
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+fn write_until_closed(mut disk: impl Disk, queue: &mpsc::Receiver<Job>, stats: &StoreStats) {
+    let mut changes = Vec::new();
+    let mut marks = Vec::new();
+    let mut syncs = Vec::new();
+    while let Ok(first) = queue.recv() {
+        let mut job = Some(first);
+        while let Some(j) = job.take() {
+            match j {
+                Job::Change(c) => changes.push(c),
+                Job::Mark(at) => marks.push(at),
+                Job::Sync(done) => syncs.push(done),
+            }
+            if changes.len() < BATCH {
+                job = queue.try_recv().ok();
+            }
+        }
+        if !changes.is_empty() {
+            match disk.commit(&changes) {
+                Ok(()) => {
+                    stats.commits.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(e) => {
+                    stats.failures.fetch_add(1, Ordering::Relaxed);
+                    tracing::error!(error = %e, changes = changes.len(), "writing sessions failed");
+                }
+            }
+            changes.clear();
+        }
+        if let Some(at) = marks.drain(..).max() {
+            let ms = at
+                .duration_since(SystemTime::UNIX_EPOCH)
+                .map_or(0, |d| d.as_millis() as u64);
+            stats.synced_ms.fetch_max(ms, Ordering::Relaxed);
+        }
+        for done in syncs.drain(..) {
+            let _ = done.send(());
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    #[test]
-    fn records_survive_reopening() {
-        let dir = std::env::temp_dir().join(format!("servo-store-{}", std::process::id()));
-        let path = dir.join("sessions.redb");
-        let _ = std::fs::remove_file(&path);
+    fn record(id: &str) -> PersistedSession {
         let camera = proto::Camera {
             fx: 800.0,
             fy: 800.0,
@@ -118,21 +260,52 @@ mod tests {
             cy: 240.0,
         };
         let mut config = proto::SessionConfig::new(camera, 4);
-        config.id = Some("a".into());
-        let record = PersistedSession {
+        config.id = Some(id.into());
+        PersistedSession {
             config,
             inverse_depths: Some(vec![2.0, 3.0, 4.0, 5.0]),
-        };
-        {
-            let store = Store::open(&path).unwrap();
-            store.save(&record).unwrap();
-            let mut other = record.clone();
-            other.config.id = Some("b".into());
-            store.save(&other).unwrap();
-            store.remove("b").unwrap();
         }
-        let store = Store::open(&path).unwrap();
-        assert_eq!(store.load_all().unwrap(), vec![record]);
+    }
+
+    #[test]
+    fn records_survive_reopening_in_the_order_they_were_made() {
+        let dir = std::env::temp_dir().join(format!("servo-store-{}", std::process::id()));
+        let path = dir.join("sessions.redb");
+        let _ = std::fs::remove_file(&path);
+        let a = record("a");
+        let mut a_later = a.clone();
+        a_later.inverse_depths = Some(vec![1.0; 4]);
+        {
+            let writer = StoreWriter::start(RedbDisk::open(&path).unwrap()).unwrap();
+            writer.send(Change::Save(Box::new(a.clone())));
+            writer.send(Change::Save(Box::new(record("b"))));
+            writer.send(Change::Remove("b".into()));
+            writer.send(Change::Save(Box::new(a_later.clone())));
+            writer.mark(SystemTime::UNIX_EPOCH + std::time::Duration::from_secs(7));
+            writer.sync();
+            assert!(writer.stats.commits.load(Ordering::Relaxed) >= 1);
+            assert_eq!(writer.stats.synced_seconds(), 7.0);
+        }
+        let disk = RedbDisk::open(&path).unwrap();
+        assert_eq!(disk.load_all().unwrap(), vec![a_later]);
         let _ = std::fs::remove_dir_all(dir);
+    }
+
+    struct Failing;
+    impl Disk for Failing {
+        fn commit(&mut self, _: &[Change]) -> Result<(), ServiceError> {
+            Err(ServiceError::Storage("the disk is full".into()))
+        }
+    }
+
+    #[test]
+    fn a_failed_write_is_counted_and_the_writer_goes_on() {
+        let writer = StoreWriter::start(Failing).unwrap();
+        writer.send(Change::Save(Box::new(record("a"))));
+        writer.sync();
+        writer.send(Change::Save(Box::new(record("b"))));
+        writer.sync();
+        assert_eq!(writer.stats.failures.load(Ordering::Relaxed), 2);
+        assert_eq!(writer.stats.commits.load(Ordering::Relaxed), 0);
     }
 }

@@ -12,21 +12,18 @@ fn intrinsics() -> Intrinsics {
     Intrinsics::new(800.0, 780.0, 320.0, 240.0).unwrap()
 }
 
+/// The law with no limits, no slowdown and no convergence status: the mathematics alone.
 fn config(law: Law, sigma: f64) -> ServoConfig {
     ServoConfig {
-        intrinsics: intrinsics(),
         period: T,
         sigma,
-        law,
         limits: VelocityLimits::NONE,
         singularity: SingularityThresholds {
             slow: 1e9,
             halt: 1e10,
         },
-        hold_samples: 1,
-        actuation_delay: 0.0,
-        filter: None,
         convergence_tolerance: 0.0,
+        ..ServoConfig::new(intrinsics(), law)
     }
 }
 
@@ -36,8 +33,8 @@ fn adaptation(gamma1: f64, gamma2: f64) -> AdaptationConfig {
         gamma2,
         freeze_below: 1e-4,
         min_flow: 1e-6,
-        z_min: 0.05,
         z_max: 5.0,
+        ..AdaptationConfig::default()
     }
 }
 
@@ -177,7 +174,14 @@ fn proposition_1_run(
     goal: &[[f64; 3]],
     steps: usize,
 ) -> Vec<(f64, f64)> {
-    let law = ServoLaw::new(config(Law::KnownDepth, sigma)).unwrap();
+    // The law refuses sigma >= 2. Without limits or slowdown its twist is linear in sigma,
+    // so beyond the bound the model is driven with sigma times the unit-gain twist.
+    let (law_sigma, scale) = if sigma < 2.0 {
+        (sigma, 1.0)
+    } else {
+        (1.0, sigma)
+    };
+    let law = ServoLaw::new(config(Law::KnownDepth, law_sigma)).unwrap();
     let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, start.len(), None).unwrap();
     law.set_desired(&mut state, &pixels(goal)).unwrap();
     let pd = image_plane(&pixels(goal));
@@ -200,7 +204,7 @@ fn proposition_1_run(
             "the step reports V"
         );
         out.push((v, predicted));
-        p = euler_step(&p, &thetas, &step.twist);
+        p = euler_step(&p, &thetas, &step.twist.scaled(scale));
     }
     out.push((lyapunov(&p, &pd), 0.0));
     out
@@ -1008,6 +1012,12 @@ fn invalid_configurations_are_refused() {
             ..base
         },
         ServoConfig { sigma: 0.0, ..base },
+        ServoConfig { sigma: 2.0, ..base },
+        ServoConfig { sigma: 2.5, ..base },
+        ServoConfig {
+            sigma: f64::INFINITY,
+            ..base
+        },
         ServoConfig {
             hold_samples: 0,
             ..base
@@ -1041,6 +1051,13 @@ fn invalid_configurations_are_refused() {
         assert!(ServoLaw::new(bad).is_err(), "{bad:?}");
     }
     let law = ServoLaw::new(base).unwrap();
+    assert!(
+        ServoLaw::new(ServoConfig {
+            sigma: 1.99,
+            ..base
+        })
+        .is_ok()
+    );
     assert!(ServoState::<NonlinearDepthAdaptation>::new(&law, 3, None).is_err());
     assert!(ServoState::<NonlinearDepthAdaptation>::new(&law, 257, None).is_err());
     let adaptive = ServoLaw::new(config(ADAPTIVE, 0.5)).unwrap();
@@ -1057,32 +1074,234 @@ fn invalid_configurations_are_refused() {
     );
 }
 
-#[test]
-fn same_inputs_same_outputs_bit_for_bit() {
-    let run = || {
-        let (law, mut state) = adaptive_state(2.5e4);
-        let mut outputs = Vec::new();
-        for k in 0..20u64 {
-            let px = pixels(&displaced(
+/// The frames of a small adaptive run: the object turned and pushed a little more each sample.
+fn drifting_frames(steps: u64, lateral: f64) -> Vec<Vec<Option<PixelPoint>>> {
+    (0..steps)
+        .map(|k| {
+            let k = k as f64;
+            seen(&pixels(&displaced(
                 &object(0.3),
-                0.005 * k as f64,
-                [0.001 * k as f64, 0.0, 0.003 * k as f64],
-            ));
-            outputs.push(format!(
-                "{:?}",
-                law.step(
-                    &mut state,
-                    &Measurement {
-                        sequence: k,
-                        points: &seen(&px),
-                        depths: None
-                    }
-                )
-            ));
+                0.005 * k,
+                [lateral * k, 0.0, 0.003 * k],
+            )))
+        })
+        .collect()
+}
+
+/// A step's output is a function of the law, the state and the measurement only: another
+/// session stepped in between with other inputs, or a copy of the state taken half way and
+/// stepped on its own, gives the same outputs and the same state bit for bit. (A cache in
+/// the law, or state shared between sessions, would break it.)
+#[test]
+fn a_step_depends_only_on_its_state_and_its_measurement() {
+    let (law, mut alone) = adaptive_state(2.5e4);
+    let (_, mut interleaved) = adaptive_state(2.5e4);
+    let (_, mut other) = adaptive_state(1e3);
+    let mine = drifting_frames(20, 0.001);
+    let theirs = drifting_frames(20, -0.002);
+    let mut copy = None;
+    for (k, (frame, foreign)) in mine.iter().zip(&theirs).enumerate() {
+        let k = k as u64;
+        let expected = law.step(&mut alone, &measurement(k, frame, None));
+        law.step(&mut other, &measurement(k, foreign, None))
+            .unwrap();
+        let got = law.step(&mut interleaved, &measurement(k, frame, None));
+        assert_eq!(format!("{expected:?}"), format!("{got:?}"), "step {k}");
+        if k == 9 {
+            copy = Some(alone.clone());
         }
-        (outputs, format!("{state:?}"))
+    }
+    assert_eq!(alone, interleaved);
+    let mut copy = copy.unwrap();
+    for (k, frame) in mine.iter().enumerate().skip(10) {
+        law.step(&mut copy, &measurement(k as u64, frame, None))
+            .unwrap();
+    }
+    assert_eq!(copy, alone);
+    assert_ne!(alone, other, "the other session really had other inputs");
+}
+
+/// One update of eq. (9) for one point, against the arithmetic done by hand.
+#[test]
+fn one_update_of_eq_9_matches_a_hand_computation() {
+    let config = AdaptationConfig {
+        gamma1: 1e-5,
+        gamma2: 1e3,
+        freeze_below: 1e-4,
+        min_flow: 1e-6,
+        z_min: 0.05,
+        z_max: 10.0,
     };
-    assert_eq!(run(), run());
+    let mut estimator = NonlinearDepthAdaptation::new(config, &[0.5]).unwrap();
+    let twist = Twist {
+        linear: nalgebra::Vector3::new(0.01, -0.02, 0.05),
+        angular: nalgebra::Vector3::new(0.1, 0.2, -0.05),
+    };
+    // f = 800 px, T = 0.08 s, p = (40, -30) px, p~ = (5, -3) px, p(k+1) - p(k) = (1.5, -2).
+    //   c = T (-f v_x + p_x v_z, -f v_y + p_y v_z)            = (-0.48, 1.16)
+    //   B u_R, row x: (p_x p_y / f) w_x - (f + p_x^2 / f) w_y + p_y w_z
+    //       = -1.5 * 0.1 - 802 * 0.2 + (-30)(-0.05)            = -159.05
+    //   B u_R, row y: (f + p_y^2 / f) w_x - (p_x p_y / f) w_y - p_x w_z
+    //       = 801.125 * 0.1 + 1.5 * 0.2 - 40 * (-0.05)          = 82.4125
+    //   d = flow - T B u_R                                      = (14.224, -8.593)
+    //   e = c theta - d, theta = 2                              = (-15.184, 10.913)
+    //   p~^T c = -2.4 - 3.48                                    = -5.88
+    //   gamma2 T c^T e = 1e3 * 0.08 * (7.28832 + 12.65908)      = 1595.792
+    //   theta' = 2 + 1e-5 (-5.88 - 1595.792)                    = 1.98398328
+    let outcome = estimator.update(&Transition {
+        focal: 800.0,
+        period: 0.08,
+        points: &[[40.0, -30.0]],
+        errors: &[[5.0, -3.0]],
+        flow: Some(&[[1.5, -2.0]]),
+        usable: &[true],
+        twist: &twist,
+    });
+    assert_eq!(
+        outcome,
+        EstimatorOutcome::Updated {
+            points: 1,
+            prediction: true
+        }
+    );
+    let theta = estimator.inverse_depths()[0];
+    assert!((theta - 1.98398328).abs() < 1e-12, "theta {theta}");
+    // Without the prediction term (after a gap) only p~^T c moves it: 2 - 5.88e-5.
+    estimator.reset();
+    estimator.update(&Transition {
+        focal: 800.0,
+        period: 0.08,
+        points: &[[40.0, -30.0]],
+        errors: &[[5.0, -3.0]],
+        flow: None,
+        usable: &[true],
+        twist: &twist,
+    });
+    let theta = estimator.inverse_depths()[0];
+    assert!((theta - (2.0 - 5.88e-5)).abs() < 1e-12, "theta {theta}");
+}
+
+/// The lagged law (the paper's experiment): at step k, after u(k), the update uses p(k),
+/// p~(k), u(k) and p(k) - p(k-1). Checked against the estimator run on exactly those.
+#[test]
+fn the_lagged_law_updates_from_the_last_displacement_and_the_new_twist() {
+    let lagged = Law::Adaptive {
+        difference: FlowDifference::Lagged,
+    };
+    let law = ServoLaw::new(config(lagged, 0.2)).unwrap();
+    let estimator = NonlinearDepthAdaptation::new(adaptation(1e-5, 2e4), &[0.2; 12]).unwrap();
+    let mut reference = estimator.clone();
+    let mut state = ServoState::new(&law, 12, Some(estimator)).unwrap();
+    let goal = pixels(&displaced(&object(0.3), 0.1, [0.02, 0.0, 0.1]));
+    law.set_desired(&mut state, &goal).unwrap();
+    let frames = drifting_frames(2, 0.002);
+    let first = law
+        .step(&mut state, &measurement(0, &frames[0], None))
+        .unwrap();
+    assert_eq!(
+        first.estimator,
+        EstimatorOutcome::NotRun,
+        "nothing to difference yet"
+    );
+    let second = law
+        .step(&mut state, &measurement(1, &frames[1], None))
+        .unwrap();
+    assert!(matches!(
+        second.estimator,
+        EstimatorOutcome::Updated {
+            points: 12,
+            prediction: true
+        }
+    ));
+    let p0 = image_plane(&to_plain(&frames[0]));
+    let p1 = image_plane(&to_plain(&frames[1]));
+    let pd = image_plane(&goal);
+    let flow: Vec<ImagePoint> = p1
+        .iter()
+        .zip(&p0)
+        .map(|(a, b)| [a[0] - b[0], a[1] - b[1]])
+        .collect();
+    reference.update(&Transition {
+        focal: intrinsics().focal(),
+        period: T,
+        points: &p1,
+        errors: &errors(&p1, &pd),
+        flow: Some(&flow),
+        usable: &[true; 12],
+        twist: &second.twist,
+    });
+    assert_eq!(state.inverse_depths(), reference.inverse_depths());
+    assert_ne!(
+        state.inverse_depths(),
+        &[5.0; 12][..],
+        "the estimates moved"
+    );
+}
+
+fn to_plain(frame: &[Option<PixelPoint>]) -> Vec<PixelPoint> {
+    frame.iter().map(|p| p.unwrap()).collect()
+}
+
+/// Depths that the law does not use are still checked: nonsense is refused whatever the
+/// law, and valid depths change nothing for a law that estimates or fixes them.
+#[test]
+fn depths_are_checked_by_every_law_and_used_only_by_known_depth() {
+    let fixed = Law::FixedDepth {
+        depth: 0.3,
+        at: InteractionAt::Current,
+    };
+    let start = object(0.3);
+    let goal = pixels(&displaced(&start, 0.1, [0.02, 0.0, 0.1]));
+    let all = seen(&pixels(&start));
+    let true_depths = depths_of(&start);
+    let mut negative = true_depths.clone();
+    negative[0] = Some(-1.0);
+    let mut infinite = true_depths.clone();
+    infinite[3] = Some(f64::INFINITY);
+    for law_kind in [ADAPTIVE, fixed] {
+        let law = ServoLaw::new(config(law_kind, 0.2)).unwrap();
+        let estimator = (law_kind == ADAPTIVE)
+            .then(|| NonlinearDepthAdaptation::new(adaptation(1e-5, 2e4), &[0.2; 12]).unwrap());
+        let mut with = ServoState::new(&law, 12, estimator).unwrap();
+        law.set_desired(&mut with, &goal).unwrap();
+        let mut without = with.clone();
+        let snapshot = with.clone();
+        for (bad, expected) in [
+            (
+                &negative[..],
+                InputError::InvalidDepth {
+                    index: 0,
+                    value: -1.0,
+                },
+            ),
+            (
+                &infinite[..],
+                InputError::InvalidDepth {
+                    index: 3,
+                    value: f64::INFINITY,
+                },
+            ),
+            (
+                &true_depths[..5],
+                InputError::DepthCount {
+                    expected: 12,
+                    got: 5,
+                },
+            ),
+        ] {
+            assert_eq!(
+                law.step(&mut with, &measurement(0, &all, Some(bad))),
+                Err(expected),
+                "{law_kind:?}"
+            );
+            assert_eq!(with, snapshot, "{law_kind:?}: a refusal changed the state");
+        }
+        let a = law
+            .step(&mut with, &measurement(0, &all, Some(&true_depths)))
+            .unwrap();
+        let b = law.step(&mut without, &measurement(0, &all, None)).unwrap();
+        assert_eq!(a, b, "{law_kind:?}: valid depths are ignored");
+    }
 }
 
 #[test]

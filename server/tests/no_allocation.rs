@@ -82,33 +82,24 @@ fn a_step_allocates_nothing() {
     ];
     for kind in laws {
         for n in [4usize, 12, 64] {
+            let intrinsics = Intrinsics::new(800.0, 800.0, 320.0, 240.0).unwrap();
             let law = ServoLaw::new(ServoConfig {
-                intrinsics: Intrinsics::new(800.0, 800.0, 320.0, 240.0).unwrap(),
-                period: 0.08,
-                sigma: 0.1,
-                law: kind,
-                limits: VelocityLimits {
-                    max_linear: 0.1,
-                    max_angular: 0.5,
-                },
                 singularity: SingularityThresholds {
                     slow: 1e4,
                     halt: 1e6,
                 },
-                hold_samples: 1,
                 actuation_delay: 0.05,
                 filter: Some(LowPass::new(0.3).unwrap()),
                 convergence_tolerance: 0.01,
+                ..ServoConfig::new(intrinsics, kind)
             })
             .unwrap();
             let estimator = matches!(kind, Law::Adaptive { .. }).then(|| {
                 let cfg = AdaptationConfig {
-                    gamma1: 1e-5,
-                    gamma2: 2e5,
                     freeze_below: 1e-4,
                     min_flow: 1e-6,
-                    z_min: 0.05,
                     z_max: 5.0,
+                    ..AdaptationConfig::default()
                 };
                 NonlinearDepthAdaptation::new(cfg, &vec![0.2; n]).unwrap()
             });

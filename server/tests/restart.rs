@@ -3,8 +3,7 @@
 
 mod support;
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
 use servo_client::Client;
@@ -24,33 +23,21 @@ impl Drop for Server {
 
 /// Starts the binary and waits (at most 20 s) for its ready line.
 fn spawn(store: &std::path::Path) -> Server {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_servo-server"))
+    let mut command = Command::new(env!("CARGO_BIN_EXE_servo-server"));
+    command
         .args(["--http-listen", "127.0.0.1:0", "--zenoh-listen"])
-        .arg(format!("tcp/127.0.0.1:{}", free_port()))
+        .arg(servo_testkit::zenoh_endpoint(free_port()))
+        .args(["--multicast-scouting", "false"])
         .arg("--store")
         .arg(store)
         .args(["--flush-interval", "0.1"])
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("servo-server starts");
-    let stdout = child.stdout.take().expect("stdout");
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if let Some(rest) = line.strip_prefix("servo-server ready http=") {
-                let addr = rest
-                    .split_whitespace()
-                    .next()
-                    .unwrap_or_default()
-                    .to_string();
-                let _ = tx.send(addr);
-            }
-        }
-    });
-    let addr = rx
-        .recv_timeout(Duration::from_secs(20))
-        .expect("ready line within 20 s");
+        .env("RUST_LOG", "warn");
+    let (child, ready) = servo_testkit::spawn_until_ready(
+        &mut command,
+        "servo-server ready ",
+        Duration::from_secs(20),
+    );
+    let addr = servo_testkit::http_of_ready_line(&ready).expect("HTTP is on");
     Server {
         child,
         http: format!("http://{addr}"),
@@ -73,6 +60,39 @@ fn terminate(mut server: Server) {
         assert!(Instant::now() < end, "no exit within 15 s of SIGTERM");
         std::thread::sleep(Duration::from_millis(20));
     }
+}
+
+/// `servo_store_synced_seconds` from the service's `/metrics`.
+async fn synced_seconds(base: &str) -> f64 {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let addr = base.trim_start_matches("http://");
+    let mut stream = tokio::net::TcpStream::connect(addr).await.expect("connect");
+    let request = format!("GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
+    stream.write_all(request.as_bytes()).await.expect("write");
+    let mut response = String::new();
+    tokio::time::timeout(Duration::from_secs(5), stream.read_to_string(&mut response))
+        .await
+        .expect("an answer in time")
+        .expect("read");
+    response
+        .lines()
+        .find_map(|l| l.strip_prefix("servo_store_synced_seconds "))
+        .and_then(|v| v.trim().parse().ok())
+        .expect("the store's metrics")
+}
+
+/// Waits until the store has committed every change made before now.
+async fn wait_until_synced(base: &str) {
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64();
+    assert!(
+        eventually(Duration::from_secs(10), async || synced_seconds(base).await
+            > now)
+        .await,
+        "the store caught up within 10 s"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread")]
@@ -112,8 +132,9 @@ async fn sessions_survive_a_kill_and_a_graceful_restart() {
         "the estimates moved: {:?}",
         before.depths
     );
-    // Past the flush interval, then SIGKILL: nothing graceful.
-    tokio::time::sleep(Duration::from_millis(600)).await;
+    // Until the store says everything changed by now is on disk, then SIGKILL: nothing
+    // graceful.
+    wait_until_synced(&server.http).await;
     drop(server);
 
     let server = spawn(&store);
@@ -143,6 +164,7 @@ async fn sessions_survive_a_kill_and_a_graceful_restart() {
     assert_eq!(restored.depths, last.depths);
     assert_eq!(restored.setpoint, Some(goal.points));
     client.delete("kept").await.unwrap();
+    wait_until_synced(&server.http).await;
     drop(server);
     let server = spawn(&store);
     let client = Client::http(&server.http, None).unwrap();

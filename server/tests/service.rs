@@ -6,6 +6,7 @@ mod support;
 
 use std::time::Duration;
 
+use proto::ErrorCode;
 use proto::{Liveness, StepStatus};
 use servo_client::{Client, ClientError, ZenohOptions};
 use support::*;
@@ -364,13 +365,13 @@ async fn invalid_zenoh_input_gets_a_rejection_with_a_zero_twist() {
         .unwrap();
     assert_eq!(r.status, StepStatus::Rejected);
     assert_eq!(r.twist, proto::Twist::ZERO);
-    assert_eq!(r.error.as_ref().unwrap().code, "bad_json");
+    assert_eq!(r.error.as_ref().unwrap().code, ErrorCode::BadJson);
 
     // A well-formed measurement with the wrong point count.
     let mut m = measurement(0, 0.01);
     m.points.pop();
     match zenoh.step("z", &m, STEP_TIMEOUT).await {
-        Err(ClientError::Rejected { code, .. }) => assert_eq!(code, "invalid_input"),
+        Err(ClientError::Rejected { code, .. }) => assert_eq!(code, ErrorCode::InvalidInput),
         other => panic!("{other:?}"),
     }
     // An unknown session.
@@ -475,7 +476,7 @@ async fn compact_messages_step_exactly_as_json_and_broken_ones_are_refused() {
         .step("compact", &measurement(9, 0.0), STEP_TIMEOUT)
         .await;
     assert!(
-        matches!(&repeated, Err(ClientError::Rejected { code, .. }) if code == "invalid_input"),
+        matches!(&repeated, Err(ClientError::Rejected { code, .. }) if *code == ErrorCode::InvalidInput),
         "{repeated:?}"
     );
     assert_eq!(next_encoding().await, result_encoding);
@@ -507,14 +508,14 @@ async fn compact_messages_step_exactly_as_json_and_broken_ones_are_refused() {
         assert_eq!(r.status, StepStatus::Rejected);
         assert_eq!(r.seq, seq);
         assert_eq!(r.twist, proto::Twist::ZERO);
-        assert_eq!(r.error.as_ref().unwrap().code, "bad_compact");
+        assert_eq!(r.error.as_ref().unwrap().code, ErrorCode::BadCompact);
         // Bytes the service cannot read are answered in JSON: their flags are not to be
         // trusted.
         assert_eq!(next_encoding().await, "application/json");
     }
     // JSON sent as compact is refused too, not guessed at.
     let r = put_as_compact(serde_json::to_vec(&measurement(10, 0.0)).unwrap()).await;
-    assert_eq!(r.error.as_ref().unwrap().code, "bad_compact");
+    assert_eq!(r.error.as_ref().unwrap().code, ErrorCode::BadCompact);
     assert_eq!(next_encoding().await, "application/json");
     // What the compact form cannot carry never leaves the client.
     let mut uneven = measurement(10, 0.0);
@@ -625,7 +626,7 @@ async fn the_bearer_token_guards_every_v1_route() {
     assert_eq!(with.list().await.unwrap().sessions.len(), 1);
     let without = Client::http(base, None).unwrap();
     assert!(
-        matches!(without.list().await, Err(ClientError::Rejected { code, .. }) if code == "unauthorized")
+        matches!(without.list().await, Err(ClientError::Rejected { code, .. }) if code == ErrorCode::Unauthorized)
     );
     running.service.shutdown().await.unwrap();
 }
@@ -634,6 +635,7 @@ async fn the_bearer_token_guards_every_v1_route() {
 async fn silence_and_a_departed_robot_make_the_session_stale() {
     let running = start(|_| {}).await;
     let zenoh = zenoh_client(&running.zenoh).await;
+    // The background sweep marks a silent session stale.
     let mut c = config("w");
     c.watchdog = 0.2;
     zenoh.create(&c).await.unwrap();
@@ -641,11 +643,6 @@ async fn silence_and_a_departed_robot_make_the_session_stale() {
         .step("w", &measurement(0, 0.02), STEP_TIMEOUT)
         .await
         .unwrap();
-    let r = zenoh
-        .step("w", &measurement(1, 0.019), STEP_TIMEOUT)
-        .await
-        .unwrap();
-    assert_eq!(r.estimator, proto::EstimatorStatus::Updated);
     assert!(
         eventually(Duration::from_secs(3), async || zenoh
             .state("w")
@@ -655,13 +652,35 @@ async fn silence_and_a_departed_robot_make_the_session_stale() {
             == Liveness::Stale)
         .await
     );
-    // After the silence the displacement is not trusted: tracking term only.
+    // After a silence the displacement is not trusted: tracking term only. The silence is
+    // the engine's clock moved past the watchdog, so that no step of the test races it.
+    let mut c = config("quiet");
+    c.watchdog = 60.0;
+    zenoh.create(&c).await.unwrap();
+    zenoh
+        .step("quiet", &measurement(0, 0.02), STEP_TIMEOUT)
+        .await
+        .unwrap();
     let r = zenoh
-        .step("w", &measurement(2, 0.018), STEP_TIMEOUT)
+        .step("quiet", &measurement(1, 0.019), STEP_TIMEOUT)
+        .await
+        .unwrap();
+    assert_eq!(r.estimator, proto::EstimatorStatus::Updated);
+    let later = std::time::Instant::now() + Duration::from_secs(61);
+    assert!(running.service.engine.sweep_watchdogs(later) >= 1);
+    assert_eq!(
+        zenoh.state("quiet").await.unwrap().liveness,
+        Liveness::Stale
+    );
+    let r = zenoh
+        .step("quiet", &measurement(2, 0.018), STEP_TIMEOUT)
         .await
         .unwrap();
     assert_eq!(r.estimator, proto::EstimatorStatus::TrackingOnly);
-    assert_eq!(zenoh.state("w").await.unwrap().liveness, Liveness::Active);
+    assert_eq!(
+        zenoh.state("quiet").await.unwrap().liveness,
+        Liveness::Active
+    );
 
     // A robot's liveliness token: the session goes stale the moment it is dropped.
     let mut c = config("alive");
@@ -707,7 +726,7 @@ async fn limits_protect_the_service_and_openapi_lists_every_route() {
     big.points = 9;
     big.setpoint = None;
     assert!(
-        matches!(client.create(&big).await, Err(ClientError::Rejected { code, .. }) if code == "limit_reached")
+        matches!(client.create(&big).await, Err(ClientError::Rejected { code, .. }) if code == ErrorCode::LimitReached)
     );
     client.create(&config("two")).await.unwrap();
     let (s, b) = raw(
@@ -746,5 +765,279 @@ async fn limits_protect_the_service_and_openapi_lists_every_route() {
             "{schema} missing"
         );
     }
+    running.service.shutdown().await.unwrap();
+}
+
+/// What the zenoh door answers a raw `get` on `key` with `payload`: the error code of an
+/// error reply, or `None` for a good one.
+async fn zenoh_query_code(session: &zenoh::Session, key: &str, payload: &str) -> Option<ErrorCode> {
+    let mut get = session.get(key).timeout(STEP_TIMEOUT);
+    if !payload.is_empty() {
+        get = get.payload(payload.to_string());
+    }
+    let replies = get.await.expect("the query is sent");
+    let reply = tokio::time::timeout(STEP_TIMEOUT, replies.recv_async())
+        .await
+        .expect("an answer in time")
+        .expect("one reply");
+    match reply.result() {
+        Ok(_) => None,
+        Err(e) => {
+            let body: proto::ErrorBody = serde_json::from_slice(&e.payload().to_bytes())
+                .unwrap_or_else(|e| panic!("{key}: the error reply is an ErrorBody: {e}"));
+            Some(body.error.code)
+        }
+    }
+}
+
+/// Every fault, once through each door: the two doors give the same code, and none of them
+/// changes the session.
+#[tokio::test(flavor = "multi_thread")]
+async fn each_fault_gets_the_same_code_through_both_doors() {
+    let running = start(|_| {}).await;
+    let base = &running.http;
+    let zenoh = zenoh_client(&running.zenoh).await;
+    let session = zenoh.zenoh_transport().unwrap().session().clone();
+    zenoh.create(&config("f")).await.unwrap();
+    zenoh
+        .step("f", &measurement(0, 0.01), STEP_TIMEOUT)
+        .await
+        .unwrap();
+    let before = zenoh.state("f").await.unwrap();
+    let mut too_stiff = config("f");
+    too_stiff.sigma = 2.5;
+    let too_stiff = serde_json::to_string(&too_stiff).unwrap();
+    let two_points = r#"{"points": [[1, 2], [3, 4]]}"#;
+
+    // (what, HTTP method and path, zenoh key, body, code)
+    let queries: Vec<(&str, &str, &str, &str, String, ErrorCode)> = vec![
+        (
+            "config not JSON",
+            "PUT",
+            "/v1/sessions/f",
+            "servo/sessions/f/config",
+            "{\"camera\":".into(),
+            ErrorCode::BadJson,
+        ),
+        (
+            "config of the wrong shape",
+            "PUT",
+            "/v1/sessions/f",
+            "servo/sessions/f/config",
+            "{\"points\": 8, \"sigmaa\": 1}".into(),
+            ErrorCode::InvalidConfig,
+        ),
+        (
+            "sigma past Proposition 1",
+            "PUT",
+            "/v1/sessions/f",
+            "servo/sessions/f/config",
+            too_stiff.clone(),
+            ErrorCode::InvalidConfig,
+        ),
+        (
+            "set-point not JSON",
+            "PUT",
+            "/v1/sessions/f/setpoint",
+            "servo/sessions/f/setpoint",
+            "[[".into(),
+            ErrorCode::BadJson,
+        ),
+        (
+            "set-point of the wrong shape",
+            "PUT",
+            "/v1/sessions/f/setpoint",
+            "servo/sessions/f/setpoint",
+            "{\"points\": 3}".into(),
+            ErrorCode::InvalidInput,
+        ),
+        (
+            "set-point of two points",
+            "PUT",
+            "/v1/sessions/f/setpoint",
+            "servo/sessions/f/setpoint",
+            two_points.into(),
+            ErrorCode::InvalidInput,
+        ),
+        (
+            "set-point without a body",
+            "PUT",
+            "/v1/sessions/f/setpoint",
+            "servo/sessions/f/setpoint",
+            String::new(),
+            ErrorCode::BadJson,
+        ),
+        (
+            "set-point of no session",
+            "PUT",
+            "/v1/sessions/ghost/setpoint",
+            "servo/sessions/ghost/setpoint",
+            serde_json::to_string(&proto::Setpoint { points: scene(0.0) }).unwrap(),
+            ErrorCode::UnknownSession,
+        ),
+        (
+            "state of no session",
+            "GET",
+            "/v1/sessions/ghost",
+            "servo/sessions/ghost/state",
+            String::new(),
+            ErrorCode::UnknownSession,
+        ),
+        (
+            "reset of no session",
+            "POST",
+            "/v1/sessions/ghost/reset",
+            "servo/sessions/ghost/reset",
+            String::new(),
+            ErrorCode::UnknownSession,
+        ),
+        (
+            "delete of no session",
+            "DELETE",
+            "/v1/sessions/ghost",
+            "servo/sessions/ghost/delete",
+            String::new(),
+            ErrorCode::UnknownSession,
+        ),
+        (
+            "history of no session",
+            "GET",
+            "/v1/sessions/ghost/history",
+            "servo/sessions/ghost/history",
+            String::new(),
+            ErrorCode::UnknownSession,
+        ),
+    ];
+    for (what, method, path, key, body, code) in &queries {
+        let (_, http) = raw(base, method, path, JSON, body).await;
+        let over_zenoh = zenoh_query_code(&session, key, body).await;
+        assert_eq!(code_of(&http), code.as_str(), "{what} over HTTP: {http}");
+        assert_eq!(over_zenoh, Some(*code), "{what} over zenoh");
+    }
+    // History parameters: a query string over HTTP, a payload over zenoh.
+    let (_, http) = raw(base, "GET", "/v1/sessions/f/history?last=minus", "", "").await;
+    let over_zenoh =
+        zenoh_query_code(&session, "servo/sessions/f/history", r#"{"last": "minus"}"#).await;
+    assert_eq!(code_of(&http), "bad_query");
+    assert_eq!(over_zenoh, Some(ErrorCode::BadQuery));
+    let (_, http) = raw(base, "GET", "/v1/sessions/f/history?last=2&first=1", "", "").await;
+    let over_zenoh =
+        zenoh_query_code(&session, "servo/sessions/f/history", r#"{"first": 1}"#).await;
+    assert_eq!(code_of(&http), "bad_query");
+    assert_eq!(over_zenoh, Some(ErrorCode::BadQuery));
+    // Creating with a gain past the bound: refused through POST too, with the reason.
+    let (status, http) = raw(
+        base,
+        "POST",
+        "/v1/sessions",
+        JSON,
+        &too_stiff.replace("\"id\":\"f\"", "\"id\":\"g\""),
+    )
+    .await;
+    assert_eq!((status, code_of(&http).as_str()), (422, "invalid_config"));
+    assert!(http.contains("sigma"), "{http}");
+
+    // Measurements: an HTTP answer, or a rejected result on the twist key.
+    let mut results = zenoh
+        .subscribe("f", Duration::from_millis(50))
+        .await
+        .unwrap();
+    let mut negative_depth = measurement(1, 0.009);
+    negative_depth.depths = Some(vec![Some(-1.0); 8]);
+    let negative_depth = serde_json::to_string(&negative_depth).unwrap();
+    let measurements: Vec<(&str, String, ErrorCode)> = vec![
+        (
+            "not JSON",
+            "{\"seq\": 1, \"points\": [".into(),
+            ErrorCode::BadJson,
+        ),
+        (
+            "of the wrong shape",
+            "{\"seq\": 1}".into(),
+            ErrorCode::InvalidInput,
+        ),
+        (
+            "with a negative depth",
+            negative_depth,
+            ErrorCode::InvalidInput,
+        ),
+        (
+            "of two points",
+            r#"{"seq": 1, "points": [[1, 2], [3, 4]]}"#.into(),
+            ErrorCode::InvalidInput,
+        ),
+    ];
+    for (what, body, code) in &measurements {
+        let (_, http) = raw(base, "POST", "/v1/sessions/f/measurements", JSON, body).await;
+        session
+            .put("servo/sessions/f/features", body.clone())
+            .await
+            .unwrap();
+        let r = tokio::time::timeout(STEP_TIMEOUT, results.next())
+            .await
+            .expect("a result in time")
+            .expect("the stream is open");
+        assert_eq!(
+            code_of(&http),
+            code.as_str(),
+            "measurement {what} over HTTP: {http}"
+        );
+        assert_eq!(
+            r.status,
+            StepStatus::Rejected,
+            "measurement {what} over zenoh"
+        );
+        assert_eq!(r.twist, proto::Twist::ZERO);
+        assert_eq!(
+            r.error.map(|e| e.code),
+            Some(*code),
+            "measurement {what} over zenoh"
+        );
+    }
+
+    let after = zenoh.state("f").await.unwrap();
+    assert_eq!(
+        after.config, before.config,
+        "no fault changed the configuration"
+    );
+    assert_eq!(after.setpoint, before.setpoint);
+    assert_eq!(after.steps, before.steps);
+    assert_eq!(after.depths, before.depths);
+    assert!(
+        zenoh.state("g").await.is_err(),
+        "the refused creation left nothing"
+    );
+    zenoh.close().await;
+    running.service.shutdown().await.unwrap();
+}
+
+/// A configuration without a set-point keeps the one the session has, through either door;
+/// one with a set-point replaces it.
+#[tokio::test(flavor = "multi_thread")]
+async fn reconfiguring_without_a_setpoint_keeps_the_setpoint() {
+    let running = start(|_| {}).await;
+    let http = Client::http(&running.http, None).unwrap();
+    let zenoh = zenoh_client(&running.zenoh).await;
+    http.create(&config("keep")).await.unwrap();
+    let moved = proto::Setpoint {
+        points: scene(0.004),
+    };
+    http.set_setpoint("keep", &moved).await.unwrap();
+    let mut no_setpoint = config("keep");
+    no_setpoint.setpoint = None;
+    no_setpoint.sigma = 0.3;
+    for client in [&http, &zenoh] {
+        let info = client.configure("keep", &no_setpoint).await.unwrap();
+        assert_eq!(info.config.sigma, 0.3);
+        assert_eq!(info.setpoint, Some(moved.points.clone()));
+        assert_eq!(
+            client.state("keep").await.unwrap().setpoint,
+            Some(moved.points.clone())
+        );
+    }
+    let replaced = config("keep");
+    let info = http.configure("keep", &replaced).await.unwrap();
+    assert_eq!(info.setpoint, replaced.setpoint);
+    zenoh.close().await;
     running.service.shutdown().await.unwrap();
 }

@@ -98,8 +98,8 @@ async fn main() -> anyhow::Result<()> {
             let mut settings = servo_server::settings::Settings::default();
             settings.http.enabled = false;
             settings.store.path = None;
-            settings.zenoh.zenoh.listen = vec![endpoint.clone()];
-            settings.zenoh.zenoh.prefix = args.prefix.clone();
+            settings.zenoh.listen = vec![endpoint.clone()];
+            settings.zenoh.prefix = args.prefix.clone();
             embedded = Some(
                 servo_server::service::Service::start(&settings)
                     .await

@@ -159,14 +159,8 @@ mod tests {
     use super::*;
 
     fn reference() -> serde_json::Value {
-        let path = concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../shared/reference/puma560_reference.json"
-        );
-        serde_json::from_str(
-            &std::fs::read_to_string(path).expect("the reference file in ../shared"),
-        )
-        .unwrap()
+        // Corke's Robotics Toolbox for Python 1.5.0; tests/data/README.md says how it was made.
+        serde_json::from_str(include_str!("../tests/data/puma560_reference.json")).unwrap()
     }
 
     fn joints(v: &serde_json::Value) -> Joints {

@@ -6,24 +6,17 @@ use std::time::Duration;
 use nalgebra::{Isometry3, Translation3};
 use servo_client::{Client, ZenohOptions};
 use servo_server::service::Service;
-use servo_server::settings::Settings;
 use sim_robot::noise::Gaussian;
 use sim_robot::puma560::QD_MAX;
 use sim_robot::run::{Pace, run};
 use sim_robot::scenario::Scenario;
 
 async fn service() -> (Service, Client) {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let mut s = Settings::default();
+    let port = servo_testkit::free_port();
+    let mut s = servo_testkit::loopback_settings(0, port);
     s.http.enabled = false;
-    s.store.path = None;
-    s.zenoh.zenoh.listen = vec![format!("tcp/127.0.0.1:{port}")];
     let service = Service::start(&s).await.unwrap();
-    let client = Client::zenoh(&ZenohOptions::connect(format!("tcp/127.0.0.1:{port}")))
+    let client = Client::zenoh(&ZenohOptions::connect(servo_testkit::zenoh_endpoint(port)))
         .await
         .unwrap();
     (service, client)
@@ -128,22 +121,52 @@ async fn servoing_goes_on_with_points_out_of_view() {
     service.shutdown().await.unwrap();
 }
 
+/// The service goes away in the middle of a run: from the first measurement that gets no
+/// twist on, every joint is at rest and the arm does not move.
 #[tokio::test(flavor = "multi_thread")]
 async fn without_twists_the_arm_stops() {
-    let nowhere = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let client = Client::http(&format!("http://127.0.0.1:{nowhere}"), None).unwrap();
+    let (service, client) = service().await;
     let mut s = Scenario::load("paper-fig2").unwrap();
-    s.duration = 0.4;
-    // Configuring needs the service: nothing runs at all.
+    s.duration = 2.0;
+    let robot = tokio::spawn(async move {
+        run(
+            &client,
+            "silent",
+            &s,
+            Pace::RealTime,
+            Duration::from_millis(40),
+        )
+        .await
+    });
+    let engine = service.engine.clone();
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    while engine.info("silent").map_or(0, |i| i.steps) < 5 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the robot never stepped"
+        );
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    service.shutdown().await.unwrap();
+    let outcome = robot.await.unwrap().unwrap();
+    let records = &outcome.records;
+    let silent = records
+        .iter()
+        .position(|r| r.status == "no_twist")
+        .expect("measurements after the service went away get no twist");
+    assert!(silent >= 5 && silent < records.len());
     assert!(
-        run(&client, "x", &s, Pace::Fast, Duration::from_millis(50))
-            .await
-            .is_err()
+        records[..silent]
+            .iter()
+            .any(|r| r.qd.iter().any(|v| *v != 0.0)),
+        "the arm was moving before"
     );
+    for (before, r) in records[silent - 1..].iter().zip(&records[silent..]) {
+        assert_eq!(r.status, "no_twist", "t {}", r.t);
+        assert_eq!(r.qd, [0.0; 6], "t {}: a joint moved", r.t);
+        assert_eq!(r.q, before.q, "t {}: the arm moved", r.t);
+    }
+    assert_eq!(outcome.summary.timeouts as usize, records.len() - silent);
 }
 
 #[tokio::test(flavor = "multi_thread")]

@@ -1,20 +1,11 @@
 //! Helpers for the end-to-end tests: find (or build) the real binaries, start them on
 //! loopback with free ports and multicast scouting off, and stop them whatever happens.
 
-use std::io::{BufRead, BufReader};
-use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
 use std::time::Duration;
 
-/// A loopback port nobody listens on right now.
-pub fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free port")
-}
+pub use servo_testkit::free_port;
 
 /// The workspace's binary `name`, brought up to date once per test run (a no-op when
 /// `cargo test --workspace` has just built it, and no stale binary when only this crate's
@@ -39,7 +30,7 @@ pub fn binary(name: &str) -> PathBuf {
             "-p",
             "sim-robot",
             "-p",
-            "servo-e2e",
+            "servo-bench",
         ]);
         if dir.file_name().is_some_and(|p| p == "release") {
             build.arg("--release");
@@ -98,27 +89,15 @@ pub fn server(http_port: u16, zenoh_port: u16, store: Option<&Path>) -> Server {
         .arg("--zenoh-listen")
         .arg(format!("tcp/127.0.0.1:{zenoh_port}"))
         .args(["--multicast-scouting", "false", "--flush-interval", "0.2"])
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped());
+        .env("RUST_LOG", "warn");
     match store {
         Some(path) => cmd.arg("--store").arg(path),
         None => cmd.arg("--no-store"),
     };
-    let mut child = cmd.spawn().expect("servo-server starts");
-    let stdout = child.stdout.take().expect("stdout");
-    let (tx, rx) = mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if line.starts_with("servo-server ready") {
-                let _ = tx.send(());
-            }
-        }
-    });
-    let process = Process { child };
-    rx.recv_timeout(Duration::from_secs(30))
-        .expect("servo-server ready within 30 s");
+    let (child, _) =
+        servo_testkit::spawn_until_ready(&mut cmd, "servo-server ready", Duration::from_secs(30));
     Server {
-        process,
+        process: Process { child },
         http: format!("http://127.0.0.1:{http_port}"),
         zenoh: format!("tcp/127.0.0.1:{zenoh_port}"),
     }

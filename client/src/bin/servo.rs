@@ -255,7 +255,9 @@ async fn command(cli: &Cli, client: &Client) -> Result<(), Failure> {
         Command::Setpoint { id, file } => {
             client.set_setpoint(id, &parse_setpoint(file)?).await?;
             if cli.json {
-                print_json(&serde_json::json!({"setpoint": id}))
+                print_json(&proto::SetpointAccepted {
+                    setpoint: id.clone(),
+                })
             } else {
                 println!("set-point of {id} set")
             }
@@ -263,7 +265,9 @@ async fn command(cli: &Cli, client: &Client) -> Result<(), Failure> {
         Command::Delete { id } => {
             client.delete(id).await?;
             if cli.json {
-                print_json(&serde_json::json!({"deleted": id}))
+                print_json(&proto::Deleted {
+                    deleted: id.clone(),
+                })
             } else {
                 println!("deleted {id}")
             }
@@ -271,7 +275,7 @@ async fn command(cli: &Cli, client: &Client) -> Result<(), Failure> {
         Command::Reset { id } => {
             client.reset(id).await?;
             if cli.json {
-                print_json(&serde_json::json!({"reset": id}))
+                print_json(&proto::Reset { reset: id.clone() })
             } else {
                 println!("reset {id}")
             }

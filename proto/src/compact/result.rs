@@ -21,7 +21,7 @@
 
 use super::{CompactError, Reader, count};
 use crate::messages::{
-    ErrorDetail, EstimatorStatus, ImageError, StepReply, StepResult, StepStatus, Twist,
+    ErrorCode, ErrorDetail, EstimatorStatus, ImageError, StepReply, StepResult, StepStatus, Twist,
 };
 
 const FIXED: usize = 16 + 8 * 12;
@@ -92,7 +92,7 @@ fn error(r: &mut Reader, flags: u8) -> Result<Option<ErrorDetail>, CompactError>
         return Ok(None);
     }
     let code = r.u16()? as usize;
-    let code = r.str(code, "error code")?.to_string();
+    let code = ErrorCode::parse(r.str(code, "error code")?);
     let message = r.u32()? as usize;
     let message = r.str(message, "error message")?.to_string();
     Ok(Some(ErrorDetail { code, message }))
@@ -110,7 +110,7 @@ impl StepResult {
         let visible: u16 = count("visible points", self.visible_points)?;
         let error = match &self.error {
             Some(e) => Some((
-                count::<u16>("error code bytes", e.code.len())?,
+                count::<u16>("error code bytes", e.code.as_str().len())?,
                 count::<u32>("error message bytes", e.message.len())?,
                 e,
             )),
@@ -160,7 +160,7 @@ impl StepResult {
         out.extend_from_slice(self.session.as_bytes());
         if let Some((code, message, e)) = error {
             out.extend_from_slice(&code.to_le_bytes());
-            out.extend_from_slice(e.code.as_bytes());
+            out.extend_from_slice(e.code.as_str().as_bytes());
             out.extend_from_slice(&message.to_le_bytes());
             out.extend_from_slice(e.message.as_bytes());
         }
@@ -268,7 +268,7 @@ mod tests {
             "s1",
             None,
             ErrorDetail {
-                code: "invalid_input".into(),
+                code: ErrorCode::InvalidInput,
                 message: "point 3: u is not finite — ünïcode kept".into(),
             },
         )

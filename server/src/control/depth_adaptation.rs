@@ -38,6 +38,21 @@ pub struct AdaptationConfig {
     pub z_max: f64,
 }
 
+impl Default for AdaptationConfig {
+    /// A session's defaults: `gamma1 = 1e-5`, `gamma2 = 2e5`, frozen below 0.5 mm/s, points
+    /// below 1e-3 px of flow left out, depths in `[0.05, 10]` m.
+    fn default() -> Self {
+        Self {
+            gamma1: 1e-5,
+            gamma2: 2e5,
+            freeze_below: 5e-4,
+            min_flow: 1e-3,
+            z_min: 0.05,
+            z_max: 10.0,
+        }
+    }
+}
+
 impl AdaptationConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         if !(self.gamma1.is_finite() && self.gamma1 > 0.0) {
@@ -173,9 +188,7 @@ impl DepthEstimator for NonlinearDepthAdaptation {
 impl NonlinearDepthAdaptation {
     /// The update of every point, with or without the prediction-error term; returns how
     /// many points it updated. Each point's new estimate is computed and then kept or
-    /// dropped, with no branch inside the loop: with a branch per left-out point and the
-    /// prediction term tested per point, the adaptive step for 12 points was 60 ns (6 %)
-    /// slower.
+    /// dropped, with no branch inside the loop, so that the loop vectorises.
     #[inline(always)]
     fn update_points<const PREDICTION: bool>(
         &mut self,

@@ -10,7 +10,7 @@ pub enum ConfigError {
     Intrinsics(&'static str),
     #[error("invalid period: {0} s (must be finite and positive)")]
     Period(f64),
-    #[error("invalid gain sigma: {0} (must be finite and positive)")]
+    #[error("invalid gain sigma: {0} (must be in (0, 2): Proposition 1 converges only there)")]
     Sigma(f64),
     #[error("invalid adaptation settings: {0}")]
     Adaptation(&'static str),

@@ -8,7 +8,8 @@
 //! ```
 //!
 //! The paper prints the fifth entry of row y as `+p_x p_y / f`; the motion of a projected point
-//! gives `-p_x p_y / f` (see `shared/notes/control-law.md`, and the finite-difference test below).
+//! gives `-p_x p_y / f` (docs/control-law.md, "Reading the paper"; the finite-difference test
+//! below checks it).
 //!
 //! The control law never forms the `2n x 6` matrix: it accumulates `G^T G` and `G^T e`, which
 //! are 6x6 and 6x1 whatever `n` is.

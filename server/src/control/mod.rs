@@ -11,8 +11,9 @@
 //! - [`servo`]: the step that ties them together: state and measurement in, twist out.
 //!
 //! Units: image quantities in pixels (`f = fx`), depths in metres, `T` in seconds, twists in
-//! m/s and rad/s in the camera frame (z along the optical axis). See
-//! `shared/notes/control-law.md` for how the paper is read.
+//! m/s and rad/s in the camera frame (z along the optical axis). docs/control-law.md says
+//! how the paper is read: the corrected sign of eq. (2), the causal form of eq. (9), the
+//! misprints.
 
 pub mod camera;
 pub mod depth_adaptation;

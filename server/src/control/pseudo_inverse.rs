@@ -23,10 +23,9 @@ pub struct Conditioning {
     pub min_singular_value: f64,
 }
 
-/// How precisely the eigenvalues are found: each to about `1e-6` of itself (six significant
-/// digits of the condition number and of the smallest singular value; the worst seen over
-/// 20 000 matrices of eq. (2) was 1.3e-6). The last sweep to `1e-10` was a tenth of the
-/// time of a control step and changed nothing a slowdown or a user reads.
+/// How precisely the eigenvalues are found: each to about `1e-6` of itself, six significant
+/// digits of the condition number and of the smallest singular value, which is more than a
+/// slowdown threshold or a user reads (docs/performance-log.md has what tighter costs).
 ///
 /// An off-diagonal entry is treated as zero once `|a_pq| <= RELATIVE_TOLERANCE sqrt(a_pp a_qq)`.
 /// The relative test (Demmel and Veselic) keeps small eigenvalues accurate to that relative
@@ -51,10 +50,9 @@ const GAP_TOLERANCE: f64 = 1e-6;
 ///
 /// On x86-64 processors with AVX2 the same code is compiled a second time for AVX2 and
 /// chosen at run time: the rounds keep 21 entries and their temporaries live, which
-/// two-operand SSE2 can only do with hundreds of register copies per sweep, and the
-/// three-operand AVX forms need almost none of them (0.28 -> 0.25 us). No fused
-/// multiply-add is enabled, so both are the same operations in the same order and give the
-/// same bits (a test checks it).
+/// two-operand SSE2 can only do with many register copies per sweep. No fused multiply-add
+/// is enabled, so both are the same operations in the same order and give the same bits (a
+/// test checks it).
 pub fn symmetric_eigenvalues(m: &Matrix6<f64>) -> [f64; 6] {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
@@ -82,17 +80,11 @@ fn jacobi(m: &Matrix6<f64>) -> [f64; 6] {
     for _sweep in 0..MAX_SWEEPS {
         // The 15 pairs in five rounds of three disjoint pairs (a round-robin tournament),
         // written out so that every index is a constant: the 21 entries then stay in
-        // registers instead of going through memory between rounds. Which pairs go together
-        // and in what order matters: of the 720 ways to split the pairs into rounds and order
-        // them, this one took the fewest rotating rounds over 600 matrices of eq. (2) (4 to
-        // 30 points, shifted, turned and tilted, inverse depths 0.5 to 6.5 per metre): 12 %
-        // fewer than starting with (0, 4) and (1, 3) together, 24 % fewer than the plain
-        // tournament starting with (0, 1) (searched at the earlier stopping tolerance of
-        // 1e-10; searched again at 1e-6 it is second, 1.2 % behind the best, which is
-        // within the noise of a step). It takes the couplings that dominate every
-        // `G^T G`, translation along y with rotation about x (1, 3) and along x with
-        // rotation about y (0, 4), in the first two rounds, and leaves for the last the two
-        // that are zero or about it, (0, 1) and (2, 5).
+        // registers instead of going through memory between rounds. The order matters: it
+        // takes the couplings that dominate every `G^T G`, translation along y with rotation
+        // about x (1, 3) and along x with rotation about y (0, 4), in the first two rounds,
+        // and leaves for the last the two that are zero or about it, (0, 1) and (2, 5). It
+        // needs the fewest rotating rounds of the orders searched (docs/performance-log.md).
         let rotated = round::<0, 2, 1, 3, 4, 5>(&mut a)
             | round::<0, 4, 1, 2, 3, 5>(&mut a)
             | round::<0, 3, 1, 5, 2, 4>(&mut a)

@@ -101,6 +101,43 @@ pub struct ServoConfig {
     pub convergence_tolerance: f64,
 }
 
+impl ServoConfig {
+    /// `law` through a camera with `intrinsics`, everything else at a session's defaults:
+    /// `T = 0.08` s, `sigma = 0.1`, at most 0.1 m/s and 0.5 rad/s, slowing down from a
+    /// condition number of 1e4 and halting at 1e5, no hold, no delay, no filter, converged
+    /// below 0.5 px RMS. Change a field with struct update syntax:
+    ///
+    /// ```
+    /// use servo_server::control::{Intrinsics, Law, ServoConfig, ServoLaw};
+    /// let intrinsics = Intrinsics::new(800.0, 800.0, 320.0, 240.0).unwrap();
+    /// let config = ServoConfig {
+    ///     sigma: 0.5,
+    ///     ..ServoConfig::new(intrinsics, Law::KnownDepth)
+    /// };
+    /// assert!(ServoLaw::new(config).is_ok());
+    /// ```
+    pub fn new(intrinsics: Intrinsics, law: Law) -> Self {
+        Self {
+            intrinsics,
+            period: 0.08,
+            sigma: 0.1,
+            law,
+            limits: VelocityLimits {
+                max_linear: 0.1,
+                max_angular: 0.5,
+            },
+            singularity: SingularityThresholds {
+                slow: 1e4,
+                halt: 1e5,
+            },
+            hold_samples: 1,
+            actuation_delay: 0.0,
+            filter: None,
+            convergence_tolerance: 0.5,
+        }
+    }
+}
+
 /// One measurement: what the camera saw at sample `sequence`.
 #[derive(Debug, Clone, Copy)]
 pub struct Measurement<'a> {
@@ -108,7 +145,8 @@ pub struct Measurement<'a> {
     pub sequence: u64,
     /// Pixels, one entry per session point; `None` for a point out of view.
     pub points: &'a [Option<PixelPoint>],
-    /// Depths (m), one per point, for the known-depth law (ignored by the others).
+    /// Depths (m), one per point, for the known-depth law. The other laws do not use them,
+    /// but they are checked all the same: every depth given must be finite and positive.
     pub depths: Option<&'a [Option<f64>]>,
 }
 
@@ -156,7 +194,7 @@ pub struct StepOutput {
 }
 
 // Every caller moves the output out of the `Result`; up to 128 bytes the compiler copies it
-// with a few vector moves, above that with a call to `memcpy` (about 2 % of a step).
+// with a few vector moves, above that with a call to `memcpy`.
 const _: () = assert!(std::mem::size_of::<Result<StepOutput, InputError>>() <= 128);
 
 /// A validated configuration; steps any number of [`ServoState`]s.
@@ -179,7 +217,7 @@ impl ServoLaw {
         if !(config.period.is_finite() && config.period > 0.0) {
             return Err(ConfigError::Period(config.period));
         }
-        if !(config.sigma.is_finite() && config.sigma > 0.0) {
+        if !(config.sigma > 0.0 && config.sigma < 2.0) {
             return Err(ConfigError::Sigma(config.sigma));
         }
         if let Law::FixedDepth { depth, .. } = config.law
@@ -254,22 +292,31 @@ impl ServoLaw {
         {
             return Err(InputError::NonFinitePoint { index });
         }
-        if self.config.law == Law::KnownDepth {
-            let depths = m.depths.ok_or(InputError::MissingDepths)?;
+        // Depths are checked whatever the law: the laws that do not use them ignore them,
+        // but a depth that is not a depth says the sender is wrong.
+        if let Some(depths) = m.depths {
             if depths.len() != n {
                 return Err(InputError::DepthCount {
                     expected: n,
                     got: depths.len(),
                 });
             }
-            for (index, (p, z)) in m.points.iter().zip(depths).enumerate() {
-                match (p, z) {
-                    (Some(_), None) => return Err(InputError::MissingDepths),
-                    (Some(_), Some(z)) if !(z.is_finite() && *z > 0.0) => {
-                        return Err(InputError::InvalidDepth { index, value: *z });
-                    }
-                    _ => {}
-                }
+            if let Some((index, z)) = depths
+                .iter()
+                .enumerate()
+                .find_map(|(i, z)| z.filter(|z| !(z.is_finite() && *z > 0.0)).map(|z| (i, z)))
+            {
+                return Err(InputError::InvalidDepth { index, value: z });
+            }
+        }
+        if self.config.law == Law::KnownDepth {
+            let depths = m.depths.ok_or(InputError::MissingDepths)?;
+            if m.points
+                .iter()
+                .zip(depths)
+                .any(|(p, z)| p.is_some() && z.is_none())
+            {
+                return Err(InputError::MissingDepths);
             }
         }
         if !state.has_desired {
@@ -315,15 +362,65 @@ impl ServoLaw {
         m: &Measurement<'_>,
     ) -> Result<StepOutput, InputError> {
         self.check(state, m)?;
-        let cfg = &self.config;
-        let k = &cfg.intrinsics;
         let consecutive = state.last_sequence.map(|s| s.wrapping_add(1)) == Some(m.sequence);
         if !consecutive {
             state.chain_intact = false;
         }
         state.last_sequence = Some(m.sequence);
+        let mut out = self.observe(state, m, consecutive);
 
-        // Image-plane points, filtered; errors; V.
+        if state.hold_remaining > 0 && consecutive {
+            state.hold_remaining -= 1;
+            out.twist = state.prev_twist;
+            out.status = Status::Holding;
+            return Ok(out);
+        }
+        if (out.visible_points as usize) < MIN_POINTS {
+            out.status = Status::TooFewPoints;
+            out.conditioning = NO_CONDITIONING;
+            self.finish_without_motion(state, &mut out);
+            return Ok(out);
+        }
+        if let Some(known) = m.depths.filter(|_| self.config.law == Law::KnownDepth) {
+            for ((theta, z), seen) in state.thetas.iter_mut().zip(known).zip(&state.visible) {
+                if let (true, Some(z)) = (seen, z) {
+                    *theta = 1.0 / z;
+                }
+            }
+        }
+        let estimator = self.causal_update(state);
+        let Some(twist) = self.twist(state, &mut out) else {
+            out.status = Status::Singular;
+            out.estimator = EstimatorOutcome::NotRun;
+            self.finish_without_motion(state, &mut out);
+            return Ok(out);
+        };
+        out.estimator = self.lagged_update(state, &twist).unwrap_or(estimator);
+        if let (Some(estimator), Some(candidate)) = (&mut state.estimator, &mut state.candidate) {
+            std::mem::swap(estimator, candidate);
+        }
+        out.status = if out.error_rms < self.config.convergence_tolerance {
+            Status::Converged
+        } else if out.estimator == EstimatorOutcome::Frozen {
+            Status::Frozen
+        } else {
+            Status::Tracking
+        };
+        state.remember_sample(twist);
+        state.hold_remaining = self.config.hold_samples - 1;
+        Ok(out)
+    }
+
+    /// Takes in the measured points (image plane, filtered) and their errors, and reports
+    /// the image error and `V` of the step, with a zero twist for now.
+    #[inline(always)]
+    fn observe<E: DepthEstimator>(
+        &self,
+        state: &mut ServoState<E>,
+        m: &Measurement<'_>,
+        consecutive: bool,
+    ) -> StepOutput {
+        let k = &self.config.intrinsics;
         let mut same_visible_set = consecutive && state.last_lyapunov.is_some();
         let mut visible_points = 0u32;
         let mut lyapunov = 0.0;
@@ -332,7 +429,7 @@ impl ServoLaw {
             let now = m.points[i].map(|px| [px[0] - k.cx, (px[1] - k.cy) * self.y_scale]);
             same_visible_set &= state.visible[i] == now.is_some();
             if let Some(p) = now {
-                state.current[i] = match cfg.filter {
+                state.current[i] = match self.config.filter {
                     Some(lp) if consecutive && state.visible[i] => lp.apply(state.current[i], p),
                     _ => p,
                 };
@@ -352,18 +449,17 @@ impl ServoLaw {
             None
         };
         state.last_lyapunov = Some(lyapunov);
-        let error_norm = error_px_sq.sqrt();
         let error_rms = if visible_points > 0 {
             (error_px_sq / f64::from(visible_points)).sqrt()
         } else {
             0.0
         };
-        let mut out = StepOutput {
+        StepOutput {
             sequence: m.sequence,
             twist: Twist::ZERO,
             status: Status::Tracking,
             visible_points,
-            error_norm,
+            error_norm: error_px_sq.sqrt(),
             error_rms,
             lyapunov,
             lyapunov_decreased,
@@ -371,112 +467,76 @@ impl ServoLaw {
             slowdown: 1.0,
             saturated: false,
             estimator: EstimatorOutcome::NotRun,
+        }
+    }
+
+    /// The causal form of eq. (9): `theta(k+1)` from the transition `k -> k+1`, into the
+    /// candidate estimator, before `u(k+1)` is computed with it.
+    #[inline(always)]
+    fn causal_update<E: DepthEstimator>(&self, state: &mut ServoState<E>) -> EstimatorOutcome {
+        let (Some(estimator), Some(candidate)) = (&state.estimator, &mut state.candidate) else {
+            return EstimatorOutcome::NotRun;
         };
-
-        if state.hold_remaining > 0 && consecutive {
-            state.hold_remaining -= 1;
-            out.twist = state.prev_twist;
-            out.status = Status::Holding;
-            return Ok(out);
+        candidate.clone_from(estimator);
+        let forward = Law::Adaptive {
+            difference: FlowDifference::Forward,
+        };
+        if self.config.law != forward || !state.has_prev {
+            return EstimatorOutcome::NotRun;
         }
+        state.transition.prepare(
+            state.chain_intact,
+            (&state.current, &state.visible),
+            (&state.prev_points, &state.prev_visible),
+        );
+        // The twist that acted over the transition: u(k-1) until the delay, then u(k).
+        let a = self.config.actuation_delay / self.effective_period();
+        let acting = Twist {
+            linear: state.prev_twist.linear * (1.0 - a) + state.acting_before.linear * a,
+            angular: state.prev_twist.angular * (1.0 - a) + state.acting_before.angular * a,
+        };
+        candidate.update(&Transition {
+            focal: self.config.intrinsics.focal(),
+            period: self.effective_period(),
+            points: &state.prev_points,
+            errors: &state.prev_errors,
+            flow: state.chain_intact.then_some(&state.transition.flow[..]),
+            usable: &state.transition.usable,
+            twist: &acting,
+        })
+    }
 
-        if (visible_points as usize) < MIN_POINTS {
-            out.status = Status::TooFewPoints;
-            out.conditioning = NO_CONDITIONING;
-            self.finish_without_motion(state, &mut out);
-            return Ok(out);
-        }
-
-        let f = k.focal();
+    /// Eq. (5) with the step's inverse depths: `u = -sigma G_d^+ p~`, slowed down near
+    /// singularity and scaled to the velocity limits; `None` at or past the halt threshold.
+    /// Fills in the conditioning, slowdown and saturation of `out`.
+    #[inline(always)]
+    fn twist<E: DepthEstimator>(
+        &self,
+        state: &mut ServoState<E>,
+        out: &mut StepOutput,
+    ) -> Option<Twist> {
+        let cfg = &self.config;
+        let f = cfg.intrinsics.focal();
         let period = self.effective_period();
-        if let Some(known) = m.depths.filter(|_| cfg.law == Law::KnownDepth) {
-            for ((theta, z), seen) in state.thetas.iter_mut().zip(known).zip(&state.visible) {
-                if let (true, Some(z)) = (seen, z) {
-                    *theta = 1.0 / z;
-                }
-            }
-        }
-
-        // Causal adaptation: theta(k+1) from the transition k -> k+1, before u(k+1).
-        let mut estimator_outcome = EstimatorOutcome::NotRun;
-        if let (Some(estimator), Some(candidate)) = (&state.estimator, &mut state.candidate) {
-            candidate.clone_from(estimator);
-            if matches!(
-                cfg.law,
-                Law::Adaptive {
-                    difference: FlowDifference::Forward
-                }
-            ) && state.has_prev
-            {
-                state.transition.prepare(
-                    state.chain_intact,
-                    (&state.current, &state.visible),
-                    (&state.prev_points, &state.prev_visible),
-                );
-                // The twist that acted over the transition: u(k-1) until the delay, then u(k).
-                let a = cfg.actuation_delay / period;
-                let acting = Twist {
-                    linear: state.prev_twist.linear * (1.0 - a) + state.acting_before.linear * a,
-                    angular: state.prev_twist.angular * (1.0 - a) + state.acting_before.angular * a,
-                };
-                estimator_outcome = candidate.update(&Transition {
-                    focal: f,
-                    period,
-                    points: &state.prev_points,
-                    errors: &state.prev_errors,
-                    flow: state.chain_intact.then_some(&state.transition.flow[..]),
-                    usable: &state.transition.usable,
-                    twist: &acting,
-                });
-            }
-        }
-
         let thetas: &[f64] = match &state.candidate {
             Some(candidate) => candidate.inverse_depths(),
             None => &state.thetas,
         };
         let mut ne = NormalEquationsBuilder::new();
         for (i, &theta) in thetas.iter().enumerate() {
-            if !state.visible[i] {
-                continue;
+            if state.visible[i] {
+                ne.add_point(&self.rows(state, i, theta, f), state.errors[i]);
             }
-            let rows = match cfg.law {
-                Law::FixedDepth {
-                    at: InteractionAt::Desired,
-                    ..
-                } => point_rows(state.desired[i], theta, f),
-                Law::FixedDepth {
-                    at: InteractionAt::Mean,
-                    ..
-                } => {
-                    let (cx, cy) = point_rows(state.current[i], theta, f);
-                    let (dx, dy) = point_rows(state.desired[i], theta, f);
-                    (
-                        std::array::from_fn(|j| 0.5 * (cx[j] + dx[j])),
-                        std::array::from_fn(|j| 0.5 * (cy[j] + dy[j])),
-                    )
-                }
-                _ => point_rows(state.current[i], theta, f),
-            };
-            ne.add_point(&rows, state.errors[i]);
         }
         let ne = ne.finish();
         // The solve does not need the conditioning; started first, its dependent chain runs
-        // beside the Jacobi rounds (about 3 % of a step, measured back to back). Its result
-        // is dropped when the conditioning halts the camera.
+        // beside the Jacobi rounds. Its result is dropped when the conditioning halts.
         let solution = pseudo_inverse_times(&ne, period);
         let cond = conditioning(&ne.gram, period);
         state.last_conditioning = cond;
         out.conditioning = cond;
-        out.estimator = estimator_outcome;
         let slowdown = cfg.singularity.scale_for(cond.condition_number);
-        let solution = solution.filter(|_| slowdown > 0.0);
-        let Some(solution) = solution else {
-            out.status = Status::Singular;
-            out.estimator = EstimatorOutcome::NotRun;
-            self.finish_without_motion(state, &mut out);
-            return Ok(out);
-        };
+        let solution = solution.filter(|_| slowdown > 0.0)?;
         let unlimited = Twist::from_vector(&(solution * (-cfg.sigma * slowdown)));
         let saturation = cfg.limits.scale_for(&unlimited);
         let twist = if saturation < 1.0 {
@@ -487,46 +547,61 @@ impl ServoLaw {
         out.twist = twist;
         out.slowdown = slowdown;
         out.saturated = saturation < 1.0;
+        Some(twist)
+    }
 
-        // Lagged adaptation: theta(k+1) from p(k) - p(k-1) and u(k), after u(k).
-        if let Some(candidate) = &mut state.candidate
-            && matches!(
-                cfg.law,
-                Law::Adaptive {
-                    difference: FlowDifference::Lagged
-                }
-            )
-            && state.has_prev
-        {
-            state.transition.prepare(
-                state.chain_intact,
-                (&state.current, &state.visible),
-                (&state.prev_points, &state.prev_visible),
-            );
-            out.estimator = candidate.update(&Transition {
-                focal: f,
-                period,
-                points: &state.current,
-                errors: &state.errors,
-                flow: state.chain_intact.then_some(&state.transition.flow[..]),
-                usable: &state.transition.usable,
-                twist: &twist,
-            });
+    /// Point `i`'s two rows of `G`, where the law evaluates them.
+    #[inline(always)]
+    fn rows<E>(&self, state: &ServoState<E>, i: usize, theta: f64, f: f64) -> ([f64; 6], [f64; 6]) {
+        match self.config.law {
+            Law::FixedDepth {
+                at: InteractionAt::Desired,
+                ..
+            } => point_rows(state.desired[i], theta, f),
+            Law::FixedDepth {
+                at: InteractionAt::Mean,
+                ..
+            } => {
+                let (cx, cy) = point_rows(state.current[i], theta, f);
+                let (dx, dy) = point_rows(state.desired[i], theta, f);
+                (
+                    std::array::from_fn(|j| 0.5 * (cx[j] + dx[j])),
+                    std::array::from_fn(|j| 0.5 * (cy[j] + dy[j])),
+                )
+            }
+            _ => point_rows(state.current[i], theta, f),
         }
-        if let (Some(estimator), Some(candidate)) = (&mut state.estimator, &mut state.candidate) {
-            std::mem::swap(estimator, candidate);
-        }
+    }
 
-        out.status = if error_rms < cfg.convergence_tolerance {
-            Status::Converged
-        } else if out.estimator == EstimatorOutcome::Frozen {
-            Status::Frozen
-        } else {
-            Status::Tracking
+    /// The paper's lagged form: `theta(k+1)` from `p(k) - p(k-1)` and `u(k)`, after `u(k)`.
+    /// `None` for the other laws.
+    #[inline(always)]
+    fn lagged_update<E: DepthEstimator>(
+        &self,
+        state: &mut ServoState<E>,
+        twist: &Twist,
+    ) -> Option<EstimatorOutcome> {
+        let lagged = Law::Adaptive {
+            difference: FlowDifference::Lagged,
         };
-        state.remember_sample(twist);
-        state.hold_remaining = cfg.hold_samples - 1;
-        Ok(out)
+        let candidate = state.candidate.as_mut()?;
+        if self.config.law != lagged || !state.has_prev {
+            return None;
+        }
+        state.transition.prepare(
+            state.chain_intact,
+            (&state.current, &state.visible),
+            (&state.prev_points, &state.prev_visible),
+        );
+        Some(candidate.update(&Transition {
+            focal: self.config.intrinsics.focal(),
+            period: self.effective_period(),
+            points: &state.current,
+            errors: &state.errors,
+            flow: state.chain_intact.then_some(&state.transition.flow[..]),
+            usable: &state.transition.usable,
+            twist,
+        }))
     }
 
     /// A step that commands no motion: the estimates stay, the sample becomes the previous one

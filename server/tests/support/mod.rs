@@ -30,8 +30,8 @@ pub async fn start(customise: impl FnOnce(&mut Settings)) -> Running {
     let zenoh = format!("tcp/127.0.0.1:{}", free_port());
     let mut settings = Settings::default();
     settings.http.listen = "127.0.0.1:0".parse().unwrap();
-    settings.zenoh.zenoh.listen = vec![zenoh.clone()];
-    settings.zenoh.zenoh.multicast_scouting = false;
+    settings.zenoh.listen = vec![zenoh.clone()];
+    settings.zenoh.multicast_scouting = false;
     settings.store.path = None;
     customise(&mut settings);
     let service = Service::start(&settings).await.expect("service starts");

@@ -13,12 +13,11 @@
 //!    (JSON, compact measurements, compact both ways), the largest N that keeps p99 below
 //!    5 ms with nothing lost or late.
 //!
-//! `cargo run --release -p servo-e2e --bin servo-bench -- --robots 100,1000,5000`
+//! `cargo run --release -p servo-bench -- --robots 100,1000,5000`
 //! (`--quick` is the small case the test suite runs).
 
 mod fleet;
 
-use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -26,7 +25,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use hdrhistogram::Histogram;
 use servo_client::{Client, ZenohOptions};
-use servo_e2e::free_port;
+use servo_testkit::free_port;
 use zenoh::Wait;
 use zenoh::qos::{CongestionControl, Priority};
 
@@ -150,18 +149,8 @@ impl Drop for Killed {
 }
 
 fn wait_ready(child: &mut Child, line: &str) -> anyhow::Result<()> {
-    let stdout = child.stdout.take().context("stdout")?;
-    let (tx, rx) = std::sync::mpsc::channel();
-    let line = line.to_string();
-    std::thread::spawn(move || {
-        for l in BufReader::new(stdout).lines().map_while(Result::ok) {
-            if l.starts_with(&line) {
-                let _ = tx.send(());
-            }
-        }
-    });
-    rx.recv_timeout(Duration::from_secs(30))
-        .context("process ready")
+    servo_testkit::wait_until_ready(child, line, Duration::from_secs(30))?;
+    Ok(())
 }
 
 /// The service on loopback; `express` is its `--zenoh-express`.

@@ -23,7 +23,7 @@ use zenoh::Wait;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
 
-use servo_e2e::free_port;
+use servo_testkit::free_port;
 
 use super::{
     PERIOD, Percentiles, cpu_seconds, histogram, measurement, percentiles, session_config,

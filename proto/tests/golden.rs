@@ -1,0 +1,127 @@
+//! The compact layouts byte for byte, as docs/protocol.md's tables give them
+//! ("Compact measurements and results"). The expected bytes are written here field by
+//! field from those tables, not produced by the encoder, so that a field the encoder and
+//! the decoder both move (or swap) fails here. The values are chosen so that no two fields
+//! share bytes.
+
+use servo_proto::compact::Reply;
+use servo_proto::*;
+
+fn f64s(out: &mut Vec<u8>, values: &[f64]) {
+    for v in values {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+}
+
+#[test]
+fn a_measurement_is_laid_out_as_the_protocol_says() {
+    let m = Measurement {
+        seq: 0x0102_0304_0506_0708,
+        points: vec![
+            Some([1.5, -2.25]),
+            None,
+            Some([320.0, 240.0]),
+            Some([0.125, 1e3]),
+        ],
+        depths: Some(vec![Some(0.5), None, Some(0.25), Some(2.0)]),
+    };
+    let mut expected = Vec::new();
+    expected.extend_from_slice(&0x0102_0304_0506_0708u64.to_le_bytes()); // 0: seq
+    expected.extend_from_slice(&4u16.to_le_bytes()); // 8: n
+    expected.push(0b11); // 10: flags, depths follow (bit 0), result compact (bit 1)
+    expected.push(0); // 11: zero
+    f64s(
+        &mut expected,
+        &[1.5, -2.25, f64::NAN, f64::NAN, 320.0, 240.0, 0.125, 1e3],
+    ); // 12: u, v
+    f64s(&mut expected, &[0.5, f64::NAN, 0.25, 2.0]); // 12 + 16 n: depths
+    assert_eq!(expected.len(), 12 + 16 * 4 + 8 * 4);
+
+    let bytes = m.to_compact(Reply::Compact).unwrap();
+    assert_eq!(bytes, expected);
+    let (back, reply) = Measurement::from_compact(&expected).unwrap();
+    assert_eq!((back, reply), (m.clone(), Reply::Compact));
+
+    // Without depths and asking for JSON: flags zero, nothing after the points.
+    let plain = Measurement { depths: None, ..m };
+    let mut expected = Vec::new();
+    expected.extend_from_slice(&0x0102_0304_0506_0708u64.to_le_bytes());
+    expected.extend_from_slice(&4u16.to_le_bytes());
+    expected.extend_from_slice(&[0, 0]);
+    f64s(
+        &mut expected,
+        &[1.5, -2.25, f64::NAN, f64::NAN, 320.0, 240.0, 0.125, 1e3],
+    );
+    assert_eq!(plain.to_compact(Reply::Json).unwrap(), expected);
+    assert_eq!(
+        Measurement::from_compact(&expected).unwrap(),
+        (plain, Reply::Json)
+    );
+}
+
+#[test]
+fn a_result_is_laid_out_as_the_protocol_says() {
+    let r = StepResult {
+        session: "arm-1".into(),
+        seq: Some(0x0a0b_0c0d),
+        status: StepStatus::Holding,
+        twist: Twist {
+            linear: [0.01, -0.02, 0.03],
+            angular: [-0.4, 0.5, -0.6],
+        },
+        image_error: ImageError {
+            norm_px: 7.0,
+            rms_px: 3.5,
+        },
+        lyapunov: 49.0,
+        lyapunov_decreased: Some(true),
+        condition_number: Some(123.0),
+        min_singular_value: 0.75,
+        slowdown: 0.875,
+        saturated: true,
+        visible_points: 3,
+        estimator: EstimatorStatus::Frozen,
+        depths: vec![Some(0.3), None, Some(0.4), Some(0.45)],
+        error: None,
+    };
+    let mut expected = Vec::new();
+    expected.extend_from_slice(&0x0a0b_0c0du64.to_le_bytes()); // 0: seq
+    expected.push(3); // 8: status, 3 = holding
+    expected.push(2); // 9: estimator, 2 = frozen
+    // 10: flags: seq present (0), decreased known (1), its value (2), condition number (3),
+    // saturated (4); no error (5).
+    expected.push(0b1_1111);
+    expected.push(5); // 11: L
+    expected.extend_from_slice(&4u16.to_le_bytes()); // 12: n
+    expected.extend_from_slice(&3u16.to_le_bytes()); // 14: visible_points
+    f64s(
+        &mut expected,
+        &[
+            0.01, -0.02, 0.03, -0.4, 0.5, -0.6, 7.0, 3.5, 49.0, 123.0, 0.75, 0.875,
+        ],
+    ); // 16: twist, image error, lyapunov, condition number, min singular value, slowdown
+    assert_eq!(expected.len(), 112);
+    f64s(&mut expected, &[0.3, f64::NAN, 0.4, 0.45]); // 112: depths
+    expected.extend_from_slice(b"arm-1"); // 112 + 8 n: session
+    assert_eq!(r.to_compact().unwrap(), expected);
+    assert_eq!(StepResult::from_compact(&expected).unwrap(), r);
+
+    // A refusal: no seq, the error after the session.
+    let refusal = StepResult::rejected("arm-1", None, ErrorDetail::new(ErrorCode::BadJson, "é!"));
+    let mut expected = Vec::new();
+    expected.extend_from_slice(&0u64.to_le_bytes()); // no seq: zero
+    expected.push(6); // rejected
+    expected.push(3); // not_run
+    expected.push(0b10_0000); // only: an error follows
+    expected.push(5);
+    expected.extend_from_slice(&0u16.to_le_bytes()); // no depths
+    expected.extend_from_slice(&0u16.to_le_bytes()); // no visible point
+    f64s(&mut expected, &[0.0; 12]);
+    expected.extend_from_slice(b"arm-1");
+    expected.extend_from_slice(&8u16.to_le_bytes()); // code length
+    expected.extend_from_slice(b"bad_json");
+    expected.extend_from_slice(&3u32.to_le_bytes()); // message length, bytes of UTF-8
+    expected.extend_from_slice("é!".as_bytes());
+    assert_eq!(refusal.to_compact().unwrap(), expected);
+    assert_eq!(StepResult::from_compact(&expected).unwrap(), refusal);
+}

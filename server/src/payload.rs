@@ -1,0 +1,101 @@
+//! Reading a JSON payload the same way whichever door it came through, so that the same
+//! bytes get the same answer and the same [`proto::ErrorCode`] over HTTP and zenoh.
+//!
+//! A payload that is not JSON at all (a syntax error, or one that ends too soon) is
+//! `bad_json`. JSON of the wrong shape (a missing or unknown field, a wrong type) is refused
+//! with the code of what it should have been: `invalid_config` for a configuration,
+//! `invalid_input` for a measurement or a set-point, `bad_query` for a history query.
+
+use serde::de::DeserializeOwned;
+
+use crate::error::ServiceError;
+
+/// A JSON payload the doors read, and the error its wrong shape is reported as.
+pub trait Payload: DeserializeOwned {
+    /// The error for JSON that does not have this payload's shape.
+    fn wrong_shape(message: String) -> ServiceError;
+}
+
+impl Payload for proto::SessionConfig {
+    fn wrong_shape(message: String) -> ServiceError {
+        ServiceError::InvalidConfig(message)
+    }
+}
+
+impl Payload for proto::Measurement {
+    fn wrong_shape(message: String) -> ServiceError {
+        ServiceError::InvalidPayload(message)
+    }
+}
+
+impl Payload for proto::Setpoint {
+    fn wrong_shape(message: String) -> ServiceError {
+        ServiceError::InvalidPayload(message)
+    }
+}
+
+impl Payload for proto::HistoryQuery {
+    fn wrong_shape(message: String) -> ServiceError {
+        ServiceError::BadQuery(message)
+    }
+}
+
+/// Reads `bytes` as a `T`.
+pub fn decode<T: Payload>(bytes: &[u8]) -> Result<T, ServiceError> {
+    serde_json::from_slice(bytes).map_err(|e| {
+        if e.is_data() {
+            T::wrong_shape(e.to_string())
+        } else {
+            ServiceError::BadJson(e.to_string())
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proto::ErrorCode;
+
+    fn code<T: Payload + std::fmt::Debug>(bytes: &str) -> ErrorCode {
+        decode::<T>(bytes.as_bytes()).unwrap_err().code()
+    }
+
+    #[test]
+    fn syntax_is_bad_json_and_shape_is_the_payloads_own_code() {
+        assert_eq!(
+            code::<proto::Measurement>("{\"seq\": 1, \"points\": ["),
+            ErrorCode::BadJson
+        );
+        assert_eq!(code::<proto::Measurement>(""), ErrorCode::BadJson);
+        assert_eq!(
+            code::<proto::Measurement>("{\"seq\": 1}"),
+            ErrorCode::InvalidInput
+        );
+        assert_eq!(
+            code::<proto::Setpoint>("{\"points\": 3}"),
+            ErrorCode::InvalidInput
+        );
+        assert_eq!(
+            code::<proto::SessionConfig>("{\"points\": 8}"),
+            ErrorCode::InvalidConfig
+        );
+        assert_eq!(
+            code::<proto::SessionConfig>("{\"camera\":"),
+            ErrorCode::BadJson
+        );
+        assert_eq!(
+            code::<proto::HistoryQuery>("{\"last\": -1}"),
+            ErrorCode::BadQuery
+        );
+        assert_eq!(
+            code::<proto::HistoryQuery>("{\"first\": 1}"),
+            ErrorCode::BadQuery
+        );
+        assert_eq!(
+            decode::<proto::HistoryQuery>(b"{\"last\": 3}")
+                .unwrap()
+                .last,
+            Some(3)
+        );
+    }
+}

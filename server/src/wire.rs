@@ -1,0 +1,188 @@
+//! The one place where the wire types of `proto` meet the types of the control library:
+//! a session configuration becomes a law, an estimator and a state; a measurement becomes
+//! the law's input; a step's output becomes a `StepResult`. Several names exist on both
+//! sides (`Measurement`, `Twist`, `InteractionAt`, `FlowDifference`); here the wire's are
+//! always written `proto::...` and the control library's `control::...`.
+
+use proto::{EstimatorStatus, ImageError, LawConfig, SessionConfig, StepResult, StepStatus};
+
+use crate::control::{
+    self, AdaptationConfig, EstimatorOutcome, Intrinsics, Law, LowPass, NonlinearDepthAdaptation,
+    ServoConfig, ServoLaw, ServoState, SingularityThresholds, Status, StepOutput, VelocityLimits,
+};
+use crate::error::ServiceError;
+
+/// The estimator the service runs for the adaptive law.
+pub type Estimator = NonlinearDepthAdaptation;
+
+/// Checks a configuration and builds the law and state it describes.
+pub fn law_and_state(
+    config: &SessionConfig,
+) -> Result<(ServoLaw, ServoState<Estimator>), ServiceError> {
+    let n = config.points;
+    if !(control::MIN_POINTS..=control::MAX_POINTS).contains(&n) {
+        return Err(control::ConfigError::PointCount(n).into());
+    }
+    if !(config.watchdog.is_finite() && config.watchdog > 0.0) {
+        return Err(ServiceError::InvalidConfig(
+            "watchdog must be finite and positive".into(),
+        ));
+    }
+    if !(1..=proto::MAX_HISTORY).contains(&config.history) {
+        return Err(ServiceError::InvalidConfig(format!(
+            "history must be from 1 to {}",
+            proto::MAX_HISTORY
+        )));
+    }
+    let c = config.camera;
+    let intrinsics = Intrinsics::new(c.fx, c.fy, c.cx, c.cy)?;
+    let (law, estimator) = law_of(config)?;
+    let filter = if config.filter_alpha == 0.0 {
+        None
+    } else {
+        Some(LowPass::new(config.filter_alpha)?)
+    };
+    let law = ServoLaw::new(ServoConfig {
+        intrinsics,
+        period: config.period,
+        sigma: config.sigma,
+        law,
+        limits: VelocityLimits {
+            max_linear: config.limits.max_linear,
+            max_angular: config.limits.max_angular,
+        },
+        singularity: SingularityThresholds {
+            slow: config.singularity.slow,
+            halt: config.singularity.halt,
+        },
+        hold_samples: config.hold_samples,
+        actuation_delay: config.actuation_delay,
+        filter,
+        convergence_tolerance: config.convergence_tolerance,
+    })?;
+    let mut state = ServoState::new(&law, n, estimator)?;
+    if let Some(setpoint) = &config.setpoint {
+        law.set_desired(&mut state, setpoint)?;
+    }
+    Ok((law, state))
+}
+
+/// The law a configuration names, with its estimator for the adaptive law.
+fn law_of(config: &SessionConfig) -> Result<(Law, Option<Estimator>), ServiceError> {
+    let n = config.points;
+    Ok(match &config.law {
+        LawConfig::KnownDepth => (Law::KnownDepth, None),
+        LawConfig::FixedDepth { depth, at } => (
+            Law::FixedDepth {
+                depth: *depth,
+                at: interaction_at(*at),
+            },
+            None,
+        ),
+        LawConfig::Adaptive(a) => {
+            let initial = match &a.initial_depths {
+                Some(depths) if depths.len() != n => {
+                    return Err(ServiceError::InvalidConfig(format!(
+                        "initial_depths has {} entries for {n} points",
+                        depths.len()
+                    )));
+                }
+                Some(depths) => depths.clone(),
+                None => vec![a.initial_depth; n],
+            };
+            let estimator = NonlinearDepthAdaptation::new(
+                AdaptationConfig {
+                    gamma1: a.gamma1,
+                    gamma2: a.gamma2,
+                    freeze_below: a.freeze_below,
+                    min_flow: a.min_flow,
+                    z_min: a.z_min,
+                    z_max: a.z_max,
+                },
+                &initial,
+            )?;
+            let difference = flow_difference(a.difference);
+            (Law::Adaptive { difference }, Some(estimator))
+        }
+    })
+}
+
+fn interaction_at(at: proto::InteractionAt) -> control::InteractionAt {
+    match at {
+        proto::InteractionAt::Current => control::InteractionAt::Current,
+        proto::InteractionAt::Desired => control::InteractionAt::Desired,
+        proto::InteractionAt::Mean => control::InteractionAt::Mean,
+    }
+}
+
+fn flow_difference(d: proto::FlowDifference) -> control::FlowDifference {
+    match d {
+        proto::FlowDifference::Forward => control::FlowDifference::Forward,
+        proto::FlowDifference::Lagged => control::FlowDifference::Lagged,
+    }
+}
+
+/// The law's view of a measurement; borrows, copies nothing.
+pub fn measurement(m: &proto::Measurement) -> control::Measurement<'_> {
+    control::Measurement {
+        sequence: m.seq,
+        points: &m.points,
+        depths: m.depths.as_deref(),
+    }
+}
+
+pub fn step_status(s: Status) -> StepStatus {
+    match s {
+        Status::Tracking => StepStatus::Tracking,
+        Status::Converged => StepStatus::Converged,
+        Status::Frozen => StepStatus::Frozen,
+        Status::Holding => StepStatus::Holding,
+        Status::Singular => StepStatus::Singular,
+        Status::TooFewPoints => StepStatus::TooFewPoints,
+    }
+}
+
+pub fn estimator_status(o: EstimatorOutcome) -> EstimatorStatus {
+    match o {
+        EstimatorOutcome::Updated {
+            prediction: true, ..
+        } => EstimatorStatus::Updated,
+        EstimatorOutcome::Updated {
+            prediction: false, ..
+        } => EstimatorStatus::TrackingOnly,
+        EstimatorOutcome::Frozen => EstimatorStatus::Frozen,
+        EstimatorOutcome::NotRun => EstimatorStatus::NotRun,
+    }
+}
+
+pub fn twist(t: &control::Twist) -> proto::Twist {
+    proto::Twist {
+        linear: [t.linear.x, t.linear.y, t.linear.z],
+        angular: [t.angular.x, t.angular.y, t.angular.z],
+    }
+}
+
+/// The wire result of one step of session `id`, with the depths it left.
+pub fn step_result(id: &str, out: &StepOutput, depths: Vec<Option<f64>>) -> StepResult {
+    let cond = out.conditioning.condition_number;
+    StepResult {
+        session: id.to_string(),
+        seq: Some(out.sequence),
+        status: step_status(out.status),
+        twist: twist(&out.twist),
+        image_error: ImageError {
+            norm_px: out.error_norm,
+            rms_px: out.error_rms,
+        },
+        lyapunov: out.lyapunov,
+        lyapunov_decreased: out.lyapunov_decreased,
+        condition_number: cond.is_finite().then_some(cond),
+        min_singular_value: out.conditioning.min_singular_value,
+        slowdown: out.slowdown,
+        saturated: out.saturated,
+        visible_points: out.visible_points as usize,
+        estimator: estimator_status(out.estimator),
+        depths,
+        error: None,
+    }
+}

@@ -1,0 +1,226 @@
+//! The twist side of the zenoh door: every step result goes out on its session's twist key,
+//! through a publisher declared once per session with real-time priority, express delivery
+//! (configurable) and drop-on-congestion (a late twist is worth less than the next one).
+//!
+//! For each session it has stepped, the door declares the twist publisher and the features
+//! key ([`Declared`] says why the key), and undeclares both when the session is deleted;
+//! `/metrics` counts them. Declaring from inside a subscriber callback can stall zenoh's
+//! receive path, so one task of ours does it, in order; until it has, twists go out through
+//! `Session::put` with the same QoS.
+
+use std::sync::Arc;
+
+use proto::compact::{self, Reply};
+use proto::{StepResult, keys};
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+use zenoh::pubsub::Publisher;
+use zenoh::qos::{CongestionControl, Priority};
+
+use dashmap::{DashMap, DashSet};
+
+use crate::engine::{Engine, EngineEvent};
+
+/// Room for a 12-point result in JSON (about 800 bytes) so that encoding does not regrow
+/// the buffer; the compact form is about 220.
+const RESULT_BYTES: usize = 1024;
+
+/// Publishes step results; shared by the door's subscribers and the engine's observer.
+pub(super) struct Twists {
+    session: zenoh::Session,
+    prefix: String,
+    express: bool,
+    json: Encoding,
+    compact: Encoding,
+    publishers: DashMap<String, Arc<Declared>>,
+    keys: tokio::sync::mpsc::UnboundedSender<KeyChange>,
+    /// Sessions asked for and not yet declared: every measurement of such a session would
+    /// otherwise queue another request (and allocate its id) until the task gets to it.
+    requested: DashSet<String>,
+}
+
+pub(super) enum KeyChange {
+    Declare(String),
+    Undeclare(String),
+}
+
+/// What the door declares for each session it has seen a message for.
+struct Declared {
+    /// On a declared key expression, as zenoh advises for a key put at a high rate: it lets
+    /// zenoh refer to the key by a number instead of resolving the string each time.
+    twist: Publisher<'static>,
+    /// The session's features key, declared only so that zenoh keeps a resource for it:
+    /// a measurement on a key without one is routed by walking every resource under
+    /// `sessions/` (the wildcard subscriber's matches), in time proportional to the number
+    /// of sessions. With it, the route is cached.
+    features: zenoh::key_expr::KeyExpr<'static>,
+}
+
+impl Twists {
+    /// The publisher and the receiving end of its key changes, for [`Twists::maintain_keys`].
+    pub(super) fn new(
+        session: zenoh::Session,
+        prefix: String,
+        express: bool,
+    ) -> (Arc<Self>, tokio::sync::mpsc::UnboundedReceiver<KeyChange>) {
+        let (keys, changes) = tokio::sync::mpsc::unbounded_channel();
+        let twists = Arc::new(Twists {
+            session,
+            prefix,
+            express,
+            json: Encoding::APPLICATION_JSON,
+            compact: Encoding::from(compact::RESULT_ENCODING),
+            publishers: DashMap::new(),
+            keys,
+            requested: DashSet::new(),
+        });
+        (twists, changes)
+    }
+
+    /// `result` as `reply` asks, or as JSON when it has no compact form.
+    fn encode(&self, id: &str, result: &StepResult, reply: Reply) -> Option<(Vec<u8>, Reply)> {
+        // The buffer goes to zenoh as the payload.
+        let mut bytes = Vec::with_capacity(RESULT_BYTES);
+        if reply == Reply::Compact {
+            match result.encode_compact(&mut bytes) {
+                Ok(()) => return Some((bytes, Reply::Compact)),
+                Err(e) => {
+                    tracing::warn!(session = %id, error = %e, "result sent as JSON");
+                    bytes.clear();
+                }
+            }
+        }
+        match serde_json::to_writer(&mut bytes, result) {
+            Ok(()) => Some((bytes, Reply::Json)),
+            Err(e) => {
+                tracing::error!(session = %id, error = %e, "cannot encode result");
+                None
+            }
+        }
+    }
+
+    /// Publishes a result on the session's twist key. Only a stepped session asks for its
+    /// keys to be declared: a refusal may be for an id nobody created, and declaring keys
+    /// for every id a sender makes up would grow without bound.
+    pub(super) fn send(
+        &self,
+        id: &str,
+        result: &StepResult,
+        reply: Reply,
+        declare_if_missing: bool,
+    ) {
+        let Some((bytes, reply)) = self.encode(id, result, reply) else {
+            return;
+        };
+        let encoding = match reply {
+            Reply::Json => self.json.clone(),
+            Reply::Compact => self.compact.clone(),
+        };
+        // The shard's read lock is held only for the clone of the `Arc`.
+        let declared = self.publishers.get(id).map(|d| d.value().clone());
+        let sent = match declared {
+            Some(declared) => declared.twist.put(bytes).encoding(encoding).wait(),
+            None => {
+                if declare_if_missing {
+                    self.request_keys(id);
+                }
+                self.session
+                    .put(keys::twist(&self.prefix, id), bytes)
+                    .encoding(encoding)
+                    .priority(Priority::RealTime)
+                    .express(self.express)
+                    .congestion_control(CongestionControl::Drop)
+                    .wait()
+            }
+        };
+        if let Err(e) = sent {
+            tracing::warn!(session = %id, error = %e, "twist not sent");
+        }
+    }
+
+    fn request_keys(&self, id: &str) {
+        // Checked first, so that a session waiting for its keys allocates no id per step.
+        if !self.requested.contains(id) && self.requested.insert(id.to_string()) {
+            let _ = self.keys.send(KeyChange::Declare(id.to_string()));
+        }
+    }
+
+    /// The task that declares and undeclares sessions' keys, in the order asked.
+    pub(super) async fn maintain_keys(
+        self: Arc<Self>,
+        mut changes: tokio::sync::mpsc::UnboundedReceiver<KeyChange>,
+        engine: Arc<Engine>,
+    ) {
+        while let Some(change) = changes.recv().await {
+            match change {
+                KeyChange::Declare(id) => {
+                    if !self.publishers.contains_key(&id) {
+                        self.declare(&id).await;
+                    }
+                    // Declared, or failed and to be asked for again by a later step.
+                    self.requested.remove(&id);
+                }
+                KeyChange::Undeclare(id) => self.undeclare(&id).await,
+            }
+            engine.metrics.set_zenoh_declared(self.publishers.len());
+        }
+    }
+
+    async fn declare(&self, id: &str) {
+        let twist = match self
+            .session
+            .declare_keyexpr(keys::twist(&self.prefix, id))
+            .await
+        {
+            Ok(key) => {
+                self.session
+                    .declare_publisher(key)
+                    .priority(Priority::RealTime)
+                    .express(self.express)
+                    .congestion_control(CongestionControl::Drop)
+                    .await
+            }
+            Err(e) => Err(e),
+        };
+        let features = self
+            .session
+            .declare_keyexpr(keys::features(&self.prefix, id))
+            .await;
+        match (twist, features) {
+            (Ok(twist), Ok(features)) => {
+                self.publishers
+                    .insert(id.to_string(), Arc::new(Declared { twist, features }));
+            }
+            (Err(e), _) | (_, Err(e)) => {
+                tracing::warn!(session = %id, error = %e, "cannot declare the session's keys")
+            }
+        }
+    }
+
+    async fn undeclare(&self, id: &str) {
+        if let Some((_, declared)) = self.publishers.remove(id)
+            && let Err(e) = self.session.undeclare(declared.features.clone()).await
+        {
+            tracing::warn!(session = %id, error = %e, "cannot undeclare the features key");
+        }
+    }
+}
+
+impl Twists {
+    /// The task that publishes what other doors announce (their steps, in JSON) and
+    /// undeclares the keys of deleted sessions. The door's own steps never pass here: its
+    /// subscriber sends them at once, in the encoding the robot asked for.
+    pub(super) async fn follow(
+        self: Arc<Self>,
+        mut events: tokio::sync::mpsc::UnboundedReceiver<EngineEvent>,
+    ) {
+        while let Some(event) = events.recv().await {
+            match event {
+                EngineEvent::Stepped { id, result } => self.send(&id, &result, Reply::Json, true),
+                EngineEvent::Deleted { id } => {
+                    let _ = self.keys.send(KeyChange::Undeclare(id));
+                }
+            }
+        }
+    }
+}

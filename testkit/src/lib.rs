@@ -1,0 +1,135 @@
+//! What the workspace's tests share, in one place: a free loopback port, the settings of a
+//! service that talks to loopback only (zenoh multicast scouting off, no store), and a
+//! process started and waited for until it says it is ready, bounded in time.
+
+use std::io::{BufRead, BufReader};
+use std::net::TcpListener;
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use servo_server::settings::Settings;
+
+/// A loopback port nobody listens on right now (bound, then released).
+pub fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free loopback port")
+}
+
+/// A service's settings for a test: HTTP on `127.0.0.1:http_port` (0 for any port), zenoh
+/// listening on `tcp/127.0.0.1:zenoh_port` with multicast scouting off, no store.
+pub fn loopback_settings(http_port: u16, zenoh_port: u16) -> Settings {
+    let mut settings = Settings::default();
+    settings.http.listen = ([127, 0, 0, 1], http_port).into();
+    settings.zenoh.listen = vec![zenoh_endpoint(zenoh_port)];
+    settings.zenoh.multicast_scouting = false;
+    settings.store.path = None;
+    settings
+}
+
+/// `tcp/127.0.0.1:<port>`.
+pub fn zenoh_endpoint(port: u16) -> String {
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// A process did not say it was ready in time.
+#[derive(Debug)]
+pub struct NotReady(pub String);
+
+impl std::fmt::Display for NotReady {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for NotReady {}
+
+/// Waits, at most `limit`, for a line of `child`'s piped stdout that starts with `ready`,
+/// and returns the rest of that line. The rest of its output is read and dropped, so that
+/// the child never blocks on a full pipe.
+pub fn wait_until_ready(
+    child: &mut Child,
+    ready: &str,
+    limit: Duration,
+) -> Result<String, NotReady> {
+    let stdout = child
+        .stdout
+        .take()
+        .ok_or_else(|| NotReady("the process's stdout is not piped".into()))?;
+    let (tx, rx) = mpsc::channel();
+    let wanted = ready.to_string();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if let Some(rest) = line.strip_prefix(&wanted) {
+                let _ = tx.send(rest.to_string());
+            }
+        }
+    });
+    rx.recv_timeout(limit)
+        .map_err(|_| NotReady(format!("no line starting {ready:?} within {limit:?}")))
+}
+
+/// Starts `command` with its stdout piped and waits, at most `limit`, for a line that
+/// starts with `ready`; returns the child and the rest of that line. Panics (after killing
+/// the child) if it does not say it is ready in time: for tests.
+pub fn spawn_until_ready(command: &mut Command, ready: &str, limit: Duration) -> (Child, String) {
+    let mut child = command
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{command:?} starts: {e}"));
+    match wait_until_ready(&mut child, ready, limit) {
+        Ok(rest) => (child, rest),
+        Err(e) => {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("{command:?}: {e}");
+        }
+    }
+}
+
+/// The HTTP address in `servo-server`'s ready line (`servo-server ready http=<addr> ...`),
+/// given what follows `servo-server ready `.
+pub fn http_of_ready_line(rest: &str) -> Option<String> {
+    rest.split_whitespace()
+        .find_map(|w| w.strip_prefix("http="))
+        .filter(|a| *a != "off")
+        .map(str::to_string)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_ready_line_gives_the_http_address() {
+        assert_eq!(
+            http_of_ready_line("http=127.0.0.1:8700 sessions=0").as_deref(),
+            Some("127.0.0.1:8700")
+        );
+        assert_eq!(http_of_ready_line("http=off sessions=2"), None);
+    }
+
+    #[test]
+    fn a_process_that_never_says_ready_is_killed_and_reported() {
+        let started = std::time::Instant::now();
+        let outcome = std::panic::catch_unwind(|| {
+            spawn_until_ready(
+                Command::new("sh").args(["-c", "echo starting; sleep 30"]),
+                "ready",
+                Duration::from_millis(300),
+            )
+        });
+        assert!(outcome.is_err());
+        assert!(started.elapsed() < Duration::from_secs(10));
+        let (mut child, rest) = spawn_until_ready(
+            Command::new("sh").args(["-c", "echo warming; echo 'ready now'; sleep 30"]),
+            "ready ",
+            Duration::from_secs(10),
+        );
+        assert_eq!(rest, "now");
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+}
