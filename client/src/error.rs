@@ -4,6 +4,7 @@ use std::time::Duration;
 
 use thiserror::Error;
 
+/// What can go wrong in a call to the service.
 #[derive(Debug, Error)]
 pub enum ClientError {
     /// The service did not answer in time.

@@ -19,6 +19,7 @@ use crate::error::ClientError;
 /// Waits between retries of an idempotent call: about 3.5 s in all.
 const BACKOFF_MS: [u64; 5] = [50, 150, 400, 1000, 2000];
 
+/// A connection to the service's HTTP door.
 #[derive(Clone)]
 pub struct HttpTransport {
     client: HyperClient<HttpConnector, Full<Bytes>>,

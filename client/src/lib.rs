@@ -23,17 +23,38 @@
 //! # Ok(()) }
 //! ```
 //!
-//! Over HTTP (what tools and people use):
+//! Over HTTP (what tools and people use), here against a service started in the example:
 //!
-//! ```no_run
+//! ```
+//! # #[tokio::main(flavor = "multi_thread")]
+//! # async fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! # let settings = servo_testkit::loopback_settings(0, servo_testkit::free_port());
+//! # let service = servo_server::service::Service::start(&settings).await?;
+//! # let base = format!("http://{}", service.http_addr.unwrap());
+//! use std::time::Duration;
 //! use servo_client::Client;
-//! # async fn run() -> Result<(), servo_client::ClientError> {
-//! let client = Client::http("http://127.0.0.1:8700", None)?;
-//! for s in client.list().await?.sessions {
-//!     println!("{} {:?} {} steps", s.id, s.liveness, s.steps);
-//! }
+//! let client = Client::http(&base, None)?;
+//! let camera = proto::Camera { fx: 800.0, fy: 800.0, cx: 320.0, cy: 240.0 };
+//! let mut config = proto::SessionConfig::new(camera, 4);
+//! config.id = Some("cam1".into());
+//! config.law = proto::LawConfig::FixedDepth { depth: 0.4, at: proto::InteractionAt::Current };
+//! config.setpoint = Some(vec![[300.0, 200.0], [340.0, 200.0], [340.0, 280.0], [300.0, 280.0]]);
+//! client.create(&config).await?;
+//! let m = proto::Measurement {
+//!     seq: 0,
+//!     points: vec![Some([290.0, 190.0]), Some([335.0, 195.0]), Some([345.0, 285.0]), Some([295.0, 290.0])],
+//!     depths: None,
+//! };
+//! let result = client.step("cam1", &m, Duration::from_secs(1)).await?;
+//! assert_eq!(result.status, proto::StepStatus::Tracking);
+//! assert_ne!(result.twist, proto::Twist::ZERO);
+//! let sessions = client.list().await?.sessions;
+//! assert_eq!((sessions[0].id.as_str(), sessions[0].steps), ("cam1", 1));
+//! # service.shutdown().await?;
 //! # Ok(()) }
 //! ```
+
+#![warn(missing_docs)]
 
 pub mod error;
 pub mod http;
@@ -169,6 +190,7 @@ impl Client {
         }
     }
 
+    /// Deletes the session.
     pub async fn delete(&self, id: &str) -> Result<(), ClientError> {
         self.act::<proto::Deleted>(id, Method::DELETE, "", SessionQuery::Delete)
             .await
@@ -293,6 +315,7 @@ impl Client {
         }
     }
 
+    /// The session's configuration, liveness, estimates and last result.
     pub async fn state(&self, id: &str) -> Result<SessionInfo, ClientError> {
         let id = checked(id)?;
         match &self.transport {
@@ -313,6 +336,7 @@ impl Client {
         }
     }
 
+    /// Every session the service holds.
     pub async fn list(&self) -> Result<SessionList, ClientError> {
         match &self.transport {
             Transport::Http(h) => expect(

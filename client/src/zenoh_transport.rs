@@ -41,6 +41,7 @@ pub struct ZenohOptions {
 }
 
 impl ZenohOptions {
+    /// Options that connect to `endpoint` (e.g. `tcp/127.0.0.1:7447`), defaults otherwise.
     pub fn connect(endpoint: impl Into<String>) -> Self {
         Self {
             connect: vec![endpoint.into()],
@@ -89,6 +90,7 @@ struct SessionTwists {
     _subscriber: Subscriber<()>,
 }
 
+/// A connection to the service over zenoh.
 pub struct ZenohTransport {
     session: zenoh::Session,
     prefix: String,
@@ -102,6 +104,7 @@ fn locked<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 }
 
 impl ZenohTransport {
+    /// Opens a zenoh session as `options` say.
     pub async fn open(options: &ZenohOptions) -> Result<Self, ClientError> {
         if !keys::valid_prefix(&options.prefix) {
             return Err(ClientError::InvalidArgument(format!(
@@ -121,10 +124,12 @@ impl ZenohTransport {
         })
     }
 
+    /// The key prefix in use.
     pub fn prefix(&self) -> &str {
         &self.prefix
     }
 
+    /// The zenoh session, for what the client does not wrap.
     pub fn session(&self) -> &zenoh::Session {
         &self.session
     }
@@ -285,6 +290,7 @@ impl ZenohTransport {
             .map_err(|e| ClientError::Unreachable(format!("declaring liveliness: {e}")))
     }
 
+    /// Closes the zenoh session (bounded in time).
     pub async fn close(&self) {
         let _ = tokio::time::timeout(Duration::from_secs(3), self.session.close()).await;
     }

@@ -8,9 +8,13 @@ use utoipa::ToSchema;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Camera {
+    /// Focal length along `u`, px (the paper's `f`).
     pub fx: f64,
+    /// Focal length along `v`, px.
     pub fy: f64,
+    /// Principal point, `u`, px.
     pub cx: f64,
+    /// Principal point, `v`, px.
     pub cy: f64,
 }
 
@@ -18,9 +22,12 @@ pub struct Camera {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum InteractionAt {
+    /// At the current points (ViSP's CURRENT).
     #[default]
     Current,
+    /// At the desired points (DESIRED).
     Desired,
+    /// The mean of the two matrices (MEAN).
     Mean,
 }
 
@@ -45,7 +52,9 @@ pub enum LawConfig {
     Adaptive(AdaptiveConfig),
     /// Classical IBVS with one constant depth guess (metres).
     FixedDepth {
+        /// The depth assumed for every point, m.
         depth: f64,
+        /// Where `G` is evaluated. Default `current`.
         #[serde(default)]
         at: InteractionAt,
     },
@@ -58,6 +67,7 @@ impl Default for LawConfig {
 }
 
 impl LawConfig {
+    /// The law's `kind` as written in the configuration, e.g. `"adaptive"`.
     pub fn kind(&self) -> &'static str {
         match self {
             LawConfig::KnownDepth => "known_depth",
@@ -155,6 +165,7 @@ pub struct SessionConfig {
     /// The session id (1-64 of `A-Z a-z 0-9 - _ .`); generated when left out.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub id: Option<String>,
+    /// The camera's intrinsics.
     pub camera: Camera,
     /// Number of image points, 4 to 256.
     pub points: usize,
@@ -167,8 +178,10 @@ pub struct SessionConfig {
     /// Default: adaptive with its defaults.
     #[serde(default)]
     pub law: LawConfig,
+    /// Velocity limits of the twist.
     #[serde(default)]
     pub limits: Limits,
+    /// Where the twist slows down and halts near singularity.
     #[serde(default)]
     pub singularity: Singularity,
     /// Hold each twist for this many samples (actuation delay `d` -> `d + 1`). Default 1.

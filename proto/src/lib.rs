@@ -5,6 +5,8 @@
 //! Units: pixels for image points, metres for depths, seconds for times, m/s and rad/s for
 //! twists (camera frame: z along the optical axis, x right, y down).
 
+#![warn(missing_docs)]
+
 pub mod compact;
 pub mod config;
 pub mod keys;

@@ -23,6 +23,7 @@ pub struct Measurement {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Setpoint {
+    /// The desired points, px.
     #[schema(value_type = Vec<Vec<f64>>)]
     pub points: Vec<[f64; 2]>,
 }
@@ -37,6 +38,7 @@ pub struct Twist {
 }
 
 impl Twist {
+    /// No motion.
     pub const ZERO: Twist = Twist {
         linear: [0.0; 3],
         angular: [0.0; 3],
@@ -47,7 +49,9 @@ impl Twist {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum StepStatus {
+    /// Servoing; estimates, if any, adapting.
     Tracking,
+    /// The RMS image error is below the convergence tolerance.
     Converged,
     /// Depth estimates frozen: too little translation to observe depth.
     Frozen,
@@ -82,7 +86,9 @@ pub enum EstimatorStatus {
     Updated,
     /// Updated with the tracking term only (after a gap, reset or new set-point).
     TrackingOnly,
+    /// Every estimate held: too little translation to observe depth.
     Frozen,
+    /// No update this step (no previous step, a halt, or a law without estimates).
     NotRun,
 }
 
@@ -99,7 +105,9 @@ impl EstimatorStatus {
 /// The image error of a step, pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ToSchema)]
 pub struct ImageError {
+    /// `|p~|`, px.
     pub norm_px: f64,
+    /// RMS of the per-point errors, px.
     pub rms_px: f64,
 }
 
@@ -238,13 +246,16 @@ impl ErrorBody {
 /// comes back from `POST /v1/sessions/{id}/measurements` and on `<prefix>/sessions/<id>/twist`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct StepResult {
+    /// The session the result is for.
     pub session: String,
     /// The measurement's `seq` (absent when it could not be read).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seq: Option<u64>,
+    /// Why the twist is what it is.
     pub status: StepStatus,
     /// Zero unless `status` allows motion.
     pub twist: Twist,
+    /// The image error after the step.
     pub image_error: ImageError,
     /// `V = |p~|^2`, image-plane px^2.
     pub lyapunov: f64,
@@ -260,7 +271,9 @@ pub struct StepResult {
     pub slowdown: f64,
     /// The twist was scaled to the velocity limits.
     pub saturated: bool,
+    /// Points in view this step.
     pub visible_points: usize,
+    /// What the depth estimator did.
     pub estimator: EstimatorStatus,
     /// Depth of each point after the step (m); `null` where unknown.
     pub depths: Vec<Option<f64>>,
@@ -298,10 +311,14 @@ impl StepResult {
 /// (`cargo bench -p servo-proto`).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 pub struct StepReply {
+    /// The measurement's `seq` (absent when it could not be read).
     #[serde(default)]
     pub seq: Option<u64>,
+    /// Why the twist is what it is.
     pub status: StepStatus,
+    /// The twist to apply; zero unless `status` allows motion.
     pub twist: Twist,
+    /// Why the measurement was refused, with `status: rejected`.
     #[serde(default)]
     pub error: Option<ErrorDetail>,
 }
@@ -321,8 +338,11 @@ pub enum Liveness {
 /// Everything about one session.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct SessionInfo {
+    /// The session id.
     pub id: String,
+    /// Its configuration, with its current set-point.
     pub config: SessionConfig,
+    /// Whether it is being servoed.
     pub liveness: Liveness,
     /// Measurements stepped (refused ones not counted).
     pub steps: u64,
@@ -342,35 +362,52 @@ pub struct SessionInfo {
 /// One line of `GET /v1/sessions`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct SessionSummary {
+    /// The session id.
     pub id: String,
+    /// Its law's `kind`.
     pub law: String,
+    /// Its number of points.
     pub points: usize,
+    /// Whether it is being servoed.
     pub liveness: Liveness,
+    /// Measurements stepped.
     pub steps: u64,
+    /// The last step's status.
     #[serde(default)]
     pub last_status: Option<StepStatus>,
+    /// The last step's RMS image error, px.
     #[serde(default)]
     pub last_rms_px: Option<f64>,
 }
 
+/// `GET /v1/sessions` and `<prefix>/sessions`: every session, sorted by id.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct SessionList {
+    /// One line per session.
     pub sessions: Vec<SessionSummary>,
 }
 
 /// One step of a session's history.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct HistoryEntry {
+    /// The measurement's `seq`.
     pub seq: u64,
+    /// The step's status.
     pub status: StepStatus,
+    /// RMS image error, px.
     pub rms_px: f64,
+    /// `V = |p~|^2`, image-plane px^2.
     pub lyapunov: f64,
+    /// The twist of the step.
     pub twist: Twist,
+    /// Depth of each point after the step (m); `null` where unknown.
     pub depths: Vec<Option<f64>>,
 }
 
+/// A session's last steps.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct History {
+    /// The session.
     pub session: String,
     /// Oldest first.
     pub steps: Vec<HistoryEntry>,
@@ -416,8 +453,11 @@ pub struct SetpointAccepted {
 /// `GET /healthz`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Health {
+    /// `ok` while the service runs.
     pub status: String,
+    /// Sessions held.
     pub sessions: usize,
+    /// The service's version.
     pub version: String,
 }
 

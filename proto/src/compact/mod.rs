@@ -40,32 +40,62 @@ pub enum Reply {
 /// Why bytes are not a compact message, or why a message has no compact form.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum CompactError {
+    /// Fewer bytes than a measurement's header (the byte count).
     #[error("a compact measurement has a 12-byte header; got {0} bytes")]
     TooShort(usize),
+    /// Flag bits this version does not know.
     #[error("unknown flags {0:#04x} in a compact message")]
     Flags(u8),
+    /// A measurement whose length is not what its header says.
     #[error("a compact measurement of {points} points is {expected} bytes; got {got}")]
     Length {
+        /// The point count in the header.
         points: usize,
+        /// The length that count and the flags make.
         expected: usize,
+        /// The length received.
         got: usize,
     },
+    /// A result that ends before its fields do.
     #[error("a compact result ends after {got} bytes; its fields need at least {needed}")]
-    Truncated { needed: usize, got: usize },
+    Truncated {
+        /// How many bytes its header says it needs, at least.
+        needed: usize,
+        /// How many it has.
+        got: usize,
+    },
+    /// Bytes after a result's last field (their count).
     #[error("a compact result has {0} bytes past its last field")]
     Trailing(usize),
+    /// A status or estimator code this version does not know.
     #[error("unknown {field} {value} in a compact result")]
-    Unknown { field: &'static str, value: u8 },
+    Unknown {
+        /// Which field.
+        field: &'static str,
+        /// Its code.
+        value: u8,
+    },
+    /// A text field (named) that is not UTF-8.
     #[error("the {0} in a compact result is not UTF-8")]
     Utf8(&'static str),
+    /// More of something than the layout's counts can hold.
     #[error("at most {max} {what} fit a compact message; got {got}")]
     TooMany {
+        /// What there is too much of.
         what: &'static str,
+        /// The most the layout holds.
         max: usize,
+        /// How many there were.
         got: usize,
     },
+    /// A measurement whose depths do not match its points.
     #[error("a compact measurement has one depth per point; got {depths} for {points} points")]
-    DepthCount { points: usize, depths: usize },
+    DepthCount {
+        /// Its points.
+        points: usize,
+        /// Its depths.
+        depths: usize,
+    },
 }
 
 /// A count as the `u8`, `u16` or `u32` a layout stores it in.
