@@ -45,14 +45,14 @@ fn bench_step(c: &mut Criterion) {
         (
             "adaptive",
             Law::Adaptive {
-                difference: FlowDifference::Forward,
+                difference: Displacement::Forward,
             },
         ),
         (
             "fixed_depth",
             Law::FixedDepth {
                 depth: 0.4,
-                at: InteractionAt::Current,
+                at: EvaluatedAt::Current,
             },
         ),
     ];
@@ -78,7 +78,7 @@ fn bench_step(c: &mut Criterion) {
             group.bench_with_input(BenchmarkId::new(name, n), &n, |b, _| {
                 b.iter(|| {
                     sequence += 1;
-                    let m = Measurement {
+                    let m = Observation {
                         sequence,
                         points: &frames[(sequence & 1) as usize],
                         depths: Some(&depths),

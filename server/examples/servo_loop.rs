@@ -18,7 +18,7 @@ fn main() {
     let period = 0.08;
     let k = Intrinsics::new(800.0, 800.0, 320.0, 240.0).expect("valid intrinsics");
     let adaptive = Law::Adaptive {
-        difference: FlowDifference::Forward,
+        difference: Displacement::Forward,
     };
     let law = ServoLaw::new(ServoConfig {
         period,
@@ -85,7 +85,7 @@ fn main() {
         let out = law
             .step(
                 &mut state,
-                &Measurement {
+                &Observation {
                     sequence: step,
                     points: &m,
                     depths: None,

@@ -1,8 +1,8 @@
 //! The one place where the wire types of `proto` meet the types of the control library:
 //! a session configuration becomes a law, an estimator and a state; a measurement becomes
-//! the law's input; a step's output becomes a `StepResult`. Several names exist on both
-//! sides (`Measurement`, `Twist`, `InteractionAt`, `FlowDifference`); here the wire's are
-//! always written `proto::...` and the control library's `control::...`.
+//! the law's input; a step's output becomes a `StepResult`. Each name means one thing: the
+//! wire's `Measurement`, `Twist`, `InteractionAt` and `FlowDifference` are the control
+//! library's `Observation`, `CameraTwist`, `EvaluatedAt` and `Displacement`.
 
 use proto::{EstimatorStatus, ImageError, LawConfig, SessionConfig, StepResult, StepStatus};
 
@@ -107,24 +107,24 @@ fn law_of(config: &SessionConfig) -> Result<(Law, Option<Estimator>), ServiceErr
     })
 }
 
-fn interaction_at(at: proto::InteractionAt) -> control::InteractionAt {
+fn interaction_at(at: proto::InteractionAt) -> control::EvaluatedAt {
     match at {
-        proto::InteractionAt::Current => control::InteractionAt::Current,
-        proto::InteractionAt::Desired => control::InteractionAt::Desired,
-        proto::InteractionAt::Mean => control::InteractionAt::Mean,
+        proto::InteractionAt::Current => control::EvaluatedAt::Current,
+        proto::InteractionAt::Desired => control::EvaluatedAt::Desired,
+        proto::InteractionAt::Mean => control::EvaluatedAt::Mean,
     }
 }
 
-fn flow_difference(d: proto::FlowDifference) -> control::FlowDifference {
+fn flow_difference(d: proto::FlowDifference) -> control::Displacement {
     match d {
-        proto::FlowDifference::Forward => control::FlowDifference::Forward,
-        proto::FlowDifference::Lagged => control::FlowDifference::Lagged,
+        proto::FlowDifference::Forward => control::Displacement::Forward,
+        proto::FlowDifference::Lagged => control::Displacement::Lagged,
     }
 }
 
 /// The law's view of a measurement; borrows, copies nothing.
-pub fn measurement(m: &proto::Measurement) -> control::Measurement<'_> {
-    control::Measurement {
+pub fn measurement(m: &proto::Measurement) -> control::Observation<'_> {
+    control::Observation {
         sequence: m.seq,
         points: &m.points,
         depths: m.depths.as_deref(),
@@ -155,7 +155,7 @@ pub fn estimator_status(o: EstimatorOutcome) -> EstimatorStatus {
     }
 }
 
-pub fn twist(t: &control::Twist) -> proto::Twist {
+pub fn twist(t: &control::CameraTwist) -> proto::Twist {
     proto::Twist {
         linear: [t.linear.x, t.linear.y, t.linear.z],
         angular: [t.angular.x, t.angular.y, t.angular.z],

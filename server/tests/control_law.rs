@@ -39,7 +39,7 @@ fn adaptation(gamma1: f64, gamma2: f64) -> AdaptationConfig {
 }
 
 const ADAPTIVE: Law = Law::Adaptive {
-    difference: FlowDifference::Forward,
+    difference: Displacement::Forward,
 };
 
 /// Twelve points of a rigid, non-coplanar object in the camera frame (metres).
@@ -91,8 +91,8 @@ fn measurement<'a>(
     sequence: u64,
     points: &'a [Option<PixelPoint>],
     depths: Option<&'a [Option<f64>]>,
-) -> Measurement<'a> {
-    Measurement {
+) -> Observation<'a> {
+    Observation {
         sequence,
         points,
         depths,
@@ -100,7 +100,7 @@ fn measurement<'a>(
 }
 
 /// The Euler model (4): `p(k+1) = p(k) + T G(p(k), theta) u(k)`, in image-plane coordinates.
-fn euler_step(p: &[ImagePoint], thetas: &[f64], u: &Twist) -> Vec<ImagePoint> {
+fn euler_step(p: &[ImagePoint], thetas: &[f64], u: &CameraTwist) -> Vec<ImagePoint> {
     let g = interaction_matrix(p, thetas, intrinsics().focal());
     let dp = g * u.to_vector() * T;
     p.iter()
@@ -312,13 +312,13 @@ fn adaptive_run_with(gamma2: f64, steps: usize, plant_delay: f64, law_delay: f64
     };
     let before = error(&state);
     let mut p = image_plane(&pixels(&start));
-    let mut previous = Twist::ZERO;
+    let mut previous = CameraTwist::ZERO;
     for k in 0..steps {
         let px = to_pixels(&p);
         let out = law
             .step(&mut state, &measurement(k as u64, &seen(&px), None))
             .unwrap();
-        let acting = Twist {
+        let acting = CameraTwist {
             linear: previous.linear * plant_delay + out.twist.linear * (1.0 - plant_delay),
             angular: previous.angular * plant_delay + out.twist.angular * (1.0 - plant_delay),
         };
@@ -465,7 +465,7 @@ fn a_point_moving_along_its_own_ray_is_left_out() {
     let estimator = NonlinearDepthAdaptation::new(adaptation(1e-3, 1e3), &[0.2; 4]).unwrap();
     let mut state = estimator.clone();
     // Pure forward motion: the point at the principal point has c = 0.
-    let twist = Twist {
+    let twist = CameraTwist {
         linear: nalgebra::Vector3::new(0.0, 0.0, 0.1),
         angular: nalgebra::Vector3::zeros(),
     };
@@ -592,15 +592,15 @@ fn p_equal_to_pd_gives_a_zero_twist_for_every_law() {
         ADAPTIVE,
         Law::FixedDepth {
             depth: 0.3,
-            at: InteractionAt::Current,
+            at: EvaluatedAt::Current,
         },
         Law::FixedDepth {
             depth: 0.3,
-            at: InteractionAt::Desired,
+            at: EvaluatedAt::Desired,
         },
         Law::FixedDepth {
             depth: 0.3,
-            at: InteractionAt::Mean,
+            at: EvaluatedAt::Mean,
         },
     ];
     for law_kind in laws {
@@ -739,9 +739,9 @@ fn fixed_depth_evaluates_the_interaction_matrix_where_asked() {
     let current = interaction_matrix(&p, &thetas, f) * T;
     let desired = interaction_matrix(&pd, &thetas, f) * T;
     for (at, gd) in [
-        (InteractionAt::Current, current.clone()),
-        (InteractionAt::Desired, desired.clone()),
-        (InteractionAt::Mean, (&current + &desired) * 0.5),
+        (EvaluatedAt::Current, current.clone()),
+        (EvaluatedAt::Desired, desired.clone()),
+        (EvaluatedAt::Mean, (&current + &desired) * 0.5),
     ] {
         let law = ServoLaw::new(config(Law::FixedDepth { depth: z, at }, 0.3)).unwrap();
         let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, 12, None).unwrap();
@@ -815,7 +815,7 @@ fn the_low_pass_filter_smooths_a_jump() {
         ..config(
             Law::FixedDepth {
                 depth: 0.5,
-                at: InteractionAt::Desired,
+                at: EvaluatedAt::Desired,
             },
             0.3,
         )
@@ -876,7 +876,7 @@ fn every_invalid_input_leaves_the_state_exactly_as_it_was() {
     assert_eq!(
         law.step(
             &mut state,
-            &Measurement {
+            &Observation {
                 sequence: 0,
                 points: &seen(&px),
                 depths: Some(&d)
@@ -907,7 +907,7 @@ fn every_invalid_input_leaves_the_state_exactly_as_it_was() {
     let mut missing_depth = d.clone();
     missing_depth[6] = None;
     let all = seen(&px);
-    let cases: Vec<(Measurement, InputError)> = vec![
+    let cases: Vec<(Observation, InputError)> = vec![
         (
             measurement(1, &nan, Some(&d)),
             InputError::NonFinitePoint { index: 4 },
@@ -981,7 +981,7 @@ fn every_invalid_input_leaves_the_state_exactly_as_it_was() {
     assert!(
         law.step(
             &mut state,
-            &Measurement {
+            &Observation {
                 sequence: 1,
                 points: &seen(&px),
                 depths: Some(&d)
@@ -1025,7 +1025,7 @@ fn invalid_configurations_are_refused() {
         ServoConfig {
             law: Law::FixedDepth {
                 depth: -1.0,
-                at: InteractionAt::Current,
+                at: EvaluatedAt::Current,
             },
             ..base
         },
@@ -1133,7 +1133,7 @@ fn one_update_of_eq_9_matches_a_hand_computation() {
         z_max: 10.0,
     };
     let mut estimator = NonlinearDepthAdaptation::new(config, &[0.5]).unwrap();
-    let twist = Twist {
+    let twist = CameraTwist {
         linear: nalgebra::Vector3::new(0.01, -0.02, 0.05),
         angular: nalgebra::Vector3::new(0.1, 0.2, -0.05),
     };
@@ -1186,7 +1186,7 @@ fn one_update_of_eq_9_matches_a_hand_computation() {
 #[test]
 fn the_lagged_law_updates_from_the_last_displacement_and_the_new_twist() {
     let lagged = Law::Adaptive {
-        difference: FlowDifference::Lagged,
+        difference: Displacement::Lagged,
     };
     let law = ServoLaw::new(config(lagged, 0.2)).unwrap();
     let estimator = NonlinearDepthAdaptation::new(adaptation(1e-5, 2e4), &[0.2; 12]).unwrap();
@@ -1248,7 +1248,7 @@ fn to_plain(frame: &[Option<PixelPoint>]) -> Vec<PixelPoint> {
 fn depths_are_checked_by_every_law_and_used_only_by_known_depth() {
     let fixed = Law::FixedDepth {
         depth: 0.3,
-        at: InteractionAt::Current,
+        at: EvaluatedAt::Current,
     };
     let start = object(0.3);
     let goal = pixels(&displaced(&start, 0.1, [0.02, 0.0, 0.1]));

@@ -70,14 +70,14 @@ fn a_step_allocates_nothing() {
     let laws = [
         Law::KnownDepth,
         Law::Adaptive {
-            difference: FlowDifference::Forward,
+            difference: Displacement::Forward,
         },
         Law::Adaptive {
-            difference: FlowDifference::Lagged,
+            difference: Displacement::Lagged,
         },
         Law::FixedDepth {
             depth: 0.4,
-            at: InteractionAt::Mean,
+            at: EvaluatedAt::Mean,
         },
     ];
     for kind in laws {
@@ -114,7 +114,7 @@ fn a_step_allocates_nothing() {
             let mut updated = 0;
             WATCHED.set(true);
             for seq in 0..200u64 {
-                let m = Measurement {
+                let m = Observation {
                     sequence: seq,
                     points: &frames[(seq % 2) as usize],
                     depths: Some(&depths),

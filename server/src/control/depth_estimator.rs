@@ -7,7 +7,7 @@
 //! implements this trait and the law does not change.
 
 use crate::control::camera::ImagePoint;
-use crate::control::twist::Twist;
+use crate::control::twist::CameraTwist;
 
 /// What happened between two control samples, as the estimator sees it.
 ///
@@ -30,7 +30,7 @@ pub struct Transition<'a> {
     /// Which points may be updated: visible at both ends of the transition.
     pub usable: &'a [bool],
     /// `u(k)`, the twist applied over the transition.
-    pub twist: &'a Twist,
+    pub twist: &'a CameraTwist,
 }
 
 /// What an update did.

@@ -37,7 +37,7 @@ pub use error::{ConfigError, InputError};
 pub use filter::LowPass;
 pub use pseudo_inverse::Conditioning;
 pub use servo::{
-    FlowDifference, InteractionAt, Law, Measurement, ServoConfig, ServoLaw, ServoState,
+    Displacement, EvaluatedAt, Law, Observation, ServoConfig, ServoLaw, ServoState,
     SingularityThresholds, Status, StepOutput,
 };
-pub use twist::{Twist, VelocityLimits};
+pub use twist::{CameraTwist, VelocityLimits};

@@ -22,12 +22,12 @@ use crate::control::error::{ConfigError, InputError};
 use crate::control::filter::LowPass;
 use crate::control::interaction_matrix::{NormalEquationsBuilder, point_rows};
 use crate::control::pseudo_inverse::{Conditioning, conditioning, pseudo_inverse_times};
-use crate::control::twist::{Twist, VelocityLimits};
+use crate::control::twist::{CameraTwist, VelocityLimits};
 use crate::control::{MAX_POINTS, MIN_POINTS};
 
 /// Where the fixed-depth law evaluates the interaction matrix (ViSP's CURRENT, DESIRED, MEAN).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum InteractionAt {
+pub enum EvaluatedAt {
     Current,
     Desired,
     /// `(G(p) + G(p_d)) / 2`.
@@ -36,7 +36,7 @@ pub enum InteractionAt {
 
 /// What the adaptive law uses for the displacement `p(k+1) - p(k)` in `d_i(k)`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum FlowDifference {
+pub enum Displacement {
     /// The causal form: the update for `theta(k+1)` runs when `p(k+1)` arrives.
     Forward,
     /// The paper's experiment: `p(k) - p(k-1)` stands in for `p(k+1) - p(k)`.
@@ -49,9 +49,9 @@ pub enum Law {
     /// Eq. (5): every measurement carries the depth of each visible point.
     KnownDepth,
     /// Eq. (9)-(10): depths estimated online by a [`DepthEstimator`].
-    Adaptive { difference: FlowDifference },
+    Adaptive { difference: Displacement },
     /// Classical IBVS: one constant depth guess for every point (metres).
-    FixedDepth { depth: f64, at: InteractionAt },
+    FixedDepth { depth: f64, at: EvaluatedAt },
 }
 
 /// Slow down as the condition number of `G_d` rises from `slow` to `halt` (MoveIt Servo's
@@ -140,7 +140,7 @@ impl ServoConfig {
 
 /// One measurement: what the camera saw at sample `sequence`.
 #[derive(Debug, Clone, Copy)]
-pub struct Measurement<'a> {
+pub struct Observation<'a> {
     /// Increases by one per sample; a jump is a gap, an equal number a duplicate.
     pub sequence: u64,
     /// Pixels, one entry per session point; `None` for a point out of view.
@@ -171,7 +171,7 @@ pub enum Status {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepOutput {
     pub sequence: u64,
-    pub twist: Twist,
+    pub twist: CameraTwist,
     pub status: Status,
     pub visible_points: u32,
     /// `|p~|` over the visible points, pixels.
@@ -276,7 +276,7 @@ impl ServoLaw {
     pub fn check<E: DepthEstimator>(
         &self,
         state: &ServoState<E>,
-        m: &Measurement<'_>,
+        m: &Observation<'_>,
     ) -> Result<(), InputError> {
         let n = state.len();
         if m.points.len() != n {
@@ -359,7 +359,7 @@ impl ServoLaw {
     pub fn step<E: DepthEstimator>(
         &self,
         state: &mut ServoState<E>,
-        m: &Measurement<'_>,
+        m: &Observation<'_>,
     ) -> Result<StepOutput, InputError> {
         self.check(state, m)?;
         let consecutive = state.last_sequence.map(|s| s.wrapping_add(1)) == Some(m.sequence);
@@ -417,7 +417,7 @@ impl ServoLaw {
     fn observe<E: DepthEstimator>(
         &self,
         state: &mut ServoState<E>,
-        m: &Measurement<'_>,
+        m: &Observation<'_>,
         consecutive: bool,
     ) -> StepOutput {
         let k = &self.config.intrinsics;
@@ -456,7 +456,7 @@ impl ServoLaw {
         };
         StepOutput {
             sequence: m.sequence,
-            twist: Twist::ZERO,
+            twist: CameraTwist::ZERO,
             status: Status::Tracking,
             visible_points,
             error_norm: error_px_sq.sqrt(),
@@ -479,31 +479,63 @@ impl ServoLaw {
         };
         candidate.clone_from(estimator);
         let forward = Law::Adaptive {
-            difference: FlowDifference::Forward,
+            difference: Displacement::Forward,
         };
         if self.config.law != forward || !state.has_prev {
             return EstimatorOutcome::NotRun;
         }
-        state.transition.prepare(
-            state.chain_intact,
-            (&state.current, &state.visible),
-            (&state.prev_points, &state.prev_visible),
-        );
         // The twist that acted over the transition: u(k-1) until the delay, then u(k).
         let a = self.config.actuation_delay / self.effective_period();
-        let acting = Twist {
+        let acting = CameraTwist {
             linear: state.prev_twist.linear * (1.0 - a) + state.acting_before.linear * a,
             angular: state.prev_twist.angular * (1.0 - a) + state.acting_before.angular * a,
         };
-        candidate.update(&Transition {
+        self.update_candidate(state, false, &acting)
+            .unwrap_or(EstimatorOutcome::NotRun)
+    }
+
+    /// Runs the candidate estimator over the transition from the previous sample to this
+    /// one, with `twist` as what acted over it; `C_i` and `B_i` at this sample (`lagged`)
+    /// or at the previous one (causal). `None` for a law without an estimator.
+    #[inline(always)]
+    fn update_candidate<E: DepthEstimator>(
+        &self,
+        state: &mut ServoState<E>,
+        lagged: bool,
+        twist: &CameraTwist,
+    ) -> Option<EstimatorOutcome> {
+        let ServoState {
+            candidate,
+            transition,
+            current,
+            visible,
+            errors,
+            prev_points,
+            prev_errors,
+            prev_visible,
+            chain_intact,
+            ..
+        } = state;
+        let candidate = candidate.as_mut()?;
+        transition.prepare(
+            *chain_intact,
+            (current, visible),
+            (prev_points, prev_visible),
+        );
+        let (points, errors) = if lagged {
+            (&current[..], &errors[..])
+        } else {
+            (&prev_points[..], &prev_errors[..])
+        };
+        Some(candidate.update(&Transition {
             focal: self.config.intrinsics.focal(),
             period: self.effective_period(),
-            points: &state.prev_points,
-            errors: &state.prev_errors,
-            flow: state.chain_intact.then_some(&state.transition.flow[..]),
-            usable: &state.transition.usable,
-            twist: &acting,
-        })
+            points,
+            errors,
+            flow: chain_intact.then_some(&transition.flow[..]),
+            usable: &transition.usable,
+            twist,
+        }))
     }
 
     /// Eq. (5) with the step's inverse depths: `u = -sigma G_d^+ p~`, slowed down near
@@ -514,7 +546,7 @@ impl ServoLaw {
         &self,
         state: &mut ServoState<E>,
         out: &mut StepOutput,
-    ) -> Option<Twist> {
+    ) -> Option<CameraTwist> {
         let cfg = &self.config;
         let f = cfg.intrinsics.focal();
         let period = self.effective_period();
@@ -537,7 +569,7 @@ impl ServoLaw {
         out.conditioning = cond;
         let slowdown = cfg.singularity.scale_for(cond.condition_number);
         let solution = solution.filter(|_| slowdown > 0.0)?;
-        let unlimited = Twist::from_vector(&(solution * (-cfg.sigma * slowdown)));
+        let unlimited = CameraTwist::from_vector(&(solution * (-cfg.sigma * slowdown)));
         let saturation = cfg.limits.scale_for(&unlimited);
         let twist = if saturation < 1.0 {
             unlimited.scaled(saturation)
@@ -555,11 +587,11 @@ impl ServoLaw {
     fn rows<E>(&self, state: &ServoState<E>, i: usize, theta: f64, f: f64) -> ([f64; 6], [f64; 6]) {
         match self.config.law {
             Law::FixedDepth {
-                at: InteractionAt::Desired,
+                at: EvaluatedAt::Desired,
                 ..
             } => point_rows(state.desired[i], theta, f),
             Law::FixedDepth {
-                at: InteractionAt::Mean,
+                at: EvaluatedAt::Mean,
                 ..
             } => {
                 let (cx, cy) = point_rows(state.current[i], theta, f);
@@ -579,29 +611,15 @@ impl ServoLaw {
     fn lagged_update<E: DepthEstimator>(
         &self,
         state: &mut ServoState<E>,
-        twist: &Twist,
+        twist: &CameraTwist,
     ) -> Option<EstimatorOutcome> {
         let lagged = Law::Adaptive {
-            difference: FlowDifference::Lagged,
+            difference: Displacement::Lagged,
         };
-        let candidate = state.candidate.as_mut()?;
         if self.config.law != lagged || !state.has_prev {
             return None;
         }
-        state.transition.prepare(
-            state.chain_intact,
-            (&state.current, &state.visible),
-            (&state.prev_points, &state.prev_visible),
-        );
-        Some(candidate.update(&Transition {
-            focal: self.config.intrinsics.focal(),
-            period: self.effective_period(),
-            points: &state.current,
-            errors: &state.errors,
-            flow: state.chain_intact.then_some(&state.transition.flow[..]),
-            usable: &state.transition.usable,
-            twist,
-        }))
+        self.update_candidate(state, true, twist)
     }
 
     /// A step that commands no motion: the estimates stay, the sample becomes the previous one
@@ -611,9 +629,9 @@ impl ServoLaw {
         state: &mut ServoState<E>,
         out: &mut StepOutput,
     ) {
-        out.twist = Twist::ZERO;
+        out.twist = CameraTwist::ZERO;
         out.slowdown = 0.0;
-        state.remember_sample(Twist::ZERO);
+        state.remember_sample(CameraTwist::ZERO);
         state.hold_remaining = 0;
     }
 }
@@ -671,9 +689,9 @@ pub struct ServoState<E> {
     prev_points: Vec<ImagePoint>,
     prev_errors: Vec<ImagePoint>,
     prev_visible: Vec<bool>,
-    prev_twist: Twist,
+    prev_twist: CameraTwist,
     /// The twist before `prev_twist`: what still acted for the actuation delay after `k`.
-    acting_before: Twist,
+    acting_before: CameraTwist,
     has_prev: bool,
     transition: TransitionBuffers,
     last_sequence: Option<u64>,
@@ -723,8 +741,8 @@ impl<E: DepthEstimator> ServoState<E> {
             prev_points: vec![[0.0; 2]; n],
             prev_errors: vec![[0.0; 2]; n],
             prev_visible: vec![false; n],
-            prev_twist: Twist::ZERO,
-            acting_before: Twist::ZERO,
+            prev_twist: CameraTwist::ZERO,
+            acting_before: CameraTwist::ZERO,
             has_prev: false,
             transition: TransitionBuffers::new(n),
             last_sequence: None,
@@ -797,15 +815,15 @@ impl<E: DepthEstimator> ServoState<E> {
             e.reset();
         }
         self.has_prev = false;
-        self.prev_twist = Twist::ZERO;
-        self.acting_before = Twist::ZERO;
+        self.prev_twist = CameraTwist::ZERO;
+        self.acting_before = CameraTwist::ZERO;
         self.last_sequence = None;
         self.visible.fill(false);
         self.last_conditioning = NO_CONDITIONING;
         self.interrupt();
     }
 
-    fn remember_sample(&mut self, twist: Twist) {
+    fn remember_sample(&mut self, twist: CameraTwist) {
         self.prev_points.copy_from_slice(&self.current);
         self.prev_errors.copy_from_slice(&self.errors);
         self.prev_visible.copy_from_slice(&self.visible);

@@ -5,15 +5,15 @@ use nalgebra::{Vector3, Vector6};
 
 /// A camera velocity twist, expressed in the camera frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Twist {
+pub struct CameraTwist {
     /// `u_T`, m/s.
     pub linear: Vector3<f64>,
     /// `u_R`, rad/s.
     pub angular: Vector3<f64>,
 }
 
-impl Twist {
-    pub const ZERO: Twist = Twist {
+impl CameraTwist {
+    pub const ZERO: CameraTwist = CameraTwist {
         linear: Vector3::new(0.0, 0.0, 0.0),
         angular: Vector3::new(0.0, 0.0, 0.0),
     };
@@ -67,7 +67,7 @@ impl VelocityLimits {
     };
 
     /// The factor in `(0, 1]` that brings `twist` within the limits.
-    pub fn scale_for(&self, twist: &Twist) -> f64 {
+    pub fn scale_for(&self, twist: &CameraTwist) -> f64 {
         let v = twist.linear.norm();
         let w = twist.angular.norm();
         let mut s: f64 = 1.0;
@@ -91,13 +91,13 @@ mod tests {
             max_linear: 0.1,
             max_angular: 0.2,
         };
-        let t = Twist {
+        let t = CameraTwist {
             linear: Vector3::new(0.3, 0.0, 0.4),
             angular: Vector3::new(0.0, 0.1, 0.0),
         };
         let s = limits.scale_for(&t);
         assert!((s - 0.2).abs() < 1e-15, "linear norm 0.5 -> 0.1");
-        let t = Twist {
+        let t = CameraTwist {
             linear: Vector3::new(0.01, 0.0, 0.0),
             angular: Vector3::new(0.0, 0.8, 0.6),
         };
