@@ -111,6 +111,8 @@ async fn a_restart_and_a_burst_of_garbage_during_servoing_are_survived() {
     // The service dies in the middle of servoing, and comes back on the same ports.
     first.process.signal("-KILL");
     drop(first);
+    // The outage itself, not a wait for a condition: long enough for the robot, stepping
+    // every 80 ms, to miss several twists.
     tokio::time::sleep(Duration::from_millis(1500)).await;
     let second = server(hp, zp, Some(&store));
     let status = robot

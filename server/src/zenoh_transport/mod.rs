@@ -1,10 +1,10 @@
 //! The zenoh door: a thin adapter between the key space of `proto::keys` and the engine.
 //!
-//! - [`publisher`]: step results out on `<prefix>/sessions/<id>/twist`: its own steps at
+//! - `publisher`: step results out on `<prefix>/sessions/<id>/twist`: its own steps at
 //!   once, and those the engine's events announce (steps through HTTP), so that `servo
 //!   watch` over zenoh sees a robot that uses HTTP; and the per-session key declarations.
-//! - [`subscribers`]: measurements, set-points and robots' liveliness tokens in.
-//! - [`queryables`]: `get` on the session list and on each session's state, config,
+//! - `subscribers`: measurements, set-points and robots' liveliness tokens in.
+//! - `queryables`: `get` on the session list and on each session's state, config,
 //!   set-point, history, delete and reset.
 //!
 //! A liveliness token `<prefix>/service` announces the service. How the door joins zenoh

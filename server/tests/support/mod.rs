@@ -3,20 +3,12 @@
 
 #![allow(dead_code)]
 
-use std::net::TcpListener;
 use std::time::Duration;
 
 use servo_client::{Client, ZenohOptions};
 use servo_server::service::Service;
 use servo_server::settings::Settings;
-
-/// A port nobody listens on right now (bound then released).
-pub fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free loopback port")
-}
+pub use servo_testkit::free_port;
 
 pub struct Running {
     pub service: Service,
@@ -27,12 +19,9 @@ pub struct Running {
 /// A service on loopback: HTTP on an ephemeral port, zenoh listening on a free port,
 /// multicast scouting off, no store unless one is given.
 pub async fn start(customise: impl FnOnce(&mut Settings)) -> Running {
-    let zenoh = format!("tcp/127.0.0.1:{}", free_port());
-    let mut settings = Settings::default();
-    settings.http.listen = "127.0.0.1:0".parse().unwrap();
-    settings.zenoh.listen = vec![zenoh.clone()];
-    settings.zenoh.multicast_scouting = false;
-    settings.store.path = None;
+    let port = free_port();
+    let zenoh = servo_testkit::zenoh_endpoint(port);
+    let mut settings = servo_testkit::loopback_settings(0, port);
     customise(&mut settings);
     let service = Service::start(&settings).await.expect("service starts");
     let http = format!("http://{}", service.http_addr.expect("HTTP on"));
