@@ -277,8 +277,9 @@ impl Engine {
     /// Tells the listener of a step's result: for a door that does not publish results
     /// itself, so that the session's twist key carries every step.
     pub fn announce(&self, id: &str, result: &StepResult) {
-        if self.events.get().is_some() {
-            self.tell(EngineEvent::Stepped {
+        // Nothing is copied when nobody listens.
+        if let Some(events) = self.events.get() {
+            let _ = events.send(EngineEvent::Stepped {
                 id: id.to_string(),
                 result: Box::new(result.clone()),
             });
