@@ -250,6 +250,7 @@ fn measurement(seq: u64) -> proto::Measurement {
         seq,
         points: scene(shift).into_iter().map(Some).collect(),
         depths: None,
+        velocity: None,
     }
 }
 

@@ -37,6 +37,7 @@ async fn main() -> Result<(), servo_client::ClientError> {
             Some([295.0, 290.0]),
         ],
         depths: None,
+        velocity: None,
     };
     let result = client
         .step("example", &seen, Duration::from_millis(500))

@@ -94,6 +94,7 @@ async fn the_cli_over_both_doors() {
                 Some([277.0, 283.0]),
             ],
             depths: None,
+            velocity: None,
         };
         robot
             .step("cam1", &m, Duration::from_secs(2))

@@ -45,6 +45,7 @@ fn m(seq: u64, shift: f64) -> proto::Measurement {
         seq,
         points: square(shift).into_iter().map(Some).collect(),
         depths: None,
+        velocity: None,
     }
 }
 

@@ -19,6 +19,7 @@ fn measurement() -> Measurement {
             })
             .collect(),
         depths: None,
+        velocity: None,
     }
 }
 

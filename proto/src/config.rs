@@ -50,6 +50,8 @@ pub enum LawConfig {
     KnownDepth,
     /// Eq. (9)-(10): depths estimated on line.
     Adaptive(AdaptiveConfig),
+    /// Eq. (5) with depths from a Kalman observer per point (ours, not the paper's).
+    Observer(ObserverLawConfig),
     /// Classical IBVS with one constant depth guess (metres).
     FixedDepth {
         /// The depth assumed for every point, m.
@@ -61,8 +63,11 @@ pub enum LawConfig {
 }
 
 impl Default for LawConfig {
+    /// The depth observer: over `sim-robot eval`'s starts it converges as often as the
+    /// known-depth law and about as fast, where the paper's law and the fixed-depth laws
+    /// fail on some (docs/control-law.md, "Every law on the same starts").
     fn default() -> Self {
-        LawConfig::Adaptive(AdaptiveConfig::default())
+        LawConfig::Observer(ObserverLawConfig::default())
     }
 }
 
@@ -72,6 +77,7 @@ impl LawConfig {
         match self {
             LawConfig::KnownDepth => "known_depth",
             LawConfig::Adaptive(_) => "adaptive",
+            LawConfig::Observer(_) => "observer",
             LawConfig::FixedDepth { .. } => "fixed_depth",
         }
     }
@@ -84,7 +90,7 @@ pub struct AdaptiveConfig {
     /// `gamma1`, 1/(m px^2). Default 1e-5.
     pub gamma1: f64,
     /// `gamma2`, 1/s. Default 2e5. The prediction term is stable while
-    /// `gamma1 gamma2 T |C_i u_T|^2 < 2`.
+    /// `gamma1 gamma2 T |C_i u_T|^2 < 2`; the step scales it back to 1 where it would pass.
     pub gamma2: f64,
     /// Initial depth of every point, m. Default 0.5.
     pub initial_depth: f64,
@@ -115,6 +121,46 @@ impl Default for AdaptiveConfig {
             freeze_below: 5e-4,
             min_flow: 1e-3,
             difference: FlowDifference::Forward,
+        }
+    }
+}
+
+/// The depth observer's noise model, prior and bounds. Units: pixels, metres.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct ObserverLawConfig {
+    /// Standard deviation of the measured image points, px. Default 0.5.
+    pub pixel_noise: f64,
+    /// Relative error of the twist that moved the camera (the measured one when the
+    /// measurements carry it, the commanded one otherwise), a fraction. Default 0.1.
+    pub velocity_noise: f64,
+    /// Initial depth of every point, m. Default 0.5.
+    pub initial_depth: f64,
+    /// Initial depth per point (overrides `initial_depth`), m.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub initial_depths: Option<Vec<f64>>,
+    /// Standard deviation of every initial depth, m. Default: each initial depth itself.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub initial_depth_std: Option<f64>,
+    /// Nearest depth an estimate may take, m. Default 0.05.
+    pub z_min: f64,
+    /// Farthest depth an estimate may take, m. Default 10.
+    pub z_max: f64,
+    /// Report the estimates frozen while `|u_T|` is below this, m/s. Default 5e-4.
+    pub freeze_below: f64,
+}
+
+impl Default for ObserverLawConfig {
+    fn default() -> Self {
+        Self {
+            pixel_noise: 0.5,
+            velocity_noise: 0.1,
+            initial_depth: 0.5,
+            initial_depths: None,
+            initial_depth_std: None,
+            z_min: 0.05,
+            z_max: 10.0,
+            freeze_below: 5e-4,
         }
     }
 }
@@ -175,7 +221,7 @@ pub struct SessionConfig {
     /// Control gain `sigma`, in (0, 2). Default 0.1.
     #[serde(default = "default_sigma")]
     pub sigma: f64,
-    /// Default: adaptive with its defaults.
+    /// Default: the observer with its defaults.
     #[serde(default)]
     pub law: LawConfig,
     /// Velocity limits of the twist.

@@ -17,6 +17,11 @@ pub struct Measurement {
     /// Depth of each point (m), for the `known_depth` law; `null` for a point out of view.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub depths: Option<Vec<Option<f64>>>,
+    /// The camera twist the robot measured over the period that ended with this sample
+    /// (camera frame, as the twists the service sends). When given, the depth estimators
+    /// use it instead of the twist the service commanded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity: Option<Twist>,
 }
 
 /// The desired image points, pixels, every point present.
@@ -277,6 +282,10 @@ pub struct StepResult {
     pub estimator: EstimatorStatus,
     /// Depth of each point after the step (m); `null` where unknown.
     pub depths: Vec<Option<f64>>,
+    /// The standard deviation of each depth (m), for a law that tracks one (`observer`);
+    /// absent for the others.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth_std: Option<Vec<Option<f64>>>,
     /// Why the measurement was refused, with `status: rejected`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<ErrorDetail>,
@@ -300,6 +309,7 @@ impl StepResult {
             visible_points: 0,
             estimator: EstimatorStatus::NotRun,
             depths: Vec::new(),
+            depth_std: None,
             error: Some(error),
         }
     }

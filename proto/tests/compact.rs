@@ -29,14 +29,19 @@ fn measurement() -> impl Strategy<Value = (Measurement, Reply)> {
             prop::collection::vec(point(), n),
             prop::option::of(prop::collection::vec(prop::option::of(any_f64()), n)),
             any::<bool>(),
+            prop::option::of(prop::array::uniform6(any_f64())),
         )
-            .prop_map(|(seq, points, depths, compact)| {
+            .prop_map(|(seq, points, depths, compact, velocity)| {
                 let reply = if compact { Reply::Compact } else { Reply::Json };
                 (
                     Measurement {
                         seq,
                         points,
                         depths,
+                        velocity: velocity.map(|v| Twist {
+                            linear: [v[0], v[1], v[2]],
+                            angular: [v[3], v[4], v[5]],
+                        }),
                     },
                     reply,
                 )
@@ -66,13 +71,15 @@ fn step_result() -> impl Strategy<Value = StepResult> {
             0usize..=256,
             prop::collection::vec(prop::option::of(any_f64()), 0..40),
             prop::option::of((prop::sample::select(ErrorCode::ALL.to_vec()), text(200))),
+            any::<bool>(),
         ),
     )
         .prop_map(
             |(
                 (session, seq, status, estimator, twist, floats),
-                (decreased, condition, saturated, visible, depths, error),
+                (decreased, condition, saturated, visible, depths, error, with_std),
             )| StepResult {
+                depth_std: with_std.then(|| depths.iter().map(|d| d.map(|d| d * 0.5)).collect()),
                 session,
                 seq,
                 status: StepStatus::ALL[status],
@@ -209,7 +216,8 @@ proptest! {
         match Measurement::from_compact(&bytes) {
             Ok((m, _)) => {
                 let extra = m.depths.as_ref().map_or(0, Vec::len);
-                prop_assert_eq!(bytes.len(), 12 + 16 * m.points.len() + 8 * extra);
+                let velocity = if m.velocity.is_some() { 48 } else { 0 };
+                prop_assert_eq!(bytes.len(), 12 + 16 * m.points.len() + 8 * extra + velocity);
             }
             Err(e) => prop_assert!(matches!(
                 e,

@@ -24,6 +24,7 @@ fn a_measurement_is_laid_out_as_the_protocol_says() {
             Some([0.125, 1e3]),
         ],
         depths: Some(vec![Some(0.5), None, Some(0.25), Some(2.0)]),
+        velocity: None,
     };
     let mut expected = Vec::new();
     expected.extend_from_slice(&0x0102_0304_0506_0708u64.to_le_bytes()); // 0: seq
@@ -55,8 +56,37 @@ fn a_measurement_is_laid_out_as_the_protocol_says() {
     assert_eq!(plain.to_compact(Reply::Json).unwrap(), expected);
     assert_eq!(
         Measurement::from_compact(&expected).unwrap(),
-        (plain, Reply::Json)
+        (plain.clone(), Reply::Json)
     );
+
+    // With the measured velocity: flag bit 2, six f64s after the points (no depths here).
+    let moving = Measurement {
+        velocity: Some(Twist {
+            linear: [0.011, -0.022, 0.033],
+            angular: [-0.044, 0.055, -0.066],
+        }),
+        ..plain
+    };
+    let mut expected = Vec::new();
+    expected.extend_from_slice(&0x0102_0304_0506_0708u64.to_le_bytes());
+    expected.extend_from_slice(&4u16.to_le_bytes());
+    expected.extend_from_slice(&[0b100, 0]);
+    f64s(
+        &mut expected,
+        &[1.5, -2.25, f64::NAN, f64::NAN, 320.0, 240.0, 0.125, 1e3],
+    );
+    f64s(
+        &mut expected,
+        &[0.011, -0.022, 0.033, -0.044, 0.055, -0.066],
+    ); // velocity
+    assert_eq!(expected.len(), 12 + 16 * 4 + 48);
+    assert_eq!(moving.to_compact(Reply::Json).unwrap(), expected);
+    assert_eq!(
+        Measurement::from_compact(&expected).unwrap(),
+        (moving, Reply::Json)
+    );
+    // One byte short of the velocity it announces.
+    assert!(Measurement::from_compact(&expected[..expected.len() - 1]).is_err());
 }
 
 #[test]
@@ -82,6 +112,7 @@ fn a_result_is_laid_out_as_the_protocol_says() {
         visible_points: 3,
         estimator: EstimatorStatus::Frozen,
         depths: vec![Some(0.3), None, Some(0.4), Some(0.45)],
+        depth_std: None,
         error: None,
     };
     let mut expected = Vec::new();
@@ -105,6 +136,22 @@ fn a_result_is_laid_out_as_the_protocol_says() {
     expected.extend_from_slice(b"arm-1"); // 112 + 8 n: session
     assert_eq!(r.to_compact().unwrap(), expected);
     assert_eq!(StepResult::from_compact(&expected).unwrap(), r);
+
+    // With standard deviations: flag bit 6, n f64s after the depths, before the session.
+    let observed = StepResult {
+        depth_std: Some(vec![Some(0.01), None, Some(0.02), Some(0.03)]),
+        ..r.clone()
+    };
+    let mut with_std = expected[..112 + 32].to_vec();
+    with_std[10] = 0b101_1111;
+    f64s(&mut with_std, &[0.01, f64::NAN, 0.02, 0.03]);
+    with_std.extend_from_slice(b"arm-1");
+    assert_eq!(observed.to_compact().unwrap(), with_std);
+    assert_eq!(StepResult::from_compact(&with_std).unwrap(), observed);
+    assert_eq!(
+        StepReply::from_compact(&with_std).unwrap().twist,
+        observed.twist
+    );
 
     // A refusal: no seq, the error after the session.
     let refusal = StepResult::rejected("arm-1", None, ErrorDetail::new(ErrorCode::BadJson, "é!"));

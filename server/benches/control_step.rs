@@ -1,4 +1,5 @@
-//! One control step (`ServoLaw::step`) for n = 4, 12 and 64 points, for each law.
+//! One control step (`ServoLaw::step`) for n = 4, 12 and 64 points, for each law, with the
+//! estimators behind the `Estimator` enum as a session holds them.
 //!
 //! Each iteration is a full step on a live state: validation, conversion, errors, the
 //! adaptive update (estimate update included), `G^T G`, the conditioning, the solve and the
@@ -55,20 +56,32 @@ fn bench_step(c: &mut Criterion) {
                 at: EvaluatedAt::Current,
             },
         ),
+        ("observer", Law::Observer),
     ];
     let mut group = c.benchmark_group("control_step");
     for (name, kind) in laws {
         for n in [4usize, 12, 64] {
             let law = law(kind);
-            let estimator = matches!(kind, Law::Adaptive { .. }).then(|| {
-                let cfg = AdaptationConfig {
-                    freeze_below: 1e-4,
-                    min_flow: 1e-6,
-                    z_max: 5.0,
-                    ..AdaptationConfig::default()
-                };
-                NonlinearDepthAdaptation::new(cfg, &vec![0.2; n]).unwrap()
-            });
+            // The estimators as a session holds them, behind `Estimator`.
+            let estimator = match kind {
+                Law::Adaptive { .. } => {
+                    let cfg = AdaptationConfig {
+                        freeze_below: 1e-4,
+                        min_flow: 1e-6,
+                        z_max: 5.0,
+                        ..AdaptationConfig::default()
+                    };
+                    let e = NonlinearDepthAdaptation::new(cfg, &vec![0.2; n]).unwrap();
+                    Some(Estimator::Adaptation(e))
+                }
+                Law::Observer => {
+                    let e =
+                        DepthObserver::new(ObserverConfig::default(), &vec![0.2; n], &vec![0.2; n])
+                            .unwrap();
+                    Some(Estimator::Observer(e))
+                }
+                _ => None,
+            };
             let mut state = ServoState::new(&law, n, estimator).unwrap();
             let goal: Vec<PixelPoint> = frame(n, 0.03).into_iter().map(Option::unwrap).collect();
             law.set_desired(&mut state, &goal).unwrap();
@@ -82,6 +95,7 @@ fn bench_step(c: &mut Criterion) {
                         sequence,
                         points: &frames[(sequence & 1) as usize],
                         depths: Some(&depths),
+                        velocity: None,
                     };
                     black_box(law.step(&mut state, black_box(&m)).unwrap())
                 })

@@ -1,13 +1,15 @@
 //! The control law alone in a closed loop with an ideal camera: a rigid object of 12 points,
 //! a camera that moves exactly with each twist for one period, the adaptive law of eq. (9)
-//! starting from 0.2 m for every depth. Prints one line per second and a summary.
+//! (or, with `observer`, the depth observer) starting from 0.2 m for every depth. Prints
+//! one line per second and a summary.
 //!
-//! `cargo run --release -p servo-server --example servo_loop [gamma1 gamma2 sigma]`
+//! `cargo run --release -p servo-server --example servo_loop [observer] [gamma1 gamma2 sigma]`
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use servo_server::control::*;
 
 fn main() {
+    let observer = std::env::args().nth(1).as_deref() == Some("observer");
     let args: Vec<f64> = std::env::args()
         .skip(1)
         .filter_map(|a| a.parse().ok())
@@ -17,8 +19,12 @@ fn main() {
     let sigma = args.get(2).copied().unwrap_or(0.1);
     let period = 0.08;
     let k = Intrinsics::new(800.0, 800.0, 320.0, 240.0).expect("valid intrinsics");
-    let adaptive = Law::Adaptive {
-        difference: Displacement::Forward,
+    let kind = if observer {
+        Law::Observer
+    } else {
+        Law::Adaptive {
+            difference: Displacement::Forward,
+        }
     };
     let law = ServoLaw::new(ServoConfig {
         period,
@@ -27,7 +33,7 @@ fn main() {
             slow: 1e4,
             halt: 1e6,
         },
-        ..ServoConfig::new(k, adaptive)
+        ..ServoConfig::new(k, kind)
     })
     .expect("valid configuration");
     let adaptation = AdaptationConfig {
@@ -38,7 +44,13 @@ fn main() {
         ..AdaptationConfig::default()
     };
     let n = 12;
-    let estimator = NonlinearDepthAdaptation::new(adaptation, &vec![0.2; n]).expect("valid gains");
+    let estimator = if observer {
+        let o = DepthObserver::new(ObserverConfig::default(), &vec![0.2; n], &vec![0.2; n]);
+        Estimator::Observer(o.expect("valid observer"))
+    } else {
+        let a = NonlinearDepthAdaptation::new(adaptation, &vec![0.2; n]).expect("valid gains");
+        Estimator::Adaptation(a)
+    };
     let mut state = ServoState::new(&law, n, Some(estimator)).expect("valid state");
 
     // The object, in the world frame; the goal pose looks at it from 0.3 m.
@@ -89,6 +101,7 @@ fn main() {
                     sequence: step,
                     points: &m,
                     depths: None,
+                    velocity: None,
                 },
             )
             .expect("valid measurement");

@@ -100,7 +100,7 @@ pub struct Session {
     /// The last step's output and the inverse depths it left, kept without allocating; the
     /// wire result is built from them only when it is asked for.
     last: Option<StepOutput>,
-    last_inverse_depths: Vec<f64>,
+    last_depths: (Vec<Option<f64>>, Option<Vec<Option<f64>>>),
     last_seen: Option<Instant>,
     stale: bool,
     /// Estimates changed since they were last written to the store.
@@ -124,7 +124,7 @@ impl Session {
             steps: 0,
             rejected: 0,
             last: None,
-            last_inverse_depths: vec![0.0; n],
+            last_depths: (vec![None; n], None),
             last_seen: None,
             stale: false,
             dirty: false,
@@ -172,7 +172,7 @@ impl Session {
         if self.state.estimator().is_some() && out.estimator != EstimatorOutcome::NotRun {
             self.dirty = true;
         }
-        let result = self.result(&out, self.state.inverse_depths());
+        let result = wire::step_result(&self.id, &out, wire::depths_and_std(&self.state));
         self.history.push(
             Record {
                 seq: out.sequence,
@@ -184,13 +184,8 @@ impl Session {
             self.state.inverse_depths(),
         );
         self.last = Some(out);
-        self.last_inverse_depths
-            .copy_from_slice(self.state.inverse_depths());
+        self.last_depths = (result.depths.clone(), result.depth_std.clone());
         Ok(result)
-    }
-
-    fn result(&self, out: &StepOutput, inverse_depths: &[f64]) -> StepResult {
-        wire::step_result(&self.id, out, depths_of(inverse_depths))
     }
 
     /// Sets the desired points; the configuration remembers them (and is persisted).
@@ -272,7 +267,7 @@ impl Session {
             depths: depths_of(self.state.inverse_depths()),
             last: self
                 .last
-                .map(|o| self.result(&o, &self.last_inverse_depths)),
+                .map(|o| wire::step_result(&self.id, &o, self.last_depths.clone())),
         }
     }
 

@@ -6,14 +6,13 @@
 
 use proto::{EstimatorStatus, ImageError, LawConfig, SessionConfig, StepResult, StepStatus};
 
+pub use crate::control::Estimator;
 use crate::control::{
-    self, AdaptationConfig, EstimatorOutcome, Intrinsics, Law, LowPass, NonlinearDepthAdaptation,
-    ServoConfig, ServoLaw, ServoState, SingularityThresholds, Status, StepOutput, VelocityLimits,
+    self, AdaptationConfig, CameraTwist, DepthEstimator, DepthObserver, EstimatorOutcome,
+    Intrinsics, Law, LowPass, NonlinearDepthAdaptation, ObserverConfig, ServoConfig, ServoLaw,
+    ServoState, SingularityThresholds, Status, StepOutput, VelocityLimits,
 };
 use crate::error::ServiceError;
-
-/// The estimator the service runs for the adaptive law.
-pub type Estimator = NonlinearDepthAdaptation;
 
 /// Checks a configuration and builds the law and state it describes.
 pub fn law_and_state(
@@ -67,7 +66,19 @@ pub fn law_and_state(
     Ok((law, state))
 }
 
-/// The law a configuration names, with its estimator for the adaptive law.
+/// One initial depth per point: the list when given (of the right length), else `one`.
+fn initial_depths(n: usize, one: f64, each: &Option<Vec<f64>>) -> Result<Vec<f64>, ServiceError> {
+    match each {
+        Some(depths) if depths.len() != n => Err(ServiceError::InvalidConfig(format!(
+            "initial_depths has {} entries for {n} points",
+            depths.len()
+        ))),
+        Some(depths) => Ok(depths.clone()),
+        None => Ok(vec![one; n]),
+    }
+}
+
+/// The law a configuration names, with its estimator for the laws that estimate depth.
 fn law_of(config: &SessionConfig) -> Result<(Law, Option<Estimator>), ServiceError> {
     let n = config.points;
     Ok(match &config.law {
@@ -79,17 +90,27 @@ fn law_of(config: &SessionConfig) -> Result<(Law, Option<Estimator>), ServiceErr
             },
             None,
         ),
-        LawConfig::Adaptive(a) => {
-            let initial = match &a.initial_depths {
-                Some(depths) if depths.len() != n => {
-                    return Err(ServiceError::InvalidConfig(format!(
-                        "initial_depths has {} entries for {n} points",
-                        depths.len()
-                    )));
-                }
-                Some(depths) => depths.clone(),
-                None => vec![a.initial_depth; n],
+        LawConfig::Observer(o) => {
+            let initial = initial_depths(n, o.initial_depth, &o.initial_depths)?;
+            let std: Vec<f64> = match o.initial_depth_std {
+                Some(s) => vec![s; n],
+                None => initial.clone(),
             };
+            let observer = DepthObserver::new(
+                ObserverConfig {
+                    pixel_noise: o.pixel_noise,
+                    velocity_noise: o.velocity_noise,
+                    freeze_below: o.freeze_below,
+                    z_min: o.z_min,
+                    z_max: o.z_max,
+                },
+                &initial,
+                &std,
+            )?;
+            (Law::Observer, Some(Estimator::Observer(observer)))
+        }
+        LawConfig::Adaptive(a) => {
+            let initial = initial_depths(n, a.initial_depth, &a.initial_depths)?;
             let estimator = NonlinearDepthAdaptation::new(
                 AdaptationConfig {
                     gamma1: a.gamma1,
@@ -102,7 +123,10 @@ fn law_of(config: &SessionConfig) -> Result<(Law, Option<Estimator>), ServiceErr
                 &initial,
             )?;
             let difference = flow_difference(a.difference);
-            (Law::Adaptive { difference }, Some(estimator))
+            (
+                Law::Adaptive { difference },
+                Some(Estimator::Adaptation(estimator)),
+            )
         }
     })
 }
@@ -128,7 +152,34 @@ pub fn measurement(m: &proto::Measurement) -> control::Observation<'_> {
         sequence: m.seq,
         points: &m.points,
         depths: m.depths.as_deref(),
+        velocity: m.velocity.map(|v| CameraTwist {
+            linear: v.linear.into(),
+            angular: v.angular.into(),
+        }),
     }
+}
+
+/// Each point's depth and its standard deviation (m) from a state's inverse depths, the
+/// deviation linearised (`sigma_z = sigma_theta / theta^2`); `None` for a law without one.
+pub fn depths_and_std(
+    state: &ServoState<Estimator>,
+) -> (Vec<Option<f64>>, Option<Vec<Option<f64>>>) {
+    let thetas = state.inverse_depths();
+    let depths = thetas.iter().map(|t| (*t > 0.0).then(|| 1.0 / t)).collect();
+    let std = state.estimator().and_then(|e| {
+        e.inverse_depth_variance(0)?;
+        Some(
+            thetas
+                .iter()
+                .enumerate()
+                .map(|(i, t)| {
+                    let var = e.inverse_depth_variance(i)?;
+                    (*t > 0.0).then(|| var.max(0.0).sqrt() / (t * t))
+                })
+                .collect(),
+        )
+    });
+    (depths, std)
 }
 
 pub fn step_status(s: Status) -> StepStatus {
@@ -162,8 +213,13 @@ pub fn twist(t: &control::CameraTwist) -> proto::Twist {
     }
 }
 
-/// The wire result of one step of session `id`, with the depths it left.
-pub fn step_result(id: &str, out: &StepOutput, depths: Vec<Option<f64>>) -> StepResult {
+/// The wire result of one step of session `id`, with the depths it left and their standard
+/// deviations where the law has them.
+pub fn step_result(
+    id: &str,
+    out: &StepOutput,
+    (depths, depth_std): (Vec<Option<f64>>, Option<Vec<Option<f64>>>),
+) -> StepResult {
     let cond = out.conditioning.condition_number;
     StepResult {
         session: id.to_string(),
@@ -183,6 +239,7 @@ pub fn step_result(id: &str, out: &StepOutput, depths: Vec<Option<f64>>) -> Step
         visible_points: out.visible_points as usize,
         estimator: estimator_status(out.estimator),
         depths,
+        depth_std,
         error: None,
     }
 }

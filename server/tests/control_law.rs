@@ -96,6 +96,7 @@ fn measurement<'a>(
         sequence,
         points,
         depths,
+        velocity: None,
     }
 }
 
@@ -479,6 +480,8 @@ fn a_point_moving_along_its_own_ray_is_left_out() {
         errors: &errors,
         flow: Some(&flow),
         usable: &[true; 4],
+        after: &points,
+        visible_after: &[true; 4],
         twist: &twist,
     });
     assert_eq!(
@@ -879,7 +882,8 @@ fn every_invalid_input_leaves_the_state_exactly_as_it_was() {
             &Observation {
                 sequence: 0,
                 points: &seen(&px),
-                depths: Some(&d)
+                depths: Some(&d),
+                velocity: None,
             }
         ),
         Err(InputError::NoSetpoint)
@@ -984,7 +988,8 @@ fn every_invalid_input_leaves_the_state_exactly_as_it_was() {
             &Observation {
                 sequence: 1,
                 points: &seen(&px),
-                depths: Some(&d)
+                depths: Some(&d),
+                velocity: None,
             }
         )
         .is_ok()
@@ -1155,6 +1160,8 @@ fn one_update_of_eq_9_matches_a_hand_computation() {
         errors: &[[5.0, -3.0]],
         flow: Some(&[[1.5, -2.0]]),
         usable: &[true],
+        after: &[[41.5, -32.0]],
+        visible_after: &[true],
         twist: &twist,
     });
     assert_eq!(
@@ -1175,6 +1182,8 @@ fn one_update_of_eq_9_matches_a_hand_computation() {
         errors: &[[5.0, -3.0]],
         flow: None,
         usable: &[true],
+        after: &[[41.5, -32.0]],
+        visible_after: &[true],
         twist: &twist,
     });
     let theta = estimator.inverse_depths()[0];
@@ -1228,6 +1237,8 @@ fn the_lagged_law_updates_from_the_last_displacement_and_the_new_twist() {
         errors: &errors(&p1, &pd),
         flow: Some(&flow),
         usable: &[true; 12],
+        after: &p1,
+        visible_after: &[true; 12],
         twist: &second.twist,
     });
     assert_eq!(state.inverse_depths(), reference.inverse_depths());

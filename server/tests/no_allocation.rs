@@ -79,6 +79,7 @@ fn a_step_allocates_nothing() {
             depth: 0.4,
             at: EvaluatedAt::Mean,
         },
+        Law::Observer,
     ];
     for kind in laws {
         for n in [4usize, 12, 64] {
@@ -94,15 +95,25 @@ fn a_step_allocates_nothing() {
                 ..ServoConfig::new(intrinsics, kind)
             })
             .unwrap();
-            let estimator = matches!(kind, Law::Adaptive { .. }).then(|| {
-                let cfg = AdaptationConfig {
-                    freeze_below: 1e-4,
-                    min_flow: 1e-6,
-                    z_max: 5.0,
-                    ..AdaptationConfig::default()
-                };
-                NonlinearDepthAdaptation::new(cfg, &vec![0.2; n]).unwrap()
-            });
+            // Behind `Estimator`, as a session holds them.
+            let estimator = match kind {
+                Law::Adaptive { .. } => {
+                    let cfg = AdaptationConfig {
+                        freeze_below: 1e-4,
+                        min_flow: 1e-6,
+                        z_max: 5.0,
+                        ..AdaptationConfig::default()
+                    };
+                    let e = NonlinearDepthAdaptation::new(cfg, &vec![0.2; n]).unwrap();
+                    Some(Estimator::Adaptation(e))
+                }
+                Law::Observer => {
+                    let e =
+                        DepthObserver::new(ObserverConfig::default(), &vec![0.2; n], &vec![0.2; n]);
+                    Some(Estimator::Observer(e.unwrap()))
+                }
+                _ => None,
+            };
             let mut state = ServoState::new(&law, n, estimator).unwrap();
             let goal: Vec<PixelPoint> = frame(n, 0.03).into_iter().map(Option::unwrap).collect();
             law.set_desired(&mut state, &goal).unwrap();
@@ -118,6 +129,11 @@ fn a_step_allocates_nothing() {
                     sequence: seq,
                     points: &frames[(seq % 2) as usize],
                     depths: Some(&depths),
+                    // Every third sample carries the robot's measured twist.
+                    velocity: (seq % 3 == 0).then_some(CameraTwist {
+                        linear: nalgebra::Vector3::new(0.01, 0.0, 0.002),
+                        angular: nalgebra::Vector3::zeros(),
+                    }),
                 };
                 let out = law.step(&mut state, &m).unwrap();
                 updated += usize::from(matches!(out.estimator, EstimatorOutcome::Updated { .. }));
@@ -128,7 +144,7 @@ fn a_step_allocates_nothing() {
                 allocations, 0,
                 "{kind:?}, n = {n}: {allocations} allocations in 200 steps"
             );
-            if matches!(kind, Law::Adaptive { .. }) {
+            if kind.estimates_depth() {
                 assert!(
                     updated >= 50,
                     "the estimator really ran ({updated} updates)"

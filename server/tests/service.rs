@@ -513,6 +513,26 @@ async fn compact_messages_step_exactly_as_json_and_broken_ones_are_refused() {
         // trusted.
         assert_eq!(next_encoding().await, "application/json");
     }
+    // A velocity that is not finite (only the compact form can carry one) is refused by the
+    // law's checks, as a NaN point would be.
+    let mut nan_velocity = measurement(10, 0.0);
+    nan_velocity.velocity = Some(proto::Twist {
+        linear: [0.0, f64::NAN, 0.0],
+        angular: [0.0; 3],
+    });
+    let r = put_as_compact(
+        nan_velocity
+            .to_compact(proto::compact::Reply::Compact)
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(r.status, StepStatus::Rejected);
+    assert_eq!(r.error.as_ref().unwrap().code, ErrorCode::InvalidInput);
+    assert!(
+        r.error.as_ref().unwrap().message.contains("velocity"),
+        "{r:?}"
+    );
+    assert_eq!(next_encoding().await, result_encoding);
     // JSON sent as compact is refused too, not guessed at.
     let r = put_as_compact(serde_json::to_vec(&measurement(10, 0.0)).unwrap()).await;
     assert_eq!(r.error.as_ref().unwrap().code, ErrorCode::BadCompact);
@@ -759,12 +779,37 @@ async fn limits_protect_the_service_and_openapi_lists_every_route() {
             "{path} missing from the OpenAPI document"
         );
     }
-    for schema in ["SessionConfig", "Measurement", "StepResult", "ErrorBody"] {
+    for schema in [
+        "SessionConfig",
+        "Measurement",
+        "StepResult",
+        "ErrorBody",
+        "ObserverLawConfig",
+        "AdaptiveConfig",
+        "Twist",
+    ] {
         assert!(
             doc["components"]["schemas"][schema].is_object(),
             "{schema} missing"
         );
     }
+    // The observer's parameters, the measured velocity and the depths' deviations are
+    // documented where a client generator would look.
+    let schemas = &doc["components"]["schemas"];
+    for field in [
+        "pixel_noise",
+        "velocity_noise",
+        "initial_depth_std",
+        "z_min",
+        "z_max",
+    ] {
+        assert!(
+            schemas["ObserverLawConfig"]["properties"][field].is_object(),
+            "ObserverLawConfig.{field} missing"
+        );
+    }
+    assert!(schemas["Measurement"]["properties"]["velocity"].is_object());
+    assert!(schemas["StepResult"]["properties"]["depth_std"].is_object());
     running.service.shutdown().await.unwrap();
 }
 
@@ -945,6 +990,11 @@ async fn each_fault_gets_the_same_code_through_both_doors() {
     let mut negative_depth = measurement(1, 0.009);
     negative_depth.depths = Some(vec![Some(-1.0); 8]);
     let negative_depth = serde_json::to_string(&negative_depth).unwrap();
+    // A valid measurement with `velocity` replaced by `json`.
+    let velocity_of = |json: &str| {
+        let m = serde_json::to_string(&measurement(1, 0.009)).unwrap();
+        format!("{},\"velocity\":{json}}}", &m[..m.len() - 1])
+    };
     let measurements: Vec<(&str, String, ErrorCode)> = vec![
         (
             "not JSON",
@@ -964,6 +1014,16 @@ async fn each_fault_gets_the_same_code_through_both_doors() {
         (
             "of two points",
             r#"{"seq": 1, "points": [[1, 2], [3, 4]]}"#.into(),
+            ErrorCode::InvalidInput,
+        ),
+        (
+            "with a velocity of the wrong shape",
+            velocity_of(r#"{"linear": [0.01, 0], "angular": [0, 0, 0]}"#),
+            ErrorCode::InvalidInput,
+        ),
+        (
+            "with a velocity that is not a twist",
+            velocity_of("[0.01, 0, 0, 0, 0, 0]"),
             ErrorCode::InvalidInput,
         ),
     ];

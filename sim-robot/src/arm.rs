@@ -77,6 +77,24 @@ impl Arm {
         }
     }
 
+    /// The camera twist (camera frame) that joint velocities `qd` give at the present joint
+    /// angles: what a real arm knows from its encoders, through its Jacobian.
+    pub fn camera_twist(&self, qd: &Vector6<f64>) -> (Vector3<f64>, Vector3<f64>) {
+        let flange = puma560::fkine(&self.q);
+        let camera = flange * self.hand_eye;
+        let x = puma560::jacobian(&self.q) * qd;
+        let (v_flange, w) = (
+            Vector3::new(x[0], x[1], x[2]),
+            Vector3::new(x[3], x[4], x[5]),
+        );
+        let arm = camera.translation.vector - flange.translation.vector;
+        let v_camera = v_flange + w.cross(&arm);
+        (
+            camera.rotation.inverse() * v_camera,
+            camera.rotation.inverse() * w,
+        )
+    }
+
     /// Integrates `qd` for `dt`, stopping any joint at its position limit.
     pub fn integrate(&mut self, qd: &Vector6<f64>, dt: f64) {
         let mut hit = false;
@@ -147,6 +165,31 @@ mod tests {
             (turned - Vector3::new(0.0, 0.0, 0.1)).norm() < 1e-5,
             "turned {turned:?}"
         );
+    }
+
+    #[test]
+    fn the_measured_camera_twist_is_the_commanded_one_within_the_limits() {
+        let hand_eye = Isometry3::from_parts(
+            Translation3::new(0.02, -0.01, 0.05),
+            UnitQuaternion::from_euler_angles(0.1, -0.2, 0.3),
+        );
+        let a = arm(hand_eye);
+        let (v, w) = (
+            Vector3::new(0.01, -0.02, 0.015),
+            Vector3::new(0.05, 0.02, -0.1),
+        );
+        let c = a.command(v, w);
+        assert!(!c.velocity_limited && !c.damped);
+        let (mv, mw) = a.camera_twist(&c.qd);
+        assert!(
+            (mv - v).norm() < 1e-9 && (mw - w).norm() < 1e-9,
+            "{mv:?} {mw:?}"
+        );
+        // Past the joint limits the arm moves slower than asked, and the measurement says so.
+        let c = a.command(v * 100.0, w * 100.0);
+        assert!(c.velocity_limited);
+        let (mv, _) = a.camera_twist(&c.qd);
+        assert!(mv.norm() < 0.99 * (v * 100.0).norm());
     }
 
     #[test]

@@ -5,9 +5,11 @@
 //! - [`puma560`]: kinematics and limits; [`arm`]: the arm's own joint-velocity loop.
 //! - [`camera`], [`noise`]: what the camera sees.
 //! - [`scenario`]: the experiment files; [`run`]: the loop; [`plot`]: the Fig. 2 picture.
+//! - [`eval`]: every law on the same random starts, in process (`sim-robot eval`).
 
 pub mod arm;
 pub mod camera;
+pub mod eval;
 pub mod noise;
 pub mod plot;
 pub mod puma560;

@@ -20,7 +20,7 @@ use sim_robot::scenario::{BUILT_IN, Scenario};
     about = "A simulated PUMA 560 with an eye-in-hand camera, servoing through servo-server."
 )]
 struct Args {
-    /// A built-in scenario (paper-fig2, known-depth, fixed-depth) or a scenario file.
+    /// A built-in scenario (paper-fig2, observer, known-depth, fixed-depth) or a scenario file.
     #[arg(long, default_value = "paper-fig2")]
     scenario: String,
     /// Lock step: the next frame as soon as the twist is back (for tests and batch runs).
@@ -54,6 +54,93 @@ struct Args {
     /// List the built-in scenarios and exit.
     #[arg(long)]
     list: bool,
+    /// Leave the measured camera twist out of the measurements (the service then credits
+    /// each image motion to the twist it commanded).
+    #[arg(long)]
+    no_measured_velocity: bool,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Debug, clap::Subcommand)]
+enum Command {
+    /// Every law on the same seeded random starts, in process: success rate, steps to
+    /// converge, final depth error; a table and a picture.
+    Eval(EvalArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct EvalArgs {
+    /// Random starts; each runs under 8 conditions for every law.
+    #[arg(long, default_value_t = 1000)]
+    starts: usize,
+    /// A small run (12 starts), the size the tests run.
+    #[arg(long, conflicts_with = "starts")]
+    quick: bool,
+    #[arg(long, default_value_t = 2026)]
+    seed: u64,
+    /// Where the table (eval.md), the figures (eval.json) and the picture (eval.png) go.
+    #[arg(long, default_value = "sim-output")]
+    out: PathBuf,
+}
+
+fn eval(args: &EvalArgs) -> anyhow::Result<()> {
+    let starts = if args.quick {
+        sim_robot::eval::QUICK_STARTS
+    } else {
+        args.starts
+    };
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let began = std::time::Instant::now();
+    let progress = |done: f64| {
+        let width = 40;
+        let filled = (done * width as f64).round() as usize;
+        eprint!(
+            "\r[{}{}] {:>3.0} %",
+            "#".repeat(filled),
+            " ".repeat(width - filled.min(width)),
+            100.0 * done
+        );
+    };
+    let evaluation = sim_robot::eval::evaluate(starts, args.seed, threads, &progress);
+    eprintln!();
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let table = evaluation.table();
+    std::fs::write(args.out.join("eval.md"), &table)?;
+    let summaries: Vec<serde_json::Value> = evaluation
+        .summaries()
+        .iter()
+        .map(|s| {
+            serde_json::json!({
+                "law": s.law, "runs": s.runs, "success_rate": s.success_rate,
+                "lost_point": s.lost_point,
+                "median_steps": s.median_steps, "p90_steps": s.p90_steps,
+                "median_depth_error_percent": s.median_depth_error,
+                "noisy_runs": s.noisy_runs,
+                "noisy_depth_error_percent": s.noisy_depth_error,
+                "noisy_depth_bound_percent": s.noisy_depth_bound,
+            })
+        })
+        .collect();
+    std::fs::write(
+        args.out.join("eval.json"),
+        serde_json::to_vec_pretty(&serde_json::json!({
+            "starts": starts, "seed": args.seed, "laws": summaries,
+        }))?,
+    )?;
+    let picture = args.out.join("eval.png");
+    evaluation
+        .plot(&picture)
+        .map_err(|e| anyhow::anyhow!("drawing {}: {e}", picture.display()))?;
+    print!("{table}");
+    println!(
+        "{starts} starts x 8 conditions x {} laws in {:.1} s; picture: {}",
+        sim_robot::eval::LAWS.len(),
+        began.elapsed().as_secs_f64(),
+        picture.display()
+    );
+    Ok(())
 }
 
 #[tokio::main(flavor = "multi_thread")]
@@ -65,6 +152,9 @@ async fn main() -> anyhow::Result<()> {
                 .unwrap_or_else(|_| "warn,sim_robot=info".into()),
         )
         .init();
+    if let Some(Command::Eval(e)) = &args.command {
+        return eval(e);
+    }
     if args.list {
         for (name, _) in BUILT_IN {
             let s = Scenario::load(name)?;
@@ -75,6 +165,9 @@ async fn main() -> anyhow::Result<()> {
     let mut scenario = Scenario::load(&args.scenario)?;
     if let Some(d) = args.duration {
         scenario.duration = d;
+    }
+    if args.no_measured_velocity {
+        scenario.robot.measured_velocity = false;
     }
     let id = args
         .session

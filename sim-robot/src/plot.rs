@@ -9,7 +9,7 @@ use plotters::prelude::*;
 
 use crate::run::StepRecord;
 
-fn register_font() {
+pub(crate) fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         // ab_glyph needs a font in memory: DejaVu Sans, shipped in the `dejavu` crate.

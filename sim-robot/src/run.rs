@@ -36,6 +36,8 @@ pub struct StepRecord {
     /// Per point `p - p_d`, px (`null` when not visible).
     pub errors: Vec<Option<[f64; 2]>>,
     pub rms_px: f64,
+    /// The RMS image error of the true (noise-free) points, px: what convergence is judged on.
+    pub true_rms_px: f64,
     pub estimated_depths: Vec<Option<f64>>,
     pub true_depths: Vec<f64>,
     pub twist: proto::Twist,
@@ -43,14 +45,22 @@ pub struct StepRecord {
     pub q: [f64; 6],
     pub qd: [f64; 6],
     pub velocity_limited: bool,
+    /// The camera twist the arm measured over the period before this frame, when sent.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub measured_velocity: Option<proto::Twist>,
 }
 
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
     pub scenario: String,
+    /// The true image error (without the pixel noise) stays below the tolerance from
+    /// `time_to_converge` to the end.
     pub converged: bool,
-    /// Simulated time after which the RMS error stays below the tolerance.
+    /// Simulated time after which the true RMS error stays below the tolerance.
     pub time_to_converge: Option<f64>,
+    /// The final RMS error of the true points, px.
+    pub final_true_rms_px: f64,
+    /// The final RMS error of the measured (noisy) points, px.
     pub final_rms_px: f64,
     /// Mean of |z_est - z| / z over the points, at the end, per cent (`null` without estimates).
     pub final_depth_error_percent: Option<f64>,
@@ -71,7 +81,7 @@ impl Summary {
             .map(|s| format!("{s:.3}"))
             .collect();
         format!(
-            "{}: {} {}, final RMS {:.3} px, final depth error {}, peak joint speeds [{}] rad/s, limits hit: {} velocity / {} position, timeouts {}{}",
+            "{}: {} {}, final RMS {:.3} px true ({:.3} px measured), final depth error {}, peak joint speeds [{}] rad/s, limits hit: {} velocity / {} position, timeouts {}{}",
             self.scenario,
             if self.converged {
                 "converged"
@@ -80,6 +90,7 @@ impl Summary {
             },
             self.time_to_converge
                 .map_or("-".to_string(), |t| format!("in {t:.2} s")),
+            self.final_true_rms_px,
             self.final_rms_px,
             self.final_depth_error_percent
                 .map_or("-".to_string(), |e| format!("{e:.2} %")),
@@ -131,6 +142,8 @@ pub async fn run(
     let (mut timeouts, mut rejected, mut velocity_limit_hits) = (0u64, 0u64, 0u64);
     let mut peak = [0.0f64; 6];
     let mut applied = proto::Twist::ZERO;
+    // The arm is at rest before the first frame.
+    let mut measured = proto::Twist::ZERO;
     let mut stopped = false;
     let mut ticker = tokio::time::interval(Duration::from_secs_f64(PERIOD));
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
@@ -141,14 +154,17 @@ pub async fn run(
             // When the frame really started, not when it was scheduled: that is the jitter.
             frame_times.push(tokio::time::Instant::now());
         }
-        let (points, true_depths) =
-            scenario
-                .camera
-                .observe(&arm.camera_pose(), &object, &mut noise);
+        let pose = arm.camera_pose();
+        let (points, true_depths) = scenario.camera.observe(&pose, &object, &mut noise);
+        let (true_points, _) = scenario
+            .camera
+            .observe(&pose, &object, &mut Gaussian::new(0, 0.0));
+        let measured_velocity = scenario.robot.measured_velocity.then_some(measured);
         let m = proto::Measurement {
             seq,
             points: points.clone(),
             depths: known_depth.then(|| true_depths.iter().map(|z| Some(*z)).collect()),
+            velocity: measured_velocity,
         };
         let (next, status, estimated) = match client.step(id, &m, timeout).await {
             Ok(r) => {
@@ -182,6 +198,7 @@ pub async fn run(
         };
         let mut limited = false;
         let mut last_qd = [0.0; 6];
+        let (mut linear, mut angular) = (Vector3::zeros(), Vector3::zeros());
         for step in 0..INNER {
             // The new twist takes over `actuation_delay` after the frame; a missing twist
             // stops the arm at once.
@@ -193,6 +210,9 @@ pub async fn run(
                 next
             };
             let c = arm.command(Vector3::from(twist.linear), Vector3::from(twist.angular));
+            let (v, w) = arm.camera_twist(&c.qd);
+            linear += v / INNER as f64;
+            angular += w / INNER as f64;
             arm.integrate(&c.qd, 1e-3);
             limited |= c.velocity_limited;
             for i in 0..6 {
@@ -201,29 +221,21 @@ pub async fn run(
             }
         }
         applied = next;
-        velocity_limit_hits += u64::from(limited);
-        let errors: Vec<Option<[f64; 2]>> = points
-            .iter()
-            .zip(&setpoint)
-            .map(|(p, d)| p.map(|p| [p[0] - d[0], p[1] - d[1]]))
-            .collect();
-        let visible: Vec<[f64; 2]> = errors.iter().flatten().copied().collect();
-        let rms_px = if visible.is_empty() {
-            f64::NAN
-        } else {
-            (visible
-                .iter()
-                .map(|e| e[0] * e[0] + e[1] * e[1])
-                .sum::<f64>()
-                / visible.len() as f64)
-                .sqrt()
+        measured = proto::Twist {
+            linear: linear.into(),
+            angular: angular.into(),
         };
+        velocity_limit_hits += u64::from(limited);
+        let errors = image_errors(&points, &setpoint);
+        let rms_px = rms(&errors);
+        let true_rms_px = rms(&image_errors(&true_points, &setpoint));
         records.push(StepRecord {
             t: seq as f64 * PERIOD,
             seq,
             points,
             errors,
             rms_px,
+            true_rms_px,
             estimated_depths: estimated,
             true_depths,
             twist: next,
@@ -231,6 +243,7 @@ pub async fn run(
             q: arm.q,
             qd: last_qd,
             velocity_limited: limited,
+            measured_velocity,
         });
     }
     let summary = summarise(
@@ -247,6 +260,29 @@ pub async fn run(
     Ok(Outcome { records, summary })
 }
 
+/// Per point `p - p_d`, px (`None` when not visible).
+fn image_errors(points: &[Option<[f64; 2]>], setpoint: &[[f64; 2]]) -> Vec<Option<[f64; 2]>> {
+    points
+        .iter()
+        .zip(setpoint)
+        .map(|(p, d)| p.map(|p| [p[0] - d[0], p[1] - d[1]]))
+        .collect()
+}
+
+/// RMS over the visible points, px; NaN when none is.
+fn rms(errors: &[Option<[f64; 2]>]) -> f64 {
+    let visible: Vec<[f64; 2]> = errors.iter().flatten().copied().collect();
+    if visible.is_empty() {
+        return f64::NAN;
+    }
+    (visible
+        .iter()
+        .map(|e| e[0] * e[0] + e[1] * e[1])
+        .sum::<f64>()
+        / visible.len() as f64)
+        .sqrt()
+}
+
 #[allow(clippy::too_many_arguments)]
 fn summarise(
     scenario: &Scenario,
@@ -261,7 +297,7 @@ fn summarise(
 ) -> Summary {
     let settled_from = records
         .iter()
-        .rposition(|r| r.rms_px.is_nan() || r.rms_px >= tolerance)
+        .rposition(|r| r.true_rms_px.is_nan() || r.true_rms_px >= tolerance)
         .map_or(0, |i| i + 1);
     let converged = settled_from < records.len();
     let last = records.last();
@@ -292,6 +328,7 @@ fn summarise(
         scenario: scenario.name.clone(),
         converged,
         time_to_converge: converged.then(|| records[settled_from].t),
+        final_true_rms_px: last.map_or(f64::NAN, |r| r.true_rms_px),
         final_rms_px: last.map_or(f64::NAN, |r| r.rms_px),
         final_depth_error_percent,
         peak_joint_speed,

@@ -8,8 +8,9 @@ use crate::camera::CameraModel;
 use crate::puma560::{self, Joints};
 
 /// The scenarios built into `sim-robot`, by name.
-pub const BUILT_IN: [(&str, &str); 3] = [
+pub const BUILT_IN: [(&str, &str); 4] = [
     ("paper-fig2", include_str!("../scenarios/paper-fig2.toml")),
+    ("observer", include_str!("../scenarios/observer.toml")),
     ("known-depth", include_str!("../scenarios/known-depth.toml")),
     ("fixed-depth", include_str!("../scenarios/fixed-depth.toml")),
 ];
@@ -50,6 +51,14 @@ pub struct RobotSettings {
     /// The largest damping factor, reached at a singular value of zero.
     #[serde(default = "default_damping")]
     pub damping: f64,
+    /// Send, with each measurement, the camera twist measured over the last period (from
+    /// the joint velocities and the Jacobian). Default true.
+    #[serde(default = "default_true")]
+    pub measured_velocity: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 fn default_delay() -> f64 {

@@ -201,3 +201,34 @@ async fn paper_fig2_keeps_every_point_in_view_from_start_to_goal() {
     client.close().await;
     service.shutdown().await.unwrap();
 }
+
+/// `sim-robot eval --quick`'s size: the observer converges at least as often as every law
+/// that does not know the depths, about as fast as the one that does, and learns the depths
+/// to within 5 % (median, 0.5 px of noise, starts that moved 2 cm across the rays).
+#[test]
+fn the_evaluation_ranks_the_observer_with_known_depth() {
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let evaluation =
+        sim_robot::eval::evaluate(sim_robot::eval::QUICK_STARTS, 2026, threads, &|_| {});
+    let summaries = evaluation.summaries();
+    let of = |law: &str| summaries.iter().find(|s| s.law == law).unwrap().clone();
+    let (observer, known) = (of("observer"), of("known_depth"));
+    assert_eq!(observer.runs, 8 * sim_robot::eval::QUICK_STARTS);
+    for other in ["fixed_current", "fixed_desired", "fixed_mean", "adaptive"] {
+        assert!(
+            observer.success_rate >= of(other).success_rate,
+            "observer {} vs {other} {}",
+            observer.success_rate,
+            of(other).success_rate
+        );
+    }
+    let (o, k) = (observer.median_steps.unwrap(), known.median_steps.unwrap());
+    assert!(o <= 1.1 * k, "median steps: observer {o}, known depth {k}");
+    let e = observer.noisy_depth_error.unwrap();
+    assert!(e <= 5.0, "median depth error with noise {e} %");
+    // The table has a row per law.
+    let table = evaluation.table();
+    for law in sim_robot::eval::LAWS {
+        assert!(table.contains(&format!("| {law} |")), "{table}");
+    }
+}

@@ -85,6 +85,7 @@ async fn a_restart_and_a_burst_of_garbage_during_servoing_are_survived() {
             seq: 9_000_000,
             points: vec![Some([f64::MAX, 0.0])],
             depths: None,
+            velocity: None,
         };
         assert!(
             http.step("arm", &bad, Duration::from_secs(2))

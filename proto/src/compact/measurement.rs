@@ -6,19 +6,21 @@
 //! | --- | --- | --- |
 //! | 0 | 8 | `seq`, u64 |
 //! | 8 | 2 | `n`, u16 |
-//! | 10 | 1 | flags: bit 0 set when depths follow; bit 1 set to have results in the compact form ([`Reply::Compact`]); other bits zero |
+//! | 10 | 1 | flags: bit 0 set when depths follow; bit 1 set to have results in the compact form ([`Reply::Compact`]); bit 2 set when the measured velocity follows; other bits zero |
 //! | 11 | 1 | zero |
 //! | 12 | 16 n | each point's `u`, `v` as f64; both NaN for a point out of view |
 //! | 12 + 16 n | 8 n | with flag bit 0 only: each point's depth (m) as f64, NaN where unknown |
+//! | then | 48 | with flag bit 2 only: the measured velocity, `linear` then `angular`, six f64 |
 //!
 //! The length must be exactly what the header says.
 
 use super::{CompactError, Reply, count};
-use crate::messages::Measurement;
+use crate::messages::{Measurement, Twist};
 
 const HEADER: usize = 12;
 const DEPTHS: u8 = 1;
 const REPLY_COMPACT: u8 = 2;
+const VELOCITY: u8 = 4;
 
 /// The `seq` in a compact measurement's header, if it has one (to say which sample a
 /// refusal refuses).
@@ -51,8 +53,14 @@ impl Measurement {
                 REPLY_COMPACT
             } else {
                 0
-            };
-        out.reserve(HEADER + 16 * n + if self.depths.is_some() { 8 * n } else { 0 });
+            }
+            | if self.velocity.is_some() { VELOCITY } else { 0 };
+        out.reserve(
+            HEADER
+                + 16 * n
+                + if self.depths.is_some() { 8 * n } else { 0 }
+                + if self.velocity.is_some() { 48 } else { 0 },
+        );
         out.extend_from_slice(&self.seq.to_le_bytes());
         out.extend_from_slice(&points.to_le_bytes());
         out.extend_from_slice(&[flags, 0]);
@@ -63,6 +71,13 @@ impl Measurement {
         }
         for depth in self.depths.iter().flatten() {
             out.extend_from_slice(&depth.unwrap_or(f64::NAN).to_le_bytes());
+        }
+        for x in self
+            .velocity
+            .iter()
+            .flat_map(|v| v.linear.iter().chain(&v.angular))
+        {
+            out.extend_from_slice(&x.to_le_bytes());
         }
         Ok(())
     }
@@ -85,11 +100,13 @@ impl Measurement {
         let seq = seq_of(bytes).ok_or(CompactError::TooShort(bytes.len()))?;
         let n = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
         let (flags, zero) = (bytes[10], bytes[11]);
-        if flags & !(DEPTHS | REPLY_COMPACT) != 0 || zero != 0 {
+        if flags & !(DEPTHS | REPLY_COMPACT | VELOCITY) != 0 || zero != 0 {
             return Err(CompactError::Flags(flags | zero));
         }
         let with_depths = flags & DEPTHS != 0;
-        let expected = HEADER + 16 * n + if with_depths { 8 * n } else { 0 };
+        let with_velocity = flags & VELOCITY != 0;
+        let velocity_at = HEADER + 16 * n + if with_depths { 8 * n } else { 0 };
+        let expected = velocity_at + if with_velocity { 48 } else { 0 };
         if bytes.len() != expected {
             return Err(CompactError::Length {
                 points: n,
@@ -112,6 +129,14 @@ impl Measurement {
                 })
                 .collect()
         });
+        // Kept as sent, a NaN among them, for the service's checks to refuse.
+        let velocity = with_velocity.then(|| {
+            let x = |k: usize| f64_at(bytes, velocity_at + 8 * k);
+            Twist {
+                linear: [x(0), x(1), x(2)],
+                angular: [x(3), x(4), x(5)],
+            }
+        });
         let reply = if flags & REPLY_COMPACT != 0 {
             Reply::Compact
         } else {
@@ -122,6 +147,7 @@ impl Measurement {
                 seq,
                 points,
                 depths,
+                velocity,
             },
             reply,
         ))
@@ -150,6 +176,7 @@ mod tests {
                 Some([f64::NAN, 12.0]),
             ],
             depths: Some(vec![Some(0.4), None, Some(1.0 / 3.0), Some(-0.0)]),
+            velocity: None,
         };
         let bytes = m.to_compact(Reply::Compact).unwrap();
         assert_eq!(bytes.len(), 12 + 16 * 4 + 8 * 4);
@@ -169,6 +196,7 @@ mod tests {
             seq: 7,
             points: vec![Some([1.5, 2.5]); 12],
             depths: None,
+            velocity: None,
         };
         let bytes = plain.to_compact(Reply::Json).unwrap();
         assert_eq!(bytes.len(), 12 + 16 * 12);
@@ -184,6 +212,7 @@ mod tests {
             seq: 9,
             points: vec![Some([1.0, 2.0]); 3],
             depths: None,
+            velocity: None,
         };
         let good = m.to_compact(Reply::Json).unwrap();
         assert_eq!(
@@ -211,7 +240,7 @@ mod tests {
             Measurement::from_compact(&flagged),
             Err(CompactError::Length { expected: 84, .. })
         ));
-        for (at, value) in [(10, 4u8), (10, 0x80), (11, 1u8)] {
+        for (at, value) in [(10, 8u8), (10, 0x80), (11, 1u8)] {
             let mut bad = good.clone();
             bad[at] = value;
             assert_eq!(
@@ -230,6 +259,7 @@ mod tests {
             seq: 0,
             points: vec![None; 65_536],
             depths: None,
+            velocity: None,
         };
         assert_eq!(
             many.to_compact(Reply::Json),
@@ -243,6 +273,7 @@ mod tests {
             seq: 0,
             points: vec![None; 2],
             depths: Some(vec![None]),
+            velocity: None,
         };
         assert_eq!(
             uneven.to_compact(Reply::Json),

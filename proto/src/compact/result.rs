@@ -8,13 +8,14 @@
 //! | 0 | 8 | `seq`, u64 (zero without flag bit 0) |
 //! | 8 | 1 | `status`: 0 tracking, 1 converged, 2 frozen, 3 holding, 4 singular, 5 too_few_points, 6 rejected |
 //! | 9 | 1 | `estimator`: 0 updated, 1 tracking_only, 2 frozen, 3 not_run |
-//! | 10 | 1 | flags: bit 0 `seq` present, bit 1 `lyapunov_decreased` known, bit 2 its value, bit 3 `condition_number` present, bit 4 `saturated`, bit 5 `error` follows; other bits zero |
+//! | 10 | 1 | flags: bit 0 `seq` present, bit 1 `lyapunov_decreased` known, bit 2 its value, bit 3 `condition_number` present, bit 4 `saturated`, bit 5 `error` follows, bit 6 `depth_std` follows; bit 7 zero |
 //! | 11 | 1 | `L`, u8 |
 //! | 12 | 2 | `n`, u16 |
 //! | 14 | 2 | `visible_points`, u16 |
 //! | 16 | 96 | f64s: `twist.linear` (3), `twist.angular` (3), `image_error.norm_px`, `image_error.rms_px`, `lyapunov`, `condition_number` (zero when absent), `min_singular_value`, `slowdown` |
 //! | 112 | 8 n | `depths` (m) as f64, NaN where unknown |
-//! | 112 + 8 n | L | `session`, UTF-8 |
+//! | 112 + 8 n | 8 n | with flag bit 6 only: `depth_std` (m) as f64, NaN where unknown |
+//! | then | L | `session`, UTF-8 |
 //! | then, with flag bit 5 | 2 + c + 4 + m | `error.code`: u16 length `c` and UTF-8; `error.message`: u32 length `m` and UTF-8 |
 //!
 //! Nothing may follow the last field.
@@ -32,7 +33,8 @@ const DECREASED: u8 = 4;
 const CONDITION: u8 = 8;
 const SATURATED: u8 = 16;
 const ERROR: u8 = 32;
-const FLAGS: u8 = SEQ | DECREASED_KNOWN | DECREASED | CONDITION | SATURATED | ERROR;
+const DEPTH_STD: u8 = 64;
+const FLAGS: u8 = SEQ | DECREASED_KNOWN | DECREASED | CONDITION | SATURATED | ERROR | DEPTH_STD;
 
 fn code_of<T: PartialEq>(all: &[T], value: &T) -> u8 {
     all.iter().position(|v| v == value).unwrap_or_default() as u8
@@ -56,6 +58,14 @@ struct Header {
 }
 
 impl Header {
+    /// How many f64s follow the twist and the diagnostics: the depths, and their
+    /// standard deviations when flagged.
+    fn per_point_floats(&self) -> usize {
+        self.depths * if self.flags & DEPTH_STD != 0 { 2 } else { 1 }
+    }
+}
+
+impl Header {
     fn read(r: &mut Reader) -> Result<Self, CompactError> {
         let seq = r.u64()?;
         let status = value_of(&StepStatus::ALL, "status", r.u8()?)?;
@@ -75,7 +85,7 @@ impl Header {
         };
         // Everything up to the error at once, so that a short result is refused with what
         // its header says it needs, whichever reader reads it.
-        r.ensure(FIXED - 16 + 8 * header.depths + header.id_len)?;
+        r.ensure(FIXED - 16 + 8 * header.per_point_floats() + header.id_len)?;
         Ok(header)
     }
 }
@@ -108,6 +118,14 @@ impl StepResult {
         let id: u8 = count("session id bytes", self.session.len())?;
         let depths: u16 = count("depths", self.depths.len())?;
         let visible: u16 = count("visible points", self.visible_points)?;
+        if let Some(std) = &self.depth_std
+            && std.len() != self.depths.len()
+        {
+            return Err(CompactError::DepthCount {
+                points: self.depths.len(),
+                depths: std.len(),
+            });
+        }
         let error = match &self.error {
             Some(e) => Some((
                 count::<u16>("error code bytes", e.code.as_str().len())?,
@@ -121,10 +139,11 @@ impl StepResult {
             | bit(self.lyapunov_decreased == Some(true), DECREASED)
             | bit(self.condition_number.is_some(), CONDITION)
             | bit(self.saturated, SATURATED)
-            | bit(error.is_some(), ERROR);
+            | bit(error.is_some(), ERROR)
+            | bit(self.depth_std.is_some(), DEPTH_STD);
         out.reserve(
             FIXED
-                + 8 * self.depths.len()
+                + 8 * self.depths.len() * if self.depth_std.is_some() { 2 } else { 1 }
                 + self.session.len()
                 + error.map_or(0, |(c, m, _)| 6 + c as usize + m as usize),
         );
@@ -154,7 +173,7 @@ impl StepResult {
         {
             out.extend_from_slice(&x.to_le_bytes());
         }
-        for depth in &self.depths {
+        for depth in self.depths.iter().chain(self.depth_std.iter().flatten()) {
             out.extend_from_slice(&depth.unwrap_or(f64::NAN).to_le_bytes());
         }
         out.extend_from_slice(self.session.as_bytes());
@@ -186,9 +205,17 @@ impl StepResult {
         let lyapunov = r.f64()?;
         let condition_number = r.f64()?;
         let (min_singular_value, slowdown) = (r.f64()?, r.f64()?);
-        let depths = (0..h.depths)
-            .map(|_| r.f64().map(|d| (!d.is_nan()).then_some(d)))
-            .collect::<Result<_, _>>()?;
+        let mut per_point = || -> Result<Vec<Option<f64>>, CompactError> {
+            (0..h.depths)
+                .map(|_| r.f64().map(|d| (!d.is_nan()).then_some(d)))
+                .collect()
+        };
+        let depths = per_point()?;
+        let depth_std = if h.flags & DEPTH_STD != 0 {
+            Some(per_point()?)
+        } else {
+            None
+        };
         let session = r.str(h.id_len, "session id")?.to_string();
         let error = error(&mut r, h.flags)?;
         r.finish()?;
@@ -208,6 +235,7 @@ impl StepResult {
             visible_points: h.visible_points,
             estimator: h.estimator,
             depths,
+            depth_std,
             error,
         })
     }
@@ -220,7 +248,7 @@ impl StepReply {
         let mut r = Reader::new(bytes);
         let h = Header::read(&mut r)?;
         let twist = twist(&mut r)?;
-        r.take(8 * 6 + 8 * h.depths)?;
+        r.take(8 * 6 + 8 * h.per_point_floats())?;
         r.str(h.id_len, "session id")?;
         let error = error(&mut r, h.flags)?;
         r.finish()?;
@@ -259,6 +287,7 @@ mod tests {
             visible_points: 11,
             estimator: EstimatorStatus::TrackingOnly,
             depths: vec![Some(0.4), None, Some(1.0 / 3.0), Some(-0.0)],
+            depth_std: None,
             error: None,
         }
     }
@@ -377,8 +406,8 @@ mod tests {
             })
         );
         assert_eq!(
-            with(10, 0x40 | ERROR),
-            Some(CompactError::Flags(0x40 | ERROR))
+            with(10, 0x80 | ERROR),
+            Some(CompactError::Flags(0x80 | ERROR))
         );
         // The error announced is not there, and an error that was not announced is.
         assert!(matches!(with(10, 0), Some(CompactError::Trailing(_))));

@@ -14,8 +14,12 @@
 //! out, and every estimate is kept in `[1/z_max, 1/z_min]`, so no step can produce a negative
 //! or infinite depth.
 //!
-//! Stability of the prediction term alone needs `gamma1 gamma2 T |c_i|^2 < 2`; the velocity
-//! limits bound `|c_i|`, and the projection bounds the estimate whatever happens.
+//! Stability of the prediction term alone needs `gamma1 gamma2 T |c_i|^2 < 2`, and at the
+//! velocity limits `|c_i|` can be far larger than any fixed gains allow (7 px per sample at
+//! 0.1 m/s, f = 800 px and T = 80 ms). So the step keeps each point's gradient step inside
+//! the bound: where `gamma1 gamma2 T |c_i|^2` would pass 1 (the step that lands exactly on
+//! the measured flow) the prediction term is scaled back to it. Below that the update is
+//! eq. (9) exactly; the projection bounds the estimate whatever happens.
 
 use crate::control::depth_estimator::{DepthEstimator, EstimatorOutcome, Transition};
 use crate::control::error::ConfigError;
@@ -201,6 +205,7 @@ impl NonlinearDepthAdaptation {
         let v = t.twist.linear;
         let w = [t.twist.angular.x, t.twist.angular.y, t.twist.angular.z];
         let min_flow_sq = self.config.min_flow * self.config.min_flow;
+        let step_gain = gamma1 * gamma2 * period;
         let n = self.theta.len();
         let (points, errors, usable) = (&t.points[..n], &t.errors[..n], &t.usable[..n]);
         let flow = if PREDICTION { &flow[..n] } else { flow };
@@ -219,8 +224,12 @@ impl NonlinearDepthAdaptation {
                 let b = rotational_flow(points[i], f, w);
                 let d = [flow[i][0] - period * b[0], flow[i][1] - period * b[1]];
                 let prediction_error = [c[0] * theta - d[0], c[1] * theta - d[1]];
-                delta -=
-                    gamma2 * period * (c[0] * prediction_error[0] + c[1] * prediction_error[1]);
+                // At most the full step: 1 / (gain |c|^2) is infinite for c = 0, min picks 1.
+                let inside_bound = (1.0 / (step_gain * (c[0] * c[0] + c[1] * c[1]))).min(1.0);
+                delta -= inside_bound
+                    * gamma2
+                    * period
+                    * (c[0] * prediction_error[0] + c[1] * prediction_error[1]);
             }
             let moved = theta + gamma1 * delta;
             // `f64::clamp` would check `lo <= hi` again for every point.

@@ -14,6 +14,8 @@ pub enum ConfigError {
     Sigma(f64),
     #[error("invalid adaptation settings: {0}")]
     Adaptation(&'static str),
+    #[error("invalid observer settings: {0}")]
+    Observer(&'static str),
     #[error("invalid law settings: {0}")]
     Law(&'static str),
     #[error("invalid limits: {0}")]
@@ -37,6 +39,8 @@ pub enum InputError {
     DepthCount { expected: usize, got: usize },
     #[error("depth of point {index} is {value}: depths must be finite and positive")]
     InvalidDepth { index: usize, value: f64 },
+    #[error("the measured velocity must have six finite components")]
+    NonFiniteVelocity,
     #[error("no set-point has been given yet")]
     NoSetpoint,
     #[error("sequence number {0} was already processed")]

@@ -6,6 +6,7 @@
 //! - [`pseudo_inverse`]: `G_d^+ p~` and the conditioning of `G_d`.
 //! - [`depth_estimator`]: the interface to any estimator of point depths.
 //! - [`depth_adaptation`]: the paper's estimator, eq. (9)-(10).
+//! - [`depth_observer`]: our observer, a Kalman filter per point on the known dynamics.
 //! - [`filter`]: optional smoothing of the measurements (section 4).
 //! - [`twist`]: the camera twist and its velocity limits.
 //! - [`servo`]: the step that ties them together: state and measurement in, twist out.
@@ -18,6 +19,7 @@
 pub mod camera;
 pub mod depth_adaptation;
 pub mod depth_estimator;
+pub mod depth_observer;
 pub mod error;
 pub mod filter;
 pub mod interaction_matrix;
@@ -32,7 +34,8 @@ pub const MAX_POINTS: usize = 256;
 
 pub use camera::{ImagePoint, Intrinsics, PixelPoint};
 pub use depth_adaptation::{AdaptationConfig, NonlinearDepthAdaptation};
-pub use depth_estimator::{DepthEstimator, EstimatorOutcome, Transition};
+pub use depth_estimator::{DepthEstimator, Estimator, EstimatorOutcome, Transition};
+pub use depth_observer::{DepthObserver, ObserverConfig};
 pub use error::{ConfigError, InputError};
 pub use filter::LowPass;
 pub use pseudo_inverse::Conditioning;

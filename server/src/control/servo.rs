@@ -52,6 +52,15 @@ pub enum Law {
     Adaptive { difference: Displacement },
     /// Classical IBVS: one constant depth guess for every point (metres).
     FixedDepth { depth: f64, at: EvaluatedAt },
+    /// Eq. (5) with the depths of a [`crate::control::DepthObserver`], updated in causal form.
+    Observer,
+}
+
+impl Law {
+    /// The law estimates depths, and its state needs an estimator.
+    pub fn estimates_depth(&self) -> bool {
+        matches!(self, Law::Adaptive { .. } | Law::Observer)
+    }
 }
 
 /// Slow down as the condition number of `G_d` rises from `slow` to `halt` (MoveIt Servo's
@@ -148,6 +157,9 @@ pub struct Observation<'a> {
     /// Depths (m), one per point, for the known-depth law. The other laws do not use them,
     /// but they are checked all the same: every depth given must be finite and positive.
     pub depths: Option<&'a [Option<f64>]>,
+    /// The camera twist the robot measured over the period that ended with this sample
+    /// (from its encoders); when given, the estimators use it instead of the commanded one.
+    pub velocity: Option<CameraTwist>,
 }
 
 /// Why a step produced the twist it did.
@@ -319,6 +331,15 @@ impl ServoLaw {
                 return Err(InputError::MissingDepths);
             }
         }
+        if let Some(v) = &m.velocity
+            && !v
+                .linear
+                .iter()
+                .chain(v.angular.iter())
+                .all(|c| c.is_finite())
+        {
+            return Err(InputError::NonFiniteVelocity);
+        }
         if !state.has_desired {
             return Err(InputError::NoSetpoint);
         }
@@ -367,6 +388,7 @@ impl ServoLaw {
             state.chain_intact = false;
         }
         state.last_sequence = Some(m.sequence);
+        state.measured.add(m.velocity.as_ref());
         let mut out = self.observe(state, m, consecutive);
 
         if state.hold_remaining > 0 && consecutive {
@@ -481,15 +503,19 @@ impl ServoLaw {
         let forward = Law::Adaptive {
             difference: Displacement::Forward,
         };
-        if self.config.law != forward || !state.has_prev {
+        let causal = self.config.law == forward || self.config.law == Law::Observer;
+        if !causal || !state.has_prev {
             return EstimatorOutcome::NotRun;
         }
-        // The twist that acted over the transition: u(k-1) until the delay, then u(k).
-        let a = self.config.actuation_delay / self.effective_period();
-        let acting = CameraTwist {
-            linear: state.prev_twist.linear * (1.0 - a) + state.acting_before.linear * a,
-            angular: state.prev_twist.angular * (1.0 - a) + state.acting_before.angular * a,
-        };
+        // The twist that acted over the transition: the robot's measurement of it, or else
+        // u(k-1) until the delay, then u(k).
+        let acting = state.measured.mean().unwrap_or_else(|| {
+            let a = self.config.actuation_delay / self.effective_period();
+            CameraTwist {
+                linear: state.prev_twist.linear * (1.0 - a) + state.acting_before.linear * a,
+                angular: state.prev_twist.angular * (1.0 - a) + state.acting_before.angular * a,
+            }
+        });
         self.update_candidate(state, false, &acting)
             .unwrap_or(EstimatorOutcome::NotRun)
     }
@@ -517,8 +543,10 @@ impl ServoLaw {
             ..
         } = state;
         let candidate = candidate.as_mut()?;
+        // Only the paper's law reads the flow; the observer keeps its own image points.
+        let adaptive = matches!(self.config.law, Law::Adaptive { .. });
         transition.prepare(
-            *chain_intact,
+            *chain_intact && adaptive,
             (current, visible),
             (prev_points, prev_visible),
         );
@@ -534,6 +562,8 @@ impl ServoLaw {
             errors,
             flow: chain_intact.then_some(&transition.flow[..]),
             usable: &transition.usable,
+            after: current,
+            visible_after: visible,
             twist,
         }))
     }
@@ -619,11 +649,15 @@ impl ServoLaw {
         if self.config.law != lagged || !state.has_prev {
             return None;
         }
-        self.update_candidate(state, true, twist)
+        // p(k) - p(k-1) answers to the twist measured over that period, when there is one.
+        let acting = state.measured.mean().unwrap_or(*twist);
+        self.update_candidate(state, true, &acting)
     }
 
     /// A step that commands no motion: the estimates stay, the sample becomes the previous one
-    /// (with a zero twist, so the next update sees no translation).
+    /// (with a zero twist). The estimates did not follow the transition into this sample, so
+    /// the next one starts a new chain: an estimator that tracks the image points
+    /// re-anchors them rather than take this transition's motion for none.
     fn finish_without_motion<E: DepthEstimator>(
         &self,
         state: &mut ServoState<E>,
@@ -632,6 +666,7 @@ impl ServoLaw {
         out.twist = CameraTwist::ZERO;
         out.slowdown = 0.0;
         state.remember_sample(CameraTwist::ZERO);
+        state.chain_intact = false;
         state.hold_remaining = 0;
     }
 }
@@ -670,6 +705,32 @@ impl TransitionBuffers {
     }
 }
 
+/// The robot's measured twists since the last computed twist, averaged over the samples it
+/// was held for; usable only when every one of those samples carried one.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct MeasuredVelocity {
+    sum: CameraTwist,
+    samples: u32,
+    missing: bool,
+}
+
+impl MeasuredVelocity {
+    fn add(&mut self, v: Option<&CameraTwist>) {
+        match v {
+            Some(v) => {
+                self.sum.linear += v.linear;
+                self.sum.angular += v.angular;
+                self.samples += 1;
+            }
+            None => self.missing = true,
+        }
+    }
+
+    fn mean(&self) -> Option<CameraTwist> {
+        (self.samples > 0 && !self.missing).then(|| self.sum.scaled(1.0 / f64::from(self.samples)))
+    }
+}
+
 /// Everything that changes from step to step for one session. Buffers are sized once, at
 /// creation, for the session's number of points.
 #[derive(Debug, Clone, PartialEq)]
@@ -693,6 +754,8 @@ pub struct ServoState<E> {
     /// The twist before `prev_twist`: what still acted for the actuation delay after `k`.
     acting_before: CameraTwist,
     has_prev: bool,
+    /// What the robot measured of the twist since the last computed one.
+    measured: MeasuredVelocity,
     transition: TransitionBuffers,
     last_sequence: Option<u64>,
     /// Every sample since the last computed twist was consecutive, with no reset or new
@@ -710,13 +773,17 @@ impl<E: DepthEstimator> ServoState<E> {
         if !(MIN_POINTS..=MAX_POINTS).contains(&n) {
             return Err(ConfigError::PointCount(n));
         }
-        let adaptive = matches!(law.config.law, Law::Adaptive { .. });
+        let estimates = law.config.law.estimates_depth();
         match &estimator {
-            None if adaptive => {
-                return Err(ConfigError::Law("the adaptive law needs an estimator"));
+            None if estimates => {
+                return Err(ConfigError::Law(
+                    "the adaptive and observer laws need an estimator",
+                ));
             }
-            Some(_) if !adaptive => {
-                return Err(ConfigError::Law("only the adaptive law takes an estimator"));
+            Some(_) if !estimates => {
+                return Err(ConfigError::Law(
+                    "only the adaptive and observer laws take an estimator",
+                ));
             }
             Some(e) if e.inverse_depths().len() != n => {
                 return Err(ConfigError::Law(
@@ -744,6 +811,7 @@ impl<E: DepthEstimator> ServoState<E> {
             prev_twist: CameraTwist::ZERO,
             acting_before: CameraTwist::ZERO,
             has_prev: false,
+            measured: MeasuredVelocity::default(),
             transition: TransitionBuffers::new(n),
             last_sequence: None,
             chain_intact: false,
@@ -815,6 +883,7 @@ impl<E: DepthEstimator> ServoState<E> {
             e.reset();
         }
         self.has_prev = false;
+        self.measured = MeasuredVelocity::default();
         self.prev_twist = CameraTwist::ZERO;
         self.acting_before = CameraTwist::ZERO;
         self.last_sequence = None;
@@ -831,5 +900,6 @@ impl<E: DepthEstimator> ServoState<E> {
         self.prev_twist = twist;
         self.has_prev = true;
         self.chain_intact = true;
+        self.measured = MeasuredVelocity::default();
     }
 }

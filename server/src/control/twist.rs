@@ -1,7 +1,7 @@
 //! The camera velocity twist `u = [u_T; u_R]` (camera frame, m/s and rad/s) and the limits
 //! applied to it.
 
-use nalgebra::{Vector3, Vector6};
+use nalgebra::{Matrix3, Vector3, Vector6};
 
 /// A camera velocity twist, expressed in the camera frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -41,6 +41,29 @@ impl CameraTwist {
             linear: self.linear * s,
             angular: self.angular * s,
         }
+    }
+
+    /// The rigid motion of a static point's camera coordinates when the camera moves with
+    /// this twist, held constant, for `period` seconds: `X(T) = R X(0) - t`.
+    ///
+    /// From `X' = -v - w x X`: `R = exp(-[w] T)` and `t = T J(-w T) v`, with `J` the left
+    /// Jacobian of SO(3), `J(phi) = I + (1 - cos a)/a^2 [phi] + (a - sin a)/a^3 [phi]^2`,
+    /// `a = |phi|` (its Taylor series below 1e-4 rad).
+    pub fn motion_over(&self, period: f64) -> (Matrix3<f64>, Vector3<f64>) {
+        let phi = -self.angular * period;
+        let a2 = phi.norm_squared();
+        let k = phi.cross_matrix();
+        let k2 = k * k;
+        let (sinc, one_minus_cos, a_minus_sin) = if a2 < 1e-8 {
+            // sin a / a, (1 - cos a) / a^2, (a - sin a) / a^3.
+            (1.0 - a2 / 6.0, 0.5 - a2 / 24.0, 1.0 / 6.0 - a2 / 120.0)
+        } else {
+            let a = a2.sqrt();
+            (a.sin() / a, (1.0 - a.cos()) / a2, (a - a.sin()) / (a2 * a))
+        };
+        let rotation = Matrix3::identity() + k * sinc + k2 * one_minus_cos;
+        let jacobian = Matrix3::identity() + k * one_minus_cos + k2 * a_minus_sin;
+        (rotation, jacobian * self.linear * period)
     }
 
     pub fn is_zero(&self) -> bool {

@@ -74,6 +74,7 @@ pub fn measurement(seq: u64, shift: f64) -> proto::Measurement {
         seq,
         points: scene(shift).into_iter().map(Some).collect(),
         depths: None,
+        velocity: None,
     }
 }
 
