@@ -251,44 +251,8 @@ impl DepthEstimator for DepthObserver {
                 prediction: false,
             };
         }
-        let (rotation, translation) = t.twist.motion_over(t.period);
-        let (lo, hi) = self.config.theta_bounds();
-        let r = self.config.pixel_noise * self.config.pixel_noise;
-        let kappa_sq = self.config.velocity_noise * self.config.velocity_noise;
-        let f = t.focal;
-        let mut updated = 0;
-        let n = self.theta.len();
-        let points = self
-            .filters
-            .iter_mut()
-            .zip(&mut self.theta)
-            .zip(&t.after[..n])
-            .zip(&t.visible_after[..n]);
-        for (((filter, theta), seen), &visible) in points {
-            if !filter.anchored {
-                // First seen now (or not yet): its image point starts here.
-                if visible {
-                    *filter = PointFilter::anchored_at(*seen, r, filter.cov[5]);
-                }
-                continue;
-            }
-            let predicted = predict(filter, *theta, f, &rotation, &translation, kappa_sq);
-            // A point out of view is carried through the motion, and corrected when it is back.
-            let corrected = if visible {
-                updated += 1;
-                correct(filter, predicted, *seen, r)
-            } else {
-                predicted
-            };
-            // `f64::clamp` would check `lo <= hi` again for every point.
-            *theta = if corrected < lo {
-                lo
-            } else if corrected > hi {
-                hi
-            } else {
-                corrected
-            };
-        }
+        let motion = t.twist.motion_over(t.period);
+        let updated = self.filter_points(t, &motion);
         if t.twist.linear.norm() < self.config.freeze_below {
             return EstimatorOutcome::Frozen;
         }
@@ -311,6 +275,75 @@ impl DepthEstimator for DepthObserver {
 }
 
 impl DepthObserver {
+    /// Predicts and corrects every point over a transition with the camera's motion;
+    /// returns how many were corrected. On x86-64 processors with AVX2 the same code runs
+    /// compiled for AVX2 (three-operand instructions: the 3x3 products need fewer register
+    /// copies); no fused multiply-add is enabled, so both give the same bits.
+    fn filter_points(&mut self, t: &Transition<'_>, motion: &(Matrix3<f64>, Vector3<f64>)) -> u32 {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the processor has AVX2, checked just above.
+            return unsafe { self.filter_points_avx2(t, motion) };
+        }
+        self.filter_points_portable(t, motion)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn filter_points_avx2(
+        &mut self,
+        t: &Transition<'_>,
+        motion: &(Matrix3<f64>, Vector3<f64>),
+    ) -> u32 {
+        self.filter_points_portable(t, motion)
+    }
+
+    #[inline(always)]
+    fn filter_points_portable(
+        &mut self,
+        t: &Transition<'_>,
+        (rotation, translation): &(Matrix3<f64>, Vector3<f64>),
+    ) -> u32 {
+        let (lo, hi) = self.config.theta_bounds();
+        let r = self.config.pixel_noise * self.config.pixel_noise;
+        let kappa_sq = self.config.velocity_noise * self.config.velocity_noise;
+        let f = t.focal;
+        let mut updated = 0;
+        let n = self.theta.len();
+        let points = self
+            .filters
+            .iter_mut()
+            .zip(&mut self.theta)
+            .zip(&t.after[..n])
+            .zip(&t.visible_after[..n]);
+        for (((filter, theta), seen), &visible) in points {
+            if !filter.anchored {
+                // First seen now (or not yet): its image point starts here.
+                if visible {
+                    *filter = PointFilter::anchored_at(*seen, r, filter.cov[5]);
+                }
+                continue;
+            }
+            let predicted = predict(filter, *theta, f, rotation, translation, kappa_sq);
+            // A point out of view is carried through the motion, and corrected when it is back.
+            let corrected = if visible {
+                updated += 1;
+                correct(filter, predicted, *seen, r)
+            } else {
+                predicted
+            };
+            // `f64::clamp` would check `lo <= hi` again for every point.
+            *theta = if corrected < lo {
+                lo
+            } else if corrected > hi {
+                hi
+            } else {
+                corrected
+            };
+        }
+        updated
+    }
+
     /// Point `i`'s image point is `p` as measured, its depth as it was.
     fn anchor(&mut self, i: usize, p: ImagePoint) {
         let r = self.config.pixel_noise * self.config.pixel_noise;
@@ -426,4 +459,62 @@ fn correct(filter: &mut PointFilter, theta: f64, z: ImagePoint, r: f64) -> f64 {
         tt - kh(2, 2),
     ];
     theta + k[2][0] * y[0] + k[2][1] * y[1]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx2_filter_gives_the_portable_bits() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            return;
+        }
+        // Twelve points, one out of view every third step, a camera that turns and
+        // translates, image points that wander off the prediction (outliers included).
+        let n = 12;
+        let depths: Vec<f64> = (0..n).map(|i| 0.2 + 0.03 * i as f64).collect();
+        let mut portable = DepthObserver::new(ObserverConfig::default(), &depths, &depths).unwrap();
+        let mut fast = portable.clone();
+        let usable = vec![true; n];
+        let mut after: Vec<ImagePoint> = (0..n)
+            .map(|i| [20.0 * i as f64 - 110.0, 13.0 * (i % 4) as f64 - 20.0])
+            .collect();
+        let twist = CameraTwist {
+            linear: Vector3::new(0.03, -0.02, 0.01),
+            angular: Vector3::new(0.05, -0.1, 0.2),
+        };
+        let motion = twist.motion_over(0.08);
+        for k in 0..40 {
+            for (i, p) in after.iter_mut().enumerate() {
+                p[0] += -2.4 + 0.7 * ((k * 7 + i * 3) % 5) as f64;
+                p[1] += 1.1 - 0.9 * ((k * 3 + i) % 4) as f64;
+            }
+            let visible: Vec<bool> = (0..n).map(|i| (i + k) % 3 != 0).collect();
+            let t = Transition {
+                focal: 800.0,
+                period: 0.08,
+                points: &after,
+                errors: &after,
+                flow: Some(&after),
+                usable: &usable,
+                after: &after,
+                visible_after: &visible,
+                twist: &twist,
+            };
+            let a = portable.filter_points_portable(&t, &motion);
+            // SAFETY: the processor has AVX2, checked above.
+            let b = unsafe { fast.filter_points_avx2(&t, &motion) };
+            assert_eq!(a, b);
+            let bits = |o: &DepthObserver| -> Vec<u64> {
+                o.theta
+                    .iter()
+                    .chain(o.filters.iter().flat_map(|f| f.p.iter().chain(&f.cov)))
+                    .map(|x| x.to_bits())
+                    .collect()
+            };
+            assert_eq!(bits(&portable), bits(&fast), "step {k}");
+        }
+    }
 }
