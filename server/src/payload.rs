@@ -41,9 +41,13 @@ impl Payload for proto::HistoryQuery {
 }
 
 /// Reads `bytes` as a `T`.
+///
+/// A number too large for an `f64` (`1e999`) is valid JSON that serde_json files with its
+/// syntax errors; here it is what it is, a value that is not finite: the payload's own code,
+/// as a NaN in the compact form gets. serde_json says which error it is only in its message.
 pub fn decode<T: Payload>(bytes: &[u8]) -> Result<T, ServiceError> {
     serde_json::from_slice(bytes).map_err(|e| {
-        if e.is_data() {
+        if e.is_data() || e.to_string().starts_with("number out of range") {
             T::wrong_shape(e.to_string())
         } else {
             ServiceError::BadJson(e.to_string())
@@ -73,6 +77,17 @@ mod tests {
         );
         assert_eq!(
             code::<proto::Setpoint>("{\"points\": 3}"),
+            ErrorCode::InvalidInput
+        );
+        // JSON, but not a finite number.
+        assert_eq!(
+            code::<proto::Measurement>(
+                r#"{"seq": 1, "points": [[1, 2]], "velocity": {"linear": [1e999, 0, 0], "angular": [0, 0, 0]}}"#
+            ),
+            ErrorCode::InvalidInput
+        );
+        assert_eq!(
+            code::<proto::Measurement>(r#"{"seq": 1, "points": [[-1e400, 2]]}"#),
             ErrorCode::InvalidInput
         );
         assert_eq!(

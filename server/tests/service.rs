@@ -218,8 +218,8 @@ async fn every_http_error_path_says_what_it_is_and_changes_nothing() {
             "POST",
             "/v1/sessions/a/measurements".into(),
             "{\"seq\": 1, \"points\": [[1e999, 2]]}".into(),
-            400,
-            "bad_json",
+            422,
+            "invalid_input",
         ),
         (
             "POST",
@@ -1024,6 +1024,11 @@ async fn each_fault_gets_the_same_code_through_both_doors() {
         (
             "with a velocity that is not a twist",
             velocity_of("[0.01, 0, 0, 0, 0, 0]"),
+            ErrorCode::InvalidInput,
+        ),
+        (
+            "with a velocity that is not finite",
+            velocity_of(r#"{"linear": [0, 1e999, 0], "angular": [0, 0, 0]}"#),
             ErrorCode::InvalidInput,
         ),
     ];

@@ -68,6 +68,7 @@ fn every_law_converges_through_the_real_service_over_zenoh_and_http() {
         ("known-depth", &compact, "c"),
         (&known_noisy, &http, "h"),
         ("fixed-depth", &zenoh, "z"),
+        ("fixed-depth", &http, "h"),
     ];
     let mut summaries = std::collections::HashMap::new();
     // Two at a time: the host has two cores and each run is a process of its own.
