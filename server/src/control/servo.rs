@@ -1,5 +1,6 @@
-//! The servo task: one control step of eq. (5) (known depths), eq. (9) (adaptive depths) or
-//! the classical fixed-depth IBVS, with the safeguards a real robot needs around it.
+//! The servo task: one control step of eq. (5) (known depths), eq. (9) (adaptive depths),
+//! eq. (5) with the depth observer's estimates, or the classical fixed-depth IBVS, with the
+//! safeguards a real robot needs around it.
 //!
 //! [`ServoLaw`] is the validated configuration; [`ServoState`] is everything that changes
 //! from step to step. [`ServoLaw::step`] takes the state and one measurement and returns the
@@ -10,7 +11,8 @@
 //! 1. validate everything (an error leaves the state untouched);
 //! 2. convert to image-plane coordinates and low-pass filter (optional);
 //! 3. while a twist is being held (actuation delay, section 4) report and return it;
-//! 4. adaptive law, causal form: update `theta(k+1)` from the transition `k -> k+1`;
+//! 4. adaptive law and observer, causal form: update `theta(k+1)` from the transition
+//!    `k -> k+1`, with the twist the robot measured when the measurement carries one;
 //! 5. accumulate `G^T G`, `G^T p~`; measure the conditioning; halt or slow down near
 //!    singularity; solve `u = -sigma G_d^+ p~`; saturate to the velocity limits;
 //! 6. adaptive law, lagged form: update `theta(k+1)` with `p(k) - p(k-1)` and `u(k)`;
