@@ -100,7 +100,9 @@ pub struct Session {
     /// The last step's output and the inverse depths it left, kept without allocating; the
     /// wire result is built from them only when it is asked for.
     last: Option<StepOutput>,
-    last_depths: (Vec<Option<f64>>, Option<Vec<Option<f64>>>),
+    last_inverse_depths: Vec<f64>,
+    /// Their variances, NaN for a law that has none.
+    last_variances: Vec<f64>,
     last_seen: Option<Instant>,
     stale: bool,
     /// Estimates changed since they were last written to the store.
@@ -124,7 +126,8 @@ impl Session {
             steps: 0,
             rejected: 0,
             last: None,
-            last_depths: (vec![None; n], None),
+            last_inverse_depths: vec![0.0; n],
+            last_variances: vec![f64::NAN; n],
             last_seen: None,
             stale: false,
             dirty: false,
@@ -172,7 +175,16 @@ impl Session {
         if self.state.estimator().is_some() && out.estimator != EstimatorOutcome::NotRun {
             self.dirty = true;
         }
-        let result = wire::step_result(&self.id, &out, wire::depths_and_std(&self.state));
+        let variance = |i| {
+            self.state
+                .estimator()
+                .and_then(|e| e.inverse_depth_variance(i))
+        };
+        let result = wire::step_result(
+            &self.id,
+            &out,
+            wire::depths_and_std(self.state.inverse_depths(), variance),
+        );
         self.history.push(
             Record {
                 seq: out.sequence,
@@ -184,7 +196,11 @@ impl Session {
             self.state.inverse_depths(),
         );
         self.last = Some(out);
-        self.last_depths = (result.depths.clone(), result.depth_std.clone());
+        self.last_inverse_depths
+            .copy_from_slice(self.state.inverse_depths());
+        for (i, v) in self.last_variances.iter_mut().enumerate() {
+            *v = variance(i).unwrap_or(f64::NAN);
+        }
         Ok(result)
     }
 
@@ -265,9 +281,11 @@ impl Session {
             rejected: self.rejected,
             setpoint: self.config.setpoint.clone(),
             depths: depths_of(self.state.inverse_depths()),
-            last: self
-                .last
-                .map(|o| wire::step_result(&self.id, &o, self.last_depths.clone())),
+            last: self.last.map(|o| {
+                let variance = |i: usize| Some(self.last_variances[i]).filter(|v| !v.is_nan());
+                let depths = wire::depths_and_std(&self.last_inverse_depths, variance);
+                wire::step_result(&self.id, &o, depths)
+            }),
         }
     }
 

@@ -8,9 +8,9 @@ use proto::{EstimatorStatus, ImageError, LawConfig, SessionConfig, StepResult, S
 
 pub use crate::control::Estimator;
 use crate::control::{
-    self, AdaptationConfig, CameraTwist, DepthEstimator, DepthObserver, EstimatorOutcome,
-    Intrinsics, Law, LowPass, NonlinearDepthAdaptation, ObserverConfig, ServoConfig, ServoLaw,
-    ServoState, SingularityThresholds, Status, StepOutput, VelocityLimits,
+    self, AdaptationConfig, CameraTwist, DepthObserver, EstimatorOutcome, Intrinsics, Law, LowPass,
+    NonlinearDepthAdaptation, ObserverConfig, ServoConfig, ServoLaw, ServoState,
+    SingularityThresholds, Status, StepOutput, VelocityLimits,
 };
 use crate::error::ServiceError;
 
@@ -159,25 +159,23 @@ pub fn measurement(m: &proto::Measurement) -> control::Observation<'_> {
     }
 }
 
-/// Each point's depth and its standard deviation (m) from a state's inverse depths, the
-/// deviation linearised (`sigma_z = sigma_theta / theta^2`); `None` for a law without one.
+/// Each point's depth and its standard deviation (m) from inverse depths and, for an
+/// estimator that tracks them, their variances (`variance(0)` is `None` for one that does
+/// not); the deviation is linearised, `sigma_z = sigma_theta / theta^2`.
 pub fn depths_and_std(
-    state: &ServoState<Estimator>,
+    thetas: &[f64],
+    variance: impl Fn(usize) -> Option<f64>,
 ) -> (Vec<Option<f64>>, Option<Vec<Option<f64>>>) {
-    let thetas = state.inverse_depths();
     let depths = thetas.iter().map(|t| (*t > 0.0).then(|| 1.0 / t)).collect();
-    let std = state.estimator().and_then(|e| {
-        e.inverse_depth_variance(0)?;
-        Some(
-            thetas
-                .iter()
-                .enumerate()
-                .map(|(i, t)| {
-                    let var = e.inverse_depth_variance(i)?;
-                    (*t > 0.0).then(|| var.max(0.0).sqrt() / (t * t))
-                })
-                .collect(),
-        )
+    let std = variance(0).map(|_| {
+        thetas
+            .iter()
+            .enumerate()
+            .map(|(i, t)| {
+                let var = variance(i)?;
+                (*t > 0.0).then(|| var.max(0.0).sqrt() / (t * t))
+            })
+            .collect()
     });
     (depths, std)
 }

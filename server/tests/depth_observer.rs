@@ -118,6 +118,21 @@ fn the_inverse_depth_follows_its_dynamics() {
     }
 }
 
+/// `X' = -v - w x X` from `x0` over `T`, by RK4 in 2000 steps.
+fn integrated(u: &CameraTwist, x0: Vector3<f64>) -> Vector3<f64> {
+    let field = |x: &Vector3<f64>| -u.linear - u.angular.cross(x);
+    let (mut x, steps) = (x0, 2000);
+    let h = T / steps as f64;
+    for _ in 0..steps {
+        let k1 = field(&x);
+        let k2 = field(&(x + k1 * (h / 2.0)));
+        let k3 = field(&(x + k2 * (h / 2.0)));
+        let k4 = field(&(x + k3 * h));
+        x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+    }
+    x
+}
+
 #[test]
 fn the_motion_of_a_constant_twist_is_the_integral_of_its_velocity_field() {
     // X' = -v - w x X, by RK4 in 2000 steps, against X(T) = R X - t.
@@ -136,16 +151,7 @@ fn the_motion_of_a_constant_twist_is_the_integral_of_its_velocity_field() {
                 rng.between(-2.0, 2.0),
             ],
         );
-        let field = |x: &Vector3<f64>| -u.linear - u.angular.cross(x);
-        let (mut x, steps) = (x0, 2000);
-        let h = T / steps as f64;
-        for _ in 0..steps {
-            let k1 = field(&x);
-            let k2 = field(&(x + k1 * (h / 2.0)));
-            let k3 = field(&(x + k2 * (h / 2.0)));
-            let k4 = field(&(x + k3 * h));
-            x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
-        }
+        let x = integrated(&u, x0);
         let (r, t) = u.motion_over(T);
         assert!((r * x0 - t - x).norm() < 1e-12, "{:?} vs {x:?}", r * x0 - t);
         assert!((r.transpose() * r - nalgebra::Matrix3::identity()).norm() < 1e-14);
@@ -154,16 +160,7 @@ fn the_motion_of_a_constant_twist_is_the_integral_of_its_velocity_field() {
     let tiny = twist([0.1, -0.2, 0.3], [1e-3, -2e-3, 5e-4]);
     let (r, t) = tiny.motion_over(T);
     let x0 = Vector3::new(0.1, 0.05, 0.4);
-    let field = |x: &Vector3<f64>| -tiny.linear - tiny.angular.cross(x);
-    let mut x = x0;
-    let h = T / 2000.0;
-    for _ in 0..2000 {
-        let k1 = field(&x);
-        let k2 = field(&(x + k1 * (h / 2.0)));
-        let k3 = field(&(x + k2 * (h / 2.0)));
-        let k4 = field(&(x + k3 * h));
-        x += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
-    }
+    let x = integrated(&tiny, x0);
     assert!((r * x0 - t - x).norm() < 1e-14);
 }
 
