@@ -1,6 +1,7 @@
 //! What encoding costs per message on the zenoh door: a 12-point measurement and its step
 //! result, in JSON and in the compact forms, each encoded and decoded, and the result
-//! decoded as the robot's `StepReply`.
+//! decoded as the robot's `StepReply`; and the ROS 2 forms: the twist as a `TwistStamped`
+//! and the measurement read from a `PolygonStamped`.
 //!
 //! `cargo bench -p servo-proto --bench wire`
 
@@ -74,6 +75,42 @@ fn wire(c: &mut Criterion) {
     });
     c.bench_function("result/decode_compact_as_reply", |b| {
         b.iter(|| StepReply::from_compact(black_box(&compact_result)).unwrap())
+    });
+    let stamp = ros2::Time::from_nanos(1_765_000_000_123_456_789);
+    c.bench_function("ros2/encode_twist_stamped", |b| {
+        b.iter(|| {
+            let mut out = Vec::with_capacity(128);
+            ros2::cdr::encode_twist(
+                stamp,
+                "camera_color_optical_frame",
+                black_box(&r.twist),
+                &mut out,
+            );
+            out
+        })
+    });
+    let polygon = ros2::PolygonStamped {
+        stamp,
+        frame_id: "camera_color_optical_frame".into(),
+        points: m
+            .points
+            .iter()
+            .flatten()
+            .map(|p| [p[0] as f32, p[1] as f32, 0.0])
+            .collect(),
+    };
+    let mut polygon_bytes = Vec::new();
+    polygon.encode(&mut polygon_bytes);
+    c.bench_function("ros2/decode_polygon_stamped", |b| {
+        b.iter(|| ros2::PolygonStamped::decode(black_box(&polygon_bytes)).unwrap())
+    });
+    let attachment = ros2::Attachment {
+        sequence_number: 1,
+        source_timestamp: 2,
+        source_gid: [3; 16],
+    };
+    c.bench_function("ros2/attachment_encode", |b| {
+        b.iter(|| black_box(&attachment).encode())
     });
 }
 

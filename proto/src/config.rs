@@ -253,6 +253,51 @@ pub struct SessionConfig {
     /// The desired image points, px; may also be set later.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub setpoint: Option<Vec<[f64; 2]>>,
+    /// Also speak ROS 2 on rmw_zenoh's keys (docs/ros2.md); off when left out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ros2: Option<Ros2Config>,
+}
+
+/// Which rmw_zenoh a ROS 2 peer runs: Humble's has no type hashes in its keys.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Ros2Distro {
+    /// Humble (rmw_zenoh_cpp 0.1.x).
+    Humble,
+    /// Jazzy, Kilted and Rolling: keys carry the type's RIHS01 hash.
+    #[default]
+    Jazzy,
+}
+
+/// A session as a ROS 2 node on rmw_zenoh: its twists published as
+/// `geometry_msgs/msg/TwistStamped` on `twist_topic`, and, with `features_topic`, its
+/// measurements taken from `geometry_msgs/msg/PolygonStamped`. Names follow ROS 2's rules;
+/// topics are absolute.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Ros2Config {
+    /// `ROS_DOMAIN_ID`, 0 to 232. Default 0.
+    #[serde(default)]
+    pub domain_id: u32,
+    /// Default `jazzy` (also right for Kilted and Rolling).
+    #[serde(default)]
+    pub distro: Ros2Distro,
+    /// The node's name, e.g. `visual_servo`.
+    pub node: String,
+    /// The node's namespace. Default `/`.
+    #[serde(default = "root_namespace")]
+    pub namespace: String,
+    /// Where the twists go, e.g. `/servo_node/delta_twist_cmds` (MoveIt Servo's input).
+    pub twist_topic: String,
+    /// The twist's frame: the camera's optical frame in the robot's TF tree.
+    pub frame_id: String,
+    /// Where image points come from, if anywhere.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub features_topic: Option<String>,
+}
+
+fn root_namespace() -> String {
+    "/".to_string()
 }
 
 /// Largest history a session may keep.
@@ -296,6 +341,7 @@ impl SessionConfig {
             convergence_tolerance: default_tolerance(),
             history: default_history(),
             setpoint: None,
+            ros2: None,
         }
     }
 }

@@ -1,6 +1,7 @@
 //! The wire protocol of the visual-servoing service: every type that crosses HTTP or zenoh,
-//! as JSON, the compact binary forms of a measurement and a step result, and the zenoh key
-//! space. Nothing else in the workspace defines a wire type.
+//! as JSON, the compact binary forms of a measurement and a step result, the zenoh key
+//! space, and rmw_zenoh's wire for the ROS 2 messages the service speaks. Nothing else in
+//! the workspace defines a wire type.
 //!
 //! Units: pixels for image points, metres for depths, seconds for times, m/s and rad/s for
 //! twists (camera frame: z along the optical axis, x right, y down).
@@ -11,6 +12,7 @@ pub mod compact;
 pub mod config;
 pub mod keys;
 pub mod messages;
+pub mod ros2;
 
 pub use config::*;
 pub use messages::*;

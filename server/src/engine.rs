@@ -43,6 +43,11 @@ pub enum EngineEvent {
     /// A step made through a door that does not publish its own results (HTTP), so that
     /// the session's twist key carries every step.
     Stepped { id: String, result: Box<StepResult> },
+    /// The session was created or reconfigured; `ros2` is its ROS 2 node, if it is one.
+    Configured {
+        id: String,
+        ros2: Option<Box<proto::Ros2Config>>,
+    },
     /// The session is gone.
     Deleted { id: String },
 }
@@ -195,8 +200,14 @@ impl Engine {
             }
             Entry::Vacant(slot) => {
                 self.persist(&session);
+                let ros2 = session.config().ros2.clone().map(Box::new);
                 slot.insert(Arc::new(Mutex::new(session)));
                 self.count.fetch_add(1, Ordering::Relaxed);
+                // Under the shard's lock, so that a delete cannot be told before it.
+                self.tell(EngineEvent::Configured {
+                    id: id.clone(),
+                    ros2,
+                });
             }
         }
         tracing::info!(session = %id, "session created");
@@ -228,6 +239,10 @@ impl Engine {
         }
         let replacement = Session::new(id.to_string(), config)?;
         self.persist(&replacement);
+        self.tell(EngineEvent::Configured {
+            id: id.to_string(),
+            ros2: replacement.config().ros2.clone().map(Box::new),
+        });
         *session = replacement;
         tracing::info!(session = %id, "session reconfigured");
         Ok(session.info())
@@ -238,10 +253,11 @@ impl Engine {
             return Err(ServiceError::UnknownSession(id.to_string()));
         };
         self.count.fetch_sub(1, Ordering::Relaxed);
-        self.tell(EngineEvent::Deleted { id: id.to_string() });
-        // Under the session's lock: no record of it can be queued after its removal.
+        // Under the session's lock: no record of it can be queued after its removal, and
+        // no reconfiguration told after its deletion.
         let mut session = lock(&session);
         session.mark_deleted();
+        self.tell(EngineEvent::Deleted { id: id.to_string() });
         if let Some(store) = &self.store {
             store.send(Change::Remove(id.to_string()));
         }
@@ -318,6 +334,19 @@ impl Engine {
     /// A snapshot of every session, so that none is locked while the map is.
     fn all(&self) -> Vec<Arc<Mutex<Session>>> {
         self.sessions.iter().map(|s| s.value().clone()).collect()
+    }
+
+    /// The sessions that are ROS 2 nodes, with their ROS 2 configuration: for a door that
+    /// starts after sessions were restored.
+    pub fn ros2_nodes(&self) -> Vec<(String, proto::Ros2Config)> {
+        self.all()
+            .iter()
+            .filter_map(|s| {
+                let s = lock(s);
+                let ros2 = s.config().ros2.clone()?;
+                (!s.is_deleted()).then(|| (s.config().id.clone().unwrap_or_default(), ros2))
+            })
+            .collect()
     }
 
     /// Every session, sorted by id.

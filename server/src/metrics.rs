@@ -19,6 +19,9 @@ pub struct Metrics {
     buckets: [AtomicU64; BUCKETS.len()],
     latency_ns_sum: AtomicU64,
     zenoh_declared: AtomicU64,
+    ros2_nodes: AtomicU64,
+    ros2_twists: AtomicU64,
+    ros2_refused: AtomicU64,
 }
 
 impl Metrics {
@@ -42,6 +45,21 @@ impl Metrics {
     pub fn set_zenoh_declared(&self, sessions: usize) {
         self.zenoh_declared
             .store(sessions as u64, Ordering::Relaxed);
+    }
+
+    /// How many sessions the zenoh door holds a ROS 2 node for.
+    pub fn set_ros2_nodes(&self, nodes: usize) {
+        self.ros2_nodes.store(nodes as u64, Ordering::Relaxed);
+    }
+
+    pub fn count_ros2_twist(&self) {
+        self.ros2_twists.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Counts a sample on a ROS 2 features topic that was not a measurement; returns the
+    /// count so far.
+    pub fn count_ros2_refused(&self) -> u64 {
+        self.ros2_refused.fetch_add(1, Ordering::Relaxed) + 1
     }
 
     pub fn steps(&self) -> u64 {
@@ -72,6 +90,27 @@ impl Metrics {
             "gauge",
             "Sessions whose twist publisher and features key the zenoh door has declared.",
             self.zenoh_declared.load(Ordering::Relaxed),
+        );
+        metric(
+            o,
+            "servo_ros2_nodes",
+            "gauge",
+            "Sessions that are ROS 2 nodes on rmw_zenoh's keys.",
+            self.ros2_nodes.load(Ordering::Relaxed),
+        );
+        metric(
+            o,
+            "servo_ros2_twists_total",
+            "counter",
+            "TwistStamped messages published on ROS 2 twist topics.",
+            self.ros2_twists.load(Ordering::Relaxed),
+        );
+        metric(
+            o,
+            "servo_ros2_refused_total",
+            "counter",
+            "Samples on ROS 2 features topics refused (undecodable, or refused by the session).",
+            self.ros2_refused.load(Ordering::Relaxed),
         );
         metric(
             o,

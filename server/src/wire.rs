@@ -33,6 +33,9 @@ pub fn law_and_state(
             proto::MAX_HISTORY
         )));
     }
+    if let Some(ros2) = &config.ros2 {
+        proto::ros2::graph::check(ros2).map_err(|e| ServiceError::InvalidConfig(e.to_string()))?;
+    }
     let c = config.camera;
     let intrinsics = Intrinsics::new(c.fx, c.fy, c.cx, c.cy)?;
     let (law, estimator) = law_of(config)?;

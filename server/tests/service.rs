@@ -10,30 +10,6 @@ use proto::ErrorCode;
 use proto::{Liveness, StepStatus};
 use servo_client::{Client, ClientError, ZenohOptions};
 use support::*;
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
-
-/// One raw HTTP/1.1 exchange: (status, body).
-async fn raw(base: &str, method: &str, path: &str, headers: &str, body: &str) -> (u16, String) {
-    let addr = base.trim_start_matches("http://");
-    let mut stream = tokio::net::TcpStream::connect(addr).await.expect("connect");
-    let request = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n{headers}Content-Length: {}\r\n\r\n{body}",
-        body.len()
-    );
-    stream.write_all(request.as_bytes()).await.expect("write");
-    let mut response = Vec::new();
-    tokio::time::timeout(Duration::from_secs(5), stream.read_to_end(&mut response))
-        .await
-        .expect("answer in time")
-        .expect("read");
-    let text = String::from_utf8_lossy(&response).to_string();
-    let status = text[9..12].parse().expect("status code");
-    let body = text
-        .split_once("\r\n\r\n")
-        .map(|(_, b)| b.to_string())
-        .unwrap_or_default();
-    (status, body)
-}
 
 const JSON: &str = "Content-Type: application/json\r\n";
 
@@ -120,27 +96,6 @@ async fn create_step_query_delete_over_both_doors_with_identical_twists() {
     assert!(http.list().await.unwrap().sessions.is_empty());
     zenoh.close().await;
     running.service.shutdown().await.unwrap();
-}
-
-/// The value of one Prometheus sample in `GET /metrics`.
-async fn metric(base: &str, name: &str) -> Option<f64> {
-    let (status, body) = raw(base, "GET", "/metrics", "", "").await;
-    assert_eq!(status, 200);
-    body.lines()
-        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
-}
-
-/// Waits (at most 5 s) for a metric to have the value.
-async fn await_metric(base: &str, name: &str, value: f64) {
-    let reached = eventually(Duration::from_secs(5), async || {
-        metric(base, name).await == Some(value)
-    })
-    .await;
-    assert!(
-        reached,
-        "{name} never became {value}: {:?}",
-        metric(base, name).await
-    );
 }
 
 #[tokio::test(flavor = "multi_thread")]
@@ -810,6 +765,22 @@ async fn limits_protect_the_service_and_openapi_lists_every_route() {
     }
     assert!(schemas["Measurement"]["properties"]["velocity"].is_object());
     assert!(schemas["StepResult"]["properties"]["depth_std"].is_object());
+    // And the ROS 2 node a session may be.
+    assert!(schemas["SessionConfig"]["properties"]["ros2"].is_object());
+    for field in [
+        "domain_id",
+        "distro",
+        "node",
+        "namespace",
+        "twist_topic",
+        "frame_id",
+        "features_topic",
+    ] {
+        assert!(
+            schemas["Ros2Config"]["properties"][field].is_object(),
+            "Ros2Config.{field} missing"
+        );
+    }
     running.service.shutdown().await.unwrap();
 }
 

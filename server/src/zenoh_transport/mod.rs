@@ -6,12 +6,15 @@
 //! - `subscribers`: measurements, set-points and robots' liveliness tokens in.
 //! - `queryables`: `get` on the session list and on each session's state, config,
 //!   set-point, history, delete and reset.
+//! - `ros2`: sessions that are ROS 2 nodes on rmw_zenoh's keys: twists out as
+//!   `TwistStamped`, measurements in as `PolygonStamped`, and the graph's liveliness tokens.
 //!
 //! A liveliness token `<prefix>/service` announces the service. How the door joins zenoh
 //! is [`crate::settings::ZenohSettings`].
 
 mod publisher;
 mod queryables;
+mod ros2;
 mod subscribers;
 
 use std::sync::Arc;
@@ -43,12 +46,20 @@ impl ZenohDoor {
             .map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
         let prefix = settings.prefix.as_str();
         let z = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
-        let (twists, key_changes) = Twists::new(session.clone(), prefix.into(), settings.express);
-        let mut tasks = vec![tokio::spawn(
-            twists.clone().maintain_keys(key_changes, engine.clone()),
-        )];
+        let (twists, key_changes) = Twists::new(
+            engine.clone(),
+            session.clone(),
+            prefix.into(),
+            settings.express,
+        );
+        let mut tasks = vec![tokio::spawn(twists.clone().maintain_keys(key_changes))];
         if let Some(events) = engine.events() {
             tasks.push(tokio::spawn(twists.clone().follow(events)));
+        }
+        // Sessions restored before the door opened; one created meanwhile is also in the
+        // events, and asking twice for the same node changes nothing.
+        for (id, ros2) in engine.ros2_nodes() {
+            twists.set_node(id, Some(Box::new(ros2)));
         }
         let mut declared = subscribers::declare(&session, &engine, &twists, prefix)
             .await

@@ -19,7 +19,9 @@ use zenoh::qos::{CongestionControl, Priority};
 
 use dashmap::{DashMap, DashSet};
 
+use super::ros2::Ros2Nodes;
 use crate::engine::{Engine, EngineEvent};
+use proto::ros2::Time;
 
 /// Room for a 12-point result in JSON (about 800 bytes) so that encoding does not regrow
 /// the buffer; the compact form is about 220.
@@ -27,6 +29,7 @@ const RESULT_BYTES: usize = 1024;
 
 /// Publishes step results; shared by the door's subscribers and the engine's observer.
 pub(super) struct Twists {
+    engine: Arc<Engine>,
     session: zenoh::Session,
     prefix: String,
     express: bool,
@@ -37,11 +40,15 @@ pub(super) struct Twists {
     /// Sessions asked for and not yet declared: every measurement of such a session would
     /// otherwise queue another request (and allocate its id) until the task gets to it.
     requested: DashSet<String>,
+    /// The sessions that are ROS 2 nodes: each result also goes out on their twist topic.
+    pub(super) ros2: Ros2Nodes,
 }
 
 pub(super) enum KeyChange {
     Declare(String),
     Undeclare(String),
+    /// The session is now this ROS 2 node, or none.
+    Node(String, Option<Box<proto::Ros2Config>>),
 }
 
 /// What the door declares for each session it has seen a message for.
@@ -59,13 +66,15 @@ struct Declared {
 impl Twists {
     /// The publisher and the receiving end of its key changes, for [`Twists::maintain_keys`].
     pub(super) fn new(
+        engine: Arc<Engine>,
         session: zenoh::Session,
         prefix: String,
         express: bool,
     ) -> (Arc<Self>, tokio::sync::mpsc::UnboundedReceiver<KeyChange>) {
         let (keys, changes) = tokio::sync::mpsc::unbounded_channel();
         let twists = Arc::new(Twists {
-            session,
+            engine,
+            session: session.clone(),
             prefix,
             express,
             json: Encoding::APPLICATION_JSON,
@@ -73,6 +82,7 @@ impl Twists {
             publishers: DashMap::new(),
             keys,
             requested: DashSet::new(),
+            ros2: Ros2Nodes::new(session.clone(), express),
         });
         (twists, changes)
     }
@@ -109,6 +119,20 @@ impl Twists {
         reply: Reply,
         declare_if_missing: bool,
     ) {
+        self.send_stamped(id, result, reply, declare_if_missing, None);
+    }
+
+    /// [`Twists::send`], and the twist on the session's ROS 2 twist topic if it is a node,
+    /// stamped `stamp` (the service's clock when `None`).
+    pub(super) fn send_stamped(
+        &self,
+        id: &str,
+        result: &StepResult,
+        reply: Reply,
+        declare_if_missing: bool,
+        stamp: Option<Time>,
+    ) {
+        self.ros2.publish(&self.engine, id, &result.twist, stamp);
         let Some((bytes, reply)) = self.encode(id, result, reply) else {
             return;
         };
@@ -145,11 +169,11 @@ impl Twists {
         }
     }
 
-    /// The task that declares and undeclares sessions' keys, in the order asked.
+    /// The task that declares and undeclares sessions' keys and ROS 2 nodes, in the order
+    /// asked.
     pub(super) async fn maintain_keys(
         self: Arc<Self>,
         mut changes: tokio::sync::mpsc::UnboundedReceiver<KeyChange>,
-        engine: Arc<Engine>,
     ) {
         while let Some(change) = changes.recv().await {
             match change {
@@ -160,10 +184,28 @@ impl Twists {
                     // Declared, or failed and to be asked for again by a later step.
                     self.requested.remove(&id);
                 }
-                KeyChange::Undeclare(id) => self.undeclare(&id).await,
+                KeyChange::Undeclare(id) => {
+                    self.undeclare(&id).await;
+                    self.ros2
+                        .set(&id, None, &self.engine, Arc::downgrade(&self))
+                        .await;
+                }
+                KeyChange::Node(id, ros2) => {
+                    let ros2 = ros2.map(|r| *r);
+                    self.ros2
+                        .set(&id, ros2, &self.engine, Arc::downgrade(&self))
+                        .await;
+                }
             }
-            engine.metrics.set_zenoh_declared(self.publishers.len());
+            self.engine
+                .metrics
+                .set_zenoh_declared(self.publishers.len());
         }
+    }
+
+    /// Asks for the session to be the ROS 2 node `ros2` (or none).
+    pub(super) fn set_node(&self, id: String, ros2: Option<Box<proto::Ros2Config>>) {
+        let _ = self.keys.send(KeyChange::Node(id, ros2));
     }
 
     async fn declare(&self, id: &str) {
@@ -207,8 +249,8 @@ impl Twists {
 }
 
 impl Twists {
-    /// The task that publishes what other doors announce (their steps, in JSON) and
-    /// undeclares the keys of deleted sessions. The door's own steps never pass here: its
+    /// The task that publishes what other doors announce (their steps, in JSON), and passes
+    /// on to [`Twists::maintain_keys`] which sessions are ROS 2 nodes and which are deleted. The door's own steps never pass here: its
     /// subscriber sends them at once, in the encoding the robot asked for.
     pub(super) async fn follow(
         self: Arc<Self>,
@@ -217,6 +259,7 @@ impl Twists {
         while let Some(event) = events.recv().await {
             match event {
                 EngineEvent::Stepped { id, result } => self.send(&id, &result, Reply::Json, true),
+                EngineEvent::Configured { id, ros2 } => self.set_node(id, ros2),
                 EngineEvent::Deleted { id } => {
                     let _ = self.keys.send(KeyChange::Undeclare(id));
                 }

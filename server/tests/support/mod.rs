@@ -5,6 +5,8 @@
 
 use std::time::Duration;
 
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
 use servo_client::{Client, ZenohOptions};
 use servo_server::service::Service;
 use servo_server::settings::Settings;
@@ -90,4 +92,48 @@ pub async fn eventually(limit: Duration, mut f: impl AsyncFnMut() -> bool) -> bo
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     false
+}
+
+/// One raw HTTP/1.1 exchange: (status, body).
+pub async fn raw(base: &str, method: &str, path: &str, headers: &str, body: &str) -> (u16, String) {
+    let addr = base.trim_start_matches("http://");
+    let mut stream = tokio::net::TcpStream::connect(addr).await.expect("connect");
+    let request = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n{headers}Content-Length: {}\r\n\r\n{body}",
+        body.len()
+    );
+    stream.write_all(request.as_bytes()).await.expect("write");
+    let mut response = Vec::new();
+    tokio::time::timeout(Duration::from_secs(5), stream.read_to_end(&mut response))
+        .await
+        .expect("answer in time")
+        .expect("read");
+    let text = String::from_utf8_lossy(&response).to_string();
+    let status = text[9..12].parse().expect("status code");
+    let body = text
+        .split_once("\r\n\r\n")
+        .map(|(_, b)| b.to_string())
+        .unwrap_or_default();
+    (status, body)
+}
+
+/// The value of one Prometheus sample in `GET /metrics`.
+pub async fn metric(base: &str, name: &str) -> Option<f64> {
+    let (status, body) = raw(base, "GET", "/metrics", "", "").await;
+    assert_eq!(status, 200);
+    body.lines()
+        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
+}
+
+/// Waits (at most 5 s) for a metric to have the value.
+pub async fn await_metric(base: &str, name: &str, value: f64) {
+    let reached = eventually(Duration::from_secs(5), async || {
+        metric(base, name).await == Some(value)
+    })
+    .await;
+    assert!(
+        reached,
+        "{name} never became {value}: {:?}",
+        metric(base, name).await
+    );
 }

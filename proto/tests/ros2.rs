@@ -1,0 +1,288 @@
+//! The rmw_zenoh wire against bytes and keys worked out by hand from the layout (not from our
+//! encoder), and against what ROS 2 itself sent.
+
+use servo_proto::Twist;
+use servo_proto::config::{Ros2Config, Ros2Distro};
+use servo_proto::ros2::cdr::{self, TwistStamped};
+use servo_proto::ros2::graph::{self, Endpoint, NodeId, Qos, Reliability};
+use servo_proto::ros2::{Attachment, AttachmentError, CdrError, PolygonStamped, Time};
+
+fn hex(s: &str) -> Vec<u8> {
+    let s: String = s.split_whitespace().collect();
+    (0..s.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap())
+        .collect()
+}
+
+fn config(distro: Ros2Distro) -> Ros2Config {
+    Ros2Config {
+        domain_id: 0,
+        distro,
+        node: "visual_servo".into(),
+        namespace: "/".into(),
+        twist_topic: "/servo_node/delta_twist_cmds".into(),
+        frame_id: "camera_optical_frame".into(),
+        features_topic: Some("/camera/features".into()),
+    }
+}
+
+/// stamp 1.5 s, frame "cam", linear (1, -0.5, 0.25), angular (0, 0, 2).
+const TWIST_CAM: &str = "00010000 01000000 0065cd1d 04000000 63616d00
+    000000000000f03f 000000000000e0bf 000000000000d03f
+    0000000000000000 0000000000000000 0000000000000040";
+
+#[test]
+fn twist_stamped_is_header_string_then_six_aligned_doubles() {
+    let message = TwistStamped {
+        stamp: Time {
+            sec: 1,
+            nanosec: 500_000_000,
+        },
+        frame_id: "cam".into(),
+        twist: Twist {
+            linear: [1.0, -0.5, 0.25],
+            angular: [0.0, 0.0, 2.0],
+        },
+    };
+    let mut out = Vec::new();
+    message.encode(&mut out);
+    assert_eq!(out, hex(TWIST_CAM));
+    assert_eq!(TwistStamped::decode(&out).unwrap(), message);
+
+    // "tool0" ends the string at byte 18 after the header: six zero bytes align the doubles.
+    let mut out = Vec::new();
+    cdr::encode_twist(Time::default(), "tool0", &Twist::default(), &mut out);
+    let expected = hex("00010000 00000000 00000000 06000000 746f6f6c3000 000000000000");
+    assert_eq!(&out[..28], &expected[..]);
+    assert_eq!(out.len(), 4 + 24 + 48);
+    assert!(out[28..].iter().all(|b| *b == 0));
+}
+
+/// stamp 2 s, frame "cam", points (320.5, 240, 0) and (100, 200, 0.25).
+const POLYGON_CAM: &str = "00010000 02000000 00000000 04000000 63616d00 02000000
+    0040a043 00007043 00000000  0000c842 00004843 0000803e";
+
+#[test]
+fn polygon_stamped_is_header_then_counted_float_triples() {
+    let message = PolygonStamped {
+        stamp: Time { sec: 2, nanosec: 0 },
+        frame_id: "cam".into(),
+        points: vec![[320.5, 240.0, 0.0], [100.0, 200.0, 0.25]],
+    };
+    let bytes = hex(POLYGON_CAM);
+    assert_eq!(PolygonStamped::decode(&bytes).unwrap(), message);
+    let mut out = Vec::new();
+    message.encode(&mut out);
+    assert_eq!(out, bytes);
+    // Up to three bytes of padding after the message are a writer's alignment, not an error.
+    let mut padded = bytes.clone();
+    padded.extend_from_slice(&[0, 0, 0]);
+    assert_eq!(PolygonStamped::decode(&padded).unwrap(), message);
+}
+
+#[test]
+fn broken_cdr_says_where_it_broke() {
+    let bytes = hex(POLYGON_CAM);
+    for cut in 0..bytes.len() {
+        let err = PolygonStamped::decode(&bytes[..cut]).unwrap_err();
+        assert!(
+            matches!(err, CdrError::Truncated { .. }),
+            "cut at {cut}: {err}"
+        );
+    }
+    let err = PolygonStamped::decode(&bytes[..bytes.len() - 4]).unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        "the CDR payload ends at byte 44, inside `polygon.points` (which needs 24 bytes from byte 24)"
+    );
+    // Big-endian CDR (00 00) and garbage are refused by their header.
+    let mut big_endian = bytes.clone();
+    big_endian[1] = 0x00;
+    assert_eq!(
+        PolygonStamped::decode(&big_endian),
+        Err(CdrError::Encapsulation([0, 0]))
+    );
+    // A count that the bytes cannot hold is refused before anything is allocated for it.
+    let mut huge = bytes.clone();
+    huge[20..24].copy_from_slice(&u32::MAX.to_le_bytes());
+    assert!(matches!(
+        PolygonStamped::decode(&huge),
+        Err(CdrError::Truncated {
+            field: "polygon.points",
+            ..
+        })
+    ));
+    // A string without its NUL, and one whose length runs past the end.
+    let mut no_nul = bytes.clone();
+    no_nul[19] = b'x';
+    assert_eq!(
+        PolygonStamped::decode(&no_nul),
+        Err(CdrError::BadString("header.frame_id"))
+    );
+    let mut long = bytes.clone();
+    long[12..16].copy_from_slice(&200u32.to_le_bytes());
+    assert!(PolygonStamped::decode(&long).is_err());
+    let mut trailing = bytes.clone();
+    trailing.extend_from_slice(&[0; 4]);
+    assert_eq!(
+        PolygonStamped::decode(&trailing),
+        Err(CdrError::Trailing(4))
+    );
+    let mut nanos = bytes;
+    nanos[8..12].copy_from_slice(&1_000_000_000u32.to_le_bytes());
+    assert!(matches!(
+        PolygonStamped::decode(&nanos),
+        Err(CdrError::OutOfRange { .. })
+    ));
+}
+
+#[test]
+fn data_keys_for_humble_and_for_jazzy_and_later() {
+    let t = graph::TWIST_STAMPED;
+    assert_eq!(
+        graph::data_key(0, Ros2Distro::Jazzy, "/servo_node/delta_twist_cmds", t),
+        "0/servo_node/delta_twist_cmds/geometry_msgs::msg::dds_::TwistStamped_/\
+         RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64"
+    );
+    assert_eq!(
+        graph::data_key(42, Ros2Distro::Humble, "/servo_node/delta_twist_cmds", t),
+        "42/servo_node/delta_twist_cmds/geometry_msgs::msg::dds_::TwistStamped_/TypeHashNotSupported"
+    );
+    assert_eq!(
+        graph::data_key(
+            0,
+            Ros2Distro::Jazzy,
+            "/camera/features",
+            graph::POLYGON_STAMPED
+        ),
+        "0/camera/features/geometry_msgs::msg::dds_::PolygonStamped_/\
+         RIHS01_b7cf07932f1523d4b4088075945c1a0141f7cd21da87cc940fc61652e9138b46"
+    );
+}
+
+#[test]
+fn liveliness_tokens_as_ros2_graph_tools_read_them() {
+    let who = NodeId {
+        zid: "8b20917502ee955ac4476e0266340d5c",
+        node: 3,
+    };
+    let jazzy = config(Ros2Distro::Jazzy);
+    assert_eq!(
+        graph::node_token(&jazzy, who),
+        "@ros2_lv/0/8b20917502ee955ac4476e0266340d5c/3/3/NN/%/%/visual_servo"
+    );
+    let reliable = Qos {
+        reliability: Reliability::Reliable,
+        depth: 1,
+    };
+    assert_eq!(
+        graph::endpoint_token(
+            &jazzy,
+            who,
+            4,
+            Endpoint::Publisher,
+            "/servo_node/delta_twist_cmds",
+            graph::TWIST_STAMPED,
+            reliable
+        ),
+        "@ros2_lv/0/8b20917502ee955ac4476e0266340d5c/3/4/MP/%/%/visual_servo/\
+         %servo_node%delta_twist_cmds/geometry_msgs::msg::dds_::TwistStamped_/\
+         RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64/::,1:,:,:,,"
+    );
+    let mut humble = config(Ros2Distro::Humble);
+    humble.domain_id = 7;
+    humble.namespace = "/cell/arm".into();
+    let best_effort = Qos {
+        reliability: Reliability::BestEffort,
+        depth: 10,
+    };
+    assert_eq!(
+        graph::endpoint_token(
+            &humble,
+            who,
+            5,
+            Endpoint::Subscription,
+            "/camera/features",
+            graph::POLYGON_STAMPED,
+            best_effort
+        ),
+        "@ros2_lv/7/8b20917502ee955ac4476e0266340d5c/3/5/MS/%/%cell%arm/visual_servo/\
+         %camera%features/geometry_msgs::msg::dds_::PolygonStamped_/TypeHashNotSupported/2::,10:,:,:,,"
+    );
+}
+
+/// The token of ROS 2 Jazzy's demo talker (`demo_nodes_cpp`, rmw_zenoh_cpp 0.2) and an
+/// attachment of one of its samples, as captured on the wire (public interoperability
+/// tests of third-party rmw_zenoh clients publish this pair): the GID in the attachment is
+/// the XXH3-128 of the token.
+const TALKER_TOKEN: &str = "@ros2_lv/0/a52f44b281e33efee354a095ad96d9e9/0/11/MP/%/%/talker/%chatter/\
+    std_msgs::msg::dds_::String_/RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18/::,7:,:,:,,";
+const TALKER_ATTACHMENT: &str =
+    "1a00000000000000 05301f32f9a2dc18 10 3e1e8c9234b1602a9dba5860eed86e33";
+
+#[test]
+fn an_attachment_is_sequence_timestamp_and_the_gid_of_the_token() {
+    let bytes = hex(TALKER_ATTACHMENT);
+    let a = Attachment::decode(&bytes).unwrap();
+    assert_eq!(a.sequence_number, 26);
+    assert_eq!(a.source_timestamp, 0x18dc_a2f9_321f_3005);
+    assert_eq!(a.source_gid, graph::gid(TALKER_TOKEN));
+    assert_eq!(a.encode().to_vec(), bytes);
+    assert_eq!(
+        Attachment::decode(&bytes[..32]),
+        Err(AttachmentError::Length(32))
+    );
+    let mut wrong = bytes;
+    wrong[16] = 8;
+    assert_eq!(
+        Attachment::decode(&wrong),
+        Err(AttachmentError::GidLength(8))
+    );
+}
+
+#[test]
+fn names_follow_ros2_rules() {
+    assert!(graph::check(&config(Ros2Distro::Jazzy)).is_ok());
+    type Spoil = fn(&mut Ros2Config);
+    let bad: [(&str, Spoil); 9] = [
+        ("domain_id", |c| c.domain_id = 233),
+        ("node", |c| c.node = "9lives".into()),
+        ("node", |c| c.node = "a/b".into()),
+        ("namespace", |c| c.namespace = "arm".into()),
+        ("namespace", |c| c.namespace = "/arm/".into()),
+        ("twist_topic", |c| c.twist_topic = "delta_twist_cmds".into()),
+        ("twist_topic", |c| c.twist_topic = "/a//b".into()),
+        ("features_topic", |c| c.features_topic = Some("/x*".into())),
+        ("frame_id", |c| c.frame_id = String::new()),
+    ];
+    for (field, spoil) in bad {
+        let mut c = config(Ros2Distro::Jazzy);
+        spoil(&mut c);
+        let err = graph::check(&c).unwrap_err().to_string();
+        assert!(err.contains(field), "{field}: {err}");
+    }
+}
+
+#[test]
+fn time_from_nanoseconds_and_back() {
+    for ns in [
+        0i64,
+        1,
+        999_999_999,
+        1_000_000_000,
+        1_765_000_000_123_456_789,
+        -1,
+    ] {
+        let t = Time::from_nanos(ns);
+        assert!(t.nanosec < 1_000_000_000);
+        assert_eq!(t.as_nanos(), ns);
+    }
+    assert_eq!(
+        Time::from_nanos(-1),
+        Time {
+            sec: -1,
+            nanosec: 999_999_999
+        }
+    );
+}

@@ -1,0 +1,320 @@
+//! The ROS 2 side of the zenoh door: a session configured with `ros2` is a ROS 2 node on
+//! rmw_zenoh's own keys, with no bridge (docs/ros2.md; the wire is `proto::ros2`).
+//!
+//! For each such session the door declares the node's liveliness token, a publisher of
+//! `TwistStamped` on the twist topic and its token, and, with a features topic, a
+//! subscription to `PolygonStamped` and its token; all go when the session is deleted or
+//! stops being a node. Every result on the session's twist key also goes out on the twist
+//! topic, a refusal as a zero twist, stamped with the measurement's time when it carried one
+//! (a `PolygonStamped`'s header) and the service's clock otherwise.
+//!
+//! A `PolygonStamped` sample is a measurement: its points' `x, y` in pixels (both NaN for a
+//! point out of view), `z` the depth or 0 when unknown, and its seq the sequence number of
+//! rmw_zenoh's attachment, so that a lost sample is a gap. A sample that is not one is
+//! refused like any measurement (a zero twist out), counted, and logged once per burst.
+
+use std::sync::atomic::{AtomicI64, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, Weak};
+use std::time::{Duration, Instant, SystemTime};
+
+use dashmap::DashMap;
+use proto::compact::Reply;
+use proto::ros2::graph::{self, Endpoint, NodeId, Qos, Reliability};
+use proto::ros2::{Attachment, PolygonStamped, Time, cdr};
+use proto::{ErrorCode, ErrorDetail, Measurement, Ros2Config, StepResult, Twist};
+use zenoh::Wait;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::Sample;
+
+use super::publisher::Twists;
+use crate::engine::Engine;
+
+/// A twist is a command: only the latest matters.
+const TWIST_QOS: Qos = Qos {
+    reliability: Reliability::Reliable,
+    depth: 1,
+};
+
+/// Best effort takes samples from publishers of either reliability.
+const FEATURES_QOS: Qos = Qos {
+    reliability: Reliability::BestEffort,
+    depth: 1,
+};
+
+/// Refusals closer together than this are one burst, logged once.
+const BURST: Duration = Duration::from_secs(1);
+
+/// The ROS 2 nodes of the door's sessions.
+pub(super) struct Ros2Nodes {
+    session: zenoh::Session,
+    zid: String,
+    express: bool,
+    /// Node and entity numbers, unique within the door's zenoh session as rmw_zenoh's are
+    /// within a context.
+    next_id: AtomicU64,
+    nodes: DashMap<String, Arc<Node>>,
+    /// `nodes.len()`, read without a lock: most services have no node, and a step of theirs
+    /// should not look for one.
+    count: AtomicUsize,
+    last_refusal_logged: Mutex<Option<Instant>>,
+}
+
+/// What the door declares for one session's node.
+struct Node {
+    config: Ros2Config,
+    publisher: Publisher<'static>,
+    gid: [u8; 16],
+    sequence: AtomicI64,
+    tokens: Vec<LivelinessToken>,
+    features: Option<Subscriber<()>>,
+}
+
+fn now_nanos() -> i64 {
+    SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos().min(i64::MAX as u128) as i64)
+}
+
+impl Ros2Nodes {
+    pub(super) fn new(session: zenoh::Session, express: bool) -> Self {
+        Self {
+            zid: session.zid().to_string(),
+            session,
+            express,
+            next_id: AtomicU64::new(0),
+            nodes: DashMap::new(),
+            count: AtomicUsize::new(0),
+            last_refusal_logged: Mutex::new(None),
+        }
+    }
+
+    pub(super) fn len(&self) -> usize {
+        self.count.load(Ordering::Relaxed)
+    }
+
+    /// Publishes `twist` on the session's twist topic, if the session is a node.
+    pub(super) fn publish(&self, engine: &Engine, id: &str, twist: &Twist, stamp: Option<Time>) {
+        if self.len() == 0 {
+            return;
+        }
+        // The shard's read lock is held only for the clone of the `Arc`.
+        let Some(node) = self.nodes.get(id).map(|n| n.value().clone()) else {
+            return;
+        };
+        let published = now_nanos();
+        let stamp = stamp.unwrap_or_else(|| Time::from_nanos(published));
+        let mut bytes = Vec::with_capacity(4 + 12 + node.config.frame_id.len() + 8 + 48);
+        cdr::encode_twist(stamp, &node.config.frame_id, twist, &mut bytes);
+        let attachment = Attachment {
+            sequence_number: node.sequence.fetch_add(1, Ordering::Relaxed) + 1,
+            source_timestamp: published,
+            source_gid: node.gid,
+        };
+        match node
+            .publisher
+            .put(bytes)
+            .attachment(attachment.encode().to_vec())
+            .wait()
+        {
+            Ok(()) => engine.metrics.count_ros2_twist(),
+            Err(e) => tracing::warn!(session = %id, error = %e, "ROS 2 twist not sent"),
+        }
+    }
+
+    /// Makes the session the node `config` describes (or none), replacing what it was.
+    pub(super) async fn set(
+        &self,
+        id: &str,
+        config: Option<Ros2Config>,
+        engine: &Arc<Engine>,
+        twists: Weak<Twists>,
+    ) {
+        let current = self.nodes.get(id).map(|n| n.config.clone());
+        if current == config {
+            return;
+        }
+        if current.is_some() {
+            self.remove(id).await;
+        }
+        if let Some(config) = config {
+            match self.declare(id, config, engine, twists).await {
+                Ok(node) => {
+                    tracing::info!(session = %id, node = %node.config.node, "ROS 2 node declared");
+                    self.nodes.insert(id.to_string(), Arc::new(node));
+                    self.count.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(e) => {
+                    tracing::warn!(session = %id, error = %e, "cannot declare the ROS 2 node")
+                }
+            }
+        }
+        engine.metrics.set_ros2_nodes(self.len());
+    }
+
+    async fn declare(
+        &self,
+        id: &str,
+        config: Ros2Config,
+        engine: &Arc<Engine>,
+        twists: Weak<Twists>,
+    ) -> zenoh::Result<Node> {
+        let first = self.next_id.fetch_add(3, Ordering::Relaxed);
+        let who = NodeId {
+            zid: &self.zid,
+            node: first,
+        };
+        let (domain, distro) = (config.domain_id, config.distro);
+        let twist_key = graph::data_key(domain, distro, &config.twist_topic, graph::TWIST_STAMPED);
+        let publisher = self
+            .session
+            .declare_publisher(twist_key)
+            .priority(Priority::RealTime)
+            .express(self.express)
+            .congestion_control(CongestionControl::Drop)
+            .await?;
+        let publisher_token = graph::endpoint_token(
+            &config,
+            who,
+            first + 1,
+            Endpoint::Publisher,
+            &config.twist_topic,
+            graph::TWIST_STAMPED,
+            TWIST_QOS,
+        );
+        let gid = graph::gid(&publisher_token);
+        let mut tokens = vec![graph::node_token(&config, who), publisher_token];
+        let features = match &config.features_topic {
+            Some(topic) => {
+                tokens.push(graph::endpoint_token(
+                    &config,
+                    who,
+                    first + 2,
+                    Endpoint::Subscription,
+                    topic,
+                    graph::POLYGON_STAMPED,
+                    FEATURES_QOS,
+                ));
+                let key = graph::data_key(domain, distro, topic, graph::POLYGON_STAMPED);
+                let (engine, session) = (engine.clone(), id.to_string());
+                let subscriber = self
+                    .session
+                    .declare_subscriber(key)
+                    .callback(move |sample| on_features(&engine, &twists, &session, &sample))
+                    .await?;
+                Some(subscriber)
+            }
+            None => None,
+        };
+        let mut declared = Vec::with_capacity(tokens.len());
+        for token in tokens {
+            declared.push(self.session.liveliness().declare_token(token).await?);
+        }
+        Ok(Node {
+            config,
+            publisher,
+            gid,
+            sequence: AtomicI64::new(0),
+            tokens: declared,
+            features,
+        })
+    }
+
+    /// Undeclares the session's node, if it is one.
+    pub(super) async fn remove(&self, id: &str) {
+        let Some((_, node)) = self.nodes.remove(id) else {
+            return;
+        };
+        self.count.fetch_sub(1, Ordering::Relaxed);
+        // A publish in flight holds the node for microseconds; if one does, dropping the
+        // last reference undeclares everything all the same, without waiting.
+        let Some(node) = Arc::into_inner(node) else {
+            return;
+        };
+        for token in node.tokens {
+            if let Err(e) = token.undeclare().await {
+                tracing::warn!(session = %id, error = %e, "cannot undeclare a ROS 2 token");
+            }
+        }
+        if let Some(features) = node.features {
+            let _ = features.undeclare().await;
+        }
+        let _ = node.publisher.undeclare().await;
+        tracing::info!(session = %id, "ROS 2 node undeclared");
+    }
+
+    /// Logs a refusal unless one was logged within the last [`BURST`].
+    fn log_refusal(&self, id: &str, count: u64, error: &ErrorDetail) {
+        let now = Instant::now();
+        let mut last = self
+            .last_refusal_logged
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        if last.is_none_or(|t| now.duration_since(t) >= BURST) {
+            *last = Some(now);
+            tracing::warn!(
+                session = %id, refused_so_far = count, error = %error.message,
+                "ROS 2 features sample refused (further refusals within 1 s are only counted)"
+            );
+        }
+    }
+}
+
+/// The measurement a `PolygonStamped` sample carries, numbered by its attachment.
+fn measurement(sample: &Sample) -> Result<(Measurement, Time), (Option<u64>, ErrorDetail)> {
+    let invalid = |seq, message: String| (seq, ErrorDetail::new(ErrorCode::InvalidInput, message));
+    let attachment = sample
+        .attachment()
+        .ok_or_else(|| "no rmw_zenoh attachment on the sample".to_string())
+        .and_then(|a| Attachment::decode(&a.to_bytes()).map_err(|e| e.to_string()))
+        .map_err(|e| invalid(None, e))?;
+    let seq = u64::try_from(attachment.sequence_number)
+        .map_err(|_| invalid(None, "a negative sequence number in the attachment".into()))?;
+    let polygon = PolygonStamped::decode(&sample.payload().to_bytes()).map_err(|e| {
+        invalid(
+            Some(seq),
+            format!("not a geometry_msgs/msg/PolygonStamped: {e}"),
+        )
+    })?;
+    let points = polygon
+        .points
+        .iter()
+        .map(|&[x, y, _]| (!(x.is_nan() && y.is_nan())).then_some([x as f64, y as f64]))
+        .collect();
+    let depths = polygon.points.iter().any(|p| p[2] != 0.0).then(|| {
+        polygon
+            .points
+            .iter()
+            .map(|p| (p[2] != 0.0).then_some(p[2] as f64))
+            .collect()
+    });
+    let m = Measurement {
+        seq,
+        points,
+        depths,
+        velocity: None,
+    };
+    Ok((m, polygon.stamp))
+}
+
+/// Steps the session with a `PolygonStamped` sample; its result goes out on both twist keys.
+fn on_features(engine: &Engine, twists: &Weak<Twists>, id: &str, sample: &Sample) {
+    let Some(twists) = twists.upgrade() else {
+        return;
+    };
+    let (seq, stamp, error) = match measurement(sample) {
+        Ok((m, stamp)) => match engine.step(id, &m) {
+            Ok(result) => return twists.send_stamped(id, &result, Reply::Json, true, Some(stamp)),
+            Err(e) => (Some(m.seq), Some(stamp), e.detail()),
+        },
+        Err((seq, error)) => {
+            engine.metrics.count_error();
+            (seq, None, error)
+        }
+    };
+    let count = engine.metrics.count_ros2_refused();
+    twists.ros2.log_refusal(id, count, &error);
+    let refusal = StepResult::rejected(id, seq, error);
+    twists.send_stamped(id, &refusal, Reply::Json, false, stamp);
+}

@@ -1,0 +1,378 @@
+//! A session as a ROS 2 node, end to end over real zenoh on loopback: a plain zenoh
+//! subscriber on rmw_zenoh's key of the twist topic gets every twist as a `TwistStamped`,
+//! the graph's liveliness tokens come and go with the session, and `PolygonStamped` samples
+//! on the features topic step it; bad samples there are refused and change nothing.
+//!
+//! The keys are written out here by hand, as a ROS 2 node would ask for them, rather than
+//! built by the code under test.
+
+mod support;
+
+use std::time::{Duration, SystemTime};
+
+use proto::ros2::cdr::TwistStamped;
+use proto::ros2::graph;
+use proto::ros2::{Attachment, PolygonStamped, Time};
+use proto::{ErrorCode, Ros2Config, Ros2Distro, StepResult, StepStatus, Twist};
+use servo_client::Client;
+use support::*;
+use zenoh::Session;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::Subscriber;
+use zenoh::sample::Sample;
+
+const TWIST_KEY: &str = "0/servo_node/delta_twist_cmds/geometry_msgs::msg::dds_::TwistStamped_/\
+    RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64";
+const FEATURES_KEY: &str = "0/camera/features/geometry_msgs::msg::dds_::PolygonStamped_/\
+    RIHS01_b7cf07932f1523d4b4088075945c1a0141f7cd21da87cc940fc61652e9138b46";
+const HUMBLE_TWIST_KEY: &str =
+    "5/arm/cmd/geometry_msgs::msg::dds_::TwistStamped_/TypeHashNotSupported";
+
+fn ros2(distro: Ros2Distro) -> Ros2Config {
+    match distro {
+        Ros2Distro::Jazzy => Ros2Config {
+            domain_id: 0,
+            distro,
+            node: "visual_servo".into(),
+            namespace: "/".into(),
+            twist_topic: "/servo_node/delta_twist_cmds".into(),
+            frame_id: "camera_optical_frame".into(),
+            features_topic: Some("/camera/features".into()),
+        },
+        Ros2Distro::Humble => Ros2Config {
+            domain_id: 5,
+            distro,
+            node: "old_servo".into(),
+            namespace: "/cell".into(),
+            twist_topic: "/arm/cmd".into(),
+            frame_id: "tool0".into(),
+            features_topic: None,
+        },
+    }
+}
+
+/// The liveliness tokens under `@ros2_lv/<domain>/**`.
+async fn tokens(z: &Session, domain: u32) -> Vec<String> {
+    let replies = z
+        .liveliness()
+        .get(format!("@ros2_lv/{domain}/**"))
+        .timeout(Duration::from_secs(2))
+        .await
+        .unwrap();
+    let mut found = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            found.push(sample.key_expr().as_str().to_string());
+        }
+    }
+    found.sort();
+    found
+}
+
+async fn next(sub: &Subscriber<FifoChannelHandler<Sample>>) -> Sample {
+    tokio::time::timeout(STEP_TIMEOUT, sub.recv_async())
+        .await
+        .expect("a ROS 2 sample in time")
+        .unwrap()
+}
+
+/// The twist and attachment of a ROS 2 sample.
+fn read(sample: &Sample) -> (TwistStamped, Attachment) {
+    let twist = TwistStamped::decode(&sample.payload().to_bytes()).expect("a TwistStamped");
+    let attachment = sample.attachment().expect("an attachment").to_bytes();
+    (
+        twist,
+        Attachment::decode(&attachment).expect("an rmw_zenoh attachment"),
+    )
+}
+
+fn bits(t: &Twist) -> Vec<u64> {
+    t.linear
+        .iter()
+        .chain(&t.angular)
+        .map(|x| x.to_bits())
+        .collect()
+}
+
+fn polygon(points: &[[f64; 2]], stamp: Time) -> Vec<u8> {
+    let message = PolygonStamped {
+        stamp,
+        frame_id: "camera_optical_frame".into(),
+        points: points
+            .iter()
+            .map(|p| [p[0] as f32, p[1] as f32, 0.0])
+            .collect(),
+    };
+    let mut out = Vec::new();
+    message.encode(&mut out);
+    out
+}
+
+fn attachment(seq: i64) -> Vec<u8> {
+    Attachment {
+        sequence_number: seq,
+        source_timestamp: 1,
+        source_gid: [7; 16],
+    }
+    .encode()
+    .to_vec()
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_session_is_a_ros2_node_that_publishes_every_twist_and_steps_on_polygons() {
+    let running = start(|_| {}).await;
+    let http = Client::http(&running.http, None).unwrap();
+    let client = zenoh_client(&running.zenoh).await;
+    let z = client.zenoh_transport().unwrap().session().clone();
+    let ros_twists = z.declare_subscriber(TWIST_KEY).await.unwrap();
+    let humble_twists = z.declare_subscriber(HUMBLE_TWIST_KEY).await.unwrap();
+
+    // A name ROS 2 would refuse is refused, and no session is made.
+    let mut bad = config("bad");
+    bad.ros2 = Some(Ros2Config {
+        twist_topic: "relative/topic".into(),
+        ..ros2(Ros2Distro::Jazzy)
+    });
+    let (status, body) = raw(
+        &running.http,
+        "POST",
+        "/v1/sessions",
+        "Content-Type: application/json\r\n",
+        &serde_json::to_string(&bad).unwrap(),
+    )
+    .await;
+    assert_eq!(status, 422, "{body}");
+    assert!(body.contains("ros2.twist_topic"), "{body}");
+
+    let mut c = config("ros");
+    c.ros2 = Some(ros2(Ros2Distro::Jazzy));
+    http.create(&c).await.unwrap();
+    let mut old = config("humble");
+    old.ros2 = Some(ros2(Ros2Distro::Humble));
+    http.create(&old).await.unwrap();
+
+    // The graph: the node, its publisher and its subscription, in rmw_zenoh's form.
+    let zid = z
+        .info()
+        .peers_zid()
+        .await
+        .next()
+        .expect("the service is a peer");
+    let mut graph = Vec::new();
+    let declared = eventually(Duration::from_secs(5), async || {
+        graph = tokens(&z, 0).await;
+        graph.len() == 3
+    })
+    .await;
+    assert!(declared, "{graph:?}");
+    let node = graph.iter().find(|t| t.contains("/NN/")).unwrap();
+    let publisher = graph.iter().find(|t| t.contains("/MP/")).unwrap().clone();
+    let subscription = graph.iter().find(|t| t.contains("/MS/")).unwrap();
+    let prefix = format!("@ros2_lv/0/{zid}/");
+    assert!(
+        node.starts_with(&prefix) && node.ends_with("/NN/%/%/visual_servo"),
+        "{node}"
+    );
+    assert!(
+        publisher.ends_with(
+            "/MP/%/%/visual_servo/%servo_node%delta_twist_cmds/geometry_msgs::msg::dds_::TwistStamped_/\
+             RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64/::,1:,:,:,,"
+        ),
+        "{publisher}"
+    );
+    assert!(
+        subscription.ends_with(
+            "/MS/%/%/visual_servo/%camera%features/geometry_msgs::msg::dds_::PolygonStamped_/\
+             RIHS01_b7cf07932f1523d4b4088075945c1a0141f7cd21da87cc940fc61652e9138b46/2::,1:,:,:,,"
+        ),
+        "{subscription}"
+    );
+    let humble_graph = tokens(&z, 5).await;
+    assert_eq!(humble_graph.len(), 2, "{humble_graph:?}");
+    assert!(
+        humble_graph
+            .iter()
+            .any(|t| t.ends_with("/NN/%/%cell/old_servo"))
+    );
+    assert!(
+        humble_graph
+            .iter()
+            .any(|t| t.ends_with("/TypeHashNotSupported/::,1:,:,:,,"))
+    );
+
+    // Every step, through either door, goes out on the twist topic as on the twist key.
+    let mut sequence = 0;
+    for k in 0..8u64 {
+        let m = measurement(k, 0.02 * (1.0 - k as f64 / 8.0));
+        let result = if k % 2 == 0 {
+            client.step("ros", &m, STEP_TIMEOUT).await.unwrap()
+        } else {
+            http.step("ros", &m, STEP_TIMEOUT).await.unwrap()
+        };
+        assert_ne!(result.status, StepStatus::Rejected);
+        assert_ne!(result.twist, Twist::ZERO);
+        let before = SystemTime::now()
+            .duration_since(SystemTime::UNIX_EPOCH)
+            .unwrap();
+        let (twist, att) = read(&next(&ros_twists).await);
+        assert_eq!(bits(&twist.twist), bits(&result.twist), "step {k}");
+        assert_eq!(twist.frame_id, "camera_optical_frame");
+        assert_eq!(att.sequence_number, sequence + 1, "step {k}");
+        sequence = att.sequence_number;
+        assert_eq!(att.source_gid, graph::gid(&publisher));
+        // No stamp in the measurement: the service's clock.
+        let stamp = Duration::from_nanos(twist.stamp.as_nanos() as u64);
+        assert!(
+            stamp.abs_diff(before) < Duration::from_secs(5),
+            "{stamp:?} vs {before:?}"
+        );
+        http.step("humble", &m, STEP_TIMEOUT).await.unwrap();
+        let (twist, _) = read(&next(&humble_twists).await);
+        assert_eq!(twist.frame_id, "tool0");
+    }
+    let mut json_twists = client
+        .subscribe("ros", Duration::from_millis(50))
+        .await
+        .unwrap();
+
+    // A PolygonStamped steps the session: its twist comes back on both keys, stamped with
+    // the polygon's header, numbered by its attachment.
+    let stamp = Time {
+        sec: 1234,
+        nanosec: 5678,
+    };
+    let points = scene(0.004);
+    z.put(FEATURES_KEY, polygon(&points, stamp))
+        .attachment(attachment(100))
+        .await
+        .unwrap();
+    let json: StepResult = tokio::time::timeout(STEP_TIMEOUT, json_twists.next())
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(json.seq, Some(100));
+    assert_ne!(json.status, StepStatus::Rejected, "{:?}", json.error);
+    let (twist, att) = read(&next(&ros_twists).await);
+    assert_eq!(twist.stamp, stamp);
+    assert_eq!(bits(&twist.twist), bits(&json.twist));
+    assert_eq!(att.sequence_number, sequence + 1);
+    sequence += 1;
+    let good = http.state("ros").await.unwrap();
+    assert_eq!(good.steps, 9);
+
+    // Bad samples: refused with a zero twist on both keys, counted, nothing changed.
+    let mut truncated = polygon(&points, stamp);
+    truncated.truncate(40);
+    let mut big_endian = polygon(&points, stamp);
+    big_endian[1] = 0;
+    let mut nan = points.clone();
+    nan[3][0] = f64::NAN;
+    let bad_samples = vec![
+        ("truncated", truncated, Some(attachment(101))),
+        ("big endian", big_endian, Some(attachment(102))),
+        (
+            "seven points",
+            polygon(&points[..7], stamp),
+            Some(attachment(103)),
+        ),
+        ("NaN", polygon(&nan, stamp), Some(attachment(104))),
+        ("no attachment", polygon(&points, stamp), None),
+        (
+            "short attachment",
+            polygon(&points, stamp),
+            Some(vec![0; 8]),
+        ),
+    ];
+    for (n, (what, payload, att)) in bad_samples.into_iter().enumerate() {
+        let put = z.put(FEATURES_KEY, payload);
+        match att {
+            Some(att) => put.attachment(att).await.unwrap(),
+            None => put.await.unwrap(),
+        }
+        let json: StepResult = tokio::time::timeout(STEP_TIMEOUT, json_twists.next())
+            .await
+            .unwrap()
+            .unwrap();
+        assert_eq!(json.status, StepStatus::Rejected, "{what}");
+        assert_eq!(json.error.unwrap().code, ErrorCode::InvalidInput, "{what}");
+        let (twist, att) = read(&next(&ros_twists).await);
+        assert_eq!(twist.twist, Twist::ZERO, "{what}");
+        assert_eq!(att.sequence_number, sequence + 1, "{what}");
+        sequence += 1;
+        await_metric(&running.http, "servo_ros2_refused_total", (n + 1) as f64).await;
+    }
+    let after = http.state("ros").await.unwrap();
+    assert_eq!(after.steps, good.steps);
+    assert_eq!(after.depths, good.depths);
+    // And the session still steps from ROS 2.
+    z.put(FEATURES_KEY, polygon(&scene(0.003), stamp))
+        .attachment(attachment(105))
+        .await
+        .unwrap();
+    let (twist, _) = read(&next(&ros_twists).await);
+    assert_ne!(twist.twist, Twist::ZERO);
+    assert_eq!(http.state("ros").await.unwrap().steps, 10);
+
+    // Reconfigured without ros2, the node goes; deleted, every token goes.
+    old.ros2 = None;
+    http.configure("humble", &old).await.unwrap();
+    assert!(
+        eventually(Duration::from_secs(5), async || tokens(&z, 5)
+            .await
+            .is_empty())
+        .await,
+        "the Humble node outlived its configuration"
+    );
+    http.delete("ros").await.unwrap();
+    assert!(
+        eventually(Duration::from_secs(5), async || tokens(&z, 0)
+            .await
+            .is_empty())
+        .await,
+        "tokens outlived the session"
+    );
+    await_metric(&running.http, "servo_ros2_nodes", 0.0).await;
+    client.close().await;
+    running.service.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_restored_session_is_a_ros2_node_again() {
+    let dir = std::env::temp_dir().join(format!("servo-ros2-restore-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let store = dir.join("sessions.redb");
+    let with_store = |s: &mut servo_server::settings::Settings| s.store.path = Some(store.clone());
+
+    let running = start(with_store).await;
+    let mut c = config("kept");
+    c.ros2 = Some(ros2(Ros2Distro::Jazzy));
+    Client::http(&running.http, None)
+        .unwrap()
+        .create(&c)
+        .await
+        .unwrap();
+    running.service.shutdown().await.unwrap();
+
+    let running = start(with_store).await;
+    let client = zenoh_client(&running.zenoh).await;
+    let z = client.zenoh_transport().unwrap().session().clone();
+    let ros_twists = z.declare_subscriber(TWIST_KEY).await.unwrap();
+    let mut graph = Vec::new();
+    let declared = eventually(Duration::from_secs(5), async || {
+        graph = tokens(&z, 0).await;
+        graph.len() == 3
+    })
+    .await;
+    assert!(declared, "{graph:?}");
+    let result = client
+        .step("kept", &measurement(0, 0.01), STEP_TIMEOUT)
+        .await
+        .unwrap();
+    let (twist, att) = read(&next(&ros_twists).await);
+    assert_eq!(bits(&twist.twist), bits(&result.twist));
+    assert_eq!(att.sequence_number, 1);
+    client.close().await;
+    running.service.shutdown().await.unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
