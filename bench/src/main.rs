@@ -319,7 +319,16 @@ async fn service_round_trips(
     id: &str,
     samples: usize,
 ) -> anyhow::Result<Histogram<u64>> {
-    client.configure(id, &session_config(id)).await?;
+    service_round_trips_of(client, &session_config(id), samples).await
+}
+
+async fn service_round_trips_of(
+    client: &Client,
+    config: &proto::SessionConfig,
+    samples: usize,
+) -> anyhow::Result<Histogram<u64>> {
+    let id = config.id.as_deref().unwrap_or_default();
+    client.configure(id, config).await?;
     let mut h = histogram();
     for seq in 0..(samples + samples / 10) as u64 {
         let m = measurement(seq);
@@ -330,6 +339,52 @@ async fn service_round_trips(
         }
     }
     Ok(h)
+}
+
+/// The compact round trip of a session that is also a ROS 2 node, with a subscriber of its
+/// `TwistStamped` in the robot's zenoh session (as a ROS 2 node on the robot's host would
+/// be); also returns how many of those it received.
+async fn ros2_round_trips(client: &Client, samples: usize) -> anyhow::Result<(Percentiles, u64)> {
+    let mut config = session_config("bench-ros2");
+    let ros2 = proto::Ros2Config {
+        domain_id: 0,
+        distro: proto::Ros2Distro::Jazzy,
+        node: "bench_servo".into(),
+        namespace: "/".into(),
+        twist_topic: "/bench/delta_twist_cmds".into(),
+        frame_id: "camera_optical_frame".into(),
+        features_topic: None,
+    };
+    let key = proto::ros2::graph::data_key(
+        0,
+        ros2.distro,
+        &ros2.twist_topic,
+        proto::ros2::graph::TWIST_STAMPED,
+    );
+    config.ros2 = Some(ros2);
+    let received = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let counter = received.clone();
+    let session = client
+        .zenoh_transport()
+        .ok_or_else(|| anyhow::anyhow!("a zenoh client"))?
+        .session();
+    let subscriber = session
+        .declare_subscriber(key)
+        .callback(move |_| {
+            counter.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    // The service declares the node's publisher after the session is created.
+    client.configure("bench-ros2", &config).await?;
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let h = service_round_trips_of(client, &config, samples).await?;
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    drop(subscriber);
+    Ok((
+        percentiles(&h),
+        received.load(std::sync::atomic::Ordering::Relaxed),
+    ))
 }
 
 fn ratio(a: Percentiles, floor: Percentiles) -> [f64; 4] {
@@ -395,6 +450,7 @@ async fn main() -> anyhow::Result<()> {
     let zs = percentiles(&service_round_trips(&zc, "bench-zenoh", args.samples).await?);
     let zcs = percentiles(&service_round_trips(&zcc, "bench-compact", args.samples).await?);
     let hs = percentiles(&service_round_trips(&hc, "bench-http", args.samples).await?);
+    let (ros, ros_twists) = ros2_round_trips(&zcc, args.samples).await?;
     zc.close().await;
     zcc.close().await;
     drop(server);
@@ -418,6 +474,14 @@ async fn main() -> anyhow::Result<()> {
     row("service over zenoh, JSON", zs, Some(ratio(zs, zf)));
     row("zenoh ping-pong, compact measurement (floor)", zcf, None);
     row("service over zenoh, compact", zcs, Some(ratio(zcs, zcf)));
+    row(
+        "service over zenoh, compact, the session a ROS 2 node",
+        ros,
+        Some(ratio(ros, zcf)),
+    );
+    println!(
+        "(the ROS 2 node's TwistStamped went to a subscriber beside the robot: {ros_twists} received)"
+    );
     row("HTTP echo (floor)", hf, None);
     row("service over HTTP", hs, Some(ratio(hs, hf)));
 

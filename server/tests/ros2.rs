@@ -187,8 +187,13 @@ async fn a_session_is_a_ros2_node_that_publishes_every_twist_and_steps_on_polygo
         ),
         "{subscription}"
     );
-    let humble_graph = tokens(&z, 5).await;
-    assert_eq!(humble_graph.len(), 2, "{humble_graph:?}");
+    let mut humble_graph = Vec::new();
+    let declared = eventually(Duration::from_secs(5), async || {
+        humble_graph = tokens(&z, 5).await;
+        humble_graph.len() == 2
+    })
+    .await;
+    assert!(declared, "{humble_graph:?}");
     assert!(
         humble_graph
             .iter()

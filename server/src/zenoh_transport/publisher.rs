@@ -132,7 +132,12 @@ impl Twists {
         declare_if_missing: bool,
         stamp: Option<Time>,
     ) {
+        self.put_result(id, result, reply, declare_if_missing);
+        // Second: a robot on the session's own key does not wait behind the ROS 2 copy.
         self.ros2.publish(&self.engine, id, &result.twist, stamp);
+    }
+
+    fn put_result(&self, id: &str, result: &StepResult, reply: Reply, declare_if_missing: bool) {
         let Some((bytes, reply)) = self.encode(id, result, reply) else {
             return;
         };
