@@ -43,11 +43,8 @@ pub enum EngineEvent {
     /// A step made through a door that does not publish its own results (HTTP), so that
     /// the session's twist key carries every step.
     Stepped { id: String, result: Box<StepResult> },
-    /// The session was created or reconfigured; `ros2` is its ROS 2 node, if it is one.
-    Configured {
-        id: String,
-        ros2: Option<Box<proto::Ros2Config>>,
-    },
+    /// The session was created or reconfigured.
+    Configured { id: String },
     /// The session is gone.
     Deleted { id: String },
 }
@@ -200,14 +197,9 @@ impl Engine {
             }
             Entry::Vacant(slot) => {
                 self.persist(&session);
-                let ros2 = session.config().ros2.clone().map(Box::new);
                 slot.insert(Arc::new(Mutex::new(session)));
                 self.count.fetch_add(1, Ordering::Relaxed);
-                // Under the shard's lock, so that a delete cannot be told before it.
-                self.tell(EngineEvent::Configured {
-                    id: id.clone(),
-                    ros2,
-                });
+                self.tell(EngineEvent::Configured { id: id.clone() });
             }
         }
         tracing::info!(session = %id, "session created");
@@ -239,10 +231,7 @@ impl Engine {
         }
         let replacement = Session::new(id.to_string(), config)?;
         self.persist(&replacement);
-        self.tell(EngineEvent::Configured {
-            id: id.to_string(),
-            ros2: replacement.config().ros2.clone().map(Box::new),
-        });
+        self.tell(EngineEvent::Configured { id: id.to_string() });
         *session = replacement;
         tracing::info!(session = %id, "session reconfigured");
         Ok(session.info())
@@ -253,11 +242,10 @@ impl Engine {
             return Err(ServiceError::UnknownSession(id.to_string()));
         };
         self.count.fetch_sub(1, Ordering::Relaxed);
-        // Under the session's lock: no record of it can be queued after its removal, and
-        // no reconfiguration told after its deletion.
+        self.tell(EngineEvent::Deleted { id: id.to_string() });
+        // Under the session's lock: no record of it can be queued after its removal.
         let mut session = lock(&session);
         session.mark_deleted();
-        self.tell(EngineEvent::Deleted { id: id.to_string() });
         if let Some(store) = &self.store {
             store.send(Change::Remove(id.to_string()));
         }
@@ -336,15 +324,24 @@ impl Engine {
         self.sessions.iter().map(|s| s.value().clone()).collect()
     }
 
-    /// The sessions that are ROS 2 nodes, with their ROS 2 configuration: for a door that
-    /// starts after sessions were restored.
-    pub fn ros2_nodes(&self) -> Vec<(String, proto::Ros2Config)> {
+    /// The ROS 2 node the session is now, if it exists and is one.
+    pub fn ros2_of(&self, id: &str) -> Option<proto::Ros2Config> {
+        let session = self.get(id).ok()?;
+        let session = lock(&session);
+        (!session.is_deleted())
+            .then(|| session.config().ros2.clone())
+            .flatten()
+    }
+
+    /// The ids of the sessions that are ROS 2 nodes: for a door that starts after sessions
+    /// were restored.
+    pub fn ros2_nodes(&self) -> Vec<String> {
         self.all()
             .iter()
             .filter_map(|s| {
                 let s = lock(s);
-                let ros2 = s.config().ros2.clone()?;
-                (!s.is_deleted()).then(|| (s.config().id.clone().unwrap_or_default(), ros2))
+                (!s.is_deleted() && s.config().ros2.is_some())
+                    .then(|| s.config().id.clone().unwrap_or_default())
             })
             .collect()
     }

@@ -69,6 +69,18 @@ async fn tokens(z: &Session, domain: u32) -> Vec<String> {
     found
 }
 
+/// The tokens of the domain once there are `n` of them (at most 5 s).
+async fn tokens_once_there_are(z: &Session, domain: u32, n: usize) -> Vec<String> {
+    let mut found = Vec::new();
+    let there = eventually(Duration::from_secs(5), async || {
+        found = tokens(z, domain).await;
+        found.len() == n
+    })
+    .await;
+    assert!(there, "{n} tokens expected in domain {domain}: {found:?}");
+    found
+}
+
 async fn next(sub: &Subscriber<FifoChannelHandler<Sample>>) -> Sample {
     tokio::time::timeout(STEP_TIMEOUT, sub.recv_async())
         .await
@@ -158,13 +170,7 @@ async fn a_session_is_a_ros2_node_that_publishes_every_twist_and_steps_on_polygo
         .await
         .next()
         .expect("the service is a peer");
-    let mut graph = Vec::new();
-    let declared = eventually(Duration::from_secs(5), async || {
-        graph = tokens(&z, 0).await;
-        graph.len() == 3
-    })
-    .await;
-    assert!(declared, "{graph:?}");
+    let graph = tokens_once_there_are(&z, 0, 3).await;
     let node = graph.iter().find(|t| t.contains("/NN/")).unwrap();
     let publisher = graph.iter().find(|t| t.contains("/MP/")).unwrap().clone();
     let subscription = graph.iter().find(|t| t.contains("/MS/")).unwrap();
@@ -187,13 +193,7 @@ async fn a_session_is_a_ros2_node_that_publishes_every_twist_and_steps_on_polygo
         ),
         "{subscription}"
     );
-    let mut humble_graph = Vec::new();
-    let declared = eventually(Duration::from_secs(5), async || {
-        humble_graph = tokens(&z, 5).await;
-        humble_graph.len() == 2
-    })
-    .await;
-    assert!(declared, "{humble_graph:?}");
+    let humble_graph = tokens_once_there_are(&z, 5, 2).await;
     assert!(
         humble_graph
             .iter()
@@ -328,6 +328,15 @@ async fn a_session_is_a_ros2_node_that_publishes_every_twist_and_steps_on_polygo
         .await,
         "the Humble node outlived its configuration"
     );
+    // Renamed, the node is declared again under its new name and the old one goes.
+    c.ros2.as_mut().unwrap().node = "renamed_servo".into();
+    http.configure("ros", &c).await.unwrap();
+    let renamed = eventually(Duration::from_secs(5), async || {
+        let graph = tokens(&z, 0).await;
+        graph.len() == 3 && graph.iter().all(|t| t.contains("/renamed_servo"))
+    })
+    .await;
+    assert!(renamed, "{:?}", tokens(&z, 0).await);
     http.delete("ros").await.unwrap();
     assert!(
         eventually(Duration::from_secs(5), async || tokens(&z, 0)
@@ -363,13 +372,7 @@ async fn a_restored_session_is_a_ros2_node_again() {
     let client = zenoh_client(&running.zenoh).await;
     let z = client.zenoh_transport().unwrap().session().clone();
     let ros_twists = z.declare_subscriber(TWIST_KEY).await.unwrap();
-    let mut graph = Vec::new();
-    let declared = eventually(Duration::from_secs(5), async || {
-        graph = tokens(&z, 0).await;
-        graph.len() == 3
-    })
-    .await;
-    assert!(declared, "{graph:?}");
+    tokens_once_there_are(&z, 0, 3).await;
     let result = client
         .step("kept", &measurement(0, 0.01), STEP_TIMEOUT)
         .await

@@ -57,9 +57,9 @@ impl ZenohDoor {
             tasks.push(tokio::spawn(twists.clone().follow(events)));
         }
         // Sessions restored before the door opened; one created meanwhile is also in the
-        // events, and asking twice for the same node changes nothing.
-        for (id, ros2) in engine.ros2_nodes() {
-            twists.set_node(id, Some(Box::new(ros2)));
+        // events, and following a session twice changes nothing.
+        for id in engine.ros2_nodes() {
+            twists.follow_node(id);
         }
         let mut declared = subscribers::declare(&session, &engine, &twists, prefix)
             .await

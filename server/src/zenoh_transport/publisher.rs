@@ -47,8 +47,8 @@ pub(super) struct Twists {
 pub(super) enum KeyChange {
     Declare(String),
     Undeclare(String),
-    /// The session is now this ROS 2 node, or none.
-    Node(String, Option<Box<proto::Ros2Config>>),
+    /// The session's ROS 2 node, if any, may have changed.
+    Node(String),
 }
 
 /// What the door declares for each session it has seen a message for.
@@ -192,13 +192,12 @@ impl Twists {
                 KeyChange::Undeclare(id) => {
                     self.undeclare(&id).await;
                     self.ros2
-                        .set(&id, None, &self.engine, Arc::downgrade(&self))
+                        .follow(&id, &self.engine, Arc::downgrade(&self))
                         .await;
                 }
-                KeyChange::Node(id, ros2) => {
-                    let ros2 = ros2.map(|r| *r);
+                KeyChange::Node(id) => {
                     self.ros2
-                        .set(&id, ros2, &self.engine, Arc::downgrade(&self))
+                        .follow(&id, &self.engine, Arc::downgrade(&self))
                         .await;
                 }
             }
@@ -208,9 +207,9 @@ impl Twists {
         }
     }
 
-    /// Asks for the session to be the ROS 2 node `ros2` (or none).
-    pub(super) fn set_node(&self, id: String, ros2: Option<Box<proto::Ros2Config>>) {
-        let _ = self.keys.send(KeyChange::Node(id, ros2));
+    /// Asks for the session's ROS 2 node to follow its configuration.
+    pub(super) fn follow_node(&self, id: String) {
+        let _ = self.keys.send(KeyChange::Node(id));
     }
 
     async fn declare(&self, id: &str) {
@@ -264,7 +263,7 @@ impl Twists {
         while let Some(event) = events.recv().await {
             match event {
                 EngineEvent::Stepped { id, result } => self.send(&id, &result, Reply::Json, true),
-                EngineEvent::Configured { id, ros2 } => self.set_node(id, ros2),
+                EngineEvent::Configured { id } => self.follow_node(id),
                 EngineEvent::Deleted { id } => {
                     let _ = self.keys.send(KeyChange::Undeclare(id));
                 }

@@ -123,22 +123,19 @@ impl Ros2Nodes {
         }
     }
 
-    /// Makes the session the node `config` describes (or none), replacing what it was.
-    pub(super) async fn set(
-        &self,
-        id: &str,
-        config: Option<Ros2Config>,
-        engine: &Arc<Engine>,
-        twists: Weak<Twists>,
-    ) {
+    /// Makes the session's node what the engine's configuration of it says now (none for a
+    /// deleted session): asked in any order and any number of times, the nodes end up as the
+    /// sessions are.
+    pub(super) async fn follow(&self, id: &str, engine: &Arc<Engine>, twists: Weak<Twists>) {
+        let wanted = engine.ros2_of(id);
         let current = self.nodes.get(id).map(|n| n.config.clone());
-        if current == config {
+        if current == wanted {
             return;
         }
         if current.is_some() {
             self.remove(id).await;
         }
-        if let Some(config) = config {
+        if let Some(config) = wanted {
             match self.declare(id, config, engine, twists).await {
                 Ok(node) => {
                     tracing::info!(session = %id, node = %node.config.node, "ROS 2 node declared");
