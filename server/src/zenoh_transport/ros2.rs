@@ -58,7 +58,26 @@ pub(super) struct Ros2Nodes {
     /// `nodes.len()`, read without a lock: most services have no node, and a step of theirs
     /// should not look for one.
     count: AtomicUsize,
-    last_refusal_logged: Mutex<Option<Instant>>,
+    refusal_log: BurstGate,
+}
+
+/// Lets one event through per burst: the first, then none until [`BURST`] has passed since
+/// the last one let through.
+#[derive(Default)]
+struct BurstGate(Mutex<Option<Instant>>);
+
+impl BurstGate {
+    fn admit(&self, now: Instant) -> bool {
+        let mut last = self
+            .0
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        let admitted = last.is_none_or(|t| now.saturating_duration_since(t) >= BURST);
+        if admitted {
+            *last = Some(now);
+        }
+        admitted
+    }
 }
 
 /// What the door declares for one session's node.
@@ -86,7 +105,7 @@ impl Ros2Nodes {
             next_id: AtomicU64::new(0),
             nodes: DashMap::new(),
             count: AtomicUsize::new(0),
-            last_refusal_logged: Mutex::new(None),
+            refusal_log: BurstGate::default(),
         }
     }
 
@@ -243,13 +262,7 @@ impl Ros2Nodes {
 
     /// Logs a refusal unless one was logged within the last [`BURST`].
     fn log_refusal(&self, id: &str, count: u64, error: &ErrorDetail) {
-        let now = Instant::now();
-        let mut last = self
-            .last_refusal_logged
-            .lock()
-            .unwrap_or_else(|poisoned| poisoned.into_inner());
-        if last.is_none_or(|t| now.duration_since(t) >= BURST) {
-            *last = Some(now);
+        if self.refusal_log.admit(Instant::now()) {
             tracing::warn!(
                 session = %id, refused_so_far = count, error = %error.message,
                 "ROS 2 features sample refused (further refusals within 1 s are only counted)"
@@ -314,4 +327,24 @@ fn on_features(engine: &Engine, twists: &Weak<Twists>, id: &str, sample: &Sample
     twists.ros2.log_refusal(id, count, &error);
     let refusal = StepResult::rejected(id, seq, error);
     twists.send_stamped(id, &refusal, Reply::Json, false, stamp);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_burst_of_refusals_is_logged_once() {
+        let gate = BurstGate::default();
+        let t0 = Instant::now();
+        let at = |ms: u64| t0 + Duration::from_millis(ms);
+        // A burst: the first is logged, the rest within a second of it are not.
+        assert!(gate.admit(at(0)));
+        assert!(!gate.admit(at(10)));
+        assert!(!gate.admit(at(999)));
+        // A second later, the next burst is logged again, and counted from its own first.
+        assert!(gate.admit(at(1000)));
+        assert!(!gate.admit(at(1500)));
+        assert!(gate.admit(at(2000)));
+    }
 }
