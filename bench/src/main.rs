@@ -251,6 +251,7 @@ fn measurement(seq: u64) -> proto::Measurement {
         points: scene(shift).into_iter().map(Some).collect(),
         depths: None,
         velocity: None,
+        stamp_ns: None,
     }
 }
 

@@ -18,6 +18,7 @@
 //!     points: vec![Some([290.0, 190.0]), Some([335.0, 195.0]), Some([345.0, 285.0]), Some([295.0, 290.0])],
 //!     depths: None,
 //!     velocity: None,
+//!     stamp_ns: None,
 //! };
 //! let result = client.step("arm1", &m, Duration::from_millis(100)).await?;
 //! println!("move the camera with {:?}", result.twist);
@@ -46,6 +47,7 @@
 //!     points: vec![Some([290.0, 190.0]), Some([335.0, 195.0]), Some([345.0, 285.0]), Some([295.0, 290.0])],
 //!     depths: None,
 //!     velocity: None,
+//!     stamp_ns: None,
 //! };
 //! let result = client.step("cam1", &m, Duration::from_secs(1)).await?;
 //! assert_eq!(result.status, proto::StepStatus::Tracking);

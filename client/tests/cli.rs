@@ -95,6 +95,7 @@ async fn the_cli_over_both_doors() {
             ],
             depths: None,
             velocity: None,
+            stamp_ns: None,
         };
         robot
             .step("cam1", &m, Duration::from_secs(2))

@@ -46,6 +46,7 @@ fn m(seq: u64, shift: f64) -> proto::Measurement {
         points: square(shift).into_iter().map(Some).collect(),
         depths: None,
         velocity: None,
+        stamp_ns: None,
     }
 }
 

@@ -21,6 +21,7 @@ fn measurement() -> Measurement {
             .collect(),
         depths: None,
         velocity: None,
+        stamp_ns: None,
     }
 }
 

@@ -22,6 +22,11 @@ pub struct Measurement {
     /// use it instead of the twist the service commanded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub velocity: Option<Twist>,
+    /// When the image was taken, ns since the epoch of the robot's clock (ROS time for a ROS
+    /// 2 robot). The service does not read it; a session that is a ROS 2 node stamps its
+    /// twist with it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stamp_ns: Option<i64>,
 }
 
 /// The desired image points, pixels, every point present.

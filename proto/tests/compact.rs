@@ -30,8 +30,9 @@ fn measurement() -> impl Strategy<Value = (Measurement, Reply)> {
             prop::option::of(prop::collection::vec(prop::option::of(any_f64()), n)),
             any::<bool>(),
             prop::option::of(prop::array::uniform6(any_f64())),
+            prop::option::of(any::<i64>()),
         )
-            .prop_map(|(seq, points, depths, compact, velocity)| {
+            .prop_map(|(seq, points, depths, compact, velocity, stamp_ns)| {
                 let reply = if compact { Reply::Compact } else { Reply::Json };
                 (
                     Measurement {
@@ -42,6 +43,7 @@ fn measurement() -> impl Strategy<Value = (Measurement, Reply)> {
                             linear: [v[0], v[1], v[2]],
                             angular: [v[3], v[4], v[5]],
                         }),
+                        stamp_ns,
                     },
                     reply,
                 )
@@ -173,6 +175,11 @@ proptest! {
             m.depths.as_ref().map(|d| d.iter().map(depth_bits).collect::<Vec<_>>())
         };
         prop_assert_eq!(depths(&back), depths(&m));
+        let velocity = |m: &Measurement| {
+            m.velocity.map(|v| v.linear.iter().chain(&v.angular).map(|x| x.to_bits()).collect::<Vec<_>>())
+        };
+        prop_assert_eq!(velocity(&back), velocity(&m));
+        prop_assert_eq!(back.stamp_ns, m.stamp_ns);
     }
 
     #[test]
@@ -217,7 +224,8 @@ proptest! {
             Ok((m, _)) => {
                 let extra = m.depths.as_ref().map_or(0, Vec::len);
                 let velocity = if m.velocity.is_some() { 48 } else { 0 };
-                prop_assert_eq!(bytes.len(), 12 + 16 * m.points.len() + 8 * extra + velocity);
+                let stamp = if m.stamp_ns.is_some() { 8 } else { 0 };
+                prop_assert_eq!(bytes.len(), 12 + 16 * m.points.len() + 8 * extra + velocity + stamp);
             }
             Err(e) => prop_assert!(matches!(
                 e,

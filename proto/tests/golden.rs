@@ -25,6 +25,7 @@ fn a_measurement_is_laid_out_as_the_protocol_says() {
         ],
         depths: Some(vec![Some(0.5), None, Some(0.25), Some(2.0)]),
         velocity: None,
+        stamp_ns: None,
     };
     let mut expected = Vec::new();
     expected.extend_from_slice(&0x0102_0304_0506_0708u64.to_le_bytes()); // 0: seq
@@ -83,9 +84,24 @@ fn a_measurement_is_laid_out_as_the_protocol_says() {
     assert_eq!(moving.to_compact(Reply::Json).unwrap(), expected);
     assert_eq!(
         Measurement::from_compact(&expected).unwrap(),
-        (moving, Reply::Json)
+        (moving.clone(), Reply::Json)
     );
     // One byte short of the velocity it announces.
+    assert!(Measurement::from_compact(&expected[..expected.len() - 1]).is_err());
+
+    // With a stamp as well: flag bit 3, an i64 after the velocity.
+    let stamped = Measurement {
+        stamp_ns: Some(-0x1122_3344_5566_7788),
+        ..moving
+    };
+    expected[10] = 0b1100;
+    expected.extend_from_slice(&(-0x1122_3344_5566_7788i64).to_le_bytes()); // stamp_ns
+    assert_eq!(expected.len(), 12 + 16 * 4 + 48 + 8);
+    assert_eq!(stamped.to_compact(Reply::Json).unwrap(), expected);
+    assert_eq!(
+        Measurement::from_compact(&expected).unwrap(),
+        (stamped, Reply::Json)
+    );
     assert!(Measurement::from_compact(&expected[..expected.len() - 1]).is_err());
 }
 

@@ -42,7 +42,12 @@ impl Default for EngineLimits {
 pub enum EngineEvent {
     /// A step made through a door that does not publish its own results (HTTP), so that
     /// the session's twist key carries every step.
-    Stepped { id: String, result: Box<StepResult> },
+    Stepped {
+        id: String,
+        result: Box<StepResult>,
+        /// The measurement's `stamp_ns`.
+        stamp_ns: Option<i64>,
+    },
     /// The session was created or reconfigured.
     Configured { id: String },
     /// The session is gone.
@@ -280,12 +285,13 @@ impl Engine {
 
     /// Tells the listener of a step's result: for a door that does not publish results
     /// itself, so that the session's twist key carries every step.
-    pub fn announce(&self, id: &str, result: &StepResult) {
+    pub fn announce(&self, id: &str, result: &StepResult, stamp_ns: Option<i64>) {
         // Nothing is copied when nobody listens.
         if let Some(events) = self.events.get() {
             let _ = events.send(EngineEvent::Stepped {
                 id: id.to_string(),
                 result: Box::new(result.clone()),
+                stamp_ns,
             });
         }
     }

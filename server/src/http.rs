@@ -273,7 +273,7 @@ async fn post_measurement(
     ApiJson(m): ApiJson<Measurement>,
 ) -> Result<Json<StepResult>, ApiError> {
     let result = s.engine.step(&id, &m)?;
-    s.engine.announce(&id, &result);
+    s.engine.announce(&id, &result, m.stamp_ns);
     Ok(Json(result))
 }
 

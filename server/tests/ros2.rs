@@ -208,7 +208,10 @@ async fn a_session_is_a_ros2_node_that_publishes_every_twist_and_steps_on_polygo
     // Every step, through either door, goes out on the twist topic as on the twist key.
     let mut sequence = 0;
     for k in 0..8u64 {
-        let m = measurement(k, 0.02 * (1.0 - k as f64 / 8.0));
+        let mut m = measurement(k, 0.02 * (1.0 - k as f64 / 8.0));
+        // Half the measurements carry a stamp (of a clock of the robot's own), half not.
+        let given = (k % 4 < 2).then_some(1_000_000_000 * k as i64 + 7);
+        m.stamp_ns = given;
         let result = if k % 2 == 0 {
             client.step("ros", &m, STEP_TIMEOUT).await.unwrap()
         } else {
@@ -225,12 +228,15 @@ async fn a_session_is_a_ros2_node_that_publishes_every_twist_and_steps_on_polygo
         assert_eq!(att.sequence_number, sequence + 1, "step {k}");
         sequence = att.sequence_number;
         assert_eq!(att.source_gid, graph::gid(&publisher));
-        // No stamp in the measurement: the service's clock.
-        let stamp = Duration::from_nanos(twist.stamp.as_nanos() as u64);
-        assert!(
-            stamp.abs_diff(before) < Duration::from_secs(5),
-            "{stamp:?} vs {before:?}"
-        );
+        match given {
+            Some(ns) => assert_eq!(twist.stamp.as_nanos(), ns, "step {k}"),
+            // No stamp in the measurement: the service's clock.
+            None => {
+                let stamp = Duration::from_nanos(twist.stamp.as_nanos() as u64);
+                let near = stamp.abs_diff(before) < Duration::from_secs(5);
+                assert!(near, "{stamp:?} vs {before:?}");
+            }
+        }
         http.step("humble", &m, STEP_TIMEOUT).await.unwrap();
         let (twist, _) = read(&next(&humble_twists).await);
         assert_eq!(twist.frame_id, "tool0");

@@ -764,6 +764,7 @@ async fn limits_protect_the_service_and_openapi_lists_every_route() {
         );
     }
     assert!(schemas["Measurement"]["properties"]["velocity"].is_object());
+    assert!(schemas["Measurement"]["properties"]["stamp_ns"].is_object());
     assert!(schemas["StepResult"]["properties"]["depth_std"].is_object());
     // And the ROS 2 node a session may be.
     assert!(schemas["SessionConfig"]["properties"]["ros2"].is_object());

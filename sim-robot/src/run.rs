@@ -165,6 +165,7 @@ pub async fn run(
             points: points.clone(),
             depths: known_depth.then(|| true_depths.iter().map(|z| Some(*z)).collect()),
             velocity: measured_velocity,
+            stamp_ns: None,
         };
         let (next, status, estimated) = match client.step(id, &m, timeout).await {
             Ok(r) => {

@@ -86,6 +86,7 @@ async fn a_restart_and_a_burst_of_garbage_during_servoing_are_survived() {
             points: vec![Some([f64::MAX, 0.0])],
             depths: None,
             velocity: None,
+            stamp_ns: None,
         };
         assert!(
             http.step("arm", &bad, Duration::from_secs(2))

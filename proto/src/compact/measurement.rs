@@ -6,11 +6,12 @@
 //! | --- | --- | --- |
 //! | 0 | 8 | `seq`, u64 |
 //! | 8 | 2 | `n`, u16 |
-//! | 10 | 1 | flags: bit 0 set when depths follow; bit 1 set to have results in the compact form ([`Reply::Compact`]); bit 2 set when the measured velocity follows; other bits zero |
+//! | 10 | 1 | flags: bit 0 set when depths follow; bit 1 set to have results in the compact form ([`Reply::Compact`]); bit 2 set when the measured velocity follows; bit 3 set when the stamp follows; other bits zero |
 //! | 11 | 1 | zero |
 //! | 12 | 16 n | each point's `u`, `v` as f64; both NaN for a point out of view |
 //! | 12 + 16 n | 8 n | with flag bit 0 only: each point's depth (m) as f64, NaN where unknown |
 //! | then | 48 | with flag bit 2 only: the measured velocity, `linear` then `angular`, six f64 |
+//! | then | 8 | with flag bit 3 only: `stamp_ns`, i64 |
 //!
 //! The length must be exactly what the header says.
 
@@ -21,6 +22,7 @@ const HEADER: usize = 12;
 const DEPTHS: u8 = 1;
 const REPLY_COMPACT: u8 = 2;
 const VELOCITY: u8 = 4;
+const STAMP: u8 = 8;
 
 /// The `seq` in a compact measurement's header, if it has one (to say which sample a
 /// refusal refuses).
@@ -28,10 +30,14 @@ pub fn seq_of(bytes: &[u8]) -> Option<u64> {
     Some(u64::from_le_bytes(bytes.get(..8)?.try_into().ok()?))
 }
 
-fn f64_at(bytes: &[u8], at: usize) -> f64 {
+fn eight_at(bytes: &[u8], at: usize) -> [u8; 8] {
     let mut b = [0; 8];
     b.copy_from_slice(&bytes[at..at + 8]);
-    f64::from_le_bytes(b)
+    b
+}
+
+fn f64_at(bytes: &[u8], at: usize) -> f64 {
+    f64::from_le_bytes(eight_at(bytes, at))
 }
 
 impl Measurement {
@@ -54,12 +60,14 @@ impl Measurement {
             } else {
                 0
             }
-            | if self.velocity.is_some() { VELOCITY } else { 0 };
+            | if self.velocity.is_some() { VELOCITY } else { 0 }
+            | if self.stamp_ns.is_some() { STAMP } else { 0 };
         out.reserve(
             HEADER
                 + 16 * n
                 + if self.depths.is_some() { 8 * n } else { 0 }
-                + if self.velocity.is_some() { 48 } else { 0 },
+                + if self.velocity.is_some() { 48 } else { 0 }
+                + if self.stamp_ns.is_some() { 8 } else { 0 },
         );
         out.extend_from_slice(&self.seq.to_le_bytes());
         out.extend_from_slice(&points.to_le_bytes());
@@ -78,6 +86,9 @@ impl Measurement {
             .flat_map(|v| v.linear.iter().chain(&v.angular))
         {
             out.extend_from_slice(&x.to_le_bytes());
+        }
+        if let Some(stamp) = self.stamp_ns {
+            out.extend_from_slice(&stamp.to_le_bytes());
         }
         Ok(())
     }
@@ -100,13 +111,15 @@ impl Measurement {
         let seq = seq_of(bytes).ok_or(CompactError::TooShort(bytes.len()))?;
         let n = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
         let (flags, zero) = (bytes[10], bytes[11]);
-        if flags & !(DEPTHS | REPLY_COMPACT | VELOCITY) != 0 || zero != 0 {
+        if flags & !(DEPTHS | REPLY_COMPACT | VELOCITY | STAMP) != 0 || zero != 0 {
             return Err(CompactError::Flags(flags | zero));
         }
         let with_depths = flags & DEPTHS != 0;
         let with_velocity = flags & VELOCITY != 0;
+        let with_stamp = flags & STAMP != 0;
         let velocity_at = HEADER + 16 * n + if with_depths { 8 * n } else { 0 };
-        let expected = velocity_at + if with_velocity { 48 } else { 0 };
+        let stamp_at = velocity_at + if with_velocity { 48 } else { 0 };
+        let expected = stamp_at + if with_stamp { 8 } else { 0 };
         if bytes.len() != expected {
             return Err(CompactError::Length {
                 points: n,
@@ -137,6 +150,7 @@ impl Measurement {
                 angular: [x(3), x(4), x(5)],
             }
         });
+        let stamp_ns = with_stamp.then(|| i64::from_le_bytes(eight_at(bytes, stamp_at)));
         let reply = if flags & REPLY_COMPACT != 0 {
             Reply::Compact
         } else {
@@ -148,6 +162,7 @@ impl Measurement {
                 points,
                 depths,
                 velocity,
+                stamp_ns,
             },
             reply,
         ))
@@ -177,6 +192,7 @@ mod tests {
             ],
             depths: Some(vec![Some(0.4), None, Some(1.0 / 3.0), Some(-0.0)]),
             velocity: None,
+            stamp_ns: None,
         };
         let bytes = m.to_compact(Reply::Compact).unwrap();
         assert_eq!(bytes.len(), 12 + 16 * 4 + 8 * 4);
@@ -197,6 +213,7 @@ mod tests {
             points: vec![Some([1.5, 2.5]); 12],
             depths: None,
             velocity: None,
+            stamp_ns: None,
         };
         let bytes = plain.to_compact(Reply::Json).unwrap();
         assert_eq!(bytes.len(), 12 + 16 * 12);
@@ -213,6 +230,7 @@ mod tests {
             points: vec![Some([1.0, 2.0]); 3],
             depths: None,
             velocity: None,
+            stamp_ns: None,
         };
         let good = m.to_compact(Reply::Json).unwrap();
         assert_eq!(
@@ -240,7 +258,7 @@ mod tests {
             Measurement::from_compact(&flagged),
             Err(CompactError::Length { expected: 84, .. })
         ));
-        for (at, value) in [(10, 8u8), (10, 0x80), (11, 1u8)] {
+        for (at, value) in [(10, 16u8), (10, 0x80), (11, 1u8)] {
             let mut bad = good.clone();
             bad[at] = value;
             assert_eq!(
@@ -260,6 +278,7 @@ mod tests {
             points: vec![None; 65_536],
             depths: None,
             velocity: None,
+            stamp_ns: None,
         };
         assert_eq!(
             many.to_compact(Reply::Json),
@@ -274,6 +293,7 @@ mod tests {
             points: vec![None; 2],
             depths: Some(vec![None]),
             velocity: None,
+            stamp_ns: None,
         };
         assert_eq!(
             uneven.to_compact(Reply::Json),

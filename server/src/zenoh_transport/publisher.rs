@@ -262,7 +262,14 @@ impl Twists {
     ) {
         while let Some(event) = events.recv().await {
             match event {
-                EngineEvent::Stepped { id, result } => self.send(&id, &result, Reply::Json, true),
+                EngineEvent::Stepped {
+                    id,
+                    result,
+                    stamp_ns,
+                } => {
+                    let stamp = stamp_ns.map(Time::from_nanos);
+                    self.send_stamped(&id, &result, Reply::Json, true, stamp)
+                }
                 EngineEvent::Configured { id } => self.follow_node(id),
                 EngineEvent::Deleted { id } => {
                     let _ = self.keys.send(KeyChange::Undeclare(id));

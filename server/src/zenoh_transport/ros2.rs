@@ -5,13 +5,14 @@
 //! `TwistStamped` on the twist topic and its token, and, with a features topic, a
 //! subscription to `PolygonStamped` and its token; all go when the session is deleted or
 //! stops being a node. Every result on the session's twist key also goes out on the twist
-//! topic, a refusal as a zero twist, stamped with the measurement's time when it carried one
-//! (a `PolygonStamped`'s header) and the service's clock otherwise.
+//! topic, a refusal as a zero twist, stamped with the measurement's `stamp_ns` when it carried
+//! one (a `PolygonStamped` always does) and the service's clock otherwise.
 //!
 //! A `PolygonStamped` sample is a measurement: its points' `x, y` in pixels (both NaN for a
-//! point out of view), `z` the depth or 0 when unknown, and its seq the sequence number of
-//! rmw_zenoh's attachment, so that a lost sample is a gap. A sample that is not one is
-//! refused like any measurement (a zero twist out), counted, and logged once per burst.
+//! point out of view), `z` the depth or 0 when unknown, its seq the sequence number of
+//! rmw_zenoh's attachment (so that a lost sample is a gap) and its stamp the header's. A
+//! sample that is not one is refused like any measurement (a zero twist out), counted, and
+//! logged at most once a second.
 
 use std::sync::atomic::{AtomicI64, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, Weak};
@@ -272,7 +273,7 @@ impl Ros2Nodes {
 }
 
 /// The measurement a `PolygonStamped` sample carries, numbered by its attachment.
-fn measurement(sample: &Sample) -> Result<(Measurement, Time), (Option<u64>, ErrorDetail)> {
+fn measurement(sample: &Sample) -> Result<Measurement, (Option<u64>, ErrorDetail)> {
     let invalid = |seq, message: String| (seq, ErrorDetail::new(ErrorCode::InvalidInput, message));
     let attachment = sample
         .attachment()
@@ -299,13 +300,13 @@ fn measurement(sample: &Sample) -> Result<(Measurement, Time), (Option<u64>, Err
             .map(|p| (p[2] != 0.0).then_some(p[2] as f64))
             .collect()
     });
-    let m = Measurement {
+    Ok(Measurement {
         seq,
         points,
         depths,
         velocity: None,
-    };
-    Ok((m, polygon.stamp))
+        stamp_ns: Some(polygon.stamp.as_nanos()),
+    })
 }
 
 /// Steps the session with a `PolygonStamped` sample; its result goes out on both twist keys.
@@ -314,10 +315,13 @@ fn on_features(engine: &Engine, twists: &Weak<Twists>, id: &str, sample: &Sample
         return;
     };
     let (seq, stamp, error) = match measurement(sample) {
-        Ok((m, stamp)) => match engine.step(id, &m) {
-            Ok(result) => return twists.send_stamped(id, &result, Reply::Json, true, Some(stamp)),
-            Err(e) => (Some(m.seq), Some(stamp), e.detail()),
-        },
+        Ok(m) => {
+            let stamp = m.stamp_ns.map(Time::from_nanos);
+            match engine.step(id, &m) {
+                Ok(result) => return twists.send_stamped(id, &result, Reply::Json, true, stamp),
+                Err(e) => (Some(m.seq), stamp, e.detail()),
+            }
+        }
         Err((seq, error)) => {
             engine.metrics.count_error();
             (seq, None, error)

@@ -11,6 +11,7 @@
 use std::sync::Arc;
 
 use proto::compact::{self, Reply};
+use proto::ros2::Time;
 use proto::{StepResult, keys};
 use zenoh::bytes::Encoding;
 use zenoh::sample::{Sample, SampleKind};
@@ -50,15 +51,16 @@ pub(super) fn on_measurement(
             .map_err(|e| (seq_of(&bytes), e))
     };
     match measurement {
-        Ok((m, reply)) => match engine.step(id, &m) {
-            Ok(result) => twists.send(id, &result, reply, true),
-            Err(e) => twists.send(
-                id,
-                &StepResult::rejected(id, Some(m.seq), e.detail()),
-                reply,
-                false,
-            ),
-        },
+        Ok((m, reply)) => {
+            let stamp = m.stamp_ns.map(Time::from_nanos);
+            match engine.step(id, &m) {
+                Ok(result) => twists.send_stamped(id, &result, reply, true, stamp),
+                Err(e) => {
+                    let refusal = StepResult::rejected(id, Some(m.seq), e.detail());
+                    twists.send_stamped(id, &refusal, reply, false, stamp)
+                }
+            }
+        }
         Err((seq, e)) => {
             engine.metrics.count_error();
             let refusal = StepResult::rejected(id, seq, e.detail());

@@ -77,6 +77,7 @@ pub fn measurement(seq: u64, shift: f64) -> proto::Measurement {
         points: scene(shift).into_iter().map(Some).collect(),
         depths: None,
         velocity: None,
+        stamp_ns: None,
     }
 }
 
