@@ -25,6 +25,8 @@ use zenoh::qos::{CongestionControl, Priority};
 
 use servo_testkit::free_port;
 
+use crate::viewers::{Viewers, Viewing};
+
 use super::{
     PERIOD, Percentiles, cpu_seconds, histogram, measurement, percentiles, session_config,
     spawn_server, us, zenoh_config,
@@ -96,6 +98,9 @@ pub struct FleetResult {
     pub keys_ready_s: f64,
     /// The service's count of sessions with declared keys when the clock started.
     pub declared_sessions: usize,
+    /// Who watched the run live, and how many events they read.
+    pub viewing: Viewing,
+    pub viewer_events: u64,
 }
 
 /// One robot as the fleet sees it: its publisher, and when its recent measurements left.
@@ -349,7 +354,12 @@ async fn eventually(
     Ok(())
 }
 
-pub async fn run(robots: usize, duration: f64, wire: Wire) -> anyhow::Result<FleetResult> {
+pub async fn run(
+    robots: usize,
+    duration: f64,
+    wire: Wire,
+    viewing: Viewing,
+) -> anyhow::Result<FleetResult> {
     let (hp, zp) = (free_port(), free_port());
     let server = spawn_server(hp, zp, wire.express)?;
     let http = Client::http(&format!("http://127.0.0.1:{hp}"), None)?;
@@ -382,6 +392,14 @@ pub async fn run(robots: usize, duration: f64, wire: Wire) -> anyhow::Result<Fle
     }
     let declared_sessions = wait_for_declared_keys(hp, robots).await?;
     let keys_ready = declaring.elapsed().as_secs_f64();
+    let streams: Vec<String> = match viewing {
+        Viewing::None => vec![],
+        Viewing::List => vec!["/v1/events?interval_ms=500".into()],
+        Viewing::EverySession => (0..robots)
+            .map(|i| format!("/v1/sessions/{}/events", robot_id(i)))
+            .collect(),
+    };
+    let viewers = Viewers::open(hp, &streams).await?;
 
     let own = std::process::id();
     let cpu_before = (cpu_seconds(server.0.id()), cpu_seconds(own));
@@ -394,6 +412,8 @@ pub async fn run(robots: usize, duration: f64, wire: Wire) -> anyhow::Result<Fle
     let _ = eventually(2 * PERIOD, "", || received() >= sent).await;
     let elapsed = started.elapsed().as_secs_f64();
     let cpu_after = (cpu_seconds(server.0.id()), cpu_seconds(own));
+    let viewer_events = viewers.events();
+    drop(viewers);
 
     let mut all = histogram();
     let (mut received, mut late) = (0, 0);
@@ -431,6 +451,8 @@ pub async fn run(robots: usize, duration: f64, wire: Wire) -> anyhow::Result<Fle
         robots_cpu_percent: percent(cpu_before.1, cpu_after.1),
         keys_ready_s: keys_ready,
         declared_sessions,
+        viewing,
+        viewer_events,
     })
 }
 

@@ -11,12 +11,16 @@
 //!    trips, twists lost (never answered) or late (answered more than a period after the
 //!    measurement), the CPU of the service and of the robots, and, for each encoding
 //!    (JSON, compact measurements, compact both ways), the largest N that keeps p99 below
-//!    5 ms with nothing lost or late.
+//!    5 ms with nothing lost or late;
+//! 4. what dashboards cost ([`viewers`]): one robot's round trip with ten dashboards on its
+//!    session beside none, and a fleet's service CPU with a dashboard on the list, or on
+//!    every session's steps, beside none.
 //!
 //! `cargo run --release -p servo-bench -- --robots 100,1000,5000`
 //! (`--quick` is the small case the test suite runs).
 
 mod fleet;
+mod viewers;
 
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -55,6 +59,10 @@ struct Args {
     /// router would.
     #[arg(long, default_value_t = 250)]
     robots_per_link: usize,
+    /// The fleet whose service CPU is measured with and without dashboards (compact, as
+    /// the fleet rows); 0 to skip.
+    #[arg(long, default_value_t = 1000)]
+    dashboard_fleet: usize,
     /// The small case: 200 samples, 5 robots for 1 s in each encoding.
     #[arg(long)]
     quick: bool,
@@ -407,6 +415,7 @@ async fn main() -> anyhow::Result<()> {
     if args.quick {
         args.samples = 200;
         args.robots = vec![5];
+        args.dashboard_fleet = 5;
         args.duration = 1.0;
         args.fleet_encoding = vec![
             fleet::Encoding::Json,
@@ -452,6 +461,7 @@ async fn main() -> anyhow::Result<()> {
     let zcs = percentiles(&service_round_trips(&zcc, "bench-compact", args.samples).await?);
     let hs = percentiles(&service_round_trips(&hc, "bench-http", args.samples).await?);
     let (ros, ros_twists) = ros2_round_trips(&zcc, args.samples).await?;
+    let watched = watched_round_trips(&zcc, hp, args.samples).await?;
     zc.close().await;
     zcc.close().await;
     drop(server);
@@ -483,6 +493,22 @@ async fn main() -> anyhow::Result<()> {
     println!(
         "(the ROS 2 node's TwistStamped went to a subscriber beside the robot: {ros_twists} received)"
     );
+    row(
+        "service over zenoh, compact, no dashboard (interleaved with the next row)",
+        watched.none,
+        Some(ratio(watched.none, zcf)),
+    );
+    row(
+        "service over zenoh, compact, ten dashboards on the session",
+        watched.ten,
+        Some(ratio(watched.ten, zcf)),
+    );
+    println!(
+        "(ten dashboards against none: p50 {:+.1} %, p99 {:+.1} %; they read {} step events)",
+        change(watched.ten.p50_us, watched.none.p50_us),
+        change(watched.ten.p99_us, watched.none.p99_us),
+        watched.events
+    );
     row("HTTP echo (floor)", hf, None);
     row("service over HTTP", hs, Some(ratio(hs, hf)));
 
@@ -504,7 +530,7 @@ async fn main() -> anyhow::Result<()> {
                 encoding,
                 robots_per_link: args.robots_per_link,
             };
-            let f = fleet::run(n, args.duration, wire).await?;
+            let f = fleet::run(n, args.duration, wire, viewers::Viewing::None).await?;
             println!(
                 "| {} | {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} s |",
                 f.robots,
@@ -542,8 +568,10 @@ async fn main() -> anyhow::Result<()> {
         );
         holding.insert(encoding.name().into(), largest.into());
     }
+    let dashboards = dashboard_fleets(&args).await?;
     if let Some(path) = &args.json {
         let out = serde_json::json!({
+            "watched_round_trips": watched, "dashboard_fleets": dashboards,
             "zenoh_floor": zf, "zenoh_service": zs,
             "zenoh_compact_floor": zcf, "zenoh_compact_service": zcs,
             "http_floor": hf, "http_service": hs,
@@ -552,4 +580,111 @@ async fn main() -> anyhow::Result<()> {
         std::fs::write(path, serde_json::to_vec_pretty(&out)?)?;
     }
     Ok(())
+}
+
+fn change(now: u64, before: u64) -> f64 {
+    100.0 * (now as f64 - before as f64) / before.max(1) as f64
+}
+
+/// One robot's round trips with ten dashboards on its session, beside none.
+#[derive(serde::Serialize)]
+struct Watched {
+    none: Percentiles,
+    ten: Percentiles,
+    /// Events the dashboards read.
+    events: u64,
+}
+
+/// Blocks without and with the ten dashboards, alternately, so that drift of the machine
+/// falls on both alike. The robot sends every 10 ms (eight times the paper's rate), not
+/// back to back: a camera has a frame rate, and a dashboard draws what a frame brings.
+async fn watched_round_trips(
+    client: &Client,
+    http_port: u16,
+    samples: usize,
+) -> anyhow::Result<Watched> {
+    let id = "bench-watched";
+    client.configure(id, &session_config(id)).await?;
+    let streams = vec![format!("/v1/sessions/{id}/events"); 10];
+    let block = (samples / 10).max(20);
+    let (mut none, mut ten) = (histogram(), histogram());
+    let mut events = 0;
+    let mut seq = 0u64;
+    let mut frames = tokio::time::interval(Duration::from_millis(10));
+    frames.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut step = async |h: Option<&mut Histogram<u64>>| -> anyhow::Result<()> {
+        frames.tick().await;
+        let m = measurement(seq);
+        seq += 1;
+        let t = Instant::now();
+        client.step(id, &m, Duration::from_secs(2)).await?;
+        if let Some(h) = h {
+            h.record(us(t.elapsed()))?;
+        }
+        Ok(())
+    };
+    for _ in 0..block {
+        step(None).await?;
+    }
+    for _ in 0..10 {
+        for _ in 0..block {
+            step(Some(&mut none)).await?;
+        }
+        let dashboards = viewers::Viewers::open(http_port, &streams).await?;
+        for _ in 0..block {
+            step(Some(&mut ten)).await?;
+        }
+        // Longer than a viewer's wait between two looks at its session's events.
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        events += dashboards.events();
+    }
+    Ok(Watched {
+        none: percentiles(&none),
+        ten: percentiles(&ten),
+        events,
+    })
+}
+
+/// The same compact fleet with nobody watching, a dashboard on the list, and one client on
+/// every session's steps: what watching costs the service.
+async fn dashboard_fleets(args: &Args) -> anyhow::Result<Vec<fleet::FleetResult>> {
+    if args.dashboard_fleet == 0 {
+        return Ok(Vec::new());
+    }
+    let wire = fleet::Wire {
+        express: args.fleet_express,
+        encoding: fleet::Encoding::Compact,
+        robots_per_link: args.robots_per_link,
+    };
+    println!(
+        "\nwhat dashboards cost: {} robots at 12.5 Hz, compact, {} s each:",
+        args.dashboard_fleet, args.duration
+    );
+    println!(
+        "| watching | service CPU | more than nobody watching (% of one core) | p50 us | p99 us | lost | late | events read |"
+    );
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
+    let mut runs: Vec<fleet::FleetResult> = Vec::new();
+    for viewing in [
+        viewers::Viewing::None,
+        viewers::Viewing::List,
+        viewers::Viewing::EverySession,
+    ] {
+        let f = fleet::run(args.dashboard_fleet, args.duration, wire, viewing).await?;
+        let cpu = |f: &fleet::FleetResult| f.service_cpu_percent.unwrap_or(f64::NAN);
+        let extra = runs.first().map_or(0.0, |none| cpu(&f) - cpu(none));
+        println!(
+            "| {} | {:.1} % | {:+.1} | {} | {} | {} | {} | {} |",
+            viewing.name(),
+            cpu(&f),
+            extra,
+            f.round_trip.p50_us,
+            f.round_trip.p99_us,
+            f.lost,
+            f.late,
+            f.viewer_events
+        );
+        runs.push(f);
+    }
+    Ok(runs)
 }

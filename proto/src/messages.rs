@@ -393,6 +393,13 @@ pub struct SessionSummary {
     /// The last step's RMS image error, px.
     #[serde(default)]
     pub last_rms_px: Option<f64>,
+    /// Steps per second lately (an average over the last few intervals); `null` before the
+    /// second step, 0 once the session is stale.
+    #[serde(default)]
+    pub rate_hz: Option<f64>,
+    /// Seconds since the last measurement was stepped; `null` before the first.
+    #[serde(default)]
+    pub last_seen_s: Option<f64>,
 }
 
 /// `GET /v1/sessions` and `<prefix>/sessions`: every session, sorted by id.
@@ -463,6 +470,29 @@ pub struct Reset {
 pub struct SetpointAccepted {
     /// The session whose set-point was set.
     pub setpoint: String,
+}
+
+/// A `step` event of `GET /v1/sessions/{id}/events`: what the camera saw and what the
+/// service answered.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct StepEvent {
+    /// The measured points, px, as the measurement gave them; `null` where out of view.
+    #[schema(value_type = Vec<Option<Vec<f64>>>)]
+    pub points: Vec<Option<[f64; 2]>>,
+    /// The depths the measurement carried (m), if it carried any: the truth for a
+    /// simulated robot, a sensor's for a real one.
+    #[serde(default)]
+    pub measured_depths: Option<Vec<Option<f64>>>,
+    /// The step's result, as the robot received it.
+    pub result: StepResult,
+}
+
+/// A `lagged` event of a stream: the viewer fell behind and this many events were skipped;
+/// the next event is the latest.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct Lagged {
+    /// Events the viewer did not get.
+    pub skipped: u64,
 }
 
 /// `GET /healthz`.

@@ -18,6 +18,7 @@ use crate::error::ServiceError;
 use crate::metrics::Metrics;
 use crate::session::Session;
 use crate::store::{Change, PersistedSession, StoreWriter};
+use crate::viewers;
 
 /// Limits that protect the service.
 #[derive(Debug, Clone, Copy)]
@@ -234,7 +235,8 @@ impl Engine {
         if config.setpoint.is_none() && config.points == session.config().points {
             config.setpoint = session.config().setpoint.clone();
         }
-        let replacement = Session::new(id.to_string(), config)?;
+        let mut replacement = Session::new(id.to_string(), config)?;
+        replacement.replace_viewers_of(&mut session);
         self.persist(&replacement);
         self.tell(EngineEvent::Configured { id: id.to_string() });
         *session = replacement;
@@ -315,6 +317,12 @@ impl Engine {
     pub fn mark_stale(&self, id: &str) -> Result<(), ServiceError> {
         lock(&*self.get(id)?).mark_stale();
         Ok(())
+    }
+
+    /// The session now and a live viewer of its events from here on.
+    pub fn watch(&self, id: &str) -> Result<(SessionInfo, viewers::Receiver), ServiceError> {
+        let session = self.get(id)?;
+        Ok(self.live(id, &session)?.watch())
     }
 
     pub fn info(&self, id: &str) -> Result<SessionInfo, ServiceError> {

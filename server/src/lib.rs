@@ -3,7 +3,8 @@
 //! - [`control`]: the control law, a pure library (no I/O, no async, no clock).
 //! - [`session`]: one session: configuration, law state, history; [`wire`]: its conversion
 //!   between `proto` and the control library.
-//! - [`engine`]: every session, behind the one API both doors call.
+//! - [`engine`]: every session, behind the one API both doors call; [`viewers`]: who
+//!   watches a session live.
 //! - [`store`]: sessions kept across restarts (redb).
 //! - [`http`], [`zenoh_transport`]: the two doors; [`payload`]: how both read JSON.
 //! - [`metrics`], [`settings`], [`service`]: counting, configuring, running it all.
@@ -18,5 +19,6 @@ pub mod service;
 pub mod session;
 pub mod settings;
 pub mod store;
+pub mod viewers;
 pub mod wire;
 pub mod zenoh_transport;

@@ -22,6 +22,8 @@ pub struct Metrics {
     ros2_nodes: AtomicU64,
     ros2_twists: AtomicU64,
     ros2_refused: AtomicU64,
+    viewers: AtomicU64,
+    viewer_skipped: AtomicU64,
 }
 
 impl Metrics {
@@ -60,6 +62,20 @@ impl Metrics {
     /// count so far.
     pub fn count_ros2_refused(&self) -> u64 {
         self.ros2_refused.fetch_add(1, Ordering::Relaxed) + 1
+    }
+
+    /// A live stream opened (`viewer_closed` when it ends).
+    pub fn viewer_opened(&self) {
+        self.viewers.fetch_add(1, Ordering::Relaxed);
+    }
+
+    pub fn viewer_closed(&self) {
+        self.viewers.fetch_sub(1, Ordering::Relaxed);
+    }
+
+    /// Events a slow viewer did not get.
+    pub fn count_viewer_skipped(&self, skipped: u64) {
+        self.viewer_skipped.fetch_add(skipped, Ordering::Relaxed);
     }
 
     pub fn steps(&self) -> u64 {
@@ -111,6 +127,20 @@ impl Metrics {
             "counter",
             "Samples on ROS 2 features topics refused (undecodable, or refused by the session).",
             self.ros2_refused.load(Ordering::Relaxed),
+        );
+        metric(
+            o,
+            "servo_viewers",
+            "gauge",
+            "Live event streams open on the HTTP door (dashboards, curl -N).",
+            self.viewers.load(Ordering::Relaxed),
+        );
+        metric(
+            o,
+            "servo_viewer_skipped_total",
+            "counter",
+            "Events that viewers too slow to take them did not get.",
+            self.viewer_skipped.load(Ordering::Relaxed),
         );
         metric(
             o,

@@ -12,6 +12,7 @@ use proto::{
 
 use crate::control::{DepthEstimator, EstimatorOutcome, ServoLaw, ServoState, StepOutput};
 use crate::error::ServiceError;
+use crate::viewers::{Receiver, SessionEvent, Viewers};
 use crate::wire::{self, Estimator};
 
 /// One step, as the history keeps it (depths are kept beside, in one flat ring).
@@ -109,6 +110,10 @@ pub struct Session {
     dirty: bool,
     /// Deleted: nothing may be written to the store for it any more.
     deleted: bool,
+    /// Seconds between steps lately (exponential average), 0 before the second step.
+    interval_s: f64,
+    /// Who watches the session live.
+    viewers: Viewers,
 }
 
 impl Session {
@@ -132,6 +137,8 @@ impl Session {
             stale: false,
             dirty: false,
             deleted: false,
+            interval_s: 0.0,
+            viewers: Viewers::default(),
         })
     }
 
@@ -157,18 +164,22 @@ impl Session {
         if gap || self.stale {
             // Checked first, so that a refused measurement changes nothing at all.
             if let Err(e) = self.law.check(&self.state, &measurement) {
-                self.rejected += 1;
-                return Err(e.into());
+                return Err(self.refuse(m, e.into()));
             }
             self.state.interrupt();
         }
         let out = match self.law.step(&mut self.state, &measurement) {
             Ok(out) => out,
-            Err(e) => {
-                self.rejected += 1;
-                return Err(e.into());
-            }
+            Err(e) => return Err(self.refuse(m, e.into())),
         };
+        if let Some(t) = self.last_seen {
+            let dt = now.duration_since(t).as_secs_f64();
+            self.interval_s = if self.interval_s == 0.0 {
+                dt
+            } else {
+                0.8 * self.interval_s + 0.2 * dt
+            };
+        }
         self.last_seen = Some(now);
         self.stale = false;
         self.steps += 1;
@@ -201,13 +212,36 @@ impl Session {
         for (i, v) in self.last_variances.iter_mut().enumerate() {
             *v = variance(i).unwrap_or(f64::NAN);
         }
+        if self.viewers.watched() {
+            self.viewers
+                .send(SessionEvent::Step(Box::new(proto::StepEvent {
+                    points: m.points.clone(),
+                    measured_depths: m.depths.clone(),
+                    result: result.clone(),
+                })));
+        }
         Ok(result)
+    }
+
+    /// Counts a refused measurement, and shows it to the viewers as the robot gets it.
+    fn refuse(&mut self, m: &proto::Measurement, e: ServiceError) -> ServiceError {
+        self.rejected += 1;
+        if self.viewers.watched() {
+            self.viewers
+                .send(SessionEvent::Step(Box::new(proto::StepEvent {
+                    points: m.points.clone(),
+                    measured_depths: m.depths.clone(),
+                    result: StepResult::rejected(self.id.clone(), Some(m.seq), e.detail()),
+                })));
+        }
+        e
     }
 
     /// Sets the desired points; the configuration remembers them (and is persisted).
     pub fn set_setpoint(&mut self, points: &[[f64; 2]]) -> Result<(), ServiceError> {
         self.law.set_desired(&mut self.state, points)?;
         self.config.setpoint = Some(points.to_vec());
+        self.viewers.send(SessionEvent::Setpoint(points.to_vec()));
         Ok(())
     }
 
@@ -215,6 +249,7 @@ impl Session {
     pub fn reset(&mut self) {
         self.state.reset();
         self.dirty = true;
+        self.viewers.send(SessionEvent::Reset);
     }
 
     /// Marks the session stale (watchdog, or the robot's liveliness token went away).
@@ -261,6 +296,20 @@ impl Session {
     /// Marks the session deleted (the engine has removed it).
     pub fn mark_deleted(&mut self) {
         self.deleted = true;
+        self.viewers.send(SessionEvent::Deleted);
+        self.viewers = Viewers::default();
+    }
+
+    /// The session as it is now and a new viewer of what happens from here, taken together
+    /// so that no event falls between them.
+    pub fn watch(&mut self) -> (SessionInfo, Receiver) {
+        (self.info(), self.viewers.subscribe())
+    }
+
+    /// Takes over the viewers of the session this one replaces, and tells them.
+    pub fn replace_viewers_of(&mut self, old: &mut Session) {
+        self.viewers = std::mem::take(&mut old.viewers);
+        self.viewers.send(SessionEvent::Configured);
     }
 
     pub fn is_deleted(&self) -> bool {
@@ -298,6 +347,12 @@ impl Session {
             steps: self.steps,
             last_status: self.last.map(|o| wire::step_status(o.status)),
             last_rms_px: self.last.map(|o| o.error_rms),
+            rate_hz: match self.liveness() {
+                _ if self.interval_s <= 0.0 => None,
+                Liveness::Active => Some(1.0 / self.interval_s),
+                Liveness::Idle | Liveness::Stale => Some(0.0),
+            },
+            last_seen_s: self.last_seen.map(|t| t.elapsed().as_secs_f64()),
         }
     }
 

@@ -574,6 +574,8 @@ async fn the_bearer_token_guards_every_v1_route() {
         ("POST", "/v1/sessions"),
         ("GET", "/v1/openapi.json"),
         ("GET", "/v1/sessions/t"),
+        ("GET", "/v1/sessions/t/events"),
+        ("GET", "/v1/events"),
     ] {
         let (s, b) = raw(base, method, path, JSON, &good).await;
         assert_eq!(
@@ -596,6 +598,10 @@ async fn the_bearer_token_guards_every_v1_route() {
         200,
         "health needs no token"
     );
+    // The dashboard page holds no data: it asks for the token itself.
+    let (s, page) = raw(base, "GET", "/", "", "").await;
+    assert_eq!(s, 200);
+    assert!(page.contains("This service needs a token"));
     let with = Client::http(base, Some("s3cret".into())).unwrap();
     with.create(&config("t")).await.unwrap();
     assert_eq!(with.list().await.unwrap().sessions.len(), 1);
@@ -725,6 +731,8 @@ async fn limits_protect_the_service_and_openapi_lists_every_route() {
         "/v1/sessions/{id}/measurements",
         "/v1/sessions/{id}/reset",
         "/v1/sessions/{id}/history",
+        "/v1/sessions/{id}/events",
+        "/v1/events",
         "/healthz",
         "/metrics",
         "/v1/openapi.json",
@@ -742,6 +750,8 @@ async fn limits_protect_the_service_and_openapi_lists_every_route() {
         "ObserverLawConfig",
         "AdaptiveConfig",
         "Twist",
+        "StepEvent",
+        "Lagged",
     ] {
         assert!(
             doc["components"]["schemas"][schema].is_object(),

@@ -58,6 +58,17 @@ struct Args {
     /// each image motion to the twist it commanded).
     #[arg(long)]
     no_measured_velocity: bool,
+    /// Leave the true depths out of the measurements (only the known-depth law needs them;
+    /// the dashboard plots them when they come).
+    #[arg(long)]
+    no_true_depths: bool,
+    /// Where the embedded service's HTTP door (the dashboard) listens; another free port
+    /// on loopback if this one is taken.
+    #[arg(long, default_value = "127.0.0.1:8700", conflicts_with_all = ["connect", "http"])]
+    dashboard: std::net::SocketAddr,
+    /// After the run, keep the embedded service (and its dashboard) up until Ctrl-C.
+    #[arg(long, conflicts_with_all = ["connect", "http"])]
+    hold: bool,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -169,6 +180,9 @@ async fn main() -> anyhow::Result<()> {
     if args.no_measured_velocity {
         scenario.robot.measured_velocity = false;
     }
+    if args.no_true_depths {
+        scenario.robot.send_true_depths = false;
+    }
     let id = args
         .session
         .clone()
@@ -189,15 +203,24 @@ async fn main() -> anyhow::Result<()> {
                 .port();
             let endpoint = format!("tcp/127.0.0.1:{port}");
             let mut settings = servo_server::settings::Settings::default();
-            settings.http.enabled = false;
+            settings.http.listen = args.dashboard;
             settings.store.path = None;
             settings.zenoh.listen = vec![endpoint.clone()];
             settings.zenoh.prefix = args.prefix.clone();
-            embedded = Some(
-                servo_server::service::Service::start(&settings)
-                    .await
-                    .context("starting the embedded service")?,
-            );
+            let service = match servo_server::service::Service::start(&settings).await {
+                Ok(service) => service,
+                Err(e) => {
+                    tracing::info!(error = %e, "the dashboard goes on another port");
+                    settings.http.listen.set_port(0);
+                    servo_server::service::Service::start(&settings)
+                        .await
+                        .context("starting the embedded service")?
+                }
+            };
+            if let Some(addr) = service.http_addr {
+                println!("dashboard: http://{addr}/#/s/{id}");
+            }
+            embedded = Some(service);
             let mut o = ZenohOptions::connect(endpoint);
             o.prefix = args.prefix.clone();
             o.compact = args.compact;
@@ -245,6 +268,12 @@ async fn main() -> anyhow::Result<()> {
     );
 
     drop(_alive);
+    if args.hold
+        && let Some(addr) = embedded.as_ref().and_then(|s| s.http_addr)
+    {
+        println!("the service stays up for the dashboard at http://{addr}/ until Ctrl-C");
+        tokio::signal::ctrl_c().await?;
+    }
     client.close().await;
     if let Some(service) = embedded {
         service.shutdown().await?;

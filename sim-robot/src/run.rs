@@ -163,7 +163,15 @@ pub async fn run(
         let m = proto::Measurement {
             seq,
             points: points.clone(),
-            depths: known_depth.then(|| true_depths.iter().map(|z| Some(*z)).collect()),
+            // The truth, where the point is seen: the known-depth law uses it, the others
+            // never read it, and the service's dashboard plots it beside the estimates.
+            depths: (known_depth || scenario.robot.send_true_depths).then(|| {
+                points
+                    .iter()
+                    .zip(&true_depths)
+                    .map(|(p, z)| p.and(Some(*z)))
+                    .collect()
+            }),
             velocity: measured_velocity,
             stamp_ns: None,
         };

@@ -55,6 +55,11 @@ pub struct RobotSettings {
     /// the joint velocities and the Jacobian). Default true.
     #[serde(default = "default_true")]
     pub measured_velocity: bool,
+    /// Send, with each measurement, the true depth of each point in view. Only the
+    /// known-depth law uses depths; the others ignore them, and the service's dashboard
+    /// plots them beside the estimates. Default true (the known-depth law always sends them).
+    #[serde(default = "default_true")]
+    pub send_true_depths: bool,
 }
 
 fn default_true() -> bool {

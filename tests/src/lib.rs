@@ -1,6 +1,8 @@
 //! Helpers for the end-to-end tests: find (or build) the real binaries, start them on
 //! loopback with free ports and multicast scouting off, and stop them whatever happens.
 
+pub mod browser;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
@@ -83,7 +85,18 @@ pub struct Server {
 
 /// Starts `servo-server` on the given ports and waits (at most 30 s) for its ready line.
 pub fn server(http_port: u16, zenoh_port: u16, store: Option<&Path>) -> Server {
+    server_with(http_port, zenoh_port, store, &[])
+}
+
+/// [`server`] with more command-line arguments.
+pub fn server_with(
+    http_port: u16,
+    zenoh_port: u16,
+    store: Option<&Path>,
+    extra: &[&str],
+) -> Server {
     let mut cmd = Command::new(binary("servo-server"));
+    cmd.args(extra);
     cmd.arg("--http-listen")
         .arg(format!("127.0.0.1:{http_port}"))
         .arg("--zenoh-listen")

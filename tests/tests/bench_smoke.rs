@@ -63,5 +63,20 @@ fn servo_bench_quick_runs_and_reports() {
             "{fleet}"
         );
     }
+    // Ten dashboards read the watched session's steps; the dashboard fleets ran watched by
+    // nobody, by the list, and on every session, and the watchers read events.
+    let watched = &report["watched_round_trips"];
+    assert!(watched["ten"]["p50_us"].as_u64().unwrap() > 0, "{watched}");
+    assert!(watched["events"].as_u64().unwrap() >= 10 * 200, "{watched}");
+    let dashboards = report["dashboard_fleets"].as_array().unwrap();
+    let viewing: Vec<&str> = dashboards
+        .iter()
+        .map(|f| f["viewing"].as_str().unwrap())
+        .collect();
+    assert_eq!(viewing, ["none", "list", "every-session"], "{report}");
+    assert_eq!(dashboards[0]["viewer_events"], 0);
+    for f in &dashboards[1..] {
+        assert!(f["viewer_events"].as_u64().unwrap() > 0, "{f}");
+    }
     let _ = std::fs::remove_dir_all(dir);
 }

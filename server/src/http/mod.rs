@@ -1,5 +1,6 @@
 //! The HTTP door (axum): JSON routes under `/v1`, `/healthz`, `/metrics`, and the OpenAPI
 //! document generated from the types. A thin adapter: every route is one engine call.
+//! `events` has the live streams, `dashboard` the page at `/` that shows them.
 //!
 //! Errors are `{"error": {"code", "message"}}` with the same [`ErrorCode`] the zenoh door
 //! gives for the same fault ([`crate::payload`] reads bodies for both); the status follows
@@ -26,6 +27,9 @@ use utoipa::OpenApi;
 use crate::engine::Engine;
 use crate::error::ServiceError;
 use crate::payload::{self, Payload};
+
+mod dashboard;
+mod events;
 
 /// What the routes share.
 #[derive(Clone)]
@@ -138,6 +142,8 @@ where
         post_measurement,
         reset_session,
         get_history,
+        events::session_events,
+        events::all_events,
         healthz,
         metrics,
         openapi
@@ -150,7 +156,9 @@ where
         Setpoint,
         Measurement,
         StepResult,
-        History
+        History,
+        proto::StepEvent,
+        proto::Lagged
     ))
 )]
 pub struct ApiDoc;
@@ -169,10 +177,13 @@ pub fn router(state: HttpState, body_limit: usize) -> Router {
         .route("/v1/sessions/{id}/measurements", post(post_measurement))
         .route("/v1/sessions/{id}/reset", post(reset_session))
         .route("/v1/sessions/{id}/history", get(get_history))
+        .route("/v1/sessions/{id}/events", get(events::session_events))
+        .route("/v1/events", get(events::all_events))
         .route("/v1/openapi.json", get(openapi))
         .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
     Router::new()
         .merge(v1)
+        .route("/", get(dashboard::page))
         .route("/healthz", get(healthz))
         .route("/metrics", get(metrics))
         .fallback(|| async { ApiError::new(ErrorCode::NotFound, "no such route") })

@@ -1,0 +1,278 @@
+//! The dashboard in a real browser (headless Chromium through ChromeDriver) while the real
+//! `sim-robot` servos through the real `servo-server`: what the page shows, what its buttons
+//! do, and that with a token it shows nothing until the token is given. Screenshots go to
+//! `target/dashboard/`.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use servo_e2e::browser::Browser;
+use servo_e2e::*;
+
+/// `target/dashboard/`, beside the test binaries (`target/<profile>/deps/<test>`).
+fn screenshots() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable");
+    let target = exe.ancestors().nth(3).expect("the target directory");
+    target.join("dashboard")
+}
+
+fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+fn depths(info: &proto::SessionInfo) -> Vec<f64> {
+    info.depths.iter().map(|z| z.expect("a depth")).collect()
+}
+
+#[test]
+fn the_dashboard_shows_a_servo_loop_live_and_its_buttons_act() {
+    let server = server(free_port(), free_port(), None);
+    let rt = runtime();
+    let rest = servo_client::Client::http(&server.http, None).unwrap();
+    let browser = Browser::start(1400, 1300);
+    browser.open(&format!("{}/", server.http));
+    assert!(
+        browser.until(
+            Duration::from_secs(10),
+            "return document.getElementById('conn').textContent === 'live'"
+        ),
+        "the list's stream is live"
+    );
+    assert!(
+        browser.visible("#no-sessions"),
+        "no sessions yet, and the page says so"
+    );
+
+    // The observer law on the paper's scene with 0.5 px of noise, in real time (12.5 Hz).
+    let dir = temp_dir("dashboard");
+    let args = [
+        "--scenario",
+        "observer",
+        "--connect",
+        &server.zenoh,
+        "--session",
+        "arm1",
+        "--duration",
+        "9",
+    ];
+    let robot = robot(&args, &dir);
+    assert!(
+        browser.until(
+            Duration::from_secs(20),
+            "return document.querySelector('tr[data-session=\"arm1\"]') !== null"
+        ),
+        "the session appears in the list"
+    );
+    let row = browser.text("tr[data-session=\"arm1\"]");
+    assert!(row.contains("arm1") && row.contains("observer"), "{row}");
+
+    browser.click("tr[data-session=\"arm1\"] a");
+    assert!(browser.until(
+        Duration::from_secs(10),
+        "return location.hash === '#/s/arm1'"
+    ));
+    assert_eq!(browser.text("#title"), "arm1");
+    // The plots fill as steps arrive: more samples at each look.
+    let samples = |plot: &str| {
+        browser
+            .eval(&format!(
+                "return Number(document.getElementById('{plot}').dataset.samples || 0)"
+            ))
+            .as_u64()
+            .unwrap_or(0)
+    };
+    assert!(browser.until(
+        Duration::from_secs(10),
+        "return Number(document.getElementById('received').textContent) >= 5"
+    ));
+    let first = samples("plot-error");
+    std::thread::sleep(Duration::from_millis(800));
+    let later = samples("plot-error");
+    assert!(
+        first >= 5 && later > first,
+        "the error plot grows: {first} then {later}"
+    );
+    for plot in [
+        "plot-image",
+        "plot-depths",
+        "plot-twist",
+        "plot-condition",
+        "plot-slowdown",
+        "plot-status",
+    ] {
+        assert!(samples(plot) > 0, "{plot} has points");
+    }
+    let visible =
+        browser.eval("return Number(document.getElementById('plot-image').dataset.visible)");
+    assert_eq!(
+        visible.as_u64(),
+        Some(12),
+        "the twelve points are drawn on the image plane"
+    );
+    assert!(
+        browser.until(
+            Duration::from_secs(20),
+            "return document.getElementById('status').textContent === 'converged'"
+        ),
+        "the status reaches converged: {}",
+        browser.text("#status")
+    );
+    browser.screenshot(&screenshots().join("session.png"));
+
+    let status = robot.wait(Duration::from_secs(60)).expect("the run ends");
+    assert!(status.success(), "sim-robot: {status}");
+    // What the page says now is what the service says.
+    let info = rt.block_on(rest.state("arm1")).unwrap();
+    let steps = browser.eval("return Number(document.getElementById('received').textContent)");
+    assert!(
+        steps.as_u64().unwrap() <= info.steps,
+        "the page saw no step the service did not take"
+    );
+    assert_eq!(
+        browser.text("#seq"),
+        info.last.as_ref().unwrap().seq.unwrap().to_string()
+    );
+
+    // A point that leaves the view is marked where it was last seen.
+    let mut points: Vec<Option<[f64; 2]>> = info
+        .setpoint
+        .clone()
+        .unwrap()
+        .into_iter()
+        .map(Some)
+        .collect();
+    points[0] = None;
+    let m = proto::Measurement {
+        seq: info.last.as_ref().unwrap().seq.unwrap() + 1,
+        points,
+        depths: None,
+        velocity: None,
+        stamp_ns: None,
+    };
+    rt.block_on(rest.step("arm1", &m, Duration::from_secs(5)))
+        .unwrap();
+    assert!(
+        browser.until(Duration::from_secs(5), "const c = document.getElementById('plot-image'); return c.dataset.outOfView === '1' && c.dataset.visible === '11'"),
+        "one point drawn out of view"
+    );
+    let info = rt.block_on(rest.state("arm1")).unwrap();
+
+    // Reset from the page: the service's estimates go back to the law's initial depth.
+    let learnt = depths(&info);
+    assert!(
+        learnt.iter().all(|z| (z - 0.2).abs() > 1e-3),
+        "the estimates moved: {learnt:?}"
+    );
+    browser.click("#reset");
+    assert!(
+        browser.until(
+            Duration::from_secs(5),
+            "return document.getElementById('message').textContent.startsWith('Estimates reset: depths now')"
+        ),
+        "the page confirms the reset: {}",
+        browser.text("#message")
+    );
+    let reset = depths(&rt.block_on(rest.state("arm1")).unwrap());
+    assert!(reset.iter().all(|z| (z - 0.2).abs() < 1e-12), "{reset:?}");
+    assert!(
+        browser.text("#message").contains("0.200"),
+        "{}",
+        browser.text("#message")
+    );
+
+    // A set-point typed into the page is the session's set-point.
+    let new_points: Vec<[f64; 2]> = info
+        .setpoint
+        .clone()
+        .unwrap()
+        .iter()
+        .map(|p| [p[0] + 3.0, p[1] - 2.0])
+        .collect();
+    browser.eval(&format!(
+        "document.getElementById('setpoint-text').value = '{}'; return true",
+        serde_json::to_string(&new_points).unwrap()
+    ));
+    browser.click("#setpoint-upload");
+    assert!(browser.until(
+        Duration::from_secs(5),
+        "return document.getElementById('message').textContent === 'Set-point of 12 points taken.'"
+    ));
+    assert_eq!(
+        rt.block_on(rest.state("arm1")).unwrap().setpoint,
+        Some(new_points)
+    );
+
+    // Delete asks once more, then the session is gone.
+    browser.click("#delete");
+    assert!(
+        rt.block_on(rest.state("arm1")).is_ok(),
+        "one click deletes nothing"
+    );
+    browser.click("#delete-confirm");
+    assert!(browser.until(
+        Duration::from_secs(5),
+        "return document.getElementById('message').textContent === 'Session arm1 deleted.'"
+    ));
+    assert!(
+        rt.block_on(rest.state("arm1")).is_err(),
+        "the session is gone"
+    );
+}
+
+#[test]
+fn with_a_token_the_dashboard_shows_nothing_until_it_is_given() {
+    let server = server_with(free_port(), free_port(), None, &["--token", "s3cret"]);
+    let rt = runtime();
+    let rest = servo_client::Client::http(&server.http, Some("s3cret".into())).unwrap();
+    let mut config = proto::SessionConfig::new(
+        proto::Camera {
+            fx: 800.0,
+            fy: 800.0,
+            cx: 320.0,
+            cy: 240.0,
+        },
+        4,
+    );
+    config.id = Some("hidden-arm".into());
+    rt.block_on(rest.create(&config)).unwrap();
+
+    let browser = Browser::start(1200, 700);
+    browser.open(&format!("{}/", server.http));
+    assert!(browser.until(
+        Duration::from_secs(10),
+        "return !document.getElementById('login').hidden"
+    ));
+    let body = browser.text("body");
+    assert!(body.contains("This service needs a token"), "{body}");
+    assert!(
+        !body.contains("hidden-arm"),
+        "nothing of the sessions before the token: {body}"
+    );
+    assert!(!browser.visible("#list-view"));
+    browser.screenshot(&screenshots().join("token.png"));
+
+    // A wrong token is refused and still shows nothing.
+    browser.type_into("#token", "wrong");
+    browser.click("#login-button");
+    assert!(browser.until(
+        Duration::from_secs(5),
+        "return document.getElementById('login-error').textContent === 'The token was refused.'"
+    ));
+    assert!(!browser.text("body").contains("hidden-arm"));
+
+    browser.eval("document.getElementById('token').value = ''; return true");
+    browser.type_into("#token", "s3cret");
+    browser.click("#login-button");
+    assert!(
+        browser.until(
+            Duration::from_secs(10),
+            "return document.querySelector('tr[data-session=\"hidden-arm\"]') !== null"
+        ),
+        "with the token the sessions show: {}",
+        browser.text("body")
+    );
+    assert!(!browser.visible("#login"));
+}
