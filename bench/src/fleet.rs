@@ -101,6 +101,10 @@ pub struct FleetResult {
     /// Who watched the run live, and how many events they read.
     pub viewing: Viewing,
     pub viewer_events: u64,
+    /// Every session recorded to MCAP.
+    pub recorded: bool,
+    /// What the recordings took on disk.
+    pub recorded_bytes: u64,
 }
 
 /// One robot as the fleet sees it: its publisher, and when its recent measurements left.
@@ -359,13 +363,23 @@ pub async fn run(
     duration: f64,
     wire: Wire,
     viewing: Viewing,
+    recorded: bool,
 ) -> anyhow::Result<FleetResult> {
     let (hp, zp) = (free_port(), free_port());
-    let server = spawn_server(hp, zp, wire.express)?;
+    let recordings =
+        std::env::temp_dir().join(format!("servo-bench-recordings-{}", std::process::id()));
+    let server = spawn_server(
+        hp,
+        zp,
+        wire.express,
+        recorded.then_some(recordings.as_path()),
+    )?;
     let http = Client::http(&format!("http://127.0.0.1:{hp}"), None)?;
     let links = robots.div_ceil(wire.robots_per_link.max(1));
     for i in 0..robots {
-        http.create(&session_config(&robot_id(i))).await?;
+        let mut config = session_config(&robot_id(i));
+        config.record = recorded;
+        http.create(&config).await?;
     }
     let epoch = Instant::now();
     let endpoint = format!("tcp/127.0.0.1:{zp}");
@@ -436,6 +450,8 @@ pub async fn run(
         let _ = tokio::time::timeout(Duration::from_secs(3), link.session.close()).await;
     }
     drop(server);
+    let recorded_bytes = dir_bytes(&recordings);
+    let _ = std::fs::remove_dir_all(&recordings);
     let percent =
         |before: Option<f64>, after: Option<f64>| Some(100.0 * (after? - before?) / elapsed);
     Ok(FleetResult {
@@ -453,6 +469,18 @@ pub async fn run(
         declared_sessions,
         viewing,
         viewer_events,
+        recorded,
+        recorded_bytes,
+    })
+}
+
+/// Bytes in the files of `dir` (0 when there is none).
+fn dir_bytes(dir: &std::path::Path) -> u64 {
+    std::fs::read_dir(dir).map_or(0, |entries| {
+        entries
+            .filter_map(|e| e.ok()?.metadata().ok())
+            .map(|m| m.len())
+            .sum()
     })
 }
 

@@ -63,6 +63,10 @@ struct Args {
     /// the fleet rows); 0 to skip.
     #[arg(long, default_value_t = 1000)]
     dashboard_fleet: usize,
+    /// The fleet whose round trip and rate are measured with every session recorded to
+    /// MCAP and without; 0 to skip.
+    #[arg(long, default_value_t = 100)]
+    record_fleet: usize,
     /// The small case: 200 samples, 5 robots for 1 s in each encoding.
     #[arg(long)]
     quick: bool,
@@ -162,10 +166,20 @@ fn wait_ready(child: &mut Child, line: &str) -> anyhow::Result<()> {
 }
 
 /// The service on loopback; `express` is its `--zenoh-express`.
-fn spawn_server(http: u16, zenoh: u16, express: bool) -> anyhow::Result<Killed> {
+/// The service, recording into `recordings` when given.
+fn spawn_server(
+    http: u16,
+    zenoh: u16,
+    express: bool,
+    recordings: Option<&std::path::Path>,
+) -> anyhow::Result<Killed> {
     let exe = std::env::current_exe()?;
     let server = exe.parent().context("target dir")?.join("servo-server");
-    let mut child = Command::new(&server)
+    let mut command = Command::new(&server);
+    if let Some(dir) = recordings {
+        command.arg("--recordings").arg(dir);
+    }
+    let mut child = command
         .args([
             "--http-listen",
             &format!("127.0.0.1:{http}"),
@@ -416,6 +430,7 @@ async fn main() -> anyhow::Result<()> {
         args.samples = 200;
         args.robots = vec![5];
         args.dashboard_fleet = 5;
+        args.record_fleet = 5;
         args.duration = 1.0;
         args.fleet_encoding = vec![
             fleet::Encoding::Json,
@@ -448,7 +463,7 @@ async fn main() -> anyhow::Result<()> {
     drop(far);
 
     let (hp, zp) = (free_port(), free_port());
-    let server = spawn_server(hp, zp, true)?;
+    let server = spawn_server(hp, zp, true, None)?;
     let service_zenoh = ZenohOptions::connect(format!("tcp/127.0.0.1:{zp}"));
     let zc = Client::zenoh(&service_zenoh).await?;
     let zcc = Client::zenoh(&ZenohOptions {
@@ -530,7 +545,7 @@ async fn main() -> anyhow::Result<()> {
                 encoding,
                 robots_per_link: args.robots_per_link,
             };
-            let f = fleet::run(n, args.duration, wire, viewers::Viewing::None).await?;
+            let f = fleet::run(n, args.duration, wire, viewers::Viewing::None, false).await?;
             println!(
                 "| {} | {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} s |",
                 f.robots,
@@ -569,9 +584,11 @@ async fn main() -> anyhow::Result<()> {
         holding.insert(encoding.name().into(), largest.into());
     }
     let dashboards = dashboard_fleets(&args).await?;
+    let recorded = recorded_fleets(&args).await?;
     if let Some(path) = &args.json {
         let out = serde_json::json!({
             "watched_round_trips": watched, "dashboard_fleets": dashboards,
+            "recorded_fleets": recorded,
             "zenoh_floor": zf, "zenoh_service": zs,
             "zenoh_compact_floor": zcf, "zenoh_compact_service": zcs,
             "http_floor": hf, "http_service": hs,
@@ -670,7 +687,7 @@ async fn dashboard_fleets(args: &Args) -> anyhow::Result<Vec<fleet::FleetResult>
         viewers::Viewing::List,
         viewers::Viewing::EverySession,
     ] {
-        let f = fleet::run(args.dashboard_fleet, args.duration, wire, viewing).await?;
+        let f = fleet::run(args.dashboard_fleet, args.duration, wire, viewing, false).await?;
         let cpu = |f: &fleet::FleetResult| f.service_cpu_percent.unwrap_or(f64::NAN);
         let extra = runs.first().map_or(0.0, |none| cpu(&f) - cpu(none));
         println!(
@@ -683,6 +700,48 @@ async fn dashboard_fleets(args: &Args) -> anyhow::Result<Vec<fleet::FleetResult>
             f.lost,
             f.late,
             f.viewer_events
+        );
+        runs.push(f);
+    }
+    Ok(runs)
+}
+
+/// The same compact fleet unrecorded and with every session recorded, twice each in turn:
+/// what recording costs the control loop.
+async fn recorded_fleets(args: &Args) -> anyhow::Result<Vec<fleet::FleetResult>> {
+    if args.record_fleet == 0 {
+        return Ok(Vec::new());
+    }
+    let wire = fleet::Wire {
+        express: args.fleet_express,
+        encoding: fleet::Encoding::Compact,
+        robots_per_link: args.robots_per_link,
+    };
+    println!(
+        "\nwhat recording costs: {} robots at 12.5 Hz, compact, {} s each:",
+        args.record_fleet, args.duration
+    );
+    println!("| recorded | steps/s | p50 us | p99 us | lost | late | service CPU |");
+    println!("| --- | --- | --- | --- | --- | --- | --- |");
+    let mut runs = Vec::new();
+    for recorded in [false, true, false, true] {
+        let f = fleet::run(
+            args.record_fleet,
+            args.duration,
+            wire,
+            viewers::Viewing::None,
+            recorded,
+        )
+        .await?;
+        println!(
+            "| {} | {:.0} | {} | {} | {} | {} | {:.1} % |",
+            if recorded { "every session" } else { "no" },
+            f.steps_per_second,
+            f.round_trip.p50_us,
+            f.round_trip.p99_us,
+            f.lost,
+            f.late,
+            f.service_cpu_percent.unwrap_or(f64::NAN)
         );
         runs.push(f);
     }

@@ -19,6 +19,69 @@ use crate::error::ClientError;
 /// Waits between retries of an idempotent call: about 3.5 s in all.
 const BACKOFF_MS: [u64; 5] = [50, 150, 400, 1000, 2000];
 
+/// One server-sent event: its name and its data.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ServerEvent {
+    /// `event:`, `message` when the event names none.
+    pub name: String,
+    /// `data:`, its lines joined.
+    pub data: String,
+}
+
+/// A stream of server-sent events (`GET /v1/sessions/{id}/events`, `GET /v1/events`).
+pub struct EventStream {
+    body: hyper::body::Incoming,
+    buf: Vec<u8>,
+}
+
+/// Longest event read, bytes: a session's events are a few KiB.
+const MAX_EVENT: usize = 16 << 20;
+
+impl EventStream {
+    /// The next event; `None` when the stream has ended.
+    pub async fn next(&mut self) -> Result<Option<ServerEvent>, ClientError> {
+        loop {
+            if let Some(end) = self.buf.windows(2).position(|w| w == b"\n\n") {
+                let block: Vec<u8> = self.buf.drain(..end + 2).collect();
+                if let Some(event) = parse_event(&String::from_utf8_lossy(&block)) {
+                    return Ok(Some(event));
+                }
+                continue;
+            }
+            if self.buf.len() > MAX_EVENT {
+                return Err(ClientError::Protocol("an event larger than 16 MiB".into()));
+            }
+            match self.body.frame().await {
+                None => return Ok(None),
+                Some(Err(e)) => return Err(ClientError::Unreachable(e.to_string())),
+                Some(Ok(frame)) => {
+                    if let Ok(data) = frame.into_data() {
+                        self.buf.extend_from_slice(&data);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// One block of `field: value` lines; comments (keep-alives) give nothing.
+fn parse_event(block: &str) -> Option<ServerEvent> {
+    let (mut name, mut data) = (String::from("message"), Vec::new());
+    for line in block.lines() {
+        let (field, value) = line.split_once(':').unwrap_or((line, ""));
+        let value = value.strip_prefix(' ').unwrap_or(value);
+        match field {
+            "event" => name = value.to_string(),
+            "data" => data.push(value),
+            _ => {}
+        }
+    }
+    (!data.is_empty()).then(|| ServerEvent {
+        name,
+        data: data.join("\n"),
+    })
+}
+
 /// A connection to the service's HTTP door.
 #[derive(Clone)]
 pub struct HttpTransport {
@@ -71,17 +134,41 @@ impl HttpTransport {
                 .await
                 .map_err(|e| ClientError::Unreachable(format!("{}: {e}", self.base)))?;
             let status = response.status();
-            let bytes = response
-                .into_body()
-                .collect()
-                .await
-                .map_err(|e| ClientError::Unreachable(e.to_string()))?
-                .to_bytes();
-            Ok((status, bytes))
+            Ok((status, body_of(response).await?))
         };
         tokio::time::timeout(timeout, exchange)
             .await
             .map_err(|_| ClientError::Timeout(timeout))?
+    }
+
+    /// Opens a stream of server-sent events at `path`.
+    pub async fn events(
+        &self,
+        path: &str,
+        session: Option<&str>,
+    ) -> Result<EventStream, ClientError> {
+        let mut request = Request::builder()
+            .uri(format!("{}{}", self.base, path))
+            .header(header::ACCEPT, "text/event-stream");
+        if let Some(token) = &self.token {
+            request = request.header(header::AUTHORIZATION, format!("Bearer {token}"));
+        }
+        let request = request
+            .body(Full::new(Bytes::new()))
+            .map_err(|e| ClientError::InvalidArgument(e.to_string()))?;
+        let response = tokio::time::timeout(Duration::from_secs(5), self.client.request(request))
+            .await
+            .map_err(|_| ClientError::Timeout(Duration::from_secs(5)))?
+            .map_err(|e| ClientError::Unreachable(format!("{}: {e}", self.base)))?;
+        let status = response.status();
+        if !status.is_success() {
+            let reply = body_of(response).await?;
+            return Err(refusal(status, &reply, session));
+        }
+        Ok(EventStream {
+            body: response.into_body(),
+            buf: Vec::new(),
+        })
     }
 
     /// One call; `Ok(None)` for 204.
@@ -119,12 +206,40 @@ impl HttpTransport {
                 ClientError::Protocol(format!("{e}: {}", String::from_utf8_lossy(&reply)))
             });
         }
-        match serde_json::from_slice::<proto::ErrorBody>(&reply) {
-            Ok(body) => Err(ClientError::from_detail(body.error, session)),
-            Err(_) => Err(ClientError::Protocol(format!(
-                "HTTP {status}: {}",
-                String::from_utf8_lossy(&reply)
-            ))),
+        Err(refusal(status, &reply, session))
+    }
+}
+
+/// A whole response body.
+async fn body_of(response: hyper::Response<hyper::body::Incoming>) -> Result<Bytes, ClientError> {
+    Ok(response
+        .into_body()
+        .collect()
+        .await
+        .map_err(|e| ClientError::Unreachable(e.to_string()))?
+        .to_bytes())
+}
+
+/// The error a refused request reports: the service's error body, or its status.
+fn refusal(status: StatusCode, reply: &[u8], session: Option<&str>) -> ClientError {
+    match serde_json::from_slice::<proto::ErrorBody>(reply) {
+        Ok(body) => ClientError::from_detail(body.error, session),
+        Err(_) => {
+            ClientError::Protocol(format!("HTTP {status}: {}", String::from_utf8_lossy(reply)))
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn events_read_as_the_service_writes_them() {
+        let e = parse_event("event: step\ndata: {\"a\":1}\n\n").unwrap();
+        assert_eq!((e.name.as_str(), e.data.as_str()), ("step", "{\"a\":1}"));
+        let e = parse_event("data:x\ndata: y\n").unwrap();
+        assert_eq!((e.name.as_str(), e.data.as_str()), ("message", "x\ny"));
+        assert_eq!(parse_event(": keep-alive\n\n"), None);
     }
 }

@@ -133,6 +133,20 @@ impl Client {
         })
     }
 
+    /// A session's live events (`session`, `step`, `setpoint`, ...: docs/protocol.md), over
+    /// HTTP; the zenoh door has no streams of its own.
+    pub async fn events(&self, id: &str) -> Result<http::EventStream, ClientError> {
+        match &self.transport {
+            Transport::Http(h) => {
+                h.events(&format!("/v1/sessions/{id}/events"), Some(id))
+                    .await
+            }
+            Transport::Zenoh(_) => Err(ClientError::InvalidArgument(
+                "a session's live events are on the HTTP door (--http)".into(),
+            )),
+        }
+    }
+
     /// The zenoh transport, for what only zenoh has (a robot's liveliness token).
     pub fn zenoh_transport(&self) -> Option<&ZenohTransport> {
         match &self.transport {

@@ -155,3 +155,172 @@ async fn the_cli_over_both_doors() {
     service.shutdown().await.unwrap();
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+fn box_points(shift: f64) -> Vec<Option<[f64; 2]>> {
+    [[-0.05, -0.05], [0.05, -0.05], [0.05, 0.05], [-0.05, 0.05]]
+        .iter()
+        .map(|[x, y]| Some([800.0 * (x + shift) / 0.4 + 320.0, 800.0 * y / 0.4 + 240.0]))
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn servo_record_then_replay_gives_back_the_twists_and_survives_a_cut_file() {
+    let (hp, zp) = (free_port(), free_port());
+    let service = Service::start(&loopback_settings(hp, zp)).await.unwrap();
+    let http = format!("http://127.0.0.1:{hp}");
+    let dir = std::env::temp_dir().join(format!("servo-cli-rec-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let client = servo_client::Client::http(&http, None).unwrap();
+    let mut config = proto::SessionConfig::new(
+        proto::Camera {
+            fx: 800.0,
+            fy: 800.0,
+            cx: 320.0,
+            cy: 240.0,
+        },
+        4,
+    );
+    config.id = Some("rec".into());
+    config.setpoint = Some(box_points(0.0).into_iter().flatten().collect());
+    client.create(&config).await.unwrap();
+
+    // `servo record` joins before the first step and stops after 40.
+    let file = dir.join("rec.mcap");
+    let recorder = {
+        let args = vec![
+            "--http".to_string(),
+            http.clone(),
+            "record".into(),
+            "rec".into(),
+            "--out".into(),
+            file.display().to_string(),
+            "--steps".into(),
+            "40".into(),
+        ];
+        tokio::spawn(servo(args))
+    };
+    let watched = async {
+        for _ in 0..250 {
+            if client.state("rec").await.is_ok() && metric(&http, "servo_viewers").await >= 1.0 {
+                return true;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        false
+    };
+    assert!(watched.await, "the recorder is watching");
+    let mut twists = Vec::new();
+    for seq in 0..40u64 {
+        let m = proto::Measurement {
+            seq,
+            points: box_points(0.02 * (1.0 - seq as f64 / 40.0)),
+            depths: None,
+            velocity: None,
+            stamp_ns: None,
+        };
+        twists.push(
+            client
+                .step("rec", &m, Duration::from_secs(5))
+                .await
+                .unwrap()
+                .twist,
+        );
+    }
+    let out = tokio::time::timeout(Duration::from_secs(20), recorder)
+        .await
+        .expect("the recorder stops after its steps")
+        .unwrap();
+    assert!(out.status.success(), "{out:?}");
+    assert!(
+        text(&out).starts_with("recorded 40 steps of rec"),
+        "{}",
+        text(&out)
+    );
+
+    let replay = |extra: &[&str]| {
+        let mut args = vec!["replay".to_string(), file.display().to_string()];
+        args.extend(extra.iter().map(|s| s.to_string()));
+        servo(args)
+    };
+    let out = replay(&["--plot", dir.join("replay.png").to_str().unwrap()]).await;
+    assert!(out.status.success(), "{out:?}");
+    assert!(
+        text(&out).contains("40 of 40 recorded twists reproduced bit for bit"),
+        "{}",
+        text(&out)
+    );
+    assert!(std::fs::metadata(dir.join("replay.png")).unwrap().len() > 10_000);
+    let out = replay(&["--json"]).await;
+    let lines: Vec<serde_json::Value> = text(&out)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let replayed: Vec<proto::Twist> = lines
+        .iter()
+        .map(|l| serde_json::from_value(l["replayed"]["twist"].clone()).unwrap())
+        .collect();
+    assert_eq!(replayed, twists, "the twists the robot got");
+
+    // Another law gives other twists; a bad override is refused as bad usage.
+    let out = replay(&["--law", "observer", "--set", "sigma=0.3"]).await;
+    assert!(out.status.success(), "{out:?}");
+    assert!(
+        text(&out).contains("with law observer; 0 of 40"),
+        "{}",
+        text(&out)
+    );
+    let out = replay(&["--set", "sigma=9"]).await;
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+
+    // Cut in the middle: refused, naming where; with --partial, what came before.
+    let bytes = std::fs::read(&file).unwrap();
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let cut_args = |partial: bool| {
+        let mut a = vec!["replay".to_string(), cut.display().to_string()];
+        if partial {
+            a.push("--partial".into());
+        }
+        a
+    };
+    let out = servo(cut_args(false)).await;
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(
+        err.contains("is damaged at byte") && err.contains("--partial"),
+        "{err}"
+    );
+    let out = servo(cut_args(true)).await;
+    assert!(out.status.success(), "{out:?}");
+    let summary = text(&out);
+    let n: usize = summary
+        .split(" of ")
+        .nth(1)
+        .and_then(|s| s.split_whitespace().next())
+        .and_then(|s| s.parse().ok())
+        .expect("a count");
+    assert!((10..40).contains(&n), "part of the steps: {summary}");
+    assert!(summary.contains(&format!(
+        "{n} of {n} recorded twists reproduced bit for bit"
+    )));
+    service.shutdown().await.unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The value of a Prometheus sample in `GET /metrics`, or -1.
+async fn metric(http: &str, name: &str) -> f64 {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let addr = http.trim_start_matches("http://");
+    let Ok(mut s) = tokio::net::TcpStream::connect(addr).await else {
+        return -1.0;
+    };
+    let req = format!("GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
+    if s.write_all(req.as_bytes()).await.is_err() {
+        return -1.0;
+    }
+    let mut body = String::new();
+    let _ = s.read_to_string(&mut body).await;
+    body.lines()
+        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
+        .unwrap_or(-1.0)
+}

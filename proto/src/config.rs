@@ -256,6 +256,10 @@ pub struct SessionConfig {
     /// Also speak ROS 2 on rmw_zenoh's keys (docs/ros2.md); off when left out.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ros2: Option<Ros2Config>,
+    /// Record the session to an MCAP file in the service's recording folder
+    /// (docs/recording.md). Default false.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub record: bool,
 }
 
 /// Which rmw_zenoh a ROS 2 peer runs: Humble's has no type hashes in its keys.
@@ -342,6 +346,7 @@ impl SessionConfig {
             history: default_history(),
             setpoint: None,
             ros2: None,
+            record: false,
         }
     }
 }

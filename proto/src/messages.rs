@@ -372,6 +372,25 @@ pub struct SessionInfo {
     /// The last step's result.
     #[serde(default)]
     pub last: Option<StepResult>,
+    /// The session's recording, when it is recorded (`record` in its configuration).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recording: Option<RecordingState>,
+}
+
+/// How a session's recording goes.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct RecordingState {
+    /// The MCAP file, as the service names it.
+    pub path: String,
+    /// Messages written.
+    pub messages: u64,
+    /// Events the recording lost because its writer fell behind (the steps went on).
+    pub dropped: u64,
+    /// Why the recording stopped early (a full disk, say); the session went on without it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    /// Still being written.
+    pub active: bool,
 }
 
 /// One line of `GET /v1/sessions`.
@@ -473,16 +492,19 @@ pub struct SetpointAccepted {
 }
 
 /// A `step` event of `GET /v1/sessions/{id}/events`: what the camera saw and what the
-/// service answered.
+/// service answered, with what a recording needs to replay the step.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct StepEvent {
-    /// The measured points, px, as the measurement gave them; `null` where out of view.
-    #[schema(value_type = Vec<Option<Vec<f64>>>)]
-    pub points: Vec<Option<[f64; 2]>>,
-    /// The depths the measurement carried (m), if it carried any: the truth for a
-    /// simulated robot, a sensor's for a real one.
+    /// When the service received the measurement, ns since the Unix epoch (the service's
+    /// clock).
+    pub received_ns: u64,
+    /// The step came after an interruption (a silence past the watchdog, or the robot's
+    /// liveliness lost): the law did not carry its previous sample over.
     #[serde(default)]
-    pub measured_depths: Option<Vec<Option<f64>>>,
+    pub interrupted: bool,
+    /// The measurement, as the service received it. Its `depths`, when given, are the
+    /// truth for a simulated robot, a sensor's for a real one.
+    pub measurement: Measurement,
     /// The step's result, as the robot received it.
     pub result: StepResult,
 }

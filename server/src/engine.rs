@@ -5,6 +5,7 @@
 //! long enough to clone the session's `Arc`, then locks only its own session. There is no
 //! global lock on the per-measurement path, and sessions never wait on one another.
 
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Instant, SystemTime};
@@ -62,6 +63,8 @@ pub struct Engine {
     next_id: AtomicU64,
     limits: EngineLimits,
     store: Option<StoreWriter>,
+    /// Where sessions with `record = true` are recorded; `None` refuses them.
+    recordings: Option<PathBuf>,
     pub metrics: Metrics,
 }
 
@@ -73,11 +76,13 @@ fn lock(session: &Mutex<Session>) -> MutexGuard<'_, Session> {
 }
 
 impl Engine {
-    /// An engine with the `saved` sessions, writing changes through `store` if there is one.
+    /// An engine with the `saved` sessions, writing changes through `store` if there is one
+    /// and recordings into `recordings`.
     pub fn new(
         limits: EngineLimits,
         saved: Vec<PersistedSession>,
         store: Option<StoreWriter>,
+        recordings: Option<PathBuf>,
     ) -> Result<Self, ServiceError> {
         let engine = Self {
             sessions: DashMap::new(),
@@ -86,6 +91,7 @@ impl Engine {
             next_id: AtomicU64::new(1),
             limits,
             store,
+            recordings,
             metrics: Metrics::default(),
         };
         let restoring = !saved.is_empty();
@@ -95,6 +101,9 @@ impl Engine {
                 Ok(mut session) => {
                     if let Some(estimates) = &saved.inverse_depths {
                         session.restore_estimates(estimates)?;
+                    }
+                    if let Err(e) = engine.start_recording(&mut session) {
+                        tracing::warn!(session = %id, error = %e, "restored session not recorded");
                     }
                     engine.insert(id, session);
                 }
@@ -185,15 +194,48 @@ impl Engine {
         Ok(guard)
     }
 
+    /// A configuration that asks to be recorded needs a folder to record into.
+    fn check_recording(&self, config: &SessionConfig) -> Result<(), ServiceError> {
+        match (config.record, &self.recordings) {
+            (true, None) => Err(ServiceError::InvalidConfig(
+                "`record` is set, but this service records nowhere (no recording folder)".into(),
+            )),
+            _ => Ok(()),
+        }
+    }
+
+    fn start_recording(&self, session: &mut Session) -> Result<(), ServiceError> {
+        match (&self.recordings, session.config().record) {
+            (Some(dir), true) => session.start_recording(dir),
+            _ => Ok(()),
+        }
+    }
+
+    /// Finishes every recording's file with what has happened so far (the service is
+    /// stopping), and waits until they are written.
+    pub fn finish_recordings(&self) {
+        let recordings: Vec<_> = self
+            .all()
+            .iter()
+            .filter_map(|s| lock(s).recording())
+            .collect();
+        recordings.iter().for_each(|r| r.stop());
+        for r in &recordings {
+            if !r.wait() {
+                tracing::warn!(path = %r.state().path, "a recording was not finished in time");
+            }
+        }
+    }
+
     /// Creates a session; 409 if the id is taken.
     pub fn create(&self, config: SessionConfig) -> Result<SessionInfo, ServiceError> {
         let id = self.checked_id(&config)?;
         self.check_points(&config)?;
-        let session = Session::new(id.clone(), config)?;
-        let info = session.info();
+        self.check_recording(&config)?;
+        let mut session = Session::new(id.clone(), config)?;
         // Checked and inserted under the shard's lock, so that two creations of one id
         // cannot both succeed, nor the loser's configuration reach the store.
-        match self.sessions.entry(id.clone()) {
+        let info = match self.sessions.entry(id.clone()) {
             Entry::Occupied(_) => return Err(ServiceError::DuplicateSession(id)),
             Entry::Vacant(_) if self.len() >= self.limits.max_sessions => {
                 return Err(ServiceError::LimitReached(format!(
@@ -202,12 +244,16 @@ impl Engine {
                 )));
             }
             Entry::Vacant(slot) => {
+                // Before any step can reach it, so that the recording misses none.
+                self.start_recording(&mut session)?;
                 self.persist(&session);
+                let info = session.info();
                 slot.insert(Arc::new(Mutex::new(session)));
                 self.count.fetch_add(1, Ordering::Relaxed);
                 self.tell(EngineEvent::Configured { id: id.clone() });
+                info
             }
-        }
+        };
         tracing::info!(session = %id, "session created");
         Ok(info)
     }
@@ -231,12 +277,14 @@ impl Engine {
             return self.create(config);
         };
         self.check_points(&config)?;
+        self.check_recording(&config)?;
         let mut session = self.live(id, &existing)?;
         if config.setpoint.is_none() && config.points == session.config().points {
             config.setpoint = session.config().setpoint.clone();
         }
         let mut replacement = Session::new(id.to_string(), config)?;
         replacement.replace_viewers_of(&mut session);
+        self.start_recording(&mut replacement)?;
         self.persist(&replacement);
         self.tell(EngineEvent::Configured { id: id.to_string() });
         *session = replacement;

@@ -33,6 +33,9 @@ pub enum ServiceError {
     LimitReached(String),
     #[error("storage: {0}")]
     Storage(String),
+    /// A session's recording could not be started (its folder or file).
+    #[error("recording: {0}")]
+    Recording(String),
 }
 
 impl From<ConfigError> for ServiceError {
@@ -55,7 +58,7 @@ impl ServiceError {
                 ErrorCode::InvalidInput
             }
             ServiceError::LimitReached(_) => ErrorCode::LimitReached,
-            ServiceError::Storage(_) => ErrorCode::Internal,
+            ServiceError::Storage(_) | ServiceError::Recording(_) => ErrorCode::Internal,
         }
     }
 

@@ -5,7 +5,8 @@
 //!   between `proto` and the control library.
 //! - [`engine`]: every session, behind the one API both doors call; [`viewers`]: who
 //!   watches a session live.
-//! - [`store`]: sessions kept across restarts (redb).
+//! - [`store`]: sessions kept across restarts (redb); [`recorder`]: sessions recorded to
+//!   MCAP; [`replay`]: a recording run again through a law.
 //! - [`http`], [`zenoh_transport`]: the two doors; [`payload`]: how both read JSON.
 //! - [`metrics`], [`settings`], [`service`]: counting, configuring, running it all.
 
@@ -15,6 +16,8 @@ pub mod error;
 pub mod http;
 pub mod metrics;
 pub mod payload;
+pub mod recorder;
+pub mod replay;
 pub mod service;
 pub mod session;
 pub mod settings;

@@ -37,7 +37,12 @@ impl Service {
             Some(path) => open_store(path).await?,
             None => (Vec::new(), None),
         };
-        let engine = Arc::new(Engine::new(limits, saved, store)?);
+        let engine = Arc::new(Engine::new(
+            limits,
+            saved,
+            store,
+            settings.store.recordings.clone(),
+        )?);
         let (stop, stopped) = watch::channel(false);
         let (http_addr, http) = if settings.http.enabled {
             let (addr, task) = serve_http(&engine, settings, stopped.clone()).await?;
@@ -76,7 +81,8 @@ impl Service {
         })
     }
 
-    /// Stops taking requests, closes zenoh and writes every session to the store.
+    /// Stops taking requests, closes zenoh, writes every session to the store and finishes
+    /// every recording.
     pub async fn shutdown(mut self) -> anyhow::Result<()> {
         let _ = self.stop.send(true);
         if let Some(http) = self.http.take() {
@@ -92,6 +98,7 @@ impl Service {
         let written = tokio::task::spawn_blocking(move || {
             let written = engine.flush(true);
             engine.sync_store();
+            engine.finish_recordings();
             written
         })
         .await?;

@@ -4,6 +4,8 @@
 //! A `Session` knows nothing of transports or of other sessions; the engine owns the map of
 //! them and the locking.
 
+use std::path::Path;
+use std::sync::Arc;
 use std::time::Instant;
 
 use proto::{
@@ -12,6 +14,7 @@ use proto::{
 
 use crate::control::{DepthEstimator, EstimatorOutcome, ServoLaw, ServoState, StepOutput};
 use crate::error::ServiceError;
+use crate::recorder::{self, Recording};
 use crate::viewers::{Receiver, SessionEvent, Viewers};
 use crate::wire::{self, Estimator};
 
@@ -81,6 +84,13 @@ impl HistoryRing {
     }
 }
 
+/// Now, ns since the Unix epoch: the time stamp of what viewers and recordings are told.
+pub(crate) fn unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
 fn depths_of(inverse_depths: &[f64]) -> Vec<Option<f64>> {
     inverse_depths
         .iter()
@@ -114,6 +124,10 @@ pub struct Session {
     interval_s: f64,
     /// Who watches the session live.
     viewers: Viewers,
+    /// Its recording, when its configuration asks for one.
+    recording: Option<Arc<Recording>>,
+    /// Its estimates came from the store, not from the law's initial values.
+    restored: bool,
 }
 
 impl Session {
@@ -139,6 +153,8 @@ impl Session {
             deleted: false,
             interval_s: 0.0,
             viewers: Viewers::default(),
+            recording: None,
+            restored: false,
         })
     }
 
@@ -160,17 +176,10 @@ impl Session {
         let gap = self
             .last_seen
             .is_some_and(|t| now.duration_since(t).as_secs_f64() > self.config.watchdog);
-        let measurement = wire::measurement(m);
-        if gap || self.stale {
-            // Checked first, so that a refused measurement changes nothing at all.
-            if let Err(e) = self.law.check(&self.state, &measurement) {
-                return Err(self.refuse(m, e.into()));
-            }
-            self.state.interrupt();
-        }
-        let out = match self.law.step(&mut self.state, &measurement) {
+        let interrupted = gap || self.stale;
+        let out = match wire::step(&self.law, &mut self.state, m, interrupted) {
             Ok(out) => out,
-            Err(e) => return Err(self.refuse(m, e.into())),
+            Err(e) => return Err(self.refuse(m, interrupted, e)),
         };
         if let Some(t) = self.last_seen {
             let dt = now.duration_since(t).as_secs_f64();
@@ -186,16 +195,7 @@ impl Session {
         if self.state.estimator().is_some() && out.estimator != EstimatorOutcome::NotRun {
             self.dirty = true;
         }
-        let variance = |i| {
-            self.state
-                .estimator()
-                .and_then(|e| e.inverse_depth_variance(i))
-        };
-        let result = wire::step_result(
-            &self.id,
-            &out,
-            wire::depths_and_std(self.state.inverse_depths(), variance),
-        );
+        let result = wire::result_of(&self.id, &out, &self.state);
         self.history.push(
             Record {
                 seq: out.sequence,
@@ -210,13 +210,18 @@ impl Session {
         self.last_inverse_depths
             .copy_from_slice(self.state.inverse_depths());
         for (i, v) in self.last_variances.iter_mut().enumerate() {
-            *v = variance(i).unwrap_or(f64::NAN);
+            *v = self
+                .state
+                .estimator()
+                .and_then(|e| e.inverse_depth_variance(i))
+                .unwrap_or(f64::NAN);
         }
         if self.viewers.watched() {
             self.viewers
                 .send(SessionEvent::Step(Box::new(proto::StepEvent {
-                    points: m.points.clone(),
-                    measured_depths: m.depths.clone(),
+                    received_ns: unix_ns(),
+                    interrupted,
+                    measurement: m.clone(),
                     result: result.clone(),
                 })));
         }
@@ -224,13 +229,19 @@ impl Session {
     }
 
     /// Counts a refused measurement, and shows it to the viewers as the robot gets it.
-    fn refuse(&mut self, m: &proto::Measurement, e: ServiceError) -> ServiceError {
+    fn refuse(
+        &mut self,
+        m: &proto::Measurement,
+        interrupted: bool,
+        e: ServiceError,
+    ) -> ServiceError {
         self.rejected += 1;
         if self.viewers.watched() {
             self.viewers
                 .send(SessionEvent::Step(Box::new(proto::StepEvent {
-                    points: m.points.clone(),
-                    measured_depths: m.depths.clone(),
+                    received_ns: unix_ns(),
+                    interrupted,
+                    measurement: m.clone(),
                     result: StepResult::rejected(self.id.clone(), Some(m.seq), e.detail()),
                 })));
         }
@@ -289,6 +300,7 @@ impl Session {
     pub fn restore_estimates(&mut self, inverse_depths: &[f64]) -> Result<(), ServiceError> {
         if let Some(e) = self.state.estimator_mut() {
             e.restore(inverse_depths)?;
+            self.restored = true;
         }
         Ok(())
     }
@@ -304,6 +316,23 @@ impl Session {
     /// so that no event falls between them.
     pub fn watch(&mut self) -> (SessionInfo, Receiver) {
         (self.info(), self.viewers.subscribe())
+    }
+
+    /// Starts recording the session to a new file in `dir`, from its state now.
+    pub fn start_recording(&mut self, dir: &Path) -> Result<(), ServiceError> {
+        let (info, events) = self.watch();
+        let estimates = self
+            .state
+            .estimator()
+            .filter(|_| self.steps > 0 || self.restored)
+            .map(|e| (e.inverse_depths(), self.steps));
+        self.recording = Some(recorder::start(dir, &info, estimates, events)?);
+        Ok(())
+    }
+
+    /// The session's recording, if it is recorded.
+    pub fn recording(&self) -> Option<Arc<Recording>> {
+        self.recording.clone()
     }
 
     /// Takes over the viewers of the session this one replaces, and tells them.
@@ -335,6 +364,7 @@ impl Session {
                 let depths = wire::depths_and_std(&self.last_inverse_depths, variance);
                 wire::step_result(&self.id, &o, depths)
             }),
+            recording: self.recording.as_ref().map(|r| r.state()),
         }
     }
 

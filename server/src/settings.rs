@@ -126,6 +126,9 @@ pub struct StoreSettings {
     pub path: Option<PathBuf>,
     /// How often changed depth estimates are written, s. Default 1.
     pub flush_interval: f64,
+    /// The folder that recordings of sessions with `record = true` go to; `None` refuses
+    /// such sessions. Default `servo-data/recordings`.
+    pub recordings: Option<PathBuf>,
 }
 
 impl Default for StoreSettings {
@@ -133,6 +136,7 @@ impl Default for StoreSettings {
         Self {
             path: Some(PathBuf::from("servo-data/sessions.redb")),
             flush_interval: 1.0,
+            recordings: Some(PathBuf::from("servo-data/recordings")),
         }
     }
 }
@@ -216,6 +220,9 @@ pub struct Args {
     /// How often changed depth estimates are written to the store, s.
     #[arg(long, env = "SERVO_FLUSH_INTERVAL")]
     pub flush_interval: Option<f64>,
+    /// The folder for recordings of sessions with `record = true`.
+    #[arg(long, env = "SERVO_RECORDINGS")]
+    pub recordings: Option<PathBuf>,
     #[arg(long, env = "SERVO_MAX_SESSIONS")]
     pub max_sessions: Option<usize>,
     #[arg(long, env = "SERVO_MAX_POINTS")]
@@ -281,6 +288,9 @@ impl Args {
         }
         if let Some(v) = self.flush_interval {
             s.store.flush_interval = v;
+        }
+        if let Some(v) = &self.recordings {
+            s.store.recordings = Some(v.clone());
         }
         if let Some(v) = self.max_sessions {
             s.limits.max_sessions = v;

@@ -34,6 +34,8 @@ pub enum SessionEvent {
 #[derive(Debug)]
 pub struct Published {
     pub event: SessionEvent,
+    /// When it happened, ns since the Unix epoch.
+    pub at_ns: u64,
     encoded: OnceLock<String>,
 }
 
@@ -70,6 +72,7 @@ impl Viewers {
             && ring
                 .send(Arc::new(Published {
                     event,
+                    at_ns: crate::session::unix_ns(),
                     encoded: OnceLock::new(),
                 }))
                 .is_err()
@@ -110,6 +113,18 @@ impl Receiver {
                 }
             }
             Err(broadcast::error::RecvError::Closed) => Next::Closed,
+        }
+    }
+
+    /// The next event if there is one already, skipping only what was lost: for a
+    /// recorder, which wants every event it can get. Looking never registers a waker, so
+    /// a session's step wakes nobody on its account.
+    pub fn try_next_exact(&mut self) -> Option<Next> {
+        match self.ring.try_recv() {
+            Ok(event) => Some(Next::Event(event)),
+            Err(broadcast::error::TryRecvError::Lagged(skipped)) => Some(Next::Lagged { skipped }),
+            Err(broadcast::error::TryRecvError::Closed) => Some(Next::Closed),
+            Err(broadcast::error::TryRecvError::Empty) => None,
         }
     }
 

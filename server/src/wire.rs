@@ -8,9 +8,9 @@ use proto::{EstimatorStatus, ImageError, LawConfig, SessionConfig, StepResult, S
 
 pub use crate::control::Estimator;
 use crate::control::{
-    self, AdaptationConfig, CameraTwist, DepthObserver, EstimatorOutcome, Intrinsics, Law, LowPass,
-    NonlinearDepthAdaptation, ObserverConfig, ServoConfig, ServoLaw, ServoState,
-    SingularityThresholds, Status, StepOutput, VelocityLimits,
+    self, AdaptationConfig, CameraTwist, DepthEstimator, DepthObserver, EstimatorOutcome,
+    Intrinsics, Law, LowPass, NonlinearDepthAdaptation, ObserverConfig, ServoConfig, ServoLaw,
+    ServoState, SingularityThresholds, Status, StepOutput, VelocityLimits,
 };
 use crate::error::ServiceError;
 
@@ -160,6 +160,29 @@ pub fn measurement(m: &proto::Measurement) -> control::Observation<'_> {
             angular: v.angular.into(),
         }),
     }
+}
+
+/// One step of the law as a session takes it. After an `interrupted` period the state
+/// forgets its previous sample, but only once the measurement is known to be good, so that
+/// a refused measurement changes nothing at all.
+pub fn step(
+    law: &ServoLaw,
+    state: &mut ServoState<Estimator>,
+    m: &proto::Measurement,
+    interrupted: bool,
+) -> Result<StepOutput, ServiceError> {
+    let observation = measurement(m);
+    if interrupted {
+        law.check(state, &observation)?;
+        state.interrupt();
+    }
+    Ok(law.step(state, &observation)?)
+}
+
+/// The wire result of a step of session `id`, with the depths (and deviations) it left.
+pub fn result_of(id: &str, out: &StepOutput, state: &ServoState<Estimator>) -> StepResult {
+    let variance = |i| state.estimator().and_then(|e| e.inverse_depth_variance(i));
+    step_result(id, out, depths_and_std(state.inverse_depths(), variance))
 }
 
 /// Each point's depth and its standard deviation (m) from inverse depths and, for an

@@ -45,6 +45,7 @@ fn a_disk_that_does_not_answer_delays_no_step() {
         EngineLimits::default(),
         Vec::new(),
         Some(StoreWriter::start(disk).unwrap()),
+        None,
     )
     .unwrap();
     // The writer is now stuck in the first commit, and stays stuck until the gate opens. The

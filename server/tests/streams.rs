@@ -133,7 +133,9 @@ async fn a_viewer_that_keeps_up_gets_every_event_in_order() {
         assert_eq!(name, "step", "{e}");
         let event: proto::StepEvent = serde_json::from_value(e).unwrap();
         assert_eq!(event.result.seq, Some(m.seq), "in order, none missing");
-        assert_eq!(event.points, m.points);
+        assert_eq!(&event.measurement, m, "the measurement as sent");
+        assert!(!event.interrupted);
+        assert!(event.received_ns > 0);
         assert_eq!(event.result.twist, reply.twist, "the twist the robot got");
     }
     let (name, e) = sse.next().await.unwrap();
@@ -145,7 +147,7 @@ async fn a_viewer_that_keeps_up_gets_every_event_in_order() {
         refused.result.error.map(|e| e.code),
         Some(proto::ErrorCode::InvalidInput)
     );
-    assert_eq!(refused.points.len(), 3);
+    assert_eq!(refused.measurement.points.len(), 3);
     let (name, e) = sse.next().await.unwrap();
     assert_eq!(name, "setpoint");
     let setpoint: proto::Setpoint = serde_json::from_value(e).unwrap();

@@ -464,7 +464,7 @@ impl Evaluation {
     /// The picture: the distribution of steps to converge per law (cumulative), and the
     /// median final depth error per law.
     pub fn plot(&self, path: &Path) -> Result<(), String> {
-        crate::plot::register_font();
+        servo_record::plot::register_font();
         let root = BitMapBackend::new(path, (1200, 520)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| e.to_string())?;
         let (left, right) = root.split_horizontally(700);

@@ -258,10 +258,13 @@ async fn main() -> anyhow::Result<()> {
         args.out.join(format!("{}-summary.json", scenario.name)),
         serde_json::to_vec_pretty(&outcome.summary)?,
     )?;
+    let mcap_path = args.out.join(format!("{}.mcap", scenario.name));
+    run::write_recording(&mcap_path, &scenario.session_config(&id)?, &outcome)?;
     let stem = format!("{}-fig2", scenario.name);
     sim_robot::plot::write(&args.out, &stem, &scenario.description, &outcome.records)?;
     println!("{}", outcome.summary.line());
     println!("log: {}", log_path.display());
+    println!("recording: {}", mcap_path.display());
     println!(
         "picture: {}",
         args.out.join(format!("{stem}.png")).display()

@@ -111,10 +111,27 @@ impl Summary {
 
 pub struct Outcome {
     pub records: Vec<StepRecord>,
+    /// What went to the service and came back, for the recording (`record`).
+    pub exchanges: Vec<Exchange>,
+    /// When the run began, ns since the Unix epoch.
+    pub started_ns: u64,
     pub summary: Summary,
 }
 
 /// Runs `scenario` as session `id` through `client`.
+/// One measurement as sent and its answer (`None` when none came in time).
+#[derive(Debug, Clone)]
+pub struct Exchange {
+    pub measurement: proto::Measurement,
+    pub result: Option<proto::StepResult>,
+}
+
+fn unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
 pub async fn run(
     client: &Client,
     id: &str,
@@ -139,6 +156,8 @@ pub async fn run(
     let delay_steps = ((scenario.robot.actuation_delay * 1000.0).round() as usize).min(INNER);
     let frames = (scenario.duration / PERIOD).round() as u64;
     let mut records = Vec::with_capacity(frames as usize);
+    let mut exchanges = Vec::with_capacity(frames as usize);
+    let started_ns = unix_ns();
     let (mut timeouts, mut rejected, mut velocity_limit_hits) = (0u64, 0u64, 0u64);
     let mut peak = [0.0f64; 6];
     let mut applied = proto::Twist::ZERO;
@@ -175,7 +194,20 @@ pub async fn run(
             velocity: measured_velocity,
             stamp_ns: None,
         };
-        let (next, status, estimated) = match client.step(id, &m, timeout).await {
+        let answer = client.step(id, &m, timeout).await;
+        exchanges.push(Exchange {
+            measurement: m,
+            result: match &answer {
+                Ok(r) => Some(r.clone()),
+                Err(ClientError::Timeout(_) | ClientError::Unreachable(_)) => None,
+                Err(e) => Some(proto::StepResult::rejected(
+                    id,
+                    Some(seq),
+                    proto::ErrorDetail::new(proto::ErrorCode::Unknown, e.to_string()),
+                )),
+            },
+        });
+        let (next, status, estimated) = match answer {
             Ok(r) => {
                 if stopped {
                     tracing::info!(seq, "twists are back: moving again");
@@ -266,7 +298,12 @@ pub async fn run(
         rejected,
         &frame_times,
     );
-    Ok(Outcome { records, summary })
+    Ok(Outcome {
+        records,
+        exchanges,
+        started_ns,
+        summary,
+    })
 }
 
 /// Per point `p - p_d`, px (`None` when not visible).
@@ -347,4 +384,35 @@ fn summarise(
         rejected,
         period_jitter,
     }
+}
+
+/// Writes the run as a recording ([`servo_record`]): the session's channels as the robot
+/// saw them (log time: the simulation's, from when the run began), and `/sim/truth` with
+/// the arm's joints and the true depths at each frame.
+pub fn write_recording(
+    path: &std::path::Path,
+    config: &proto::SessionConfig,
+    outcome: &Outcome,
+) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let file =
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let start = outcome.started_ns;
+    let mut w = servo_record::Writer::new(std::io::BufWriter::new(file), config, start)?;
+    for (x, r) in outcome.exchanges.iter().zip(&outcome.records) {
+        // The simulation's clock, which `--fast` runs faster than the wall's.
+        let t = start + (r.t * 1e9).round() as u64;
+        w.measurement(t, &x.measurement, false)?;
+        if let Some(result) = &x.result {
+            w.result(t, result, x.measurement.stamp_ns)?;
+        }
+        let truth = servo_record::Truth {
+            seq: r.seq,
+            joints: r.q.to_vec(),
+            depths: r.true_depths.iter().map(|z| Some(*z)).collect(),
+        };
+        w.truth(t, &truth)?;
+    }
+    w.finish()?;
+    Ok(())
 }

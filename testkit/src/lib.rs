@@ -19,13 +19,15 @@ pub fn free_port() -> u16 {
 }
 
 /// A service's settings for a test: HTTP on `127.0.0.1:http_port` (0 for any port), zenoh
-/// listening on `tcp/127.0.0.1:zenoh_port` with multicast scouting off, no store.
+/// listening on `tcp/127.0.0.1:zenoh_port` with multicast scouting off, no store and no
+/// recording folder.
 pub fn loopback_settings(http_port: u16, zenoh_port: u16) -> Settings {
     let mut settings = Settings::default();
     settings.http.listen = ([127, 0, 0, 1], http_port).into();
     settings.zenoh.listen = vec![zenoh_endpoint(zenoh_port)];
     settings.zenoh.multicast_scouting = false;
     settings.store.path = None;
+    settings.store.recordings = None;
     settings
 }
 

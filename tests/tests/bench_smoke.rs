@@ -78,5 +78,17 @@ fn servo_bench_quick_runs_and_reports() {
     for f in &dashboards[1..] {
         assert!(f["viewer_events"].as_u64().unwrap() > 0, "{f}");
     }
+    // The recorded fleets alternate unrecorded and recorded runs, and the recorded ones wrote.
+    let recorded = report["recorded_fleets"].as_array().unwrap();
+    let flags: Vec<bool> = recorded
+        .iter()
+        .map(|f| f["recorded"].as_bool().unwrap())
+        .collect();
+    assert_eq!(flags, [false, true, false, true], "{report}");
+    for f in recorded {
+        let bytes = f["recorded_bytes"].as_u64().unwrap();
+        assert_eq!(bytes > 0, f["recorded"] == true, "{f}");
+        assert_eq!(f["lost"], 0, "{f}");
+    }
     let _ = std::fs::remove_dir_all(dir);
 }

@@ -9,6 +9,8 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
 
+mod record;
+
 use clap::{Parser, Subcommand};
 use proto::{SessionConfig, SessionInfo, Setpoint, StepResult};
 use servo_client::{Client, ClientError, ZenohOptions};
@@ -80,6 +82,35 @@ enum Command {
         /// Over HTTP, how often to look, ms.
         #[arg(long, default_value_t = 80)]
         poll_ms: u64,
+    },
+    /// Record a running session to an MCAP file until Ctrl-C (over HTTP).
+    Record {
+        id: String,
+        #[arg(long)]
+        out: PathBuf,
+        /// Stop after this many steps.
+        #[arg(long)]
+        steps: Option<u64>,
+    },
+    /// Run a recording through its law, or another, beside what was recorded.
+    Replay {
+        file: PathBuf,
+        /// Another law (`known_depth`, `adaptive`, `observer`, `fixed_depth`), with its
+        /// defaults.
+        #[arg(long)]
+        law: Option<String>,
+        /// A field of the configuration, `key=value` (dotted: `law.gamma=0.5`).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+        /// Draw the recorded and the replayed run into this PNG.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// Replay what comes before the damage of a damaged file.
+        #[arg(long)]
+        partial: bool,
+        /// A line every this many steps.
+        #[arg(long, default_value_t = 25)]
+        every: usize,
     },
 }
 
@@ -197,6 +228,34 @@ fn view(r: &StepResult) {
 }
 
 async fn run(cli: Cli) -> Result<(), Failure> {
+    if let Command::Replay {
+        file,
+        law,
+        sets,
+        plot,
+        partial,
+        every,
+    } = &cli.command
+    {
+        // In process: no service needed.
+        let recording = record::read(file, *partial)?;
+        let replay = record::replay(&recording, law.as_deref(), sets)?;
+        if cli.json {
+            for s in &replay.steps {
+                let line = serde_json::json!({
+                    "seq": s.seq, "recorded": s.recorded, "replayed": s.replayed,
+                    "same_twist": s.same_twist(),
+                });
+                println!("{line}");
+            }
+        } else {
+            record::print(&replay, *every);
+        }
+        if let Some(out) = plot {
+            record::plot(&replay, out)?;
+        }
+        return Ok(());
+    }
     let client = match &cli.zenoh {
         Some(endpoint) => {
             let mut options = ZenohOptions::connect(endpoint.clone());
@@ -301,6 +360,26 @@ async fn command(cli: &Cli, client: &Client) -> Result<(), Failure> {
                 }
             }
         }
+        Command::Record { id, out, steps } => {
+            let done = record::record(client, id, out, *steps).await?;
+            let summary = format!(
+                "recorded {} steps of {id} to {} ({} messages, {} lost), until {}",
+                done.steps,
+                out.display(),
+                done.messages,
+                done.dropped,
+                done.why
+            );
+            if cli.json {
+                print_json(&serde_json::json!({
+                    "session": id, "out": out, "steps": done.steps,
+                    "messages": done.messages, "dropped": done.dropped,
+                }));
+            } else {
+                println!("{summary}");
+            }
+        }
+        Command::Replay { .. } => unreachable!("replayed without a client"),
         Command::Watch { id, count, poll_ms } => {
             client.state(id).await?;
             let mut stream = client

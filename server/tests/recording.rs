@@ -1,0 +1,242 @@
+//! Recording a session to MCAP, end to end: a session with `record = true` servoed through
+//! both doors, its file read back and replayed.
+
+mod support;
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use proto::ros2::cdr::TwistStamped;
+use servo_record::{Entry, layout};
+use servo_server::replay;
+use servo_server::session::Session;
+use support::{STEP_TIMEOUT, config, eventually, measurement, start, zenoh_client};
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("servo-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn only_file(dir: &Path) -> PathBuf {
+    let files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    files[0].clone()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_recorded_session_reads_back_as_the_doors_saw_it_and_replays_bit_for_bit() {
+    let dir = temp_dir("recording");
+    let running = start(|s| s.store.recordings = Some(dir.clone())).await;
+    let http = servo_client::Client::http(&running.http, None).unwrap();
+    let zenoh = zenoh_client(&running.zenoh).await;
+
+    let mut c = config("rec");
+    c.record = true;
+    c.watchdog = 0.2;
+    c.law = serde_json::from_str(r#"{"kind": "adaptive"}"#).unwrap();
+    let info = http.create(&c).await.unwrap();
+    let state = info.recording.expect("the session says it is recorded");
+    assert!(state.active && state.path.ends_with(".mcap"), "{state:?}");
+
+    // Through both doors, with a silence past the watchdog, a refused measurement, a new
+    // set-point and a reset among the steps.
+    const STEPS: u64 = 60;
+    let mut sent = Vec::new();
+    for seq in 0..STEPS {
+        if seq == 20 {
+            tokio::time::sleep(Duration::from_millis(350)).await;
+        }
+        if seq == 30 {
+            let points = support::scene(0.002);
+            http.set_setpoint("rec", &proto::Setpoint { points })
+                .await
+                .unwrap();
+        }
+        if seq == 40 {
+            http.reset("rec").await.unwrap();
+        }
+        let m = measurement(seq, 0.01 * (1.0 - seq as f64 / STEPS as f64));
+        let door = if seq % 2 == 0 { &zenoh } else { &http };
+        let reply = door.step("rec", &m, STEP_TIMEOUT).await.unwrap();
+        sent.push((m, Some(reply)));
+    }
+    let mut bad = measurement(STEPS, 0.0);
+    bad.points.truncate(3);
+    assert!(http.step("rec", &bad, STEP_TIMEOUT).await.is_err());
+    sent.push((bad, None));
+
+    let written = eventually(Duration::from_secs(5), async || {
+        let r = http.state("rec").await.unwrap().recording.unwrap();
+        // config, (61 measurements, results and twists), one interruption, set-point, reset
+        r.messages == 1 + 3 * (STEPS + 1) + 1 + 1 + 1
+    })
+    .await;
+    assert!(written, "{:?}", http.state("rec").await.unwrap().recording);
+    http.delete("rec").await.unwrap();
+    let file = only_file(&dir);
+    let mut bytes = Vec::new();
+    let complete = eventually(Duration::from_secs(5), async || {
+        bytes = std::fs::read(&file).unwrap();
+        servo_record::read(&bytes).is_ok()
+    })
+    .await;
+    assert!(complete, "the file is finished once the session is deleted");
+    let recording = servo_record::read(&bytes).unwrap();
+
+    // Every channel, with its schema.
+    let channels: Vec<(&str, &str)> = recording
+        .channels
+        .iter()
+        .map(|(t, s)| (t.as_str(), s.as_str()))
+        .collect();
+    for expected in [
+        (layout::CONFIG, "SessionConfig"),
+        (layout::MEASUREMENT, "Measurement"),
+        (layout::RESULT, "StepResult"),
+        (layout::TWIST, "geometry_msgs/msg/TwistStamped"),
+        (layout::SETPOINT, "Setpoint"),
+        (layout::RESET, "Reset"),
+        (layout::INTERRUPTION, "Interruption"),
+    ] {
+        assert!(channels.contains(&expected), "{expected:?} in {channels:?}");
+    }
+    // The same file through the mcap crate's own reader: every message on its channel,
+    // with its schema, as many as the doors saw.
+    let mut per_topic = std::collections::HashMap::<String, usize>::new();
+    for message in mcap::MessageStream::new(&bytes).unwrap() {
+        let message = message.unwrap();
+        assert!(
+            message.channel.schema.is_some(),
+            "{}",
+            message.channel.topic
+        );
+        *per_topic.entry(message.channel.topic.clone()).or_default() += 1;
+    }
+    for topic in [layout::MEASUREMENT, layout::RESULT, layout::TWIST] {
+        assert_eq!(per_topic[topic], sent.len(), "{topic}");
+    }
+    for topic in [
+        layout::CONFIG,
+        layout::SETPOINT,
+        layout::RESET,
+        layout::INTERRUPTION,
+    ] {
+        assert_eq!(per_topic[topic], 1, "{topic}");
+    }
+    assert_eq!(recording.config.id.as_deref(), Some("rec"));
+    assert!(recording.config.record);
+
+    // What the doors saw, in order: every measurement as sent, every result as returned.
+    let measurements: Vec<&proto::Measurement> = recording.measurements().collect();
+    let results: Vec<&proto::StepResult> = recording.results().collect();
+    assert_eq!(measurements.len(), sent.len());
+    assert_eq!(results.len(), sent.len());
+    for ((m, reply), (got_m, got_r)) in sent.iter().zip(measurements.iter().zip(&results)) {
+        assert_eq!(*got_m, m);
+        match reply {
+            Some(reply) => assert_eq!(*got_r, reply),
+            None => assert_eq!(got_r.status, proto::StepStatus::Rejected),
+        }
+    }
+    let twists: Vec<&TwistStamped> = recording.twists().collect();
+    assert_eq!(twists.len(), sent.len());
+    for (t, r) in twists.iter().zip(&results) {
+        assert_eq!(t.twist, r.twist);
+    }
+    let interrupted: Vec<u64> = recording
+        .entries
+        .iter()
+        .filter_map(|l| match l.entry {
+            Entry::Interruption(seq) => Some(seq),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(interrupted, [20], "the silence before step 20");
+    let mut times = recording.entries.iter().map(|l| l.log_time);
+    let mut last = recording.start_ns;
+    assert!(
+        times.all(|t| std::mem::replace(&mut last, t) <= t),
+        "log times in order"
+    );
+
+    // Replayed with the recorded configuration: the same twists, to the bit.
+    let same = replay::replay(&recording, &recording.config).unwrap();
+    assert_eq!(same.steps.len(), sent.len());
+    for s in &same.steps {
+        assert!(s.same_twist(), "step {}: {:?}", s.seq, s.replayed.twist);
+        assert_eq!(Some(&s.replayed), s.recorded.as_ref());
+    }
+
+    // With another law: what that law gives a session fed the same inputs at the same times
+    // (its own watchdog finds the silence).
+    let observer = replay::with_overrides(&recording.config, Some("observer"), &[]).unwrap();
+    let other = replay::replay(&recording, &observer).unwrap();
+    let mut direct = Session::new("rec".into(), observer.clone()).unwrap();
+    let t0 = Instant::now();
+    let mut expected = Vec::new();
+    for logged in &recording.entries {
+        let now = t0 + Duration::from_nanos(logged.log_time - recording.start_ns);
+        match &logged.entry {
+            Entry::Measurement(m) => expected.push(match direct.step(m, now) {
+                Ok(r) => r.twist,
+                Err(_) => proto::Twist::ZERO,
+            }),
+            Entry::Setpoint(p) => direct.set_setpoint(p).unwrap(),
+            Entry::Reset => direct.reset(),
+            _ => {}
+        }
+    }
+    let replayed: Vec<proto::Twist> = other.steps.iter().map(|s| s.replayed.twist).collect();
+    assert_eq!(replayed, expected);
+    assert_ne!(
+        replayed[5], same.steps[5].replayed.twist,
+        "another law, another answer"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_session_that_cannot_be_recorded_is_refused_saying_why() {
+    // Without a folder, `record` is refused up front, saying why.
+    let running = start(|_| {}).await;
+    let http = servo_client::Client::http(&running.http, None).unwrap();
+    let mut c = config("nowhere");
+    c.record = true;
+    let e = http.create(&c).await.unwrap_err().to_string();
+    assert!(e.contains("records nowhere"), "{e}");
+
+    // A folder that cannot be made: creation fails with the path, nothing is left behind.
+    let blocker = temp_dir("blocked");
+    std::fs::write(&blocker, b"a file, not a folder").unwrap();
+    let running = start(|s| s.store.recordings = Some(blocker.join("sub"))).await;
+    let http = servo_client::Client::http(&running.http, None).unwrap();
+    let e = http.create(&c).await.unwrap_err().to_string();
+    assert!(e.contains("cannot create"), "{e}");
+    assert!(http.state("nowhere").await.is_err());
+    let _ = std::fs::remove_file(&blocker);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_service_that_stops_finishes_its_recordings() {
+    let dir = temp_dir("stopping");
+    let running = start(|s| s.store.recordings = Some(dir.clone())).await;
+    let http = servo_client::Client::http(&running.http, None).unwrap();
+    let mut c = config("kept");
+    c.record = true;
+    http.create(&c).await.unwrap();
+    for seq in 0..15 {
+        let m = measurement(seq, 0.01);
+        http.step("kept", &m, STEP_TIMEOUT).await.unwrap();
+    }
+    running.service.shutdown().await.unwrap();
+    // At once: the shutdown waited for the file.
+    let recording = servo_record::read(&std::fs::read(only_file(&dir)).unwrap())
+        .expect("a whole file, footer and all");
+    assert_eq!(recording.measurements().count(), 15);
+    assert_eq!(recording.results().count(), 15);
+    let _ = std::fs::remove_dir_all(&dir);
+}
