@@ -474,4 +474,40 @@ mod tests {
         assert_eq!(e.offset, 8);
         assert!(e.reason.contains("cut short"), "{e}");
     }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(2000))]
+
+        /// Any bytes: an answer, never a panic, and a damage that lies inside the file.
+        #[test]
+        fn arbitrary_bytes_are_read_or_refused(bytes in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..512)) {
+            if let Err(d) = read(&bytes) {
+                proptest::prop_assert!(d.error.offset as usize <= bytes.len());
+            }
+        }
+
+        /// A real file with bytes changed anywhere: read or refused, never a panic, and
+        /// never more messages than the file holds.
+        #[test]
+        fn a_mutated_file_is_read_or_refused(
+            changes in proptest::collection::vec((proptest::prelude::any::<proptest::sample::Index>(), proptest::prelude::any::<u8>()), 1..8)
+        ) {
+            let whole = file(4);
+            let full = read(&whole).unwrap();
+            let mut bytes = whole.clone();
+            for (at, value) in &changes {
+                let at = at.index(bytes.len());
+                bytes[at] = *value;
+            }
+            match read(&bytes) {
+                Ok(r) => proptest::prop_assert!(r.entries.len() <= full.entries.len()),
+                Err(d) => {
+                    proptest::prop_assert!(d.error.offset as usize <= bytes.len());
+                    if let Some(before) = d.before {
+                        proptest::prop_assert!(before.entries.len() <= full.entries.len());
+                    }
+                }
+            }
+        }
+    }
 }

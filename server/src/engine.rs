@@ -17,6 +17,7 @@ use proto::{HistoryEntry, SessionConfig, SessionInfo, SessionSummary, StepResult
 
 use crate::error::ServiceError;
 use crate::metrics::Metrics;
+use crate::recorder::{self, Prepared};
 use crate::session::Session;
 use crate::store::{Change, PersistedSession, StoreWriter};
 use crate::viewers;
@@ -102,8 +103,12 @@ impl Engine {
                     if let Some(estimates) = &saved.inverse_depths {
                         session.restore_estimates(estimates)?;
                     }
-                    if let Err(e) = engine.start_recording(&mut session) {
-                        tracing::warn!(session = %id, error = %e, "restored session not recorded");
+                    match engine.prepare_recording(&session) {
+                        Ok(Some(prepared)) => session.start_recording(prepared),
+                        Ok(None) => {}
+                        Err(e) => {
+                            tracing::warn!(session = %id, error = %e, "restored session not recorded")
+                        }
                     }
                     engine.insert(id, session);
                 }
@@ -194,20 +199,16 @@ impl Engine {
         Ok(guard)
     }
 
-    /// A configuration that asks to be recorded needs a folder to record into.
-    fn check_recording(&self, config: &SessionConfig) -> Result<(), ServiceError> {
-        match (config.record, &self.recordings) {
-            (true, None) => Err(ServiceError::InvalidConfig(
+    /// The recording a session's configuration asks for, its file made: before anything
+    /// changes, since this can fail. A configuration that asks to be recorded needs a
+    /// folder to record into.
+    fn prepare_recording(&self, session: &Session) -> Result<Option<Prepared>, ServiceError> {
+        match (&self.recordings, session.config().record) {
+            (_, false) => Ok(None),
+            (None, true) => Err(ServiceError::InvalidConfig(
                 "`record` is set, but this service records nowhere (no recording folder)".into(),
             )),
-            _ => Ok(()),
-        }
-    }
-
-    fn start_recording(&self, session: &mut Session) -> Result<(), ServiceError> {
-        match (&self.recordings, session.config().record) {
-            (Some(dir), true) => session.start_recording(dir),
-            _ => Ok(()),
+            (Some(dir), true) => recorder::prepare(dir, session.id(), session.config()).map(Some),
         }
     }
 
@@ -231,8 +232,8 @@ impl Engine {
     pub fn create(&self, config: SessionConfig) -> Result<SessionInfo, ServiceError> {
         let id = self.checked_id(&config)?;
         self.check_points(&config)?;
-        self.check_recording(&config)?;
         let mut session = Session::new(id.clone(), config)?;
+        let recording = self.prepare_recording(&session)?;
         // Checked and inserted under the shard's lock, so that two creations of one id
         // cannot both succeed, nor the loser's configuration reach the store.
         let info = match self.sessions.entry(id.clone()) {
@@ -245,7 +246,9 @@ impl Engine {
             }
             Entry::Vacant(slot) => {
                 // Before any step can reach it, so that the recording misses none.
-                self.start_recording(&mut session)?;
+                if let Some(prepared) = recording {
+                    session.start_recording(prepared);
+                }
                 self.persist(&session);
                 let info = session.info();
                 slot.insert(Arc::new(Mutex::new(session)));
@@ -277,14 +280,16 @@ impl Engine {
             return self.create(config);
         };
         self.check_points(&config)?;
-        self.check_recording(&config)?;
         let mut session = self.live(id, &existing)?;
         if config.setpoint.is_none() && config.points == session.config().points {
             config.setpoint = session.config().setpoint.clone();
         }
         let mut replacement = Session::new(id.to_string(), config)?;
+        let recording = self.prepare_recording(&replacement)?;
         replacement.replace_viewers_of(&mut session);
-        self.start_recording(&mut replacement)?;
+        if let Some(prepared) = recording {
+            replacement.start_recording(prepared);
+        }
         self.persist(&replacement);
         self.tell(EngineEvent::Configured { id: id.to_string() });
         *session = replacement;

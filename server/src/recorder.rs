@@ -16,7 +16,7 @@ use std::sync::mpsc;
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
-use proto::{RecordingState, SessionInfo};
+use proto::{RecordingState, SessionConfig};
 use servo_record::{WriteError, Writer};
 
 use crate::error::ServiceError;
@@ -112,50 +112,106 @@ fn file_name(dir: &Path, id: &str) -> PathBuf {
     path
 }
 
-/// Starts recording the session that `info` and `events` were taken from (together, so
-/// that nothing falls between them). `estimates` are the law's inverse depths now, written
-/// when the session has already stepped or was restored: a replay starts from them.
-pub fn start(
-    dir: &Path,
-    info: &SessionInfo,
-    estimates: Option<(&[f64], u64)>,
-    events: Receiver,
-) -> Result<Arc<Recording>, ServiceError> {
+/// A recording whose file is made and begun (its configuration written) but that does not
+/// follow its session yet: what can fail is done before the session changes. Dropped
+/// unstarted, it removes its file.
+pub struct Prepared {
+    id: String,
+    path: PathBuf,
+    writer: Option<Writer<BufWriter<File>>>,
+    jobs: &'static Mutex<mpsc::Sender<FileJob>>,
+    started: bool,
+}
+
+impl std::fmt::Debug for Prepared {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Prepared")
+            .field("path", &self.path)
+            .finish()
+    }
+}
+
+/// Makes the file of a recording of session `id` in `dir`, and writes its configuration.
+pub fn prepare(dir: &Path, id: &str, config: &SessionConfig) -> Result<Prepared, ServiceError> {
     let failed = |what: &str, path: &Path, e: &dyn std::fmt::Display| {
         ServiceError::Recording(format!("{what} {}: {e}", path.display()))
     };
+    let jobs = recorder()?;
     std::fs::create_dir_all(dir).map_err(|e| failed("cannot create", dir, &e))?;
-    let path = file_name(dir, &info.id);
+    let path = file_name(dir, id);
     let file = File::create_new(&path).map_err(|e| failed("cannot create", &path, &e))?;
-    let t = unix_ns();
-    let mut writer = Writer::new(BufWriter::new(file), &info.config, t)
-        .map_err(|e| failed("cannot write", &path, &e))?;
-    if let Some((inverse_depths, steps)) = estimates {
-        writer
-            .estimates(t, inverse_depths, steps)
-            .map_err(|e| failed("cannot write", &path, &e))?;
-    }
-    let rec = Arc::new(Recording {
+    let mut prepared = Prepared {
+        id: id.to_string(),
         path,
-        messages: AtomicU64::new(writer.messages()),
-        dropped: AtomicU64::new(0),
-        error: OnceLock::new(),
-        active: AtomicBool::new(true),
-        stop: AtomicBool::new(false),
-    });
-    let job = Job {
-        id: info.id.clone(),
-        writer,
-        events,
-        rec: rec.clone(),
+        writer: None,
+        jobs,
+        started: false,
     };
-    recorder()?
-        .lock()
-        .unwrap_or_else(|poisoned| poisoned.into_inner())
-        .send(job)
-        .map_err(|_| ServiceError::Recording("the recorder has stopped".into()))?;
-    tracing::info!(session = %info.id, path = %rec.path.display(), "recording");
-    Ok(rec)
+    // On an error `prepared` goes, and takes its file with it.
+    let writer = Writer::new(BufWriter::new(file), config, unix_ns())
+        .map_err(|e| failed("cannot write", &prepared.path, &e))?;
+    prepared.writer = Some(writer);
+    Ok(prepared)
+}
+
+impl Prepared {
+    /// Follows the session from here: `events` is a new viewer of it, and `estimates` the
+    /// law's inverse depths now, written when the session has already stepped or was
+    /// restored (a replay starts from them).
+    pub fn start(mut self, estimates: Option<(&[f64], u64)>, events: Receiver) -> Arc<Recording> {
+        let rec = Arc::new(Recording {
+            path: self.path.clone(),
+            messages: AtomicU64::new(0),
+            dropped: AtomicU64::new(0),
+            error: OnceLock::new(),
+            active: AtomicBool::new(true),
+            stop: AtomicBool::new(false),
+        });
+        self.started = true;
+        let Some(mut writer) = self.writer.take() else {
+            return rec;
+        };
+        if let Some((inverse_depths, steps)) = estimates
+            && let Err(e) = writer.estimates(unix_ns(), inverse_depths, steps)
+        {
+            Job {
+                id: self.id.clone(),
+                writer,
+                events,
+                rec: rec.clone(),
+            }
+            .end(Err(e));
+            return rec;
+        }
+        rec.messages.store(writer.messages(), Ordering::Relaxed);
+        let job = Job {
+            id: self.id.clone(),
+            writer,
+            events,
+            rec: rec.clone(),
+        };
+        let sent = self
+            .jobs
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
+            .send(job);
+        if let Err(mpsc::SendError(job)) = sent {
+            let _ = rec.error.set("the recorder has stopped".into());
+            drop(job);
+            rec.active.store(false, Ordering::Relaxed);
+        }
+        tracing::info!(session = %self.id, path = %rec.path.display(), "recording");
+        rec
+    }
+}
+
+impl Drop for Prepared {
+    fn drop(&mut self) {
+        if !self.started {
+            drop(self.writer.take());
+            let _ = std::fs::remove_file(&self.path);
+        }
+    }
 }
 
 /// The recorder thread: every recording's new events, then a pause.

@@ -4,7 +4,6 @@
 //! A `Session` knows nothing of transports or of other sessions; the engine owns the map of
 //! them and the locking.
 
-use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -318,16 +317,15 @@ impl Session {
         (self.info(), self.viewers.subscribe())
     }
 
-    /// Starts recording the session to a new file in `dir`, from its state now.
-    pub fn start_recording(&mut self, dir: &Path) -> Result<(), ServiceError> {
-        let (info, events) = self.watch();
+    /// Starts the recording `prepared` for this session, from its state now.
+    pub fn start_recording(&mut self, prepared: recorder::Prepared) {
+        let events = self.viewers.subscribe();
         let estimates = self
             .state
             .estimator()
             .filter(|_| self.steps > 0 || self.restored)
             .map(|e| (e.inverse_depths(), self.steps));
-        self.recording = Some(recorder::start(dir, &info, estimates, events)?);
-        Ok(())
+        self.recording = Some(prepared.start(estimates, events));
     }
 
     /// The session's recording, if it is recorded.

@@ -217,7 +217,50 @@ async fn a_session_that_cannot_be_recorded_is_refused_saying_why() {
     let e = http.create(&c).await.unwrap_err().to_string();
     assert!(e.contains("cannot create"), "{e}");
     assert!(http.state("nowhere").await.is_err());
+
+    // A running session reconfigured to be recorded there: refused, and the session is as
+    // it was, its viewers still watching.
+    let plain = config("plain");
+    http.create(&plain).await.unwrap();
+    http.step("plain", &measurement(0, 0.01), STEP_TIMEOUT)
+        .await
+        .unwrap();
+    let mut events = http.events("plain").await.unwrap();
+    let first = events.next().await.unwrap().unwrap();
+    assert_eq!(first.name, "session");
+    let mut recorded = plain.clone();
+    recorded.record = true;
+    recorded.sigma = 0.3;
+    let e = http
+        .configure("plain", &recorded)
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("cannot create"), "{e}");
+    let info = http.state("plain").await.unwrap();
+    assert_eq!((info.steps, info.config.sigma), (1, plain.sigma));
+    assert!(info.recording.is_none());
+    http.step("plain", &measurement(1, 0.01), STEP_TIMEOUT)
+        .await
+        .unwrap();
+    let next = tokio::time::timeout(STEP_TIMEOUT, events.next())
+        .await
+        .expect("the viewer still gets events")
+        .unwrap()
+        .unwrap();
+    assert_eq!(next.name, "step", "{next:?}");
     let _ = std::fs::remove_file(&blocker);
+
+    // A creation refused for its id leaves no file behind.
+    let dir = temp_dir("duplicate");
+    let running = start(|s| s.store.recordings = Some(dir.clone())).await;
+    let http = servo_client::Client::http(&running.http, None).unwrap();
+    let mut c = config("twice");
+    c.record = true;
+    http.create(&c).await.unwrap();
+    assert!(http.create(&c).await.is_err(), "the id is taken");
+    only_file(&dir);
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
