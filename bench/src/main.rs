@@ -662,17 +662,22 @@ async fn watched_round_trips(
     })
 }
 
+/// The fleet rows' link settings, compact both ways.
+fn compact_wire(args: &Args) -> fleet::Wire {
+    fleet::Wire {
+        express: args.fleet_express,
+        encoding: fleet::Encoding::Compact,
+        robots_per_link: args.robots_per_link,
+    }
+}
+
 /// The same compact fleet with nobody watching, a dashboard on the list, and one client on
 /// every session's steps: what watching costs the service.
 async fn dashboard_fleets(args: &Args) -> anyhow::Result<Vec<fleet::FleetResult>> {
     if args.dashboard_fleet == 0 {
         return Ok(Vec::new());
     }
-    let wire = fleet::Wire {
-        express: args.fleet_express,
-        encoding: fleet::Encoding::Compact,
-        robots_per_link: args.robots_per_link,
-    };
+    let wire = compact_wire(args);
     println!(
         "\nwhat dashboards cost: {} robots at 12.5 Hz, compact, {} s each:",
         args.dashboard_fleet, args.duration
@@ -712,11 +717,7 @@ async fn recorded_fleets(args: &Args) -> anyhow::Result<Vec<fleet::FleetResult>>
     if args.record_fleet == 0 {
         return Ok(Vec::new());
     }
-    let wire = fleet::Wire {
-        express: args.fleet_express,
-        encoding: fleet::Encoding::Compact,
-        robots_per_link: args.robots_per_link,
-    };
+    let wire = compact_wire(args);
     println!(
         "\nwhat recording costs: {} robots at 12.5 Hz, compact, {} s each:",
         args.record_fleet, args.duration

@@ -215,16 +215,27 @@ impl Session {
                 .and_then(|e| e.inverse_depth_variance(i))
                 .unwrap_or(f64::NAN);
         }
+        self.show(m, interrupted, || result.clone());
+        Ok(result)
+    }
+
+    /// Tells the viewers (and the recording) of a step, when anyone watches: the event is
+    /// built only then.
+    fn show(
+        &mut self,
+        m: &proto::Measurement,
+        interrupted: bool,
+        result: impl FnOnce() -> StepResult,
+    ) {
         if self.viewers.watched() {
             self.viewers
                 .send(SessionEvent::Step(Box::new(proto::StepEvent {
                     received_ns: unix_ns(),
                     interrupted,
                     measurement: m.clone(),
-                    result: result.clone(),
+                    result: result(),
                 })));
         }
-        Ok(result)
     }
 
     /// Counts a refused measurement, and shows it to the viewers as the robot gets it.
@@ -235,15 +246,10 @@ impl Session {
         e: ServiceError,
     ) -> ServiceError {
         self.rejected += 1;
-        if self.viewers.watched() {
-            self.viewers
-                .send(SessionEvent::Step(Box::new(proto::StepEvent {
-                    received_ns: unix_ns(),
-                    interrupted,
-                    measurement: m.clone(),
-                    result: StepResult::rejected(self.id.clone(), Some(m.seq), e.detail()),
-                })));
-        }
+        let id = self.id.clone();
+        self.show(m, interrupted, || {
+            StepResult::rejected(id, Some(m.seq), e.detail())
+        });
         e
     }
 
