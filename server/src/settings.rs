@@ -346,6 +346,7 @@ mod tests {
         let defaults = Settings::default();
         assert_eq!(documented.zenoh, defaults.zenoh);
         assert_eq!(documented.limits, defaults.limits);
+        assert_eq!(documented.store, defaults.store);
         assert!(defaults.zenoh.express);
         let args = Args::parse_from(["servo-server", "--zenoh-express", "false"]);
         assert!(!args.settings().unwrap().zenoh.express);
