@@ -47,6 +47,18 @@ pub struct Recording {
 }
 
 impl Recording {
+    /// A recording into `path`, active, nothing written yet.
+    fn new(path: PathBuf) -> Self {
+        Self {
+            path,
+            messages: AtomicU64::new(0),
+            dropped: AtomicU64::new(0),
+            error: OnceLock::new(),
+            active: AtomicBool::new(true),
+            stop: AtomicBool::new(false),
+        }
+    }
+
     pub fn state(&self) -> RecordingState {
         RecordingState {
             path: self.path.display().to_string(),
@@ -159,46 +171,33 @@ impl Prepared {
     /// law's inverse depths now, written when the session has already stepped or was
     /// restored (a replay starts from them).
     pub fn start(mut self, estimates: Option<(&[f64], u64)>, events: Receiver) -> Arc<Recording> {
-        let rec = Arc::new(Recording {
-            path: self.path.clone(),
-            messages: AtomicU64::new(0),
-            dropped: AtomicU64::new(0),
-            error: OnceLock::new(),
-            active: AtomicBool::new(true),
-            stop: AtomicBool::new(false),
-        });
+        let rec = Arc::new(Recording::new(self.path.clone()));
         self.started = true;
-        let Some(mut writer) = self.writer.take() else {
+        let Some(writer) = self.writer.take() else {
             return rec;
         };
-        if let Some((inverse_depths, steps)) = estimates
-            && let Err(e) = writer.estimates(unix_ns(), inverse_depths, steps)
-        {
-            Job {
-                id: self.id.clone(),
-                writer,
-                events,
-                rec: rec.clone(),
-            }
-            .end(Err(e));
-            return rec;
-        }
-        rec.messages.store(writer.messages(), Ordering::Relaxed);
-        let job = Job {
+        let mut job = Job {
             id: self.id.clone(),
             writer,
             events,
             rec: rec.clone(),
         };
+        if let Some((inverse_depths, steps)) = estimates
+            && let Err(e) = job.writer.estimates(unix_ns(), inverse_depths, steps)
+        {
+            job.end(Err(e));
+            return rec;
+        }
+        rec.messages.store(job.writer.messages(), Ordering::Relaxed);
         let sent = self
             .jobs
             .lock()
             .unwrap_or_else(|poisoned| poisoned.into_inner())
             .send(job);
         if let Err(mpsc::SendError(job)) = sent {
-            let _ = rec.error.set("the recorder has stopped".into());
-            drop(job);
-            rec.active.store(false, Ordering::Relaxed);
+            job.end(Err(WriteError::Io(std::io::Error::other(
+                "the recorder has stopped",
+            ))));
         }
         tracing::info!(session = %self.id, path = %rec.path.display(), "recording");
         rec
@@ -358,14 +357,7 @@ mod tests {
         room.store(used.load(Ordering::Relaxed) + 4096, Ordering::Relaxed);
         let mut viewers = Viewers::default();
         let events = viewers.subscribe();
-        let rec = Arc::new(Recording {
-            path: PathBuf::from("full.mcap"),
-            messages: AtomicU64::new(0),
-            dropped: AtomicU64::new(0),
-            error: OnceLock::new(),
-            active: AtomicBool::new(true),
-            stop: AtomicBool::new(false),
-        });
+        let rec = Arc::new(Recording::new(PathBuf::from("full.mcap")));
         let (jobs, taken) = mpsc::channel();
         let recorder = std::thread::spawn(move || record(taken));
         jobs.send(Job {
@@ -416,14 +408,7 @@ mod tests {
             id: "s".into(),
             writer,
             events: viewers.subscribe(),
-            rec: Arc::new(Recording {
-                path: PathBuf::from("slow.mcap"),
-                messages: AtomicU64::new(0),
-                dropped: AtomicU64::new(0),
-                error: OnceLock::new(),
-                active: AtomicBool::new(true),
-                stop: AtomicBool::new(false),
-            }),
+            rec: Arc::new(Recording::new(PathBuf::from("slow.mcap"))),
         };
         // More events than the ring holds before the recorder looks.
         let sent = 3 * crate::viewers::RING as u64;
