@@ -11,6 +11,10 @@
 //!
 //! A measurement whose result never comes back is lost; a result back later than one
 //! period is late; a refusal counts as lost.
+//!
+//! The fleet may be spread over several services on one zenoh network ([`Spread`]): each
+//! session is created on the service placement gives it, and every link connects to all
+//! of them, as robots do when any service may take their sessions over.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -70,6 +74,22 @@ impl Encoding {
     }
 }
 
+/// How many services the fleet is spread over, and how often they replicate.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct Spread {
+    pub services: usize,
+    /// Seconds between replicas of each changed session.
+    pub replicate_interval: f64,
+}
+
+impl Spread {
+    /// One service, as every row but the spread ones.
+    pub const ONE: Spread = Spread {
+        services: 1,
+        replicate_interval: 0.2,
+    };
+}
+
 /// How the fleet's robots talk to the service.
 #[derive(Debug, Clone, Copy, serde::Serialize)]
 pub struct Wire {
@@ -105,6 +125,9 @@ pub struct FleetResult {
     pub recorded: bool,
     /// What the recordings took on disk.
     pub recorded_bytes: u64,
+    pub spread: Spread,
+    /// Replicas the services sent to each other during the measured run.
+    pub replicas_sent: u64,
 }
 
 /// One robot as the fleet sees it: its publisher, and when its recent measurements left.
@@ -180,7 +203,7 @@ fn since(epoch: Instant) -> u64 {
 
 impl Link {
     async fn open(
-        endpoint: &str,
+        endpoints: &[String],
         (index, links): (usize, usize),
         robots: usize,
         wire: Wire,
@@ -188,9 +211,11 @@ impl Link {
     ) -> anyhow::Result<Self> {
         let z = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
         let prefix = proto::keys::DEFAULT_PREFIX;
-        let session = zenoh::open(zenoh_config(None, Some(endpoint))?)
-            .await
-            .map_err(z)?;
+        let mut config = zenoh_config(None, None)?;
+        config
+            .insert_json5("connect/endpoints", &serde_json::to_string(endpoints)?)
+            .map_err(|e| anyhow::anyhow!("connect/endpoints: {e}"))?;
+        let session = zenoh::open(config).await.map_err(z)?;
         let tally = Arc::new(Mutex::new(Tally {
             round_trips: histogram(),
             received: 0,
@@ -358,34 +383,123 @@ async fn eventually(
     Ok(())
 }
 
+/// The services of a run: each one's HTTP port and process.
+struct Services {
+    ids: Vec<String>,
+    http_ports: Vec<u16>,
+    endpoints: Vec<String>,
+    processes: Vec<super::Killed>,
+}
+
+impl Services {
+    /// `spread.services` services, each connected to those started before it, once they
+    /// all see each other.
+    async fn start(
+        spread: Spread,
+        express: bool,
+        recordings: Option<&std::path::Path>,
+    ) -> anyhow::Result<Self> {
+        let mut services = Services {
+            ids: Vec::new(),
+            http_ports: Vec::new(),
+            endpoints: Vec::new(),
+            processes: Vec::new(),
+        };
+        for k in 0..spread.services.max(1) {
+            let (hp, zp) = (free_port(), free_port());
+            let id = format!("bench-{k}");
+            let mut extra = vec![
+                "--service-id".to_string(),
+                id.clone(),
+                "--replicate-interval".into(),
+                spread.replicate_interval.to_string(),
+            ];
+            if !services.endpoints.is_empty() {
+                extra.push("--zenoh-connect".into());
+                extra.push(services.endpoints.join(","));
+            }
+            services
+                .processes
+                .push(spawn_server(hp, zp, express, recordings, &extra)?);
+            services.ids.push(id);
+            services.http_ports.push(hp);
+            services.endpoints.push(format!("tcp/127.0.0.1:{zp}"));
+        }
+        let n = services.ids.len() as f64;
+        for &port in &services.http_ports {
+            let deadline = Instant::now() + Duration::from_secs(30);
+            while metric(port, "servo_services_live").await? != n {
+                anyhow::ensure!(
+                    Instant::now() < deadline,
+                    "the services did not see each other"
+                );
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+        }
+        Ok(services)
+    }
+
+    /// The HTTP client of the service placement gives session `id`.
+    fn owner_of(&self, id: &str, clients: &[Client]) -> usize {
+        let ids = self.ids.iter().map(String::as_str);
+        let owner = proto::placement::place(id, ids).unwrap_or_default();
+        self.ids
+            .iter()
+            .position(|s| s == owner)
+            .unwrap_or(0)
+            .min(clients.len() - 1)
+    }
+
+    /// The sum of a metric over the services.
+    async fn sum(&self, name: &str) -> anyhow::Result<f64> {
+        let mut total = 0.0;
+        for &port in &self.http_ports {
+            total += metric(port, name).await?;
+        }
+        Ok(total)
+    }
+
+    fn cpu_seconds(&self) -> Option<f64> {
+        self.processes.iter().map(|p| cpu_seconds(p.0.id())).sum()
+    }
+}
+
 pub async fn run(
     robots: usize,
     duration: f64,
     wire: Wire,
     viewing: Viewing,
     recorded: bool,
+    spread: Spread,
 ) -> anyhow::Result<FleetResult> {
-    let (hp, zp) = (free_port(), free_port());
     let recordings =
         std::env::temp_dir().join(format!("servo-bench-recordings-{}", std::process::id()));
-    let server = spawn_server(
-        hp,
-        zp,
+    let services = Services::start(
+        spread,
         wire.express,
         recorded.then_some(recordings.as_path()),
-    )?;
-    let http = Client::http(&format!("http://127.0.0.1:{hp}"), None)?;
+    )
+    .await?;
+    let hp = services.http_ports[0];
+    let clients = services
+        .http_ports
+        .iter()
+        .map(|p| Client::http(&format!("http://127.0.0.1:{p}"), None))
+        .collect::<Result<Vec<_>, _>>()?;
+    let http = &clients[0];
     let links = robots.div_ceil(wire.robots_per_link.max(1));
     for i in 0..robots {
-        let mut config = session_config(&robot_id(i));
+        let id = robot_id(i);
+        let mut config = session_config(&id);
         config.record = recorded;
-        http.create(&config).await?;
+        clients[services.owner_of(&id, &clients)]
+            .create(&config)
+            .await?;
     }
     let epoch = Instant::now();
-    let endpoint = format!("tcp/127.0.0.1:{zp}");
     let mut fleet = Vec::with_capacity(links);
     for l in 0..links {
-        let link = Link::open(&endpoint, (l, links), robots, wire, epoch).await?;
+        let link = Link::open(&services.endpoints, (l, links), robots, wire, epoch).await?;
         fleet.push(Arc::new(link));
     }
     // One step of every robot before the clock starts, and the service's declaration of
@@ -404,7 +518,7 @@ pub async fn run(
         })
         .await?;
     }
-    let declared_sessions = wait_for_declared_keys(hp, robots).await?;
+    let declared_sessions = wait_for_declared_keys(&services, robots).await?;
     let keys_ready = declaring.elapsed().as_secs_f64();
     let streams: Vec<String> = match viewing {
         Viewing::None => vec![],
@@ -416,7 +530,8 @@ pub async fn run(
     let viewers = Viewers::open(hp, &streams).await?;
 
     let own = std::process::id();
-    let cpu_before = (cpu_seconds(server.0.id()), cpu_seconds(own));
+    let replicas_before = services.sum("servo_replicas_sent_total").await?;
+    let cpu_before = (services.cpu_seconds(), cpu_seconds(own));
     let started = Instant::now();
     let frames = (duration / PERIOD.as_secs_f64()).round() as u64;
     let start = tokio::time::Instant::now() + Duration::from_millis(10);
@@ -425,7 +540,8 @@ pub async fn run(
     let received = || fleet.iter().map(|l| locked(&l.tally).received).sum::<u64>();
     let _ = eventually(2 * PERIOD, "", || received() >= sent).await;
     let elapsed = started.elapsed().as_secs_f64();
-    let cpu_after = (cpu_seconds(server.0.id()), cpu_seconds(own));
+    let cpu_after = (services.cpu_seconds(), cpu_seconds(own));
+    let replicas_sent = (services.sum("servo_replicas_sent_total").await? - replicas_before) as u64;
     let viewer_events = viewers.events();
     drop(viewers);
 
@@ -449,7 +565,7 @@ pub async fn run(
     for link in fleet {
         let _ = tokio::time::timeout(Duration::from_secs(3), link.session.close()).await;
     }
-    drop(server);
+    drop(services);
     let recorded_bytes = dir_bytes(&recordings);
     let _ = std::fs::remove_dir_all(&recordings);
     let percent =
@@ -471,6 +587,8 @@ pub async fn run(
         viewer_events,
         recorded,
         recorded_bytes,
+        spread,
+        replicas_sent,
     })
 }
 
@@ -484,24 +602,27 @@ fn dir_bytes(dir: &std::path::Path) -> u64 {
     })
 }
 
-/// Polls the service's `/metrics` until its zenoh door has declared `sessions` sessions' keys;
-/// returns the count it last read.
-async fn wait_for_declared_keys(http_port: u16, sessions: usize) -> anyhow::Result<usize> {
+/// One sample of a service's `/metrics`.
+async fn metric(http_port: u16, name: &str) -> anyhow::Result<f64> {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    const GAUGE: &str = "servo_zenoh_declared_sessions ";
+    let mut stream = tokio::net::TcpStream::connect(("127.0.0.1", http_port)).await?;
+    stream
+        .write_all(b"GET /metrics HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n")
+        .await?;
+    let mut text = String::new();
+    stream.read_to_string(&mut text).await?;
+    text.lines()
+        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' '))
+        .and_then(|v| v.trim().parse::<f64>().ok())
+        .with_context(|| format!("no {name} in /metrics"))
+}
+
+/// Polls the services' `/metrics` until their zenoh doors have declared `sessions`
+/// sessions' keys between them; returns the count it last read.
+async fn wait_for_declared_keys(services: &Services, sessions: usize) -> anyhow::Result<usize> {
     let deadline = Instant::now() + Duration::from_secs(300);
     loop {
-        let mut stream = tokio::net::TcpStream::connect(("127.0.0.1", http_port)).await?;
-        stream
-            .write_all(b"GET /metrics HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n")
-            .await?;
-        let mut text = String::new();
-        stream.read_to_string(&mut text).await?;
-        let declared = text
-            .lines()
-            .find_map(|l| l.strip_prefix(GAUGE))
-            .and_then(|v| v.trim().parse::<usize>().ok())
-            .context("no servo_zenoh_declared_sessions in /metrics")?;
+        let declared = services.sum("servo_zenoh_declared_sessions").await? as usize;
         if declared >= sessions {
             return Ok(declared);
         }

@@ -67,6 +67,11 @@ struct Args {
     /// MCAP and without; 0 to skip.
     #[arg(long, default_value_t = 100)]
     record_fleet: usize,
+    /// The fleet run on one service, then spread over two services on this machine (with
+    /// replication, and with replication as good as off): what spreading and replication
+    /// cost; 0 to skip.
+    #[arg(long, default_value_t = 1000)]
+    spread_fleet: usize,
     /// The small case: 200 samples, 5 robots for 1 s in each encoding.
     #[arg(long)]
     quick: bool,
@@ -172,6 +177,7 @@ fn spawn_server(
     zenoh: u16,
     express: bool,
     recordings: Option<&std::path::Path>,
+    extra: &[String],
 ) -> anyhow::Result<Killed> {
     let exe = std::env::current_exe()?;
     let server = exe.parent().context("target dir")?.join("servo-server");
@@ -188,6 +194,7 @@ fn spawn_server(
         ])
         .args(["--no-store", "--max-sessions", "100000"])
         .args(["--zenoh-express", &express.to_string()])
+        .args(extra)
         .env("RUST_LOG", "error")
         .stdout(Stdio::piped())
         .spawn()
@@ -431,6 +438,7 @@ async fn main() -> anyhow::Result<()> {
         args.robots = vec![5];
         args.dashboard_fleet = 5;
         args.record_fleet = 5;
+        args.spread_fleet = 5;
         args.duration = 1.0;
         args.fleet_encoding = vec![
             fleet::Encoding::Json,
@@ -463,7 +471,7 @@ async fn main() -> anyhow::Result<()> {
     drop(far);
 
     let (hp, zp) = (free_port(), free_port());
-    let server = spawn_server(hp, zp, true, None)?;
+    let server = spawn_server(hp, zp, true, None, &[])?;
     let service_zenoh = ZenohOptions::connect(format!("tcp/127.0.0.1:{zp}"));
     let zc = Client::zenoh(&service_zenoh).await?;
     let zcc = Client::zenoh(&ZenohOptions {
@@ -545,7 +553,8 @@ async fn main() -> anyhow::Result<()> {
                 encoding,
                 robots_per_link: args.robots_per_link,
             };
-            let f = fleet::run(n, args.duration, wire, viewers::Viewing::None, false).await?;
+            let none = viewers::Viewing::None;
+            let f = fleet::run(n, args.duration, wire, none, false, fleet::Spread::ONE).await?;
             println!(
                 "| {} | {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} s |",
                 f.robots,
@@ -585,10 +594,11 @@ async fn main() -> anyhow::Result<()> {
     }
     let dashboards = dashboard_fleets(&args).await?;
     let recorded = recorded_fleets(&args).await?;
+    let spread = spread_fleets(&args).await?;
     if let Some(path) = &args.json {
         let out = serde_json::json!({
             "watched_round_trips": watched, "dashboard_fleets": dashboards,
-            "recorded_fleets": recorded,
+            "recorded_fleets": recorded, "spread_fleets": spread,
             "zenoh_floor": zf, "zenoh_service": zs,
             "zenoh_compact_floor": zcf, "zenoh_compact_service": zcs,
             "http_floor": hf, "http_service": hs,
@@ -692,7 +702,8 @@ async fn dashboard_fleets(args: &Args) -> anyhow::Result<Vec<fleet::FleetResult>
         viewers::Viewing::List,
         viewers::Viewing::EverySession,
     ] {
-        let f = fleet::run(args.dashboard_fleet, args.duration, wire, viewing, false).await?;
+        let n = args.dashboard_fleet;
+        let f = fleet::run(n, args.duration, wire, viewing, false, fleet::Spread::ONE).await?;
         let cpu = |f: &fleet::FleetResult| f.service_cpu_percent.unwrap_or(f64::NAN);
         let extra = runs.first().map_or(0.0, |none| cpu(&f) - cpu(none));
         println!(
@@ -732,6 +743,7 @@ async fn recorded_fleets(args: &Args) -> anyhow::Result<Vec<fleet::FleetResult>>
             wire,
             viewers::Viewing::None,
             recorded,
+            fleet::Spread::ONE,
         )
         .await?;
         println!(
@@ -743,6 +755,64 @@ async fn recorded_fleets(args: &Args) -> anyhow::Result<Vec<fleet::FleetResult>>
             f.lost,
             f.late,
             f.service_cpu_percent.unwrap_or(f64::NAN)
+        );
+        runs.push(f);
+    }
+    Ok(runs)
+}
+
+/// The same compact fleet on one service, spread over two replicating every 0.2 s, and
+/// over two replicating once an hour (as good as off): what a second service and
+/// replication cost.
+async fn spread_fleets(args: &Args) -> anyhow::Result<Vec<fleet::FleetResult>> {
+    if args.spread_fleet == 0 {
+        return Ok(Vec::new());
+    }
+    let wire = compact_wire(args);
+    println!(
+        "\nspread over services: {} robots at 12.5 Hz, compact, {} s each:",
+        args.spread_fleet, args.duration
+    );
+    println!(
+        "| services | replicas every | steps/s | p50 us | p99 us | p99.9 us | lost | late | CPU of the services | replicas/s | replicas per session per s |"
+    );
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    let mut runs = Vec::new();
+    for spread in [
+        fleet::Spread::ONE,
+        fleet::Spread {
+            services: 2,
+            replicate_interval: 0.2,
+        },
+        fleet::Spread {
+            services: 2,
+            replicate_interval: 3600.0,
+        },
+    ] {
+        let n = args.spread_fleet;
+        let f = fleet::run(
+            n,
+            args.duration,
+            wire,
+            viewers::Viewing::None,
+            false,
+            spread,
+        )
+        .await?;
+        let per_s = f.replicas_sent as f64 / args.duration;
+        println!(
+            "| {} | {} s | {:.0} | {} | {} | {} | {} | {} | {:.1} % | {:.0} | {:.2} |",
+            spread.services,
+            spread.replicate_interval,
+            f.steps_per_second,
+            f.round_trip.p50_us,
+            f.round_trip.p99_us,
+            f.round_trip.p999_us,
+            f.lost,
+            f.late,
+            f.service_cpu_percent.unwrap_or(f64::NAN),
+            per_s,
+            per_s / n as f64,
         );
         runs.push(f);
     }

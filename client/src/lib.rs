@@ -354,17 +354,15 @@ impl Client {
         }
     }
 
-    /// Every session the service holds.
+    /// Every session: of every service on the zenoh network, whichever door asks (each
+    /// summary's `service` says which serves it).
     pub async fn list(&self) -> Result<SessionList, ClientError> {
         match &self.transport {
             Transport::Http(h) => expect(
                 h.call::<(), _>(Method::GET, "/v1/sessions", None, None, CALL_TIMEOUT)
                     .await?,
             ),
-            Transport::Zenoh(z) => {
-                z.query::<(), _>(keys::sessions(z.prefix()), None, None, CALL_TIMEOUT)
-                    .await
-            }
+            Transport::Zenoh(z) => z.list(CALL_TIMEOUT).await,
         }
     }
 

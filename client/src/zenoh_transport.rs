@@ -277,6 +277,38 @@ impl ZenohTransport {
         }
     }
 
+    /// The sessions of every service that answers `<prefix>/sessions` within `timeout`,
+    /// merged and sorted by id: several services may share the prefix, each serving some.
+    pub async fn list(&self, timeout: Duration) -> Result<proto::SessionList, ClientError> {
+        let key = keys::sessions(&self.prefix);
+        let replies = self
+            .session
+            .get(&key)
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .timeout(timeout)
+            .await
+            .map_err(|e| ClientError::Unreachable(format!("querying {key}: {e}")))?;
+        let (mut sessions, mut answered) = (Vec::new(), 0);
+        while let Ok(reply) = replies.recv_async().await {
+            let Ok(sample) = reply.result() else {
+                continue;
+            };
+            let list: proto::SessionList = serde_json::from_slice(&sample.payload().to_bytes())
+                .map_err(|e| ClientError::Protocol(format!("{key}: {e}")))?;
+            sessions.extend(list.sessions);
+            answered += 1;
+        }
+        if answered == 0 {
+            return Err(ClientError::Unreachable(format!(
+                "no service answered {key} within {timeout:?}"
+            )));
+        }
+        sessions.sort_by(|a: &proto::SessionSummary, b| {
+            a.id.cmp(&b.id).then_with(|| a.service.cmp(&b.service))
+        });
+        Ok(proto::SessionList { sessions })
+    }
+
     /// Declares this robot alive for the session: when the token goes (the process ends or
     /// the network drops) the service marks the session stale at once.
     pub fn declare_robot(

@@ -14,6 +14,12 @@
 //! | `<prefix>/sessions` | service answers `get` | [`crate::SessionList`] |
 //! | `<prefix>/service` | service liveliness token | |
 //! | `<prefix>/robots/<id>` | robot liveliness token (optional) | |
+//! | `<prefix>/services/<service>` | liveliness token of each service, by its id | |
+//! | `<prefix>/owners/<id>/<service>/<epoch>` | liveliness token of the service that serves session `<id>` | |
+//! | `<prefix>/replicas/<id>` | the owner puts (and answers `get`); deleted with the session | [`crate::Replica`] |
+//!
+//! Several services can share one prefix: each session has one owner, and the others stay
+//! silent about it (`docs/deployment.md`, [`crate::placement`]).
 
 /// zenoh link settings that the service, the client and the benchmark all apply, as
 /// `(config key, JSON5 value)` pairs for `zenoh::Config::insert_json5`.
@@ -95,6 +101,81 @@ pub fn robot(prefix: &str, id: &str) -> String {
 /// Every robot's liveliness token: `<prefix>/robots/*`.
 pub fn any_robot(prefix: &str) -> String {
     format!("{prefix}/robots/*")
+}
+
+/// A service's own liveliness token: `<prefix>/services/<service>`.
+pub fn service_token(prefix: &str, service: &str) -> String {
+    format!("{prefix}/services/{service}")
+}
+
+/// Every service's token: `<prefix>/services/*`.
+pub fn any_service_token(prefix: &str) -> String {
+    format!("{prefix}/services/*")
+}
+
+/// The service id in a key `<prefix>/services/<service>`.
+pub fn service_of<'a>(prefix: &str, key: &'a str) -> Option<&'a str> {
+    let id = key.strip_prefix(prefix)?.strip_prefix("/services/")?;
+    valid_session_id(id).then_some(id)
+}
+
+/// Who serves a session, as its owner's liveliness token says.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Ownership<'a> {
+    /// The session.
+    pub session: &'a str,
+    /// The service that serves it.
+    pub service: &'a str,
+    /// How many times the session has changed owner: the higher epoch wins a conflict.
+    pub epoch: u64,
+}
+
+/// The liveliness token of the owner of a session: `<prefix>/owners/<id>/<service>/<epoch>`.
+pub fn owner(prefix: &str, session: &str, service: &str, epoch: u64) -> String {
+    format!("{prefix}/owners/{session}/{service}/{epoch}")
+}
+
+/// Every owner's token: `<prefix>/owners/*/*/*`.
+pub fn any_owner(prefix: &str) -> String {
+    format!("{prefix}/owners/*/*/*")
+}
+
+/// The ownership an owner's token says.
+///
+/// ```
+/// use servo_proto::keys;
+/// let key = keys::owner("servo", "arm1", "pc2", 3);
+/// let o = keys::owner_of("servo", &key).unwrap();
+/// assert_eq!((o.session, o.service, o.epoch), ("arm1", "pc2", 3));
+/// ```
+pub fn owner_of<'a>(prefix: &str, key: &'a str) -> Option<Ownership<'a>> {
+    let rest = key.strip_prefix(prefix)?.strip_prefix("/owners/")?;
+    let mut parts = rest.split('/');
+    let (session, service, epoch) = (parts.next()?, parts.next()?, parts.next()?);
+    if parts.next().is_some() || !valid_session_id(session) || !valid_session_id(service) {
+        return None;
+    }
+    Some(Ownership {
+        session,
+        service,
+        epoch: epoch.parse().ok()?,
+    })
+}
+
+/// The key a session's owner replicates its state on: `<prefix>/replicas/<id>`.
+pub fn replica(prefix: &str, id: &str) -> String {
+    format!("{prefix}/replicas/{id}")
+}
+
+/// Every session's replica: `<prefix>/replicas/*`.
+pub fn any_replica(prefix: &str) -> String {
+    format!("{prefix}/replicas/*")
+}
+
+/// The session id in a key `<prefix>/replicas/<id>`.
+pub fn replica_of<'a>(prefix: &str, key: &'a str) -> Option<&'a str> {
+    let id = key.strip_prefix(prefix)?.strip_prefix("/replicas/")?;
+    valid_session_id(id).then_some(id)
 }
 
 /// What a `get` on `<prefix>/sessions/<id>/<leaf>` asks of the service.
@@ -202,5 +283,35 @@ mod tests {
         }
         assert_eq!(any_session("servo", "state"), "servo/sessions/*/state");
         assert_eq!(any_robot("servo"), "servo/robots/*");
+    }
+
+    #[test]
+    fn cluster_keys_round_trip_and_refuse_what_is_not_theirs() {
+        let t = service_token("lab/servo", "pc-1");
+        assert_eq!(service_of("lab/servo", &t), Some("pc-1"));
+        assert_eq!(service_of("servo", &t), None);
+        let o = owner("servo", "arm1", "pc-1", 7);
+        assert_eq!(
+            owner_of("servo", &o),
+            Some(Ownership {
+                session: "arm1",
+                service: "pc-1",
+                epoch: 7
+            })
+        );
+        for bad in [
+            "servo/owners/arm1/pc-1",
+            "servo/owners/arm1/pc-1/x",
+            "servo/owners/arm1/pc-1/1/2",
+            "servo/owners/a*/pc-1/1",
+            "servo/owners/arm1/-1",
+        ] {
+            assert_eq!(owner_of("servo", bad), None, "{bad}");
+        }
+        assert_eq!(replica_of("servo", &replica("servo", "arm1")), Some("arm1"));
+        assert_eq!(replica_of("servo", "servo/replicas/a/b"), None);
+        assert_eq!(any_owner("servo"), "servo/owners/*/*/*");
+        assert_eq!(any_replica("servo"), "servo/replicas/*");
+        assert_eq!(any_service_token("servo"), "servo/services/*");
     }
 }

@@ -12,6 +12,7 @@ pub mod compact;
 pub mod config;
 pub mod keys;
 pub mod messages;
+pub mod placement;
 pub mod ros2;
 
 pub use config::*;

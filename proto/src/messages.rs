@@ -161,6 +161,9 @@ pub enum ErrorCode {
     NotFound,
     /// The service failed (storage, encoding); the request may be retried.
     Internal,
+    /// Another service on the zenoh network serves this session; the message says which
+    /// (HTTP 421).
+    ServedElsewhere,
     /// A code this version does not know (from a newer service).
     #[serde(other)]
     Unknown,
@@ -168,7 +171,7 @@ pub enum ErrorCode {
 
 impl ErrorCode {
     /// Every code but [`ErrorCode::Unknown`].
-    pub const ALL: [ErrorCode; 12] = [
+    pub const ALL: [ErrorCode; 13] = [
         ErrorCode::BadJson,
         ErrorCode::BadCompact,
         ErrorCode::BadQuery,
@@ -181,6 +184,7 @@ impl ErrorCode {
         ErrorCode::LimitReached,
         ErrorCode::NotFound,
         ErrorCode::Internal,
+        ErrorCode::ServedElsewhere,
     ];
 
     /// The code as it is written on the wire, e.g. `"bad_json"`.
@@ -198,6 +202,7 @@ impl ErrorCode {
             ErrorCode::LimitReached => "limit_reached",
             ErrorCode::NotFound => "not_found",
             ErrorCode::Internal => "internal",
+            ErrorCode::ServedElsewhere => "served_elsewhere",
             ErrorCode::Unknown => "unknown",
         }
     }
@@ -375,6 +380,13 @@ pub struct SessionInfo {
     /// The session's recording, when it is recorded (`record` in its configuration).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub recording: Option<RecordingState>,
+    /// The id of the service that serves it, when the service is on zenoh.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub service: Option<String>,
+    /// How many times the session changed service (a takeover adds one); 0 for a session
+    /// that has stayed where it was created.
+    #[serde(default)]
+    pub epoch: u64,
 }
 
 /// How a session's recording goes.
@@ -419,6 +431,32 @@ pub struct SessionSummary {
     /// Seconds since the last measurement was stepped; `null` before the first.
     #[serde(default)]
     pub last_seen_s: Option<f64>,
+    /// The id of the service that serves it, when the service is on zenoh: a list
+    /// gathered from several services says where each session lives.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub service: Option<String>,
+}
+
+/// What the owner of a session replicates to the other services on
+/// `<prefix>/replicas/<id>`, so that one of them can take the session over when the owner
+/// goes: what a restart would keep, and the step count.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Replica {
+    /// The configuration, with its id and current set-point.
+    pub config: SessionConfig,
+    /// The adaptive law's inverse depth estimates, 1/m (`null` for a law without any).
+    #[serde(default)]
+    pub inverse_depths: Option<Vec<f64>>,
+    /// Measurements stepped so far.
+    pub steps: u64,
+    /// The session's epoch: how many times it has changed service.
+    pub epoch: u64,
+    /// The id of the service that serves it.
+    pub service: String,
+    /// Where that service's HTTP door listens, e.g. `http://127.0.0.1:8080`, if it has one
+    /// worth telling.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub http: Option<String>,
 }
 
 /// `GET /v1/sessions` and `<prefix>/sessions`: every session, sorted by id.

@@ -15,6 +15,7 @@ use dashmap::mapref::entry::Entry;
 
 use proto::{HistoryEntry, SessionConfig, SessionInfo, SessionSummary, StepResult};
 
+use crate::cluster::Cluster;
 use crate::error::ServiceError;
 use crate::metrics::Metrics;
 use crate::recorder::{self, Prepared};
@@ -55,6 +56,9 @@ pub enum EngineEvent {
     Configured { id: String },
     /// The session is gone.
     Deleted { id: String },
+    /// The session is served by another service now (it had the higher epoch): gone from
+    /// here, but not deleted.
+    Yielded { id: String },
 }
 
 pub struct Engine {
@@ -66,6 +70,8 @@ pub struct Engine {
     store: Option<StoreWriter>,
     /// Where sessions with `record = true` are recorded; `None` refuses them.
     recordings: Option<PathBuf>,
+    /// The other services on the zenoh network, once the zenoh door has joined them.
+    cluster: std::sync::OnceLock<Arc<Cluster>>,
     pub metrics: Metrics,
 }
 
@@ -93,6 +99,7 @@ impl Engine {
             limits,
             store,
             recordings,
+            cluster: std::sync::OnceLock::new(),
             metrics: Metrics::default(),
         };
         let restoring = !saved.is_empty();
@@ -103,6 +110,7 @@ impl Engine {
                     if let Some(estimates) = &saved.inverse_depths {
                         session.restore_estimates(estimates)?;
                     }
+                    session.continue_from(saved.epoch, 0);
                     match engine.prepare_recording(&session) {
                         Ok(Some(prepared)) => session.start_recording(prepared),
                         Ok(None) => {}
@@ -135,10 +143,36 @@ impl Engine {
 
     fn get(&self, id: &str) -> Result<Arc<Mutex<Session>>, ServiceError> {
         // The shard's read lock is held only for the clone of the `Arc`.
-        self.sessions
-            .get(id)
-            .map(|s| s.value().clone())
-            .ok_or_else(|| ServiceError::UnknownSession(id.to_string()))
+        match self.sessions.get(id) {
+            Some(s) => Ok(s.value().clone()),
+            None => Err(self.absent(id)),
+        }
+    }
+
+    /// Why there is no session `id` here: another service serves it, or nobody does.
+    fn absent(&self, id: &str) -> ServiceError {
+        match self.cluster().and_then(|c| c.owner(id)) {
+            Some(owner) => ServiceError::Elsewhere {
+                id: id.to_string(),
+                service: owner.service,
+                http: owner.http,
+            },
+            None => ServiceError::UnknownSession(id.to_string()),
+        }
+    }
+
+    /// Joins the other services on the zenoh network (once; the zenoh door calls it).
+    pub fn join(&self, cluster: Arc<Cluster>) {
+        let _ = self.cluster.set(cluster);
+    }
+
+    pub fn cluster(&self) -> Option<&Arc<Cluster>> {
+        self.cluster.get()
+    }
+
+    /// Whether this service has the session `id`.
+    pub fn has(&self, id: &str) -> bool {
+        self.sessions.contains_key(id)
     }
 
     pub fn len(&self) -> usize {
@@ -232,6 +266,9 @@ impl Engine {
     pub fn create(&self, config: SessionConfig) -> Result<SessionInfo, ServiceError> {
         let id = self.checked_id(&config)?;
         self.check_points(&config)?;
+        if let e @ ServiceError::Elsewhere { .. } = self.absent(&id) {
+            return Err(e);
+        }
         let mut session = Session::new(id.clone(), config)?;
         let recording = self.prepare_recording(&session)?;
         // Checked and inserted under the shard's lock, so that two creations of one id
@@ -276,8 +313,10 @@ impl Engine {
             )));
         }
         config.id = Some(id.to_string());
-        let Ok(existing) = self.get(id) else {
-            return self.create(config);
+        let existing = match self.get(id) {
+            Ok(existing) => existing,
+            Err(ServiceError::UnknownSession(_)) => return self.create(config),
+            Err(e) => return Err(e),
         };
         self.check_points(&config)?;
         let mut session = self.live(id, &existing)?;
@@ -298,19 +337,122 @@ impl Engine {
     }
 
     pub fn delete(&self, id: &str) -> Result<(), ServiceError> {
+        self.remove(id, EngineEvent::Deleted { id: id.to_string() })?;
+        tracing::info!(session = %id, "session deleted");
+        Ok(())
+    }
+
+    /// Gives the session up to the other service that serves it too ([`Cluster::yields`]):
+    /// gone from here and from this service's store, its robot served by the other.
+    pub fn yield_session(&self, id: &str) -> Result<(), ServiceError> {
+        self.remove(id, EngineEvent::Yielded { id: id.to_string() })?;
+        self.metrics.count_yielded();
+        tracing::warn!(session = %id, "session served by another service too: given up to it");
+        Ok(())
+    }
+
+    fn remove(&self, id: &str, event: EngineEvent) -> Result<(), ServiceError> {
         let Some((_, session)) = self.sessions.remove(id) else {
-            return Err(ServiceError::UnknownSession(id.to_string()));
+            return Err(self.absent(id));
         };
         self.count.fetch_sub(1, Ordering::Relaxed);
-        self.tell(EngineEvent::Deleted { id: id.to_string() });
+        self.tell(event);
         // Under the session's lock: no record of it can be queued after its removal.
         let mut session = lock(&session);
         session.mark_deleted();
         if let Some(store) = &self.store {
             store.send(Change::Remove(id.to_string()));
         }
-        tracing::info!(session = %id, "session deleted");
         Ok(())
+    }
+
+    /// Takes over a session that another service served, from its replica: the same id,
+    /// configuration, set-point, estimates and step count, one epoch later. `false` if this
+    /// service has it already.
+    pub fn adopt(&self, replica: proto::Replica) -> Result<bool, ServiceError> {
+        let id = replica
+            .config
+            .id
+            .clone()
+            .filter(|id| proto::keys::valid_session_id(id))
+            .ok_or_else(|| ServiceError::InvalidId(format!("{:?}", replica.config.id)))?;
+        self.check_points(&replica.config)?;
+        let mut session = Session::new(id.clone(), replica.config)?;
+        if let Some(estimates) = &replica.inverse_depths {
+            session.restore_estimates(estimates)?;
+        }
+        session.continue_from(replica.epoch + 1, replica.steps);
+        // A recording cannot go on from another host's file: it starts anew here.
+        let recording = self.prepare_recording(&session).unwrap_or_else(|e| {
+            tracing::warn!(session = %id, error = %e, "taken-over session not recorded");
+            None
+        });
+        match self.sessions.entry(id.clone()) {
+            Entry::Occupied(_) => return Ok(false),
+            Entry::Vacant(slot) => {
+                if let Some(prepared) = recording {
+                    session.start_recording(prepared);
+                }
+                self.persist(&session);
+                slot.insert(Arc::new(Mutex::new(session)));
+                self.count.fetch_add(1, Ordering::Relaxed);
+                self.tell(EngineEvent::Configured { id: id.clone() });
+            }
+        }
+        self.metrics.count_takeover();
+        tracing::info!(session = %id, from = %replica.service, steps = replica.steps, "session taken over");
+        Ok(true)
+    }
+
+    /// The session's epoch, if this service has it.
+    pub fn epoch(&self, id: &str) -> Option<u64> {
+        let session = self.sessions.get(id)?.value().clone();
+        Some(lock(&session).epoch())
+    }
+
+    /// The replica of every session of `slot` (of `slots`, by id) that changed since its
+    /// last one, for the other services: a replication interval visits every slot once, so
+    /// that the replicas go out spread over it rather than in one burst.
+    pub fn replicas_due(&self, slot: u64, slots: u64) -> Vec<proto::Replica> {
+        let Some(cluster) = self.cluster() else {
+            return Vec::new();
+        };
+        let slots = slots.max(1);
+        self.sessions
+            .iter()
+            .filter(|e| proto::placement::score(cluster.me(), e.key()) % slots == slot)
+            .map(|e| e.value().clone())
+            .collect::<Vec<_>>()
+            .iter()
+            .filter_map(|s| {
+                let mut s = lock(s);
+                (!s.is_deleted())
+                    .then(|| s.take_replica(cluster.me(), cluster.http()))
+                    .flatten()
+            })
+            .collect()
+    }
+
+    /// The replica of every session, changed or not (for a service that starts).
+    pub fn replicas_now(&self) -> Vec<proto::Replica> {
+        let Some(cluster) = self.cluster() else {
+            return Vec::new();
+        };
+        self.all()
+            .iter()
+            .filter_map(|s| {
+                let s = lock(s);
+                (!s.is_deleted()).then(|| s.replica(cluster.me(), cluster.http()))
+            })
+            .collect()
+    }
+
+    /// The replica of one session, whether or not it changed.
+    pub fn replica(&self, id: &str) -> Option<proto::Replica> {
+        let cluster = self.cluster()?;
+        let session = self.sessions.get(id)?.value().clone();
+        let s = lock(&session);
+        (!s.is_deleted()).then(|| s.replica(cluster.me(), cluster.http()))
     }
 
     /// The engine's events, for the one listener there may be (the zenoh door); `None`
@@ -379,7 +521,9 @@ impl Engine {
     }
 
     pub fn info(&self, id: &str) -> Result<SessionInfo, ServiceError> {
-        Ok(lock(&*self.get(id)?).info())
+        let mut info = lock(&*self.get(id)?).info();
+        info.service = self.cluster().map(|c| c.me().to_string());
+        Ok(info)
     }
 
     pub fn history(&self, id: &str, last: usize) -> Result<Vec<HistoryEntry>, ServiceError> {
@@ -415,7 +559,16 @@ impl Engine {
 
     /// Every session, sorted by id.
     pub fn list(&self) -> Vec<SessionSummary> {
-        let mut list: Vec<SessionSummary> = self.all().iter().map(|s| lock(s).summary()).collect();
+        let service = self.cluster().map(|c| c.me().to_string());
+        let mut list: Vec<SessionSummary> = self
+            .all()
+            .iter()
+            .map(|s| {
+                let mut summary = lock(s).summary();
+                summary.service.clone_from(&service);
+                summary
+            })
+            .collect();
         list.sort_by(|a, b| a.id.cmp(&b.id));
         list
     }
@@ -457,7 +610,25 @@ impl Engine {
 
     /// The Prometheus text of `/metrics`.
     pub fn render_metrics(&self) -> String {
-        self.metrics
-            .render(self.len(), self.store.as_ref().map(|s| &*s.stats))
+        let mut text = self
+            .metrics
+            .render(self.len(), self.store.as_ref().map(|s| &*s.stats));
+        if let Some(cluster) = self.cluster() {
+            crate::metrics::metric(
+                &mut text,
+                "servo_replicas_held",
+                "gauge",
+                "Replicas this service keeps of sessions other services serve.",
+                cluster.replicas_held(),
+            );
+            crate::metrics::metric(
+                &mut text,
+                "servo_services_live",
+                "gauge",
+                "Services on the zenoh network under this prefix, this one among them.",
+                cluster.live().len(),
+            );
+        }
+        text
     }
 }

@@ -18,6 +18,13 @@ pub enum ServiceError {
     BadQuery(String),
     #[error("no session {0:?}")]
     UnknownSession(String),
+    /// Another live service serves the session.
+    #[error("session {id:?} is served by service {service:?}{}", http.as_ref().map(|h| format!(" ({h})")).unwrap_or_default())]
+    Elsewhere {
+        id: String,
+        service: String,
+        http: Option<String>,
+    },
     #[error("session {0:?} already exists")]
     DuplicateSession(String),
     #[error("invalid session id {0:?}: use 1 to 64 of A-Z a-z 0-9 - _ .")]
@@ -53,6 +60,7 @@ impl ServiceError {
             ServiceError::BadQuery(_) => ErrorCode::BadQuery,
             ServiceError::UnknownSession(_) => ErrorCode::UnknownSession,
             ServiceError::DuplicateSession(_) => ErrorCode::DuplicateSession,
+            ServiceError::Elsewhere { .. } => ErrorCode::ServedElsewhere,
             ServiceError::InvalidId(_) | ServiceError::InvalidConfig(_) => ErrorCode::InvalidConfig,
             ServiceError::InvalidPayload(_) | ServiceError::InvalidInput(_) => {
                 ErrorCode::InvalidInput

@@ -8,8 +8,10 @@
 //! - [`store`]: sessions kept across restarts (redb); [`recorder`]: sessions recorded to
 //!   MCAP; [`replay`]: a recording run again through a law.
 //! - [`http`], [`zenoh_transport`]: the two doors; [`payload`]: how both read JSON.
+//! - [`cluster`]: the other services on the zenoh network, and who serves which session.
 //! - [`metrics`], [`settings`], [`service`]: counting, configuring, running it all.
 
+pub mod cluster;
 pub mod control;
 pub mod engine;
 pub mod error;

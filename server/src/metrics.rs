@@ -24,6 +24,9 @@ pub struct Metrics {
     ros2_refused: AtomicU64,
     viewers: AtomicU64,
     viewer_skipped: AtomicU64,
+    replicas_sent: AtomicU64,
+    takeovers: AtomicU64,
+    yielded: AtomicU64,
 }
 
 impl Metrics {
@@ -71,6 +74,18 @@ impl Metrics {
 
     pub fn viewer_closed(&self) {
         self.viewers.fetch_sub(1, Ordering::Relaxed);
+    }
+
+    pub fn count_replicas_sent(&self, n: usize) {
+        self.replicas_sent.fetch_add(n as u64, Ordering::Relaxed);
+    }
+
+    pub fn count_takeover(&self) {
+        self.takeovers.fetch_add(1, Ordering::Relaxed);
+    }
+
+    pub fn count_yielded(&self) {
+        self.yielded.fetch_add(1, Ordering::Relaxed);
     }
 
     /// Events a slow viewer did not get.
@@ -144,6 +159,27 @@ impl Metrics {
         );
         metric(
             o,
+            "servo_replicas_sent_total",
+            "counter",
+            "Session replicas this service sent to the others on its zenoh network.",
+            self.replicas_sent.load(Ordering::Relaxed),
+        );
+        metric(
+            o,
+            "servo_takeovers_total",
+            "counter",
+            "Sessions this service took over from a service that went.",
+            self.takeovers.load(Ordering::Relaxed),
+        );
+        metric(
+            o,
+            "servo_yielded_total",
+            "counter",
+            "Sessions this service gave up to another that served them too (the higher epoch).",
+            self.yielded.load(Ordering::Relaxed),
+        );
+        metric(
+            o,
             "servo_steps_total",
             "counter",
             "Measurements stepped.",
@@ -193,7 +229,13 @@ fn render_store(out: &mut String, store: &StoreStats) {
 }
 
 /// One metric without labels: its family's lines and its value.
-fn metric(out: &mut String, name: &str, kind: &str, help: &str, value: impl std::fmt::Display) {
+pub(crate) fn metric(
+    out: &mut String,
+    name: &str,
+    kind: &str,
+    help: &str,
+    value: impl std::fmt::Display,
+) {
     family(out, name, kind, help);
     let _ = writeln!(out, "{name} {value}");
 }

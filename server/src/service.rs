@@ -12,8 +12,8 @@ use tokio::sync::watch;
 use crate::engine::{Engine, EngineLimits};
 use crate::http::{HttpState, router};
 use crate::settings::Settings;
-use crate::store::{RedbDisk, StoreWriter};
-use crate::zenoh_transport::ZenohDoor;
+use crate::store::{Change, RedbDisk, StoreWriter};
+use crate::zenoh_transport::{self, Remote, ZenohDoor};
 
 /// A running service.
 pub struct Service {
@@ -33,9 +33,45 @@ impl Service {
             max_sessions: settings.limits.max_sessions,
             max_points: settings.limits.max_points.min(crate::control::MAX_POINTS),
         };
-        let (saved, store) = match settings.store.path.clone() {
+        let (mut saved, store) = match settings.store.path.clone() {
             Some(path) => open_store(path).await?,
             None => (Vec::new(), None),
+        };
+        // Bound first, so that the other services can be told where it is.
+        let listener = if settings.http.enabled {
+            let listener = tokio::net::TcpListener::bind(settings.http.listen)
+                .await
+                .with_context(|| format!("binding HTTP to {}", settings.http.listen))?;
+            Some(listener)
+        } else {
+            None
+        };
+        let http_addr = listener.as_ref().map(|l| l.local_addr()).transpose()?;
+        // Before any stored session is restored: one that another service took over while
+        // this one was away stays with it.
+        let joined = if settings.zenoh.enabled {
+            let advertised = settings.cluster.advertise_http.clone().or_else(|| {
+                http_addr
+                    .filter(|a| !a.ip().is_unspecified())
+                    .map(|a| format!("http://{a}"))
+            });
+            let joined = zenoh_transport::join(&settings.zenoh, &settings.cluster, advertised)
+                .await
+                .context("joining zenoh")?;
+            saved.retain(|s| {
+                let id = s.config.id.as_deref().unwrap_or_default();
+                let Some(owner) = joined.cluster.owner(id) else {
+                    return true;
+                };
+                tracing::warn!(session = %id, service = %owner.service, "stored session served by another service now: not restored");
+                if let Some(store) = &store {
+                    store.send(Change::Remove(id.to_string()));
+                }
+                false
+            });
+            Some(joined)
+        } else {
+            None
         };
         let engine = Arc::new(Engine::new(
             limits,
@@ -44,16 +80,18 @@ impl Service {
             settings.store.recordings.clone(),
         )?);
         let (stop, stopped) = watch::channel(false);
-        let (http_addr, http) = if settings.http.enabled {
-            let (addr, task) = serve_http(&engine, settings, stopped.clone()).await?;
-            (Some(addr), Some(task))
-        } else {
-            (None, None)
+        let zenoh = match joined {
+            Some(joined) => Some(ZenohDoor::start(engine.clone(), &settings.zenoh, joined).await?),
+            None => None,
         };
-        let zenoh = if settings.zenoh.enabled {
-            Some(ZenohDoor::start(engine.clone(), &settings.zenoh).await?)
-        } else {
-            None
+        let remote = zenoh
+            .as_ref()
+            .map(|z| Arc::new(z.remote(&settings.zenoh.prefix)));
+        let http = match listener {
+            Some(listener) => {
+                Some(serve_http(&engine, settings, listener, remote, stopped.clone()).await?)
+            }
+            None => None,
         };
         let watchdog = every(Duration::from_millis(100), stopped.clone(), {
             let engine = engine.clone();
@@ -122,19 +160,19 @@ async fn open_store(
     .await?
 }
 
-/// Binds the HTTP door and serves it until `stopped`.
+/// Serves the HTTP door on `listener` until `stopped`.
 async fn serve_http(
     engine: &Arc<Engine>,
     settings: &Settings,
+    listener: tokio::net::TcpListener,
+    remote: Option<Arc<Remote>>,
     mut stopped: watch::Receiver<bool>,
-) -> anyhow::Result<(SocketAddr, tokio::task::JoinHandle<()>)> {
-    let listener = tokio::net::TcpListener::bind(settings.http.listen)
-        .await
-        .with_context(|| format!("binding HTTP to {}", settings.http.listen))?;
+) -> anyhow::Result<tokio::task::JoinHandle<()>> {
     let addr = listener.local_addr()?;
     let state = HttpState {
         engine: engine.clone(),
         token: settings.http.token.as_deref().map(Arc::from),
+        remote,
     };
     let app = router(state, settings.http.body_limit);
     let task = tokio::spawn(async move {
@@ -149,7 +187,7 @@ async fn serve_http(
         }
     });
     tracing::info!(%addr, "HTTP door open");
-    Ok((addr, task))
+    Ok(task)
 }
 
 /// Runs `work` every `period` until `stopped`, each time on a blocking thread: the watchdog

@@ -117,6 +117,10 @@ pub struct Session {
     stale: bool,
     /// Estimates changed since they were last written to the store.
     dirty: bool,
+    /// Anything a replica carries changed since the last replica was taken.
+    unreplicated: bool,
+    /// How many times the session has changed service ([`proto::Replica::epoch`]).
+    epoch: u64,
     /// Deleted: nothing may be written to the store for it any more.
     deleted: bool,
     /// Seconds between steps lately (exponential average), 0 before the second step.
@@ -149,6 +153,8 @@ impl Session {
             last_seen: None,
             stale: false,
             dirty: false,
+            unreplicated: true,
+            epoch: 0,
             deleted: false,
             interval_s: 0.0,
             viewers: Viewers::default(),
@@ -191,6 +197,7 @@ impl Session {
         self.last_seen = Some(now);
         self.stale = false;
         self.steps += 1;
+        self.unreplicated = true;
         if self.state.estimator().is_some() && out.estimator != EstimatorOutcome::NotRun {
             self.dirty = true;
         }
@@ -257,6 +264,7 @@ impl Session {
     pub fn set_setpoint(&mut self, points: &[[f64; 2]]) -> Result<(), ServiceError> {
         self.law.set_desired(&mut self.state, points)?;
         self.config.setpoint = Some(points.to_vec());
+        self.unreplicated = true;
         self.viewers.send(SessionEvent::Setpoint(points.to_vec()));
         Ok(())
     }
@@ -265,6 +273,7 @@ impl Session {
     pub fn reset(&mut self) {
         self.state.reset();
         self.dirty = true;
+        self.unreplicated = true;
         self.viewers.send(SessionEvent::Reset);
     }
 
@@ -308,6 +317,34 @@ impl Session {
             self.restored = true;
         }
         Ok(())
+    }
+
+    /// Continues a session that another service served (a takeover) or that the store kept:
+    /// its epoch, and the steps already made.
+    pub fn continue_from(&mut self, epoch: u64, steps: u64) {
+        self.epoch = epoch;
+        self.steps = steps;
+    }
+
+    pub fn epoch(&self) -> u64 {
+        self.epoch
+    }
+
+    /// [`Session::replica`] if anything it carries changed since the last one was taken.
+    pub fn take_replica(&mut self, service: &str, http: Option<&str>) -> Option<proto::Replica> {
+        std::mem::take(&mut self.unreplicated).then(|| self.replica(service, http))
+    }
+
+    /// What the other services keep of this session, served by `service`.
+    pub fn replica(&self, service: &str, http: Option<&str>) -> proto::Replica {
+        proto::Replica {
+            config: self.config.clone(),
+            inverse_depths: self.estimates().map(<[f64]>::to_vec),
+            steps: self.steps,
+            epoch: self.epoch,
+            service: service.to_string(),
+            http: http.map(str::to_string),
+        }
     }
 
     /// Marks the session deleted (the engine has removed it).
@@ -369,6 +406,8 @@ impl Session {
                 wire::step_result(&self.id, &o, depths)
             }),
             recording: self.recording.as_ref().map(|r| r.state()),
+            service: None,
+            epoch: self.epoch,
         }
     }
 
@@ -387,6 +426,7 @@ impl Session {
                 Liveness::Idle | Liveness::Stale => Some(0.0),
             },
             last_seen_s: self.last_seen.map(|t| t.elapsed().as_secs_f64()),
+            service: None,
         }
     }
 

@@ -141,6 +141,32 @@ impl Default for StoreSettings {
     }
 }
 
+/// How the service shares a zenoh network with other services (docs/deployment.md).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ClusterSettings {
+    /// The service's id among the services on one prefix: 1 to 64 of `A-Z a-z 0-9 - _ .`.
+    /// Default: its zenoh id, new at each start. A fixed one keeps the sessions that
+    /// placement gives it across restarts.
+    pub service_id: Option<String>,
+    /// How often the sessions that changed are replicated to the other services, s: the
+    /// most a takeover can lose. Default 0.2 (2.5 steps at 12.5 Hz).
+    pub replicate_interval: f64,
+    /// The URL of this service's HTTP door that the others give out for its sessions.
+    /// Default: `http://<http.listen>`, unless that is an unspecified address (0.0.0.0).
+    pub advertise_http: Option<String>,
+}
+
+impl Default for ClusterSettings {
+    fn default() -> Self {
+        Self {
+            service_id: None,
+            replicate_interval: 0.2,
+            advertise_http: None,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LimitSettings {
@@ -164,6 +190,7 @@ pub struct Settings {
     pub http: HttpSettings,
     pub zenoh: ZenohSettings,
     pub store: StoreSettings,
+    pub cluster: ClusterSettings,
     pub limits: LimitSettings,
 }
 
@@ -223,6 +250,15 @@ pub struct Args {
     /// The folder for recordings of sessions with `record = true`.
     #[arg(long, env = "SERVO_RECORDINGS")]
     pub recordings: Option<PathBuf>,
+    /// This service's id among the services on one zenoh prefix (default: its zenoh id).
+    #[arg(long, env = "SERVO_SERVICE_ID")]
+    pub service_id: Option<String>,
+    /// How often changed sessions are replicated to the other services, s.
+    #[arg(long, env = "SERVO_REPLICATE_INTERVAL")]
+    pub replicate_interval: Option<f64>,
+    /// The URL of this service's HTTP door that other services give out.
+    #[arg(long, env = "SERVO_ADVERTISE_HTTP")]
+    pub advertise_http: Option<String>,
     #[arg(long, env = "SERVO_MAX_SESSIONS")]
     pub max_sessions: Option<usize>,
     #[arg(long, env = "SERVO_MAX_POINTS")]
@@ -292,6 +328,15 @@ impl Args {
         if let Some(v) = &self.recordings {
             s.store.recordings = Some(v.clone());
         }
+        if let Some(v) = &self.service_id {
+            s.cluster.service_id = Some(v.clone());
+        }
+        if let Some(v) = self.replicate_interval {
+            s.cluster.replicate_interval = v;
+        }
+        if let Some(v) = &self.advertise_http {
+            s.cluster.advertise_http = Some(v.clone());
+        }
         if let Some(v) = self.max_sessions {
             s.limits.max_sessions = v;
         }
@@ -347,6 +392,7 @@ mod tests {
         assert_eq!(documented.zenoh, defaults.zenoh);
         assert_eq!(documented.limits, defaults.limits);
         assert_eq!(documented.store, defaults.store);
+        assert_eq!(documented.cluster, defaults.cluster);
         assert!(defaults.zenoh.express);
         let args = Args::parse_from(["servo-server", "--zenoh-express", "false"]);
         assert!(!args.settings().unwrap().zenoh.express);

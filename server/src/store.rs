@@ -31,6 +31,9 @@ pub struct PersistedSession {
     pub config: proto::SessionConfig,
     /// The adaptive law's inverse depth estimates, 1/m.
     pub inverse_depths: Option<Vec<f64>>,
+    /// How many times the session changed service (0 in stores older than this field).
+    #[serde(default)]
+    pub epoch: u64,
 }
 
 impl PersistedSession {
@@ -38,6 +41,7 @@ impl PersistedSession {
         Self {
             config: session.config().clone(),
             inverse_depths: session.estimates().map(<[f64]>::to_vec),
+            epoch: session.epoch(),
         }
     }
 
@@ -264,6 +268,7 @@ mod tests {
         PersistedSession {
             config,
             inverse_depths: Some(vec![2.0, 3.0, 4.0, 5.0]),
+            epoch: 0,
         }
     }
 

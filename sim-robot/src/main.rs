@@ -26,9 +26,10 @@ struct Args {
     /// Lock step: the next frame as soon as the twist is back (for tests and batch runs).
     #[arg(long)]
     fast: bool,
-    /// A running servo-server's zenoh endpoint, e.g. tcp/127.0.0.1:7447.
-    #[arg(long, conflicts_with = "http")]
-    connect: Option<String>,
+    /// A running servo-server's zenoh endpoint, e.g. tcp/127.0.0.1:7447; several, comma
+    /// separated, to stay connected when one of several services goes.
+    #[arg(long, conflicts_with = "http", value_delimiter = ',')]
+    connect: Vec<String>,
     /// A running servo-server's HTTP address instead, e.g. http://127.0.0.1:8700.
     #[arg(long)]
     http: Option<String>,
@@ -189,9 +190,10 @@ async fn main() -> anyhow::Result<()> {
         .unwrap_or_else(|| scenario.name.clone());
 
     let mut embedded = None;
-    let client = match (&args.connect, &args.http) {
+    let client = match (args.connect.first(), &args.http) {
         (Some(endpoint), _) => {
             let mut o = ZenohOptions::connect(endpoint.clone());
+            o.connect.clone_from(&args.connect);
             o.prefix = args.prefix.clone();
             o.compact = args.compact;
             Client::zenoh(&o).await?

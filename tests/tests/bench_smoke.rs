@@ -90,5 +90,28 @@ fn servo_bench_quick_runs_and_reports() {
         assert_eq!(bytes > 0, f["recorded"] == true, "{f}");
         assert_eq!(f["lost"], 0, "{f}");
     }
+    // The spread fleets: one service, then two replicating often and as good as never; the
+    // sessions were served (nothing lost), and the replicating pair replicated.
+    let spread = report["spread_fleets"].as_array().unwrap();
+    let services: Vec<u64> = spread
+        .iter()
+        .map(|f| f["spread"]["services"].as_u64().unwrap())
+        .collect();
+    assert_eq!(services, [1, 2, 2], "{report}");
+    for f in spread {
+        assert_eq!(f["lost"], 0, "{f}");
+        assert!(f["service_steps"].as_u64().unwrap() > 0, "{f}");
+    }
+    // An hour's interval sends, at most, the one replica each session gets when it is created
+    // (if that falls into the measured run).
+    let robots = spread[2]["robots"].as_u64().unwrap();
+    assert!(
+        spread[1]["replicas_sent"].as_u64().unwrap() > robots,
+        "{report}"
+    );
+    assert!(
+        spread[2]["replicas_sent"].as_u64().unwrap() <= robots,
+        "{report}"
+    );
     let _ = std::fs::remove_dir_all(dir);
 }

@@ -5,7 +5,8 @@
 //! Errors are `{"error": {"code", "message"}}` with the same [`ErrorCode`] the zenoh door
 //! gives for the same fault ([`crate::payload`] reads bodies for both); the status follows
 //! the code: 400 unreadable JSON or query, 401 missing or wrong token, 404 unknown session or
-//! route, 409 duplicate id, 413 body over the limit, 415 not JSON, 422 well-formed but
+//! route, 409 duplicate id, 413 body over the limit, 415 not JSON, 421 a session another
+//! service serves (the message says which, and where its HTTP door is), 422 well-formed but
 //! invalid values, 429 a service limit reached.
 
 use std::sync::Arc;
@@ -37,6 +38,8 @@ pub struct HttpState {
     pub engine: Arc<Engine>,
     /// When set, every `/v1` route needs `Authorization: Bearer <token>`.
     pub token: Option<Arc<str>>,
+    /// The other services on the zenoh network, whose sessions the list includes.
+    pub remote: Option<Arc<crate::zenoh_transport::Remote>>,
 }
 
 /// An error response: the status for its code, and the body every door reports.
@@ -55,6 +58,7 @@ fn status_of(code: ErrorCode) -> StatusCode {
         ErrorCode::InvalidInput | ErrorCode::InvalidConfig => StatusCode::UNPROCESSABLE_ENTITY,
         ErrorCode::UnknownSession | ErrorCode::NotFound => StatusCode::NOT_FOUND,
         ErrorCode::DuplicateSession => StatusCode::CONFLICT,
+        ErrorCode::ServedElsewhere => StatusCode::MISDIRECTED_REQUEST,
         ErrorCode::TooLarge => StatusCode::PAYLOAD_TOO_LARGE,
         ErrorCode::Unauthorized => StatusCode::UNAUTHORIZED,
         ErrorCode::LimitReached => StatusCode::TOO_MANY_REQUESTS,
@@ -224,12 +228,23 @@ async fn create_session(
     Ok((StatusCode::CREATED, Json(s.engine.create(config)?)))
 }
 
+/// Every session of every service on the zenoh network: each says which service serves
+/// it (`service`).
 #[utoipa::path(get, path = "/v1/sessions", responses((status = 200, body = SessionList)))]
 async fn list_sessions(State(s): State<HttpState>) -> Json<SessionList> {
-    Json(SessionList {
-        sessions: s.engine.list(),
-    })
+    let mut sessions = s.engine.list();
+    if let Some(remote) = &s.remote {
+        match remote.sessions(REMOTE_LIST_TIMEOUT).await {
+            Ok(others) => sessions.extend(others),
+            Err(e) => tracing::warn!(error = %e, "the other services' sessions not listed"),
+        }
+        sessions.sort_by(|a, b| a.id.cmp(&b.id).then_with(|| a.service.cmp(&b.service)));
+    }
+    Json(SessionList { sessions })
 }
+
+/// How long the list waits for the other services' lists.
+const REMOTE_LIST_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(1);
 
 #[utoipa::path(get, path = "/v1/sessions/{id}", params(("id" = String, Path)),
     responses((status = 200, body = SessionInfo), (status = 404, body = ErrorBody)))]

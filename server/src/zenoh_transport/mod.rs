@@ -8,10 +8,15 @@
 //!   set-point, history, delete and reset.
 //! - `ros2`: sessions that are ROS 2 nodes on rmw_zenoh's keys: twists out as
 //!   `TwistStamped`, measurements in as `PolygonStamped`, and the graph's liveliness tokens.
+//! - `cluster`: the other services on the prefix: who serves which session, replicas,
+//!   takeover ([`crate::cluster`] has the decisions).
 //!
 //! A liveliness token `<prefix>/service` announces the service. How the door joins zenoh
-//! is [`crate::settings::ZenohSettings`].
+//! is [`crate::settings::ZenohSettings`]. The door speaks only for the sessions this service
+//! serves, and for a session nobody serves only when placement gives it here: a service
+//! never answers for another's session.
 
+mod cluster;
 mod publisher;
 mod queryables;
 mod ros2;
@@ -23,36 +28,82 @@ use proto::keys;
 
 use crate::engine::Engine;
 use crate::settings::ZenohSettings;
+pub use cluster::{Joined, Remote, join};
 use publisher::Twists;
+
+/// Whether the door speaks for session `id`: this service has it, or nobody serves it and
+/// placement gives it here (or there is no other service to ask).
+pub(super) fn speaks_for(engine: &Engine, id: &str) -> bool {
+    engine.has(id) || engine.cluster().is_none_or(|c| c.answers_for_absent(id))
+}
 
 /// The running zenoh door; dropping it undeclares everything, [`ZenohDoor::close`] also
 /// closes the session.
 pub struct ZenohDoor {
     session: zenoh::Session,
+    engine: Arc<Engine>,
+    prefix: String,
     tasks: Vec<tokio::task::JoinHandle<()>>,
     declared: Vec<Box<dyn Send + Sync>>,
 }
 
 impl ZenohDoor {
-    /// Opens the zenoh session and declares everything the door serves.
-    pub async fn start(engine: Arc<Engine>, settings: &ZenohSettings) -> anyhow::Result<Self> {
-        anyhow::ensure!(
-            keys::valid_prefix(&settings.prefix),
-            "invalid key prefix {:?}",
-            settings.prefix
-        );
-        let session = zenoh::open(settings.to_config()?)
-            .await
-            .map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
+    /// Declares everything the door serves on the zenoh session `joined` opened, for
+    /// `engine`, which joins the cluster `joined` learnt.
+    pub async fn start(
+        engine: Arc<Engine>,
+        settings: &ZenohSettings,
+        joined: Joined,
+    ) -> anyhow::Result<Self> {
+        let Joined {
+            session,
+            cluster,
+            declared: joined_declared,
+            heard,
+            replicate_interval,
+        } = joined;
+        engine.join(cluster.clone());
         let prefix = settings.prefix.as_str();
         let z = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
+        let ownership = Arc::new(cluster::Ownership::new(
+            engine.clone(),
+            session.clone(),
+            prefix.into(),
+        ));
+        let (claims, claimed) = tokio::sync::mpsc::unbounded_channel();
         let (twists, key_changes) = Twists::new(
             engine.clone(),
             session.clone(),
             prefix.into(),
             settings.express,
+            cluster.me(),
+            claims.clone(),
         );
-        let mut tasks = vec![tokio::spawn(twists.clone().maintain_keys(key_changes))];
+        let mut tasks = vec![
+            tokio::spawn(twists.clone().maintain_keys(key_changes)),
+            tokio::spawn(ownership.maintain(claimed)),
+            tokio::spawn(cluster::follow(engine.clone(), heard)),
+            tokio::spawn(cluster::replicate(
+                engine.clone(),
+                session.clone(),
+                prefix.into(),
+                replicate_interval,
+            )),
+        ];
+        tasks.push(tokio::spawn({
+            let twists = twists.clone();
+            async move {
+                let mut tick = tokio::time::interval(std::time::Duration::from_secs(1));
+                loop {
+                    tick.tick().await;
+                    twists.forget_unheard();
+                }
+            }
+        }));
+        // The sessions restored before the door opened are served from here on.
+        for summary in engine.list() {
+            let _ = claims.send(cluster::Claim::Serve(summary.id));
+        }
         if let Some(events) = engine.events() {
             tasks.push(tokio::spawn(twists.clone().follow(events)));
         }
@@ -64,6 +115,16 @@ impl ZenohDoor {
         let mut declared = subscribers::declare(&session, &engine, &twists, prefix)
             .await
             .map_err(z)?;
+        declared.extend(joined_declared);
+        let replicas = session
+            .declare_queryable(keys::any_replica(prefix))
+            .await
+            .map_err(z)?;
+        tasks.push(tokio::spawn(cluster::answer_replicas(
+            engine.clone(),
+            replicas,
+            prefix.into(),
+        )));
         let token = session
             .liveliness()
             .declare_token(keys::service(prefix))
@@ -75,12 +136,22 @@ impl ZenohDoor {
                 .await
                 .map_err(z)?,
         );
-        tracing::info!(prefix = %prefix, listen = ?settings.listen, connect = ?settings.connect, "zenoh door open");
+        tracing::info!(prefix = %prefix, service = %cluster.me(), listen = ?settings.listen, connect = ?settings.connect, "zenoh door open");
         Ok(Self {
             session,
+            engine,
+            prefix: prefix.into(),
             tasks,
             declared,
         })
+    }
+
+    /// What the HTTP door asks the other services (their session lists).
+    pub fn remote(&self, prefix: &str) -> Remote {
+        Remote {
+            session: self.session.clone(),
+            prefix: prefix.into(),
+        }
     }
 
     /// Closes the zenoh session (bounded in time).
@@ -88,6 +159,9 @@ impl ZenohDoor {
         for task in &self.tasks {
             task.abort();
         }
+        // A service that stops on purpose hands over exactly: every session's replica
+        // before its tokens go, so that whoever takes it over loses no step.
+        cluster::hand_over(&self.engine, &self.session, &self.prefix).await;
         drop(self.declared);
         let closing = self.session.close();
         if tokio::time::timeout(std::time::Duration::from_secs(3), closing)

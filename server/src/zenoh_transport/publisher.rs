@@ -19,9 +19,11 @@ use zenoh::qos::{CongestionControl, Priority};
 
 use dashmap::{DashMap, DashSet};
 
+use super::cluster::Claim;
 use super::ros2::Ros2Nodes;
 use crate::engine::{Engine, EngineEvent};
 use proto::ros2::Time;
+use zenoh::bytes::ZBytes;
 
 /// Room for a 12-point result in JSON (about 800 bytes) so that encoding does not regrow
 /// the buffer; the compact form is about 220.
@@ -40,15 +42,30 @@ pub(super) struct Twists {
     /// Sessions asked for and not yet declared: every measurement of such a session would
     /// otherwise queue another request (and allocate its id) until the task gets to it.
     requested: DashSet<String>,
+    /// The features keys of sessions another service serves, declared for the reason
+    /// [`Declared::features`] gives: this service hears their measurements too (its
+    /// subscriber is on every session's key) and drops them, and without a resource zenoh
+    /// would route each by a walk over every session's. Only sessions a live service
+    /// serves get one, and [`Twists::forget_unheard`] drops those nobody serves any more.
+    heard: DashMap<String, zenoh::key_expr::KeyExpr<'static>>,
     /// The sessions that are ROS 2 nodes: each result also goes out on their twist topic.
     pub(super) ros2: Ros2Nodes,
+    /// This service's id, as every twist's attachment: a robot (or a test) can tell which
+    /// service a twist came from.
+    source: ZBytes,
+    /// Changes to what this service serves, for the owner tokens.
+    claims: tokio::sync::mpsc::UnboundedSender<Claim>,
 }
 
 pub(super) enum KeyChange {
     Declare(String),
+    /// The features key of a session another service serves.
+    Hear(String),
     Undeclare(String),
     /// The session's ROS 2 node, if any, may have changed.
     Node(String),
+    /// A heard features key no longer needed.
+    Unhear(String),
 }
 
 /// What the door declares for each session it has seen a message for.
@@ -70,6 +87,8 @@ impl Twists {
         session: zenoh::Session,
         prefix: String,
         express: bool,
+        service: &str,
+        claims: tokio::sync::mpsc::UnboundedSender<Claim>,
     ) -> (Arc<Self>, tokio::sync::mpsc::UnboundedReceiver<KeyChange>) {
         let (keys, changes) = tokio::sync::mpsc::unbounded_channel();
         let twists = Arc::new(Twists {
@@ -82,7 +101,10 @@ impl Twists {
             publishers: DashMap::new(),
             keys,
             requested: DashSet::new(),
+            heard: DashMap::new(),
             ros2: Ros2Nodes::new(session.clone(), express),
+            source: ZBytes::from(service.as_bytes().to_vec()),
+            claims,
         });
         (twists, changes)
     }
@@ -148,7 +170,12 @@ impl Twists {
         // The shard's read lock is held only for the clone of the `Arc`.
         let declared = self.publishers.get(id).map(|d| d.value().clone());
         let sent = match declared {
-            Some(declared) => declared.twist.put(bytes).encoding(encoding).wait(),
+            Some(declared) => declared
+                .twist
+                .put(bytes)
+                .encoding(encoding)
+                .attachment(self.source.clone())
+                .wait(),
             None => {
                 if declare_if_missing {
                     self.request_keys(id);
@@ -156,6 +183,7 @@ impl Twists {
                 self.session
                     .put(keys::twist(&self.prefix, id), bytes)
                     .encoding(encoding)
+                    .attachment(self.source.clone())
                     .priority(Priority::RealTime)
                     .express(self.express)
                     .congestion_control(CongestionControl::Drop)
@@ -164,6 +192,33 @@ impl Twists {
         };
         if let Err(e) = sent {
             tracing::warn!(session = %id, error = %e, "twist not sent");
+        }
+    }
+
+    /// Asks for the features key of `id`, a session another service serves.
+    pub(super) fn hear(&self, id: &str) {
+        if !self.heard.contains_key(id)
+            && !self.requested.contains(id)
+            && self.requested.insert(id.to_string())
+        {
+            let _ = self.keys.send(KeyChange::Hear(id.to_string()));
+        }
+    }
+
+    /// Undeclares the features keys of sessions that no live service serves any more, or
+    /// that this one serves now.
+    pub(super) fn forget_unheard(&self) {
+        let Some(cluster) = self.engine.cluster() else {
+            return;
+        };
+        let gone: Vec<String> = self
+            .heard
+            .iter()
+            .filter(|e| self.engine.has(e.key()) || cluster.owner(e.key()).is_none())
+            .map(|e| e.key().clone())
+            .collect();
+        for id in gone {
+            let _ = self.keys.send(KeyChange::Unhear(id));
         }
     }
 
@@ -188,6 +243,27 @@ impl Twists {
                     }
                     // Declared, or failed and to be asked for again by a later step.
                     self.requested.remove(&id);
+                }
+                KeyChange::Hear(id) => {
+                    if !self.heard.contains_key(&id) {
+                        let key = keys::features(&self.prefix, &id);
+                        match self.session.declare_keyexpr(key).await {
+                            Ok(key) => {
+                                self.heard.insert(id.clone(), key);
+                            }
+                            Err(e) => {
+                                tracing::warn!(session = %id, error = %e, "cannot declare a heard features key")
+                            }
+                        }
+                    }
+                    self.requested.remove(&id);
+                }
+                KeyChange::Unhear(id) => {
+                    if let Some((_, key)) = self.heard.remove(&id)
+                        && let Err(e) = self.session.undeclare(key).await
+                    {
+                        tracing::warn!(session = %id, error = %e, "cannot undeclare a heard features key");
+                    }
                 }
                 KeyChange::Undeclare(id) => {
                     self.undeclare(&id).await;
@@ -270,8 +346,16 @@ impl Twists {
                     let stamp = stamp_ns.map(Time::from_nanos);
                     self.send_stamped(&id, &result, Reply::Json, true, stamp)
                 }
-                EngineEvent::Configured { id } => self.follow_node(id),
+                EngineEvent::Configured { id } => {
+                    let _ = self.claims.send(Claim::Serve(id.clone()));
+                    self.follow_node(id);
+                }
                 EngineEvent::Deleted { id } => {
+                    let _ = self.claims.send(Claim::Deleted(id.clone()));
+                    let _ = self.keys.send(KeyChange::Undeclare(id));
+                }
+                EngineEvent::Yielded { id } => {
+                    let _ = self.claims.send(Claim::Yielded(id.clone()));
                     let _ = self.keys.send(KeyChange::Undeclare(id));
                 }
             }

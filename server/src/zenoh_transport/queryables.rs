@@ -1,7 +1,9 @@
 //! The zenoh door's queryables: `<prefix>/sessions` (the list) and, per session,
 //! `<prefix>/sessions/*/<leaf>` for every [`SessionQuery`]. Each answer is a `proto` type;
 //! each refusal an [`ErrorBody`] in an error reply, with the same code HTTP gives for the
-//! same fault.
+//! same fault. A query about a session another service serves is left to it: the querier
+//! gets one answer, from the owner ([`super::speaks_for`]); the list is each service's own,
+//! for the querier to merge.
 
 use std::sync::Arc;
 
@@ -106,7 +108,12 @@ pub(super) async fn declare(
         tasks.push(tokio::spawn(async move {
             while let Ok(query) = queryable.recv_async().await {
                 match keys::session_of(&prefix, query.key_expr().as_str()) {
+                    Some(id) if !super::speaks_for(&engine, id) => {}
                     Some(id) => answer(&engine, id, what, &query).await,
+                    // One refusal for the network, not one per service.
+                    None if engine
+                        .cluster()
+                        .is_some_and(|c| !c.places_here(query.key_expr().as_str())) => {}
                     None => {
                         let refusal = ServiceError::InvalidId(query.key_expr().to_string());
                         reply(&query, Err::<(), _>(refusal)).await

@@ -6,7 +6,8 @@
 //! microseconds, and a hop through a task would cost more than the work. Its result goes out
 //! at once, in the encoding the robot asked for. A measurement that cannot be read or is
 //! refused gets a `rejected` result with a zero twist on the twist key: a robot never waits
-//! on silence.
+//! on silence. A measurement for a session another service serves is left to it, without a
+//! word ([`super::speaks_for`]).
 
 use std::sync::Arc;
 
@@ -55,12 +56,15 @@ pub(super) fn on_measurement(
             let stamp = m.stamp_ns.map(Time::from_nanos);
             match engine.step(id, &m) {
                 Ok(result) => twists.send_stamped(id, &result, reply, true, stamp),
+                Err(ServiceError::Elsewhere { .. }) => twists.hear(id),
+                Err(ServiceError::UnknownSession(_)) if !super::speaks_for(engine, id) => {}
                 Err(e) => {
                     let refusal = StepResult::rejected(id, Some(m.seq), e.detail());
                     twists.send_stamped(id, &refusal, reply, false, stamp)
                 }
             }
         }
+        Err(_) if !super::speaks_for(engine, id) => {}
         Err((seq, e)) => {
             engine.metrics.count_error();
             let refusal = StepResult::rejected(id, seq, e.detail());
@@ -76,7 +80,9 @@ pub(super) fn on_setpoint(engine: &Engine, twists: &Twists, prefix: &str, sample
     };
     let outcome = payload::decode::<proto::Setpoint>(&sample.payload().to_bytes())
         .and_then(|s| engine.set_setpoint(id, &s.points));
-    if let Err(e) = outcome {
+    if let Err(e) = outcome
+        && super::speaks_for(engine, id)
+    {
         tracing::info!(session = %id, error = %e, "set-point refused");
         twists.send(
             id,

@@ -30,9 +30,10 @@ struct Cli {
         conflicts_with = "zenoh"
     )]
     http: String,
-    /// Use zenoh instead, connecting to this endpoint (e.g. tcp/127.0.0.1:7447).
-    #[arg(long, env = "SERVO_ZENOH")]
-    zenoh: Option<String>,
+    /// Use zenoh instead, connecting to this endpoint (e.g. tcp/127.0.0.1:7447); several,
+    /// comma separated, to reach every service of a cluster.
+    #[arg(long, env = "SERVO_ZENOH", value_delimiter = ',')]
+    zenoh: Vec<String>,
     /// zenoh key prefix.
     #[arg(long, env = "SERVO_PREFIX", default_value = proto::keys::DEFAULT_PREFIX)]
     prefix: String,
@@ -122,6 +123,11 @@ impl From<ClientError> for Failure {
         let code = match &e {
             ClientError::Timeout(_) | ClientError::Unreachable(_) | ClientError::Protocol(_) => 3,
             ClientError::UnknownSession(_) => 4,
+            // Not here: the message says which service serves it.
+            ClientError::Rejected {
+                code: proto::ErrorCode::ServedElsewhere,
+                ..
+            } => 4,
             ClientError::Rejected { .. } => 5,
             ClientError::InvalidArgument(_) => 2,
         };
@@ -256,9 +262,10 @@ async fn run(cli: Cli) -> Result<(), Failure> {
         }
         return Ok(());
     }
-    let client = match &cli.zenoh {
+    let client = match cli.zenoh.first() {
         Some(endpoint) => {
             let mut options = ZenohOptions::connect(endpoint.clone());
+            options.connect.clone_from(&cli.zenoh);
             options.prefix = cli.prefix.clone();
             Client::zenoh(&options).await?
         }
@@ -277,12 +284,12 @@ async fn command(cli: &Cli, client: &Client) -> Result<(), Failure> {
                 print_json(&list);
             } else {
                 println!(
-                    "{:<24} {:<12} {:>6} {:<8} {:>8} {:<14} {:>10}",
+                    "{:<24} {:<12} {:>6} {:<8} {:>8} {:<14} {:>10}  SERVICE",
                     "ID", "LAW", "POINTS", "LIVENESS", "STEPS", "STATUS", "RMS_PX"
                 );
                 for s in &list.sessions {
                     println!(
-                        "{:<24} {:<12} {:>6} {:<8} {:>8} {:<14} {:>10}",
+                        "{:<24} {:<12} {:>6} {:<8} {:>8} {:<14} {:>10}  {}",
                         s.id,
                         s.law,
                         s.points,
@@ -290,7 +297,8 @@ async fn command(cli: &Cli, client: &Client) -> Result<(), Failure> {
                         s.steps,
                         s.last_status
                             .map_or("-".into(), |st| format!("{st:?}").to_lowercase()),
-                        s.last_rms_px.map_or("-".into(), |r| format!("{r:.3}"))
+                        s.last_rms_px.map_or("-".into(), |r| format!("{r:.3}")),
+                        s.service.as_deref().unwrap_or("-")
                     );
                 }
             }
