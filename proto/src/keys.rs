@@ -16,7 +16,7 @@
 //! | `<prefix>/robots/<id>` | robot liveliness token (optional) | |
 //! | `<prefix>/services/<service>` | liveliness token of each service, by its id | |
 //! | `<prefix>/owners/<id>/<service>/<epoch>` | liveliness token of the service that serves session `<id>` | |
-//! | `<prefix>/replicas/<id>` | the owner puts (and answers `get`); deleted with the session | [`crate::Replica`] |
+//! | `<prefix>/replication/<service>` | each service puts what changed in its sessions (and answers `get` with all of them) | [`crate::Replication`] |
 //!
 //! Several services can share one prefix: each session has one owner, and the others stay
 //! silent about it (`docs/deployment.md`, [`crate::placement`]).
@@ -162,19 +162,19 @@ pub fn owner_of<'a>(prefix: &str, key: &'a str) -> Option<Ownership<'a>> {
     })
 }
 
-/// The key a session's owner replicates its state on: `<prefix>/replicas/<id>`.
-pub fn replica(prefix: &str, id: &str) -> String {
-    format!("{prefix}/replicas/{id}")
+/// The key a service replicates its sessions on: `<prefix>/replication/<service>`.
+pub fn replication(prefix: &str, service: &str) -> String {
+    format!("{prefix}/replication/{service}")
 }
 
-/// Every session's replica: `<prefix>/replicas/*`.
-pub fn any_replica(prefix: &str) -> String {
-    format!("{prefix}/replicas/*")
+/// Every service's replication: `<prefix>/replication/*`.
+pub fn any_replication(prefix: &str) -> String {
+    format!("{prefix}/replication/*")
 }
 
-/// The session id in a key `<prefix>/replicas/<id>`.
-pub fn replica_of<'a>(prefix: &str, key: &'a str) -> Option<&'a str> {
-    let id = key.strip_prefix(prefix)?.strip_prefix("/replicas/")?;
+/// The service id in a key `<prefix>/replication/<service>`.
+pub fn replication_of<'a>(prefix: &str, key: &'a str) -> Option<&'a str> {
+    let id = key.strip_prefix(prefix)?.strip_prefix("/replication/")?;
     valid_session_id(id).then_some(id)
 }
 
@@ -308,10 +308,13 @@ mod tests {
         ] {
             assert_eq!(owner_of("servo", bad), None, "{bad}");
         }
-        assert_eq!(replica_of("servo", &replica("servo", "arm1")), Some("arm1"));
-        assert_eq!(replica_of("servo", "servo/replicas/a/b"), None);
+        assert_eq!(
+            replication_of("servo", &replication("servo", "pc-1")),
+            Some("pc-1")
+        );
+        assert_eq!(replication_of("servo", "servo/replication/a/b"), None);
         assert_eq!(any_owner("servo"), "servo/owners/*/*/*");
-        assert_eq!(any_replica("servo"), "servo/replicas/*");
+        assert_eq!(any_replication("servo"), "servo/replication/*");
         assert_eq!(any_service_token("servo"), "servo/services/*");
     }
 }

@@ -437,13 +437,33 @@ pub struct SessionSummary {
     pub service: Option<String>,
 }
 
-/// What the owner of a session replicates to the other services on
-/// `<prefix>/replicas/<id>`, so that one of them can take the session over when the owner
-/// goes: what a restart would keep, and the step count.
+/// What a service tells the others on `<prefix>/replication/<service>`: the replicas of
+/// its sessions that changed, and the sessions it deleted. Many sessions to a message, so
+/// that replicating a fleet costs a few messages per interval, not one per session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Replication {
+    /// The id of the service that sends it.
+    pub service: String,
+    /// Replicas of sessions it serves.
+    #[serde(default)]
+    pub replicas: Vec<Replica>,
+    /// Sessions it deleted: nobody takes them over.
+    #[serde(default)]
+    pub deleted: Vec<String>,
+}
+
+/// A session as its owner replicates it, so that another service can take it over when the
+/// owner goes: what a restart would keep, and the step count.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Replica {
-    /// The configuration, with its id and current set-point.
-    pub config: SessionConfig,
+    /// The session id.
+    pub id: String,
+    /// The configuration, with its id and current set-point: in the first replica after
+    /// the session was created, reconfigured or given a new set-point, and in every one a
+    /// service answers a `get` with or sends as it stops; `null` in the others, whose
+    /// receiver keeps the one it has. A replica that carries one is never dropped.
+    #[serde(default)]
+    pub config: Option<SessionConfig>,
     /// The adaptive law's inverse depth estimates, 1/m (`null` for a law without any).
     #[serde(default)]
     pub inverse_depths: Option<Vec<f64>>,

@@ -104,21 +104,27 @@ impl Cluster {
         }
     }
 
-    /// Keeps a replica of a session served elsewhere; an older epoch than the one kept is
-    /// ignored (a service that lost a conflict may still send one).
-    pub fn replica_put(&self, replica: Replica) {
+    /// Keeps a replica of a session served elsewhere. One without a configuration keeps the
+    /// configuration of the one before, and is ignored if there was none (it could not be
+    /// taken over); one of an older epoch than the one kept is ignored (a service that
+    /// lost a conflict may still send one).
+    pub fn replica_put(&self, mut replica: Replica) {
         if replica.service == self.me {
             return;
         }
-        let Some(id) = replica.config.id.clone() else {
-            return;
-        };
         let mut view = self.write();
-        match view.replicas.get(&id) {
+        match view.replicas.get_mut(&replica.id) {
             Some(kept) if kept.epoch > replica.epoch => {}
-            _ => {
-                view.replicas.insert(id, replica);
+            Some(kept) => {
+                if replica.config.is_none() {
+                    replica.config = kept.config.take();
+                }
+                *kept = replica;
             }
+            None if replica.config.is_some() => {
+                view.replicas.insert(replica.id.clone(), replica);
+            }
+            None => {}
         }
     }
 
@@ -241,7 +247,8 @@ mod tests {
         let mut config = proto::SessionConfig::new(camera, 4);
         config.id = Some(id.into());
         Replica {
-            config,
+            id: id.into(),
+            config: Some(config),
             inverse_depths: None,
             steps: 10,
             epoch,
@@ -308,7 +315,7 @@ mod tests {
         assert_eq!(b.len() + c.len(), ids.len());
         assert!(!b.is_empty() && !c.is_empty(), "{} {}", b.len(), c.len());
         for r in &b {
-            assert!(!c.iter().any(|o| o.config.id == r.config.id));
+            assert!(!c.iter().any(|o| o.id == r.id));
             assert_eq!(r.epoch, 2);
         }
         // Taken out: a second look finds none.
@@ -339,6 +346,25 @@ mod tests {
         x.owner_up("s1", "b", 0);
         y.owner_up("s1", "a", 0);
         assert_ne!(x.yields("s1", 0), y.yields("s1", 0));
+    }
+
+    #[test]
+    fn a_replica_without_its_configuration_keeps_the_one_before() {
+        let v = Cluster::new("a", None);
+        let mut light = replica("arm", "b", 0);
+        light.config = None;
+        // Nothing to take over from without a configuration.
+        v.replica_put(light.clone());
+        assert_eq!(v.replicas_held(), 0);
+        v.replica_put(replica("arm", "b", 0));
+        light.steps = 11;
+        v.replica_put(light);
+        v.service_up("b");
+        v.service_down("b");
+        let orphans = v.orphans();
+        assert_eq!(orphans.len(), 1);
+        assert_eq!(orphans[0].steps, 11);
+        assert!(orphans[0].config.is_some());
     }
 
     #[test]

@@ -370,14 +370,15 @@ impl Engine {
     /// configuration, set-point, estimates and step count, one epoch later. `false` if this
     /// service has it already.
     pub fn adopt(&self, replica: proto::Replica) -> Result<bool, ServiceError> {
-        let id = replica
-            .config
-            .id
-            .clone()
-            .filter(|id| proto::keys::valid_session_id(id))
-            .ok_or_else(|| ServiceError::InvalidId(format!("{:?}", replica.config.id)))?;
-        self.check_points(&replica.config)?;
-        let mut session = Session::new(id.clone(), replica.config)?;
+        let id = replica.id.clone();
+        if !proto::keys::valid_session_id(&id) {
+            return Err(ServiceError::InvalidId(id));
+        }
+        let config = replica.config.ok_or_else(|| {
+            ServiceError::InvalidConfig(format!("the replica of {id:?} has no configuration"))
+        })?;
+        self.check_points(&config)?;
+        let mut session = Session::new(id.clone(), config)?;
         if let Some(estimates) = &replica.inverse_depths {
             session.restore_estimates(estimates)?;
         }

@@ -119,6 +119,8 @@ pub struct Session {
     dirty: bool,
     /// Anything a replica carries changed since the last replica was taken.
     unreplicated: bool,
+    /// The configuration (or set-point) changed since the last replica was taken.
+    config_unreplicated: bool,
     /// How many times the session has changed service ([`proto::Replica::epoch`]).
     epoch: u64,
     /// Deleted: nothing may be written to the store for it any more.
@@ -154,6 +156,7 @@ impl Session {
             stale: false,
             dirty: false,
             unreplicated: true,
+            config_unreplicated: true,
             epoch: 0,
             deleted: false,
             interval_s: 0.0,
@@ -265,6 +268,7 @@ impl Session {
         self.law.set_desired(&mut self.state, points)?;
         self.config.setpoint = Some(points.to_vec());
         self.unreplicated = true;
+        self.config_unreplicated = true;
         self.viewers.send(SessionEvent::Setpoint(points.to_vec()));
         Ok(())
     }
@@ -330,15 +334,25 @@ impl Session {
         self.epoch
     }
 
-    /// [`Session::replica`] if anything it carries changed since the last one was taken.
+    /// The replica of what changed since the last one was taken, if anything did: with the
+    /// configuration only when that changed too.
     pub fn take_replica(&mut self, service: &str, http: Option<&str>) -> Option<proto::Replica> {
-        std::mem::take(&mut self.unreplicated).then(|| self.replica(service, http))
+        if !std::mem::take(&mut self.unreplicated) {
+            return None;
+        }
+        let mut replica = self.replica(service, http);
+        if !std::mem::take(&mut self.config_unreplicated) {
+            replica.config = None;
+        }
+        Some(replica)
     }
 
-    /// What the other services keep of this session, served by `service`.
+    /// What the other services keep of this session, served by `service`, configuration
+    /// included.
     pub fn replica(&self, service: &str, http: Option<&str>) -> proto::Replica {
         proto::Replica {
-            config: self.config.clone(),
+            id: self.id.clone(),
+            config: Some(self.config.clone()),
             inverse_depths: self.estimates().map(<[f64]>::to_vec),
             steps: self.steps,
             epoch: self.epoch,

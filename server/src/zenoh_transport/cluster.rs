@@ -3,9 +3,10 @@
 //!
 //! - `<prefix>/services/<id>`: this service's liveliness token; the others' tell who is live.
 //! - `<prefix>/owners/<session>/<id>/<epoch>`: a token per session served here.
-//! - `<prefix>/replicas/<session>`: each changed session every `replicate_interval`, at
-//!   once when it is created or taken over, and a delete when it is deleted; a queryable on
-//!   the same keys answers a service that starts.
+//! - `<prefix>/replication/<id>`: this service's changed sessions every
+//!   `replicate_interval` (a slot of them at a time, in one message), a session at once
+//!   when it is created or taken over, the ids it deletes, and every session when it stops
+//!   on purpose; a queryable on the same key answers a service that starts.
 //!
 //! When a service's token goes, each survivor waits [`SETTLE`] for the rest of its tokens to
 //! go too, then takes over the orphans that placement gives it. When two services serve one
@@ -15,9 +16,8 @@ use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::Duration;
 
-use proto::{Replica, SessionSummary, keys};
+use proto::{Replica, Replication, SessionSummary, keys};
 use tokio::sync::mpsc;
-use zenoh::Wait;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::ConsolidationMode;
@@ -88,17 +88,28 @@ fn on_owner(cluster: &Cluster, heard: &mpsc::UnboundedSender<Heard>, prefix: &st
     }
 }
 
-fn on_replica(cluster: &Cluster, prefix: &str, s: &Sample) {
-    let Some(id) = keys::replica_of(prefix, s.key_expr().as_str()) else {
+fn on_replication(cluster: &Cluster, prefix: &str, s: &Sample) {
+    let Some(from) = keys::replication_of(prefix, s.key_expr().as_str()) else {
         return;
     };
-    match s.kind() {
-        SampleKind::Delete => cluster.replica_delete(id),
-        SampleKind::Put => match serde_json::from_slice::<Replica>(&s.payload().to_bytes()) {
-            Ok(r) if r.config.id.as_deref() == Some(id) => cluster.replica_put(r),
-            Ok(_) => tracing::warn!(key = %s.key_expr(), "a replica for another session: ignored"),
-            Err(e) => tracing::warn!(key = %s.key_expr(), error = %e, "unreadable replica"),
-        },
+    let replication = match serde_json::from_slice::<Replication>(&s.payload().to_bytes()) {
+        Ok(r) if r.service == from => r,
+        Ok(_) => {
+            tracing::warn!(key = %s.key_expr(), "a replication in another service's name: ignored");
+            return;
+        }
+        Err(e) => {
+            tracing::warn!(key = %s.key_expr(), error = %e, "unreadable replication");
+            return;
+        }
+    };
+    for id in &replication.deleted {
+        cluster.replica_delete(id);
+    }
+    for r in replication.replicas {
+        if r.service == from {
+            cluster.replica_put(r);
+        }
     }
 }
 
@@ -147,9 +158,9 @@ pub async fn join(
         .map_err(z)?;
     let (c, p) = (cluster.clone(), prefix.clone());
     let replicas = session
-        .declare_subscriber(keys::any_replica(&prefix))
+        .declare_subscriber(keys::any_replication(&prefix))
         .allowed_origin(Locality::Remote)
-        .callback(move |s| on_replica(&c, &p, &s))
+        .callback(move |s| on_replication(&c, &p, &s))
         .await
         .map_err(z)?;
 
@@ -212,7 +223,7 @@ async fn learn(session: &zenoh::Session, cluster: &Cluster, prefix: &str) -> any
         }
     }
     let replicas = session
-        .get(keys::any_replica(prefix))
+        .get(keys::any_replication(prefix))
         .consolidation(ConsolidationMode::None)
         .allowed_destination(Locality::Remote)
         .timeout(QUERY_TIMEOUT)
@@ -220,7 +231,7 @@ async fn learn(session: &zenoh::Session, cluster: &Cluster, prefix: &str) -> any
         .map_err(z)?;
     while let Ok(reply) = replicas.recv_async().await {
         if let Ok(s) = reply.result() {
-            on_replica(cluster, prefix, s);
+            on_replication(cluster, prefix, s);
         }
     }
     Ok(())
@@ -265,11 +276,18 @@ impl Ownership {
             match claim {
                 Claim::Serve(id) => self.serve(&id).await,
                 Claim::Deleted(id) => {
-                    // The replica first: a survivor that sees the token go while the
-                    // replica is still there would take the session over.
-                    if let Err(e) = self.session.delete(keys::replica(&self.prefix, &id)).await {
-                        tracing::warn!(session = %id, error = %e, "replica not deleted");
-                    }
+                    // Told first, and never dropped: a survivor that still had the replica
+                    // when this service went would bring the session back.
+                    let deleted = vec![id.clone()];
+                    send(
+                        &self.session,
+                        &self.prefix,
+                        &self.engine,
+                        Vec::new(),
+                        deleted,
+                        true,
+                    )
+                    .await;
                     self.tokens().remove(&id);
                 }
                 Claim::Yielded(id) => {
@@ -301,72 +319,92 @@ impl Ownership {
             }
         }
         if let Some(replica) = self.engine.replica(id) {
-            put_replicas(&self.session, &self.prefix, &self.engine, &[replica]);
+            send(
+                &self.session,
+                &self.prefix,
+                &self.engine,
+                vec![replica],
+                Vec::new(),
+                true,
+            )
+            .await;
         }
     }
 }
 
-/// Puts replicas on their keys: low priority, dropped under congestion (the next one
-/// carries everything again).
-fn put_replicas(session: &zenoh::Session, prefix: &str, engine: &Engine, replicas: &[Replica]) {
-    for r in replicas {
-        let id = r.config.id.as_deref().unwrap_or_default();
-        let sent = serde_json::to_vec(r)
-            .map_err(|e| e.to_string())
-            .and_then(|bytes| {
-                session
-                    .put(keys::replica(prefix, id), bytes)
-                    .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-                    .priority(Priority::DataLow)
-                    .congestion_control(CongestionControl::Drop)
-                    .wait()
-                    .map_err(|e| e.to_string())
-            });
-        if let Err(e) = sent {
-            tracing::warn!(session = %id, error = %e, "replica not sent");
+/// Puts one [`Replication`] from this service, at low priority. Replicas of estimates and
+/// steps are dropped under congestion (the next interval carries them again); those with
+/// a configuration, deletions and the last word of a service that stops wait for room
+/// instead (`reliable`).
+async fn send(
+    session: &zenoh::Session,
+    prefix: &str,
+    engine: &Engine,
+    replicas: Vec<Replica>,
+    deleted: Vec<String>,
+    reliable: bool,
+) {
+    let Some(cluster) = engine.cluster() else {
+        return;
+    };
+    let count = replicas.len();
+    let replication = Replication {
+        service: cluster.me().to_string(),
+        replicas,
+        deleted,
+    };
+    let bytes = match serde_json::to_vec(&replication) {
+        Ok(bytes) => bytes,
+        Err(e) => {
+            tracing::error!(error = %e, "cannot encode a replication");
+            return;
         }
+    };
+    let congestion = if reliable {
+        CongestionControl::Block
+    } else {
+        CongestionControl::Drop
+    };
+    let sent = session
+        .put(keys::replication(prefix, cluster.me()), bytes)
+        .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+        .priority(Priority::DataLow)
+        .congestion_control(congestion)
+        .await;
+    match sent {
+        Ok(()) => engine.metrics.count_replicas_sent(count),
+        Err(e) => tracing::warn!(error = %e, replicas = count, "replication not sent"),
     }
-    engine.metrics.count_replicas_sent(replicas.len());
 }
 
-/// How many slots a replication interval is cut into: a burst of every session's replica
-/// at once would queue behind (and delay) the twists on the same links.
-const SLOTS: u64 = 8;
-
-/// Puts every session's replica, waiting for room on the links rather than dropping (at
-/// most 2 s in all): the last word of a service that stops.
+/// Sends every session's replica, waiting for room on the links (at most 2 s): the last
+/// word of a service that stops, so that whoever takes its sessions over loses no step.
 pub(super) async fn hand_over(engine: &Engine, session: &zenoh::Session, prefix: &str) {
     if engine.cluster().is_none_or(|c| c.alone()) {
         return;
     }
-    let replicas = engine.replicas_now();
-    let sending = async {
-        for r in &replicas {
-            let id = r.config.id.as_deref().unwrap_or_default();
-            let Ok(bytes) = serde_json::to_vec(r) else {
-                continue;
-            };
-            let sent = session
-                .put(keys::replica(prefix, id), bytes)
-                .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-                .congestion_control(CongestionControl::Block)
-                .await;
-            if let Err(e) = sent {
-                tracing::warn!(session = %id, error = %e, "last replica not sent");
-            }
-        }
-    };
+    let sending = send(
+        session,
+        prefix,
+        engine,
+        engine.replicas_now(),
+        Vec::new(),
+        true,
+    );
     if tokio::time::timeout(Duration::from_secs(2), sending)
         .await
         .is_err()
     {
-        tracing::warn!("the last replicas were not all sent within 2 s");
+        tracing::warn!("the last replicas were not sent within 2 s");
     }
-    engine.metrics.count_replicas_sent(replicas.len());
 }
 
+/// How many slots a replication interval is cut into: every session's replica at once
+/// would be one burst that queues behind (and delays) the twists on the same links.
+const SLOTS: u64 = 8;
+
 /// Replicates the sessions that changed, each at most once every `interval`, a slot of
-/// them every `interval / SLOTS`.
+/// them every `interval / SLOTS`, in one message.
 pub(super) async fn replicate(
     engine: Arc<Engine>,
     session: zenoh::Session,
@@ -380,14 +418,24 @@ pub(super) async fn replicate(
         if engine.cluster().is_none_or(|c| c.alone()) {
             continue;
         }
-        let (engine, session, prefix) = (engine.clone(), session.clone(), prefix.clone());
-        let done = tokio::task::spawn_blocking(move || {
-            let due = engine.replicas_due(slot, SLOTS);
-            put_replicas(&session, &prefix, &engine, &due);
-        })
-        .await;
-        if let Err(e) = done {
-            tracing::error!(error = %e, "replication failed");
+        let due = {
+            let engine = engine.clone();
+            tokio::task::spawn_blocking(move || engine.replicas_due(slot, SLOTS)).await
+        };
+        let due = match due {
+            Ok(due) => due,
+            Err(e) => {
+                tracing::error!(error = %e, "replication failed");
+                continue;
+            }
+        };
+        // A new configuration must not be lost: the replicas after it do not carry it.
+        let (full, light): (Vec<_>, Vec<_>) = due.into_iter().partition(|r| r.config.is_some());
+        if !full.is_empty() {
+            send(&session, &prefix, &engine, full, Vec::new(), true).await;
+        }
+        if !light.is_empty() {
+            send(&session, &prefix, &engine, light, Vec::new(), false).await;
         }
     }
 }
@@ -403,7 +451,7 @@ pub(super) async fn follow(engine: Arc<Engine>, mut heard: mpsc::UnboundedReceiv
             Heard::ServiceDown => {
                 tokio::time::sleep(SETTLE).await;
                 for replica in cluster.orphans() {
-                    let id = replica.config.id.clone().unwrap_or_default();
+                    let id = replica.id.clone();
                     if let Err(e) = engine.adopt(replica) {
                         tracing::warn!(session = %id, error = %e, "session not taken over");
                     }
@@ -420,22 +468,26 @@ pub(super) async fn follow(engine: Arc<Engine>, mut heard: mpsc::UnboundedReceiv
     }
 }
 
-/// Answers a starting service's `get` on `<prefix>/replicas/*` with every session here.
+/// Answers a starting service's `get` on `<prefix>/replication/*` with every session here.
 pub(super) async fn answer_replicas(
     engine: Arc<Engine>,
     queryable: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
     prefix: String,
 ) {
     while let Ok(query) = queryable.recv_async().await {
-        let replicas = engine.replicas_now();
-        for r in replicas {
-            let id = r.config.id.as_deref().unwrap_or_default();
-            let key = keys::replica(&prefix, id);
-            if let Ok(bytes) = serde_json::to_vec(&r)
-                && let Err(e) = query.reply(key, bytes).await
-            {
-                tracing::warn!(session = %id, error = %e, "replica reply not sent");
-            }
+        let Some(cluster) = engine.cluster() else {
+            continue;
+        };
+        let all = Replication {
+            service: cluster.me().to_string(),
+            replicas: engine.replicas_now(),
+            deleted: Vec::new(),
+        };
+        let key = keys::replication(&prefix, cluster.me());
+        if let Ok(bytes) = serde_json::to_vec(&all)
+            && let Err(e) = query.reply(key, bytes).await
+        {
+            tracing::warn!(error = %e, "replication reply not sent");
         }
     }
 }

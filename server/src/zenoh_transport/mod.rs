@@ -117,7 +117,7 @@ impl ZenohDoor {
             .map_err(z)?;
         declared.extend(joined_declared);
         let replicas = session
-            .declare_queryable(keys::any_replica(prefix))
+            .declare_queryable(keys::replication(prefix, cluster.me()))
             .await
             .map_err(z)?;
         tasks.push(tokio::spawn(cluster::answer_replicas(
