@@ -14,7 +14,10 @@
 //!    5 ms with nothing lost or late;
 //! 4. what dashboards cost ([`viewers`]): one robot's round trip with ten dashboards on its
 //!    session beside none, and a fleet's service CPU with a dashboard on the list, or on
-//!    every session's steps, beside none.
+//!    every session's steps, beside none;
+//! 5. what recording costs (every session recorded to MCAP, beside none), and what a fleet
+//!    spread over two services costs (`--spread-fleet`: one service, two replicating, two
+//!    not replicating).
 //!
 //! `cargo run --release -p servo-bench -- --robots 100,1000,5000`
 //! (`--quick` is the small case the test suite runs).
