@@ -3,7 +3,7 @@
 //! takes over the sessions of a service that went, and who yields when two serve one.
 //!
 //! The zenoh door keeps it up to date from liveliness tokens (`<prefix>/services/*`,
-//! `<prefix>/owners/*/*/*`) and replicas (`<prefix>/replicas/*`); every decision is
+//! `<prefix>/owners/*/*/*`) and replicas (`<prefix>/replication/*`); every decision is
 //! [`proto::placement`] over the live services, so that all services reach the same one
 //! without talking to each other. Nothing here does I/O. The per-measurement path of a
 //! session this service serves never comes here; only sessions it does not have do.

@@ -44,17 +44,6 @@ fn stepped_by(log: &[Seen], session: &str, sender: &str) -> u64 {
         .count() as u64
 }
 
-async fn eventually(limit: Duration, mut f: impl AsyncFnMut() -> bool) -> bool {
-    let end = Instant::now() + limit;
-    while Instant::now() < end {
-        if f().await {
-            return true;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    false
-}
-
 /// Session ids two of which go to each service.
 fn ids() -> Vec<String> {
     let mut per: BTreeMap<&str, Vec<String>> = BTreeMap::new();

@@ -3,23 +3,11 @@
 //! resumes, nothing is lost.
 
 use std::io::BufRead;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use proto::Liveness;
 use servo_client::{Client, ZenohOptions};
 use servo_e2e::*;
-
-/// Polls `f` every 50 ms until it holds or `limit` passes.
-async fn eventually(limit: Duration, mut f: impl AsyncFnMut() -> bool) -> bool {
-    let end = Instant::now() + limit;
-    while Instant::now() < end {
-        if f().await {
-            return true;
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    false
-}
 
 async fn steps(client: &Client, id: &str) -> u64 {
     client.state(id).await.map(|s| s.steps).unwrap_or(0)
