@@ -145,9 +145,16 @@ async fn sessions_have_one_owner_and_are_taken_over_when_it_is_killed() {
     .await
     .unwrap();
     let z = watcher.zenoh_transport().unwrap().session().clone();
+    // Each service sees the other two before any session is placed, or two could both
+    // take a new session for theirs.
     assert!(
-        eventually(Duration::from_secs(20), async || live_services(&z).await
-            == 3)
+        eventually(Duration::from_secs(20), async || {
+            let mut all = live_services(&z).await == 3;
+            for s in servers.iter().flatten() {
+                all &= metric(&s.http, "servo_services_live").await == Some(3.0);
+            }
+            all
+        })
         .await,
         "the three services see each other"
     );
@@ -342,8 +349,8 @@ async fn sessions_have_one_owner_and_are_taken_over_when_it_is_killed() {
     }
 
     // pc-1 comes back on its ports with its store: it takes nothing back.
-    let back = nodes[0].start("pc-1", &others(0));
     let back_at = Instant::now();
+    let back = nodes[0].start("pc-1", &others(0));
     servers[0] = Some(back);
     tokio::time::sleep(Duration::from_secs(2)).await;
     let log_now = seen(&log);
@@ -359,6 +366,10 @@ async fn sessions_have_one_owner_and_are_taken_over_when_it_is_killed() {
             "{id} after pc-1 came back"
         );
     }
+    assert!(
+        !log_now.iter().any(|s| s.at >= back_at && s.rejected),
+        "a refusal after pc-1 came back"
+    );
     let owners = owner_tokens(&z).await;
     assert_eq!(owners.len(), 6, "{owners:?}");
     assert!(owners.values().all(|o| o.len() == 1), "{owners:?}");
