@@ -177,9 +177,18 @@ impl Cluster {
         })
     }
 
+    /// Whether another live service serves `session` ([`Cluster::owner`] without building
+    /// the answer).
+    pub fn served_elsewhere(&self, session: &str) -> bool {
+        self.read().owners.contains_key(session)
+    }
+
     /// Whether `session` goes to this service among the live ones.
     pub fn places_here(&self, session: &str) -> bool {
-        let view = self.read();
+        self.places_here_in(&self.read(), session)
+    }
+
+    fn places_here_in(&self, view: &View, session: &str) -> bool {
         let candidates = view
             .services
             .iter()
@@ -192,7 +201,8 @@ impl Cluster {
     /// service serves it and it would go here, so that a refusal (or a creation) comes from
     /// one service, not from each.
     pub fn answers_for_absent(&self, session: &str) -> bool {
-        self.owner(session).is_none() && self.places_here(session)
+        let view = self.read();
+        !view.owners.contains_key(session) && self.places_here_in(&view, session)
     }
 
     /// Whether this service, serving `session` at `epoch`, must give it up to another live

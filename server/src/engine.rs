@@ -61,6 +61,9 @@ pub enum EngineEvent {
     Yielded { id: String },
 }
 
+/// A session of the engine, looked up ([`Engine::handle`]).
+pub struct Handle(Arc<Mutex<Session>>);
+
 pub struct Engine {
     sessions: DashMap<String, Arc<Mutex<Session>>>,
     events: std::sync::OnceLock<tokio::sync::mpsc::UnboundedSender<EngineEvent>>,
@@ -473,7 +476,31 @@ impl Engine {
     pub fn step(&self, id: &str, m: &proto::Measurement) -> Result<StepResult, ServiceError> {
         let started = Instant::now();
         let session = self.get(id).inspect_err(|_| self.metrics.count_error())?;
-        let result = lock(&session).step(m, started);
+        self.run_step(&session, m, started)
+    }
+
+    /// The session `id`, looked up once, for [`Engine::step_on`].
+    pub fn handle(&self, id: &str) -> Option<Handle> {
+        self.sessions.get(id).map(|s| Handle(s.value().clone()))
+    }
+
+    /// [`Engine::step`] on a session already looked up: for a door that finds out whose
+    /// a measurement is before it reads it.
+    pub fn step_on(
+        &self,
+        session: &Handle,
+        m: &proto::Measurement,
+    ) -> Result<StepResult, ServiceError> {
+        self.run_step(&session.0, m, Instant::now())
+    }
+
+    fn run_step(
+        &self,
+        session: &Mutex<Session>,
+        m: &proto::Measurement,
+        started: Instant,
+    ) -> Result<StepResult, ServiceError> {
+        let result = lock(session).step(m, started);
         match &result {
             Ok(_) => self.metrics.count_step(started.elapsed()),
             Err(_) => self.metrics.count_error(),

@@ -238,13 +238,13 @@ async fn learn(session: &zenoh::Session, cluster: &Cluster, prefix: &str) -> any
 }
 
 /// The sessions this service serves, each announced by an owner token: declared and
-/// undeclared by one task, in the order the engine's events come.
+/// undeclared by the one task that owns this, in the order the engine's events come.
 pub(super) struct Ownership {
     engine: Arc<Engine>,
     session: zenoh::Session,
     prefix: String,
     /// Each session's token and the epoch it says.
-    tokens: std::sync::Mutex<HashMap<String, (u64, LivelinessToken)>>,
+    tokens: HashMap<String, (u64, LivelinessToken)>,
 }
 
 /// What changes in what this service serves.
@@ -267,11 +267,7 @@ impl Ownership {
         }
     }
 
-    fn tokens(&self) -> std::sync::MutexGuard<'_, HashMap<String, (u64, LivelinessToken)>> {
-        self.tokens.lock().unwrap_or_else(|p| p.into_inner())
-    }
-
-    pub(super) async fn maintain(self: Arc<Self>, mut claims: mpsc::UnboundedReceiver<Claim>) {
+    pub(super) async fn maintain(mut self, mut claims: mpsc::UnboundedReceiver<Claim>) {
         while let Some(claim) = claims.recv().await {
             match claim {
                 Claim::Serve(id) => self.serve(&id).await,
@@ -288,16 +284,16 @@ impl Ownership {
                         true,
                     )
                     .await;
-                    self.tokens().remove(&id);
+                    self.tokens.remove(&id);
                 }
                 Claim::Yielded(id) => {
-                    self.tokens().remove(&id);
+                    self.tokens.remove(&id);
                 }
             }
         }
     }
 
-    async fn serve(&self, id: &str) {
+    async fn serve(&mut self, id: &str) {
         let Some(cluster) = self.engine.cluster() else {
             return;
         };
@@ -305,14 +301,14 @@ impl Ownership {
         let Some(epoch) = self.engine.epoch(id) else {
             return;
         };
-        let current = self.tokens().get(id).map(|(e, _)| *e);
+        let current = self.tokens.get(id).map(|(e, _)| *e);
         if current != Some(epoch) {
             let key = keys::owner(&self.prefix, id, cluster.me(), epoch);
             match self.session.liveliness().declare_token(key).await {
                 Ok(token) => {
                     // Deleted meanwhile: its token must not outlive it.
                     if self.engine.has(id) {
-                        self.tokens().insert(id.to_string(), (epoch, token));
+                        self.tokens.insert(id.to_string(), (epoch, token));
                     }
                 }
                 Err(e) => tracing::warn!(session = %id, error = %e, "owner token not declared"),

@@ -65,11 +65,7 @@ impl ZenohDoor {
         engine.join(cluster.clone());
         let prefix = settings.prefix.as_str();
         let z = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
-        let ownership = Arc::new(cluster::Ownership::new(
-            engine.clone(),
-            session.clone(),
-            prefix.into(),
-        ));
+        let ownership = cluster::Ownership::new(engine.clone(), session.clone(), prefix.into());
         let (claims, claimed) = tokio::sync::mpsc::unbounded_channel();
         let (twists, key_changes) = Twists::new(
             engine.clone(),

@@ -214,7 +214,7 @@ impl Twists {
         let gone: Vec<String> = self
             .heard
             .iter()
-            .filter(|e| self.engine.has(e.key()) || cluster.owner(e.key()).is_none())
+            .filter(|e| self.engine.has(e.key()) || !cluster.served_elsewhere(e.key()))
             .map(|e| e.key().clone())
             .collect();
         for id in gone {

@@ -42,6 +42,20 @@ pub(super) fn on_measurement(
     let Some(id) = keys::session_of(prefix, sample.key_expr().as_str()) else {
         return;
     };
+    // Whose it is, before it is read: on a prefix several services share, most of what a
+    // service hears is another's, and is dropped unread.
+    let session = engine.handle(id);
+    if session.is_none()
+        && let Some(cluster) = engine.cluster()
+    {
+        if cluster.served_elsewhere(id) {
+            twists.hear(id);
+            return;
+        }
+        if !cluster.places_here(id) {
+            return;
+        }
+    }
     let bytes = sample.payload().to_bytes();
     let measurement = if sample.encoding() == compact_encoding {
         proto::Measurement::from_compact(&bytes)
@@ -54,17 +68,21 @@ pub(super) fn on_measurement(
     match measurement {
         Ok((m, reply)) => {
             let stamp = m.stamp_ns.map(Time::from_nanos);
-            match engine.step(id, &m) {
+            let outcome = match &session {
+                Some(session) => engine.step_on(session, &m),
+                None => {
+                    engine.metrics.count_error();
+                    Err(ServiceError::UnknownSession(id.to_string()))
+                }
+            };
+            match outcome {
                 Ok(result) => twists.send_stamped(id, &result, reply, true, stamp),
-                Err(ServiceError::Elsewhere { .. }) => twists.hear(id),
-                Err(ServiceError::UnknownSession(_)) if !super::speaks_for(engine, id) => {}
                 Err(e) => {
                     let refusal = StepResult::rejected(id, Some(m.seq), e.detail());
                     twists.send_stamped(id, &refusal, reply, false, stamp)
                 }
             }
         }
-        Err(_) if !super::speaks_for(engine, id) => {}
         Err((seq, e)) => {
             engine.metrics.count_error();
             let refusal = StepResult::rejected(id, seq, e.detail());
