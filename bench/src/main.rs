@@ -491,6 +491,7 @@ async fn main() -> anyhow::Result<()> {
     zc.close().await;
     zcc.close().await;
     drop(server);
+    let guarded = access_control_round_trips(args.samples).await?;
 
     println!(
         "round trips on loopback, {} samples each, microseconds:",
@@ -534,6 +535,21 @@ async fn main() -> anyhow::Result<()> {
         change(watched.ten.p50_us, watched.none.p50_us),
         change(watched.ten.p99_us, watched.none.p99_us),
         watched.events
+    );
+    row(
+        "service over zenoh, compact, no login or access control (interleaved with the next row)",
+        guarded.open,
+        Some(ratio(guarded.open, zcf)),
+    );
+    row(
+        "service over zenoh, compact, a robot logged in, under access control",
+        guarded.guarded,
+        Some(ratio(guarded.guarded, zcf)),
+    );
+    println!(
+        "(logins and access control against none: p50 {:+.1} %, p99 {:+.1} %)",
+        change(guarded.guarded.p50_us, guarded.open.p50_us),
+        change(guarded.guarded.p99_us, guarded.open.p99_us),
     );
     row("HTTP echo (floor)", hf, None);
     row("service over HTTP", hs, Some(ratio(hs, hf)));
@@ -600,7 +616,7 @@ async fn main() -> anyhow::Result<()> {
     let spread = spread_fleets(&args).await?;
     if let Some(path) = &args.json {
         let out = serde_json::json!({
-            "watched_round_trips": watched, "dashboard_fleets": dashboards,
+            "watched_round_trips": watched, "access_control_round_trips": guarded, "dashboard_fleets": dashboards,
             "recorded_fleets": recorded, "spread_fleets": spread,
             "zenoh_floor": zf, "zenoh_service": zs,
             "zenoh_compact_floor": zcf, "zenoh_compact_service": zcs,
@@ -617,6 +633,84 @@ fn change(now: u64, before: u64) -> f64 {
 }
 
 /// One robot's round trips with ten dashboards on its session, beside none.
+#[derive(serde::Serialize)]
+struct Guarded {
+    open: Percentiles,
+    guarded: Percentiles,
+}
+
+/// The compact round trip to a service with no authentication, and to one whose robots log
+/// in and whose zenoh door applies access rules (docs/security.md), in alternating blocks of
+/// 100 so that both see the same host.
+async fn access_control_round_trips(samples: usize) -> anyhow::Result<Guarded> {
+    let dir = std::env::temp_dir().join(format!("servo-bench-acl-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let users = dir.join("users.txt");
+    std::fs::write(&users, "ops:ops-pw\nrobot:robot-pw\n")?;
+    let settings = dir.join("servo.toml");
+    std::fs::write(
+        &settings,
+        format!(
+            "[zenoh.auth]\nusers_file = {:?}\noperators = [\"ops\"]\nrobots = [{{ user = \"robot\", sessions = [\"bench-acl\"] }}]\n",
+            users.display().to_string()
+        ),
+    )?;
+    let (hp, zp) = (free_port(), free_port());
+    let (ghp, gzp) = (free_port(), free_port());
+    let open_server = spawn_server(hp, zp, true, None, &[])?;
+    let guarded_server = spawn_server(
+        ghp,
+        gzp,
+        true,
+        None,
+        &["--config".into(), settings.display().to_string()],
+    )?;
+    let login = |endpoint: String, user: &str, password: &str| {
+        let mut o = ZenohOptions::connect(endpoint);
+        o.compact = true;
+        o.credentials = Some(servo_client::Credentials {
+            user: user.into(),
+            password: password.into(),
+        });
+        o
+    };
+    let open = Client::zenoh(&ZenohOptions {
+        compact: true,
+        ..ZenohOptions::connect(format!("tcp/127.0.0.1:{zp}"))
+    })
+    .await?;
+    let operator = Client::zenoh(&login(format!("tcp/127.0.0.1:{gzp}"), "ops", "ops-pw")).await?;
+    let robot = Client::zenoh(&login(format!("tcp/127.0.0.1:{gzp}"), "robot", "robot-pw")).await?;
+    let config = session_config("bench-acl");
+    open.configure("bench-acl", &config).await?;
+    operator.configure("bench-acl", &config).await?;
+    let (mut h_open, mut h_guarded) = (histogram(), histogram());
+    let warm = (samples / 10).max(10) as u64;
+    let mut seq = 0u64;
+    while h_guarded.len() < samples as u64 {
+        for (client, h) in [(&open, &mut h_open), (&robot, &mut h_guarded)] {
+            for i in 0..100u64 {
+                let m = measurement(seq + i);
+                let t = Instant::now();
+                client.step("bench-acl", &m, Duration::from_secs(2)).await?;
+                if seq + i >= warm {
+                    h.record(us(t.elapsed()))?;
+                }
+            }
+        }
+        seq += 100;
+    }
+    for c in [open, operator, robot] {
+        c.close().await;
+    }
+    drop((open_server, guarded_server));
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(Guarded {
+        open: percentiles(&h_open),
+        guarded: percentiles(&h_guarded),
+    })
+}
+
 #[derive(serde::Serialize)]
 struct Watched {
     none: Percentiles,

@@ -2,6 +2,8 @@
 //!
 //! Idempotent calls (GET, PUT, DELETE) are retried on connection failures with a bounded
 //! backoff, so a restarting service is waited for; a measurement (POST) is sent once.
+//! `https://` needs the cargo feature `tls` and the certificate of the authority that
+//! signed the service's ([`HttpTransport::with_ca`]).
 
 use std::time::Duration;
 
@@ -82,10 +84,15 @@ fn parse_event(block: &str) -> Option<ServerEvent> {
     })
 }
 
+#[cfg(feature = "tls")]
+type Connector = hyper_rustls::HttpsConnector<HttpConnector>;
+#[cfg(not(feature = "tls"))]
+type Connector = HttpConnector;
+
 /// A connection to the service's HTTP door.
 #[derive(Clone)]
 pub struct HttpTransport {
-    client: HyperClient<HttpConnector, Full<Bytes>>,
+    client: HyperClient<Connector, Full<Bytes>>,
     base: String,
     token: Option<String>,
 }
@@ -93,15 +100,27 @@ pub struct HttpTransport {
 impl HttpTransport {
     /// `base` like `http://127.0.0.1:8700`.
     pub fn new(base: &str, token: Option<String>) -> Result<Self, ClientError> {
+        Self::with_ca(base, token, None)
+    }
+
+    /// `base` may also be `https://...`: the service's certificate must then be signed by
+    /// the authority whose certificate (PEM) is the file `ca`.
+    pub fn with_ca(
+        base: &str,
+        token: Option<String>,
+        ca: Option<&std::path::Path>,
+    ) -> Result<Self, ClientError> {
         let base = base.trim_end_matches('/').to_string();
-        if !base.starts_with("http://") {
+        let https = base.starts_with("https://");
+        if !https && !base.starts_with("http://") {
             return Err(ClientError::InvalidArgument(format!(
-                "HTTP base URL must start with http:// (got {base:?})"
+                "HTTP base URL must start with http:// or https:// (got {base:?})"
             )));
         }
-        let mut connector = HttpConnector::new();
-        connector.set_nodelay(true);
-        connector.set_connect_timeout(Some(Duration::from_secs(2)));
+        let mut http = HttpConnector::new();
+        http.set_nodelay(true);
+        http.set_connect_timeout(Some(Duration::from_secs(2)));
+        let connector = connector(http, https, ca)?;
         let client = HyperClient::builder(TokioExecutor::new()).build(connector);
         Ok(Self {
             client,
@@ -208,6 +227,62 @@ impl HttpTransport {
         }
         Err(refusal(status, &reply, session))
     }
+}
+
+#[cfg(feature = "tls")]
+fn connector(
+    mut http: HttpConnector,
+    https: bool,
+    ca: Option<&std::path::Path>,
+) -> Result<Connector, ClientError> {
+    use rustls::pki_types::CertificateDer;
+    use rustls::pki_types::pem::PemObject;
+    http.enforce_http(false);
+    let mut roots = rustls::RootCertStore::empty();
+    match ca {
+        Some(path) => {
+            let bad = |e: &dyn std::fmt::Display| {
+                ClientError::InvalidArgument(format!("the CA certificate {}: {e}", path.display()))
+            };
+            for cert in CertificateDer::pem_file_iter(path).map_err(|e| bad(&e))? {
+                roots.add(cert.map_err(|e| bad(&e))?).map_err(|e| bad(&e))?;
+            }
+        }
+        None if https => {
+            return Err(ClientError::InvalidArgument(
+                "https:// needs the certificate of the authority that signed the service's (--ca)"
+                    .into(),
+            ));
+        }
+        None => {}
+    }
+    // ring, as the service: see its security::tls.
+    #[allow(deprecated)]
+    let provider = std::sync::Arc::new(rustls::crypto::ring::default_provider());
+    let tls = rustls::ClientConfig::builder_with_provider(provider)
+        .with_safe_default_protocol_versions()
+        .map_err(|e| ClientError::InvalidArgument(e.to_string()))?
+        .with_root_certificates(roots)
+        .with_no_client_auth();
+    Ok(hyper_rustls::HttpsConnectorBuilder::new()
+        .with_tls_config(tls)
+        .https_or_http()
+        .enable_http1()
+        .wrap_connector(http))
+}
+
+#[cfg(not(feature = "tls"))]
+fn connector(
+    http: HttpConnector,
+    https: bool,
+    _ca: Option<&std::path::Path>,
+) -> Result<Connector, ClientError> {
+    if https {
+        return Err(ClientError::InvalidArgument(
+            "https:// needs servo-client built with the cargo feature `tls`".into(),
+        ));
+    }
+    Ok(http)
 }
 
 /// A whole response body.

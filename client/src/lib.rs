@@ -74,7 +74,7 @@ use proto::{
 use tokio::sync::mpsc;
 
 pub use error::ClientError;
-pub use zenoh_transport::ZenohOptions;
+pub use zenoh_transport::{Credentials, ZenohOptions};
 
 use crate::http::HttpTransport;
 use crate::zenoh_transport::ZenohTransport;
@@ -123,6 +123,18 @@ impl Client {
     pub fn http(base: &str, token: Option<String>) -> Result<Self, ClientError> {
         Ok(Self {
             transport: Transport::Http(HttpTransport::new(base, token)?),
+        })
+    }
+
+    /// Over HTTPS (or HTTP), trusting the authority whose certificate is the PEM file `ca`
+    /// (cargo feature `tls`).
+    pub fn https(
+        base: &str,
+        token: Option<String>,
+        ca: Option<&std::path::Path>,
+    ) -> Result<Self, ClientError> {
+        Ok(Self {
+            transport: Transport::Http(HttpTransport::with_ca(base, token, ca)?),
         })
     }
 

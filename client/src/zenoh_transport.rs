@@ -4,8 +4,15 @@
 //! Each session's twist key gets one subscriber, declared on first use and kept; a step
 //! registers its sequence number and waits for the result that carries it. zenoh reconnects
 //! by itself when the service comes back, and re-declares the subscribers.
+//!
+//! A twist counts only when it names the service that sent it (its attachment, which every
+//! service sets) and, with [`ZenohOptions::services`], when that is one of them. Anything
+//! else on a twist key is dropped, counted ([`ZenohTransport::refused_twists`]) and logged:
+//! a robot never acts on it. Who may put on twist keys at all is the service's access
+//! control (docs/security.md).
 
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -18,6 +25,25 @@ use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
 
 use crate::error::ClientError;
+
+/// A zenoh user name and password; `Debug` does not show the password.
+#[derive(Clone, PartialEq, Eq)]
+pub struct Credentials {
+    /// The user name, a line of the service's users file.
+    pub user: String,
+    /// Its password.
+    pub password: String,
+}
+
+impl std::fmt::Debug for Credentials {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "Credentials {{ user: {:?}, password: <redacted> }}",
+            self.user
+        )
+    }
+}
 
 /// How the client joins zenoh.
 #[derive(Debug, Clone)]
@@ -38,6 +64,13 @@ pub struct ZenohOptions {
     /// their results asked for in the compact form: the same values, read and written in a
     /// fraction of the time. Off by default. Results in either form are read either way.
     pub compact: bool,
+    /// Logs in to the service with these (its `[zenoh.auth]`); none by default.
+    pub credentials: Option<Credentials>,
+    /// The ids of the services whose twists count; empty (the default): any service's.
+    pub services: Vec<String>,
+    /// A zenoh configuration file applied first (TLS certificates, say); the options
+    /// above then override its mode, endpoints and scouting.
+    pub config_file: Option<std::path::PathBuf>,
 }
 
 impl ZenohOptions {
@@ -50,11 +83,19 @@ impl ZenohOptions {
             prefix: keys::DEFAULT_PREFIX.into(),
             express: true,
             compact: false,
+            credentials: None,
+            services: Vec::new(),
+            config_file: None,
         }
     }
 
     fn config(&self) -> Result<zenoh::Config, ClientError> {
-        let mut c = zenoh::Config::default();
+        let mut c = match &self.config_file {
+            Some(path) => zenoh::Config::from_file(path).map_err(|e| {
+                ClientError::InvalidArgument(format!("zenoh config {}: {e}", path.display()))
+            })?,
+            None => zenoh::Config::default(),
+        };
         let mut set = |k: &str, v: String| {
             c.insert_json5(k, &v)
                 .map_err(|e| ClientError::InvalidArgument(format!("zenoh {k} = {v}: {e}")))
@@ -71,6 +112,12 @@ impl ZenohOptions {
         )?;
         for (key, value) in keys::LINK_TUNING {
             set(key, value.to_string())?;
+        }
+        if let Some(Credentials { user, password }) = &self.credentials {
+            let quoted = |v: &str| serde_json::to_string(v).unwrap_or_default();
+            set("transport/auth/usrpwd/user", quoted(user))?;
+            c.insert_json5("transport/auth/usrpwd/password", &quoted(password))
+                .map_err(|_| ClientError::InvalidArgument("the zenoh password".into()))?;
         }
         Ok(c)
     }
@@ -90,12 +137,47 @@ struct SessionTwists {
     _subscriber: Subscriber<()>,
 }
 
+/// Which twists count: see the module's doc.
+struct Trust {
+    services: Vec<String>,
+    refused: AtomicU64,
+    logged: AtomicU64,
+}
+
+impl Trust {
+    /// Whether a twist with `attachment` comes from a service this client trusts.
+    fn admits(&self, attachment: Option<&zenoh::bytes::ZBytes>) -> bool {
+        let sender = attachment.map(|a| a.to_bytes());
+        let sender = sender
+            .as_deref()
+            .and_then(|b| std::str::from_utf8(b).ok())
+            .filter(|id| keys::valid_session_id(id));
+        let admitted = sender
+            .is_some_and(|id| self.services.is_empty() || self.services.iter().any(|s| s == id));
+        if !admitted {
+            let n = self.refused.fetch_add(1, Ordering::Relaxed) + 1;
+            let second = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs());
+            if self.logged.swap(second, Ordering::Relaxed) != second {
+                tracing::warn!(
+                    sender = sender.unwrap_or("(none)"),
+                    refused = n,
+                    "a twist not from a trusted service: ignored"
+                );
+            }
+        }
+        admitted
+    }
+}
+
 /// A connection to the service over zenoh.
 pub struct ZenohTransport {
     session: zenoh::Session,
     prefix: String,
     express: bool,
     compact: bool,
+    trust: Arc<Trust>,
     twists: tokio::sync::Mutex<HashMap<String, Arc<SessionTwists>>>,
 }
 
@@ -120,8 +202,19 @@ impl ZenohTransport {
             prefix: options.prefix.clone(),
             express: options.express,
             compact: options.compact,
+            trust: Arc::new(Trust {
+                services: options.services.clone(),
+                refused: AtomicU64::new(0),
+                logged: AtomicU64::new(0),
+            }),
             twists: tokio::sync::Mutex::new(HashMap::new()),
         })
+    }
+
+    /// How many samples on twist keys were not taken for twists: no service named as their
+    /// sender, or one not in [`ZenohOptions::services`].
+    pub fn refused_twists(&self) -> u64 {
+        self.trust.refused.load(Ordering::Relaxed)
     }
 
     /// The key prefix in use.
@@ -141,11 +234,15 @@ impl ZenohTransport {
         }
         let waiters: Arc<Mutex<Waiters>> = Arc::default();
         let w = waiters.clone();
+        let trust = self.trust.clone();
         let compact_result = zenoh::bytes::Encoding::from(compact::RESULT_ENCODING);
         let subscriber = self
             .session
             .declare_subscriber(keys::twist(&self.prefix, id))
             .callback(move |sample| {
+                if !trust.admits(sample.attachment()) {
+                    return;
+                }
                 let bytes = sample.payload().to_bytes();
                 let result = if sample.encoding() == &compact_result {
                     StepResult::from_compact(&bytes).map_err(|e| e.to_string())

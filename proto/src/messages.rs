@@ -155,6 +155,9 @@ pub enum ErrorCode {
     TooLarge,
     /// The request lacks valid credentials.
     Unauthorized,
+    /// The credentials are valid but their role may not do this (a viewer token on a
+    /// route that changes a session).
+    Forbidden,
     /// A limit of the service (sessions, points) is reached.
     LimitReached,
     /// No such route or key.
@@ -171,7 +174,7 @@ pub enum ErrorCode {
 
 impl ErrorCode {
     /// Every code but [`ErrorCode::Unknown`].
-    pub const ALL: [ErrorCode; 13] = [
+    pub const ALL: [ErrorCode; 14] = [
         ErrorCode::BadJson,
         ErrorCode::BadCompact,
         ErrorCode::BadQuery,
@@ -181,6 +184,7 @@ impl ErrorCode {
         ErrorCode::DuplicateSession,
         ErrorCode::TooLarge,
         ErrorCode::Unauthorized,
+        ErrorCode::Forbidden,
         ErrorCode::LimitReached,
         ErrorCode::NotFound,
         ErrorCode::Internal,
@@ -199,6 +203,7 @@ impl ErrorCode {
             ErrorCode::DuplicateSession => "duplicate_session",
             ErrorCode::TooLarge => "too_large",
             ErrorCode::Unauthorized => "unauthorized",
+            ErrorCode::Forbidden => "forbidden",
             ErrorCode::LimitReached => "limit_reached",
             ErrorCode::NotFound => "not_found",
             ErrorCode::Internal => "internal",
@@ -255,6 +260,23 @@ impl ErrorBody {
             error: ErrorDetail::new(code, message),
         }
     }
+}
+
+/// What the caller's credentials let it do: `GET /v1/access`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct Access {
+    /// The role the request's token gives.
+    pub role: Role,
+}
+
+/// A role on the HTTP door (docs/security.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// Everything: create, reconfigure, delete, reset, set-points, measurements.
+    Operator,
+    /// Reads only: sessions, state, history, streams.
+    Viewer,
 }
 
 /// The result of one measurement: the twist to apply and the step's report. The same JSON

@@ -9,6 +9,8 @@
 //!   MCAP; [`replay`]: a recording run again through a law.
 //! - [`http`], [`zenoh_transport`]: the two doors; [`payload`]: how both read JSON.
 //! - [`cluster`]: the other services on the zenoh network, and who serves which session.
+//! - [`security`]: who may do what on both doors: tokens, zenoh's logins and access rules,
+//!   the refusal to open a door beyond loopback unguarded, TLS.
 //! - [`metrics`], [`settings`], [`service`]: counting, configuring, running it all.
 
 pub mod cluster;
@@ -20,6 +22,7 @@ pub mod metrics;
 pub mod payload;
 pub mod recorder;
 pub mod replay;
+pub mod security;
 pub mod service;
 pub mod session;
 pub mod settings;

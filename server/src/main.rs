@@ -4,21 +4,25 @@ use anyhow::Context;
 use clap::Parser;
 use servo_server::service::Service;
 use servo_server::settings::Args;
-use tracing_subscriber::EnvFilter;
+use tracing_subscriber::prelude::*;
+use tracing_subscriber::{EnvFilter, Layer};
 
 #[tokio::main(flavor = "multi_thread")]
 async fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let filter =
         EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn"));
-    if args.log_json {
-        tracing_subscriber::fmt()
-            .json()
-            .with_env_filter(filter)
-            .init();
+    // The log's own filter, and beside it the audit of what zenoh refuses.
+    let log = tracing_subscriber::fmt::layer();
+    let log = if args.log_json {
+        log.json().with_filter(filter).boxed()
     } else {
-        tracing_subscriber::fmt().with_env_filter(filter).init();
-    }
+        log.with_filter(filter).boxed()
+    };
+    tracing_subscriber::registry()
+        .with(log)
+        .with(servo_server::security::audit::layer())
+        .init();
     let settings = args.settings()?;
     let service = Service::start(&settings)
         .await

@@ -27,6 +27,8 @@ pub struct Metrics {
     replicas_sent: AtomicU64,
     takeovers: AtomicU64,
     yielded: AtomicU64,
+    http_unauthorized: AtomicU64,
+    http_forbidden: AtomicU64,
 }
 
 impl Metrics {
@@ -40,6 +42,16 @@ impl Metrics {
             latency.as_nanos().min(u64::MAX as u128) as u64,
             Ordering::Relaxed,
         );
+    }
+
+    /// An HTTP request without a valid token.
+    pub fn count_unauthorized(&self) {
+        self.http_unauthorized.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// An HTTP request whose token's role may not do what it asked.
+    pub fn count_forbidden(&self) {
+        self.http_forbidden.fetch_add(1, Ordering::Relaxed);
     }
 
     pub fn count_error(&self) {
@@ -191,6 +203,33 @@ impl Metrics {
             "counter",
             "Measurements refused.",
             self.errors(),
+        );
+        let refused = &crate::security::audit::REFUSED;
+        family(
+            o,
+            "servo_auth_failures_total",
+            "counter",
+            "Requests or logins with no valid credentials, by door.",
+        );
+        let http = self.http_unauthorized.load(Ordering::Relaxed);
+        let _ = writeln!(o, "servo_auth_failures_total{{door=\"http\"}} {http}");
+        let _ = writeln!(
+            o,
+            "servo_auth_failures_total{{door=\"zenoh\"}} {}",
+            refused.logins()
+        );
+        family(
+            o,
+            "servo_denied_total",
+            "counter",
+            "Requests or messages whose credentials' role does not allow them, by door.",
+        );
+        let http = self.http_forbidden.load(Ordering::Relaxed);
+        let _ = writeln!(o, "servo_denied_total{{door=\"http\"}} {http}");
+        let _ = writeln!(
+            o,
+            "servo_denied_total{{door=\"zenoh\"}} {}",
+            refused.denied()
         );
         self.render_histogram(o);
         out

@@ -29,6 +29,11 @@ pub struct Service {
 impl Service {
     /// Opens the store, the doors the settings ask for, and the background work.
     pub async fn start(settings: &Settings) -> anyhow::Result<Self> {
+        let zenoh_config = match settings.zenoh.enabled {
+            true => Some(settings.zenoh.to_config()?),
+            false => None,
+        };
+        crate::security::exposure::check(settings, zenoh_config.as_ref())?;
         let limits = EngineLimits {
             max_sessions: settings.limits.max_sessions,
             max_points: settings.limits.max_points.min(crate::control::MAX_POINTS),
@@ -103,18 +108,23 @@ impl Service {
             }
         });
         let interval = Duration::from_secs_f64(settings.store.flush_interval.clamp(0.01, 3600.0));
-        let flush = every(interval, stopped, {
+        let flush = every(interval, stopped.clone(), {
             let engine = engine.clone();
             move || {
                 engine.flush(false);
             }
         });
+        let audit = every(
+            Duration::from_secs(1),
+            stopped,
+            crate::security::audit::report,
+        );
         Ok(Self {
             engine,
             http_addr,
             stop,
             http,
-            background: vec![watchdog, flush],
+            background: vec![watchdog, flush, audit],
             zenoh,
         })
     }
@@ -171,10 +181,16 @@ async fn serve_http(
     let addr = listener.local_addr()?;
     let state = HttpState {
         engine: engine.clone(),
-        token: settings.http.token.as_deref().map(Arc::from),
+        tokens: Arc::new(crate::http::Tokens {
+            operator: settings.http.token.clone(),
+            viewer: settings.http.viewer_token.clone(),
+        }),
         remote,
     };
     let app = router(state, settings.http.body_limit);
+    if let Some(files) = &settings.http.tls {
+        return serve_https(listener, app, files, stopped);
+    }
     let task = tokio::spawn(async move {
         let shutdown = async move {
             let _ = stopped.wait_for(|s| *s).await;
@@ -188,6 +204,30 @@ async fn serve_http(
     });
     tracing::info!(%addr, "HTTP door open");
     Ok(task)
+}
+
+#[cfg(feature = "tls")]
+fn serve_https(
+    listener: tokio::net::TcpListener,
+    app: axum::Router,
+    files: &crate::settings::TlsFiles,
+    stopped: watch::Receiver<bool>,
+) -> anyhow::Result<tokio::task::JoinHandle<()>> {
+    let addr = listener.local_addr()?;
+    let config = crate::security::tls::config(files)?;
+    let task = tokio::spawn(crate::security::tls::serve(listener, app, config, stopped));
+    tracing::info!(%addr, "HTTPS door open");
+    Ok(task)
+}
+
+#[cfg(not(feature = "tls"))]
+fn serve_https(
+    _: tokio::net::TcpListener,
+    _: axum::Router,
+    _: &crate::settings::TlsFiles,
+    _: watch::Receiver<bool>,
+) -> anyhow::Result<tokio::task::JoinHandle<()>> {
+    anyhow::bail!("[http] tls needs servo-server built with the cargo feature `tls`")
 }
 
 /// Runs `work` every `period` until `stopped`, each time on a blocking thread: the watchdog

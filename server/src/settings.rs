@@ -8,6 +8,7 @@ use clap::Parser;
 use serde::{Deserialize, Serialize};
 
 use crate::engine::EngineLimits;
+use crate::security::Secret;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -17,8 +18,22 @@ pub struct HttpSettings {
     pub listen: SocketAddr,
     /// Largest request body, bytes. Default 1 MiB.
     pub body_limit: usize,
-    /// Bearer token every `/v1` route requires; none by default.
-    pub token: Option<String>,
+    /// The operator's bearer token: with it, every `/v1` route needs a token. None by
+    /// default.
+    pub token: Option<Secret>,
+    /// A second token that may only read (sessions, state, history, streams, the
+    /// dashboard); needs `token`.
+    pub viewer_token: Option<Secret>,
+    /// HTTPS instead of HTTP (cargo feature `tls`).
+    pub tls: Option<TlsFiles>,
+}
+
+/// A certificate chain and its private key, PEM files.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TlsFiles {
+    pub cert: PathBuf,
+    pub key: PathBuf,
 }
 
 impl Default for HttpSettings {
@@ -28,6 +43,8 @@ impl Default for HttpSettings {
             listen: SocketAddr::from(([127, 0, 0, 1], 8700)),
             body_limit: 1 << 20,
             token: None,
+            viewer_token: None,
+            tls: None,
         }
     }
 }
@@ -56,6 +73,45 @@ pub struct ZenohSettings {
     /// what is queued while the link is busy, and still sends at once when it is idle
     /// (docs/benchmarks.md has both).
     pub express: bool,
+    /// Who may connect, and what each may do (docs/security.md).
+    pub auth: ZenohAuth,
+}
+
+/// Authentication and roles on the zenoh door. With a users file, a peer must log in (user
+/// name and password) and may do only what its role allows; zenoh enforces both.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ZenohAuth {
+    /// The user this service logs in as to the others (a service in their `services`).
+    pub user: Option<String>,
+    pub password: Option<Secret>,
+    /// zenoh's dictionary of users who may log in here: a `user:password` line each.
+    pub users_file: Option<PathBuf>,
+    /// Users (or TLS certificate common names) that are services: everything.
+    pub services: Vec<String>,
+    /// Create, reconfigure, delete, reset, set-points, and what viewers do.
+    pub operators: Vec<String>,
+    /// The list, state and history of every session, and watching their twists.
+    pub viewers: Vec<String>,
+    /// Each robot: measurements in and twists out for its own sessions, and its token.
+    pub robots: Vec<RobotRole>,
+}
+
+/// A robot's user and the sessions it drives.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotRole {
+    pub user: String,
+    pub sessions: Vec<String>,
+}
+
+impl ZenohAuth {
+    fn has_roles(&self) -> bool {
+        !(self.services.is_empty()
+            && self.operators.is_empty()
+            && self.viewers.is_empty()
+            && self.robots.is_empty())
+    }
 }
 
 impl Default for ZenohSettings {
@@ -69,6 +125,7 @@ impl Default for ZenohSettings {
             config_file: None,
             prefix: proto::keys::DEFAULT_PREFIX.into(),
             express: true,
+            auth: ZenohAuth::default(),
         }
     }
 }
@@ -115,8 +172,73 @@ impl ZenohSettings {
                 set(&mut config, key, value.to_string())?;
             }
         }
+        self.apply_auth(&mut config)?;
         Ok(config)
     }
+}
+
+impl ZenohSettings {
+    fn apply_auth(&self, config: &mut zenoh::Config) -> anyhow::Result<()> {
+        let auth = &self.auth;
+        let set = |config: &mut zenoh::Config, key: &str, value: &str| {
+            let json = serde_json::to_string(value)?;
+            config
+                .insert_json5(key, &json)
+                .map_err(|e| anyhow::anyhow!("zenoh config {key}: {e}"))
+        };
+        match (&auth.user, &auth.password) {
+            (Some(user), Some(password)) => {
+                set(config, "transport/auth/usrpwd/user", user)?;
+                set(config, "transport/auth/usrpwd/password", password.expose())?;
+            }
+            (None, None) => {}
+            _ => anyhow::bail!("[zenoh.auth] needs both user and password, or neither"),
+        }
+        if let Some(file) = &auth.users_file {
+            // zenoh reads it at open; read here first so that a missing file is named.
+            std::fs::metadata(file)
+                .map_err(|e| anyhow::anyhow!("[zenoh.auth] users_file {}: {e}", file.display()))?;
+            set(
+                config,
+                "transport/auth/usrpwd/dictionary_file",
+                &file.to_string_lossy(),
+            )?;
+        }
+        // Peers log in with a password, or with a TLS client certificate.
+        let mtls = config
+            .get_json("transport/link/tls/enable_mtls")
+            .is_ok_and(|v| v == "true");
+        let logins = auth.users_file.is_some() || mtls;
+        if auth.has_roles() && !logins {
+            anyhow::bail!(
+                "[zenoh.auth] names roles but peers do not log in: set users_file, or TLS client certificates (enable_mtls) in the zenoh config file"
+            );
+        }
+        if logins && (auth.users_file.is_some() || auth.has_roles()) {
+            if config
+                .get_json("access_control/enabled")
+                .is_ok_and(|v| v == "true")
+            {
+                anyhow::bail!(
+                    "the zenoh config file has its own access_control and [zenoh.auth] has roles: keep one"
+                );
+            }
+            let rules = crate::security::acl::rules(&self.prefix, auth)?;
+            config
+                .insert_json5("access_control", &rules.to_string())
+                .map_err(|e| anyhow::anyhow!("zenoh access_control: {e}"))?;
+        }
+        Ok(())
+    }
+}
+
+/// What the service does about its own exposure.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SecuritySettings {
+    /// Open a door beyond loopback with no authentication anyway (a trusted, closed
+    /// network): the service refuses to otherwise.
+    pub allow_unauthenticated: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -192,6 +314,7 @@ pub struct Settings {
     pub store: StoreSettings,
     pub cluster: ClusterSettings,
     pub limits: LimitSettings,
+    pub security: SecuritySettings,
 }
 
 /// `servo-server`: the adaptive visual-servoing controller service.
@@ -207,9 +330,31 @@ pub struct Args {
     /// Turn the HTTP door off.
     #[arg(long)]
     pub no_http: bool,
-    /// Bearer token required on every /v1 route.
+    /// The operator's bearer token, then required on every /v1 route.
     #[arg(long, env = "SERVO_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
+    /// A bearer token that may only read (needs --token).
+    #[arg(long, env = "SERVO_VIEWER_TOKEN", hide_env_values = true)]
+    pub viewer_token: Option<String>,
+    /// HTTPS: the certificate chain, PEM (with --tls-key; cargo feature `tls`).
+    #[arg(long, env = "SERVO_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// HTTPS: the private key, PEM.
+    #[arg(long, env = "SERVO_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// The zenoh user this service logs in as to other services.
+    #[arg(long, env = "SERVO_ZENOH_USER")]
+    pub zenoh_user: Option<String>,
+    /// Its zenoh password.
+    #[arg(long, env = "SERVO_ZENOH_PASSWORD", hide_env_values = true)]
+    pub zenoh_password: Option<String>,
+    /// zenoh users who may log in here, a `user:password` line each; roles are in the
+    /// settings file's [zenoh.auth].
+    #[arg(long, env = "SERVO_ZENOH_USERS_FILE")]
+    pub zenoh_users_file: Option<PathBuf>,
+    /// Open a door beyond loopback with no authentication (refused otherwise).
+    #[arg(long, env = "SERVO_ALLOW_UNAUTHENTICATED")]
+    pub allow_unauthenticated: bool,
     /// Largest HTTP request body, bytes.
     #[arg(long, env = "SERVO_BODY_LIMIT")]
     pub body_limit: Option<usize>,
@@ -287,7 +432,28 @@ impl Args {
             s.http.enabled = false;
         }
         if let Some(v) = &self.token {
-            s.http.token = Some(v.clone());
+            s.http.token = Some(v.as_str().into());
+        }
+        if let Some(v) = &self.viewer_token {
+            s.http.viewer_token = Some(v.as_str().into());
+        }
+        if let (Some(cert), Some(key)) = (&self.tls_cert, &self.tls_key) {
+            s.http.tls = Some(TlsFiles {
+                cert: cert.clone(),
+                key: key.clone(),
+            });
+        }
+        if let Some(v) = &self.zenoh_user {
+            s.zenoh.auth.user = Some(v.clone());
+        }
+        if let Some(v) = &self.zenoh_password {
+            s.zenoh.auth.password = Some(v.as_str().into());
+        }
+        if let Some(v) = &self.zenoh_users_file {
+            s.zenoh.auth.users_file = Some(v.clone());
+        }
+        if self.allow_unauthenticated {
+            s.security.allow_unauthenticated = true;
         }
         if let Some(v) = self.body_limit {
             s.http.body_limit = v;
@@ -393,6 +559,8 @@ mod tests {
         assert_eq!(documented.limits, defaults.limits);
         assert_eq!(documented.store, defaults.store);
         assert_eq!(documented.cluster, defaults.cluster);
+        assert_eq!(documented.security, defaults.security);
+        assert_eq!(documented.http, defaults.http);
         assert!(defaults.zenoh.express);
         let args = Args::parse_from(["servo-server", "--zenoh-express", "false"]);
         assert!(!args.settings().unwrap().zenoh.express);

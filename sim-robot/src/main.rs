@@ -33,6 +33,36 @@ struct Args {
     /// A running servo-server's HTTP address instead, e.g. http://127.0.0.1:8700.
     #[arg(long)]
     http: Option<String>,
+    /// The bearer token of a service that needs one (over HTTP).
+    #[arg(long, env = "SERVO_TOKEN", hide_env_values = true, requires = "http")]
+    token: Option<String>,
+    /// Over https://, the certificate (PEM) of the authority that signed the service's.
+    #[arg(long, env = "SERVO_CA", requires = "http")]
+    ca: Option<PathBuf>,
+    /// The zenoh user to log in as (a robot of the service's [zenoh.auth]).
+    #[arg(long, env = "SERVO_ZENOH_USER", requires = "connect")]
+    zenoh_user: Option<String>,
+    /// Its password.
+    #[arg(
+        long,
+        env = "SERVO_ZENOH_PASSWORD",
+        hide_env_values = true,
+        requires = "zenoh_user"
+    )]
+    zenoh_password: Option<String>,
+    /// zenoh mode: peer (default) or client. A robot behind a service's access control is
+    /// a client: everything it hears then comes through the service.
+    #[arg(long, default_value = "peer", requires = "connect")]
+    zenoh_mode: String,
+    /// Act only on twists from these services (their ids, comma separated).
+    #[arg(long, value_delimiter = ',', requires = "connect")]
+    trust_service: Vec<String>,
+    /// Do not configure the session: an operator made it (from --print-config).
+    #[arg(long)]
+    attach: bool,
+    /// Print the session configuration the scenario asks for, as JSON, and exit.
+    #[arg(long)]
+    print_config: bool,
     /// Over zenoh, exchange measurements and results in the compact binary encodings
     /// instead of JSON.
     #[arg(long, conflicts_with = "http")]
@@ -188,6 +218,13 @@ async fn main() -> anyhow::Result<()> {
         .session
         .clone()
         .unwrap_or_else(|| scenario.name.clone());
+    if args.print_config {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&scenario.session_config(&id)?)?
+        );
+        return Ok(());
+    }
 
     let mut embedded = None;
     let client = match (args.connect.first(), &args.http) {
@@ -196,9 +233,18 @@ async fn main() -> anyhow::Result<()> {
             o.connect.clone_from(&args.connect);
             o.prefix = args.prefix.clone();
             o.compact = args.compact;
+            o.mode.clone_from(&args.zenoh_mode);
+            o.services.clone_from(&args.trust_service);
+            o.credentials = args
+                .zenoh_user
+                .clone()
+                .map(|user| servo_client::Credentials {
+                    user,
+                    password: args.zenoh_password.clone().unwrap_or_default(),
+                });
             Client::zenoh(&o).await?
         }
-        (None, Some(url)) => Client::http(url, None)?,
+        (None, Some(url)) => Client::https(url, args.token.clone(), args.ca.as_deref())?,
         (None, None) => {
             let port = std::net::TcpListener::bind("127.0.0.1:0")?
                 .local_addr()?
@@ -245,7 +291,11 @@ async fn main() -> anyhow::Result<()> {
     } else {
         Duration::from_millis(args.timeout_ms)
     };
-    let outcome = run::run(&client, &id, &scenario, pace, timeout).await?;
+    let setup = match args.attach {
+        true => run::Setup::Attach,
+        false => run::Setup::Configure,
+    };
+    let outcome = run::run(&client, &id, &scenario, setup, pace, timeout).await?;
 
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;

@@ -132,10 +132,21 @@ fn unix_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
+/// Who makes the session.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Setup {
+    /// The robot configures it (creates or replaces it) before the first frame.
+    Configure,
+    /// An operator already made it, from the scenario's configuration (`--print-config`):
+    /// a robot whose role may only step its session (docs/security.md).
+    Attach,
+}
+
 pub async fn run(
     client: &Client,
     id: &str,
     scenario: &Scenario,
+    setup: Setup,
     pace: Pace,
     timeout: Duration,
 ) -> anyhow::Result<Outcome> {
@@ -143,7 +154,9 @@ pub async fn run(
     let tolerance = config.convergence_tolerance;
     let known_depth = matches!(config.law, proto::LawConfig::KnownDepth);
     let setpoint = config.setpoint.clone().unwrap_or_default();
-    client.configure(id, &config).await?;
+    if setup == Setup::Configure {
+        client.configure(id, &config).await?;
+    }
     let object = scenario.object_in_world();
     let mut noise = Gaussian::new(scenario.noise.seed, scenario.noise.pixels);
     let mut arm = Arm {

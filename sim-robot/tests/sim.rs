@@ -8,7 +8,7 @@ use servo_client::{Client, ZenohOptions};
 use servo_server::service::Service;
 use sim_robot::noise::Gaussian;
 use sim_robot::puma560::QD_MAX;
-use sim_robot::run::{Pace, run};
+use sim_robot::run::{Pace, Setup, run};
 use sim_robot::scenario::Scenario;
 
 async fn service() -> (Service, Client) {
@@ -33,9 +33,16 @@ async fn joint_velocity_limits_hold_at_every_step() {
         max_angular: 20.0,
     };
     s.duration = 3.0;
-    let outcome = run(&client, "fast-arm", &s, Pace::Fast, Duration::from_secs(5))
-        .await
-        .unwrap();
+    let outcome = run(
+        &client,
+        "fast-arm",
+        &s,
+        Setup::Configure,
+        Pace::Fast,
+        Duration::from_secs(5),
+    )
+    .await
+    .unwrap();
     assert!(
         outcome.summary.velocity_limit_hits > 0,
         "the limits were reached"
@@ -98,9 +105,16 @@ async fn servoing_goes_on_with_points_out_of_view() {
     // Start far enough aside that some points begin out of the image.
     s.robot.start[0] += 0.05;
     s.duration = 12.0;
-    let outcome = run(&client, "partial", &s, Pace::Fast, Duration::from_secs(5))
-        .await
-        .unwrap();
+    let outcome = run(
+        &client,
+        "partial",
+        &s,
+        Setup::Configure,
+        Pace::Fast,
+        Duration::from_secs(5),
+    )
+    .await
+    .unwrap();
     let first = &outcome.records[0];
     assert!(
         first.points.iter().any(Option::is_none),
@@ -133,6 +147,7 @@ async fn without_twists_the_arm_stops() {
             &client,
             "silent",
             &s,
+            Setup::Configure,
             Pace::RealTime,
             Duration::from_millis(40),
         )
@@ -173,9 +188,16 @@ async fn without_twists_the_arm_stops() {
 async fn paper_fig2_keeps_every_point_in_view_from_start_to_goal() {
     let (service, client) = service().await;
     let s = Scenario::load("paper-fig2").unwrap();
-    let outcome = run(&client, "in-view", &s, Pace::Fast, Duration::from_secs(5))
-        .await
-        .unwrap();
+    let outcome = run(
+        &client,
+        "in-view",
+        &s,
+        Setup::Configure,
+        Pace::Fast,
+        Duration::from_secs(5),
+    )
+    .await
+    .unwrap();
     assert_eq!(outcome.records.len(), 250);
     for r in &outcome.records {
         assert!(

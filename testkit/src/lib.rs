@@ -56,6 +56,16 @@ pub fn wait_until_ready(
     ready: &str,
     limit: Duration,
 ) -> Result<String, NotReady> {
+    wait_until_ready_keeping(child, ready, limit, Default::default())
+}
+
+/// [`wait_until_ready`], keeping every line of stdout in `log` as it comes.
+pub fn wait_until_ready_keeping(
+    child: &mut Child,
+    ready: &str,
+    limit: Duration,
+    log: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
+) -> Result<String, NotReady> {
     let stdout = child
         .stdout
         .take()
@@ -67,6 +77,7 @@ pub fn wait_until_ready(
             if let Some(rest) = line.strip_prefix(&wanted) {
                 let _ = tx.send(rest.to_string());
             }
+            log.lock().unwrap_or_else(|p| p.into_inner()).push(line);
         }
     });
     rx.recv_timeout(limit)
@@ -77,11 +88,21 @@ pub fn wait_until_ready(
 /// starts with `ready`; returns the child and the rest of that line. Panics (after killing
 /// the child) if it does not say it is ready in time: for tests.
 pub fn spawn_until_ready(command: &mut Command, ready: &str, limit: Duration) -> (Child, String) {
+    spawn_until_ready_keeping(command, ready, limit, Default::default())
+}
+
+/// [`spawn_until_ready`], keeping every line of the child's stdout in `log`.
+pub fn spawn_until_ready_keeping(
+    command: &mut Command,
+    ready: &str,
+    limit: Duration,
+    log: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
+) -> (Child, String) {
     let mut child = command
         .stdout(Stdio::piped())
         .spawn()
         .unwrap_or_else(|e| panic!("{command:?} starts: {e}"));
-    match wait_until_ready(&mut child, ready, limit) {
+    match wait_until_ready_keeping(&mut child, ready, limit, log) {
         Ok(rest) => (child, rest),
         Err(e) => {
             let _ = child.kill();

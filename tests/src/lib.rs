@@ -33,6 +33,9 @@ pub fn binary(name: &str) -> PathBuf {
             "sim-robot",
             "-p",
             "servo-bench",
+            // Selected so that its features (TLS) are the binaries' too, as in `cargo test`.
+            "-p",
+            "servo-e2e",
         ]);
         if dir.file_name().is_some_and(|p| p == "release") {
             build.arg("--release");
@@ -81,6 +84,15 @@ pub struct Server {
     pub process: Process,
     pub http: String,
     pub zenoh: String,
+    /// What it has written to stdout (its log, at `RUST_LOG=warn`) so far.
+    pub log: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
+}
+
+impl Server {
+    /// Its log so far, one string.
+    pub fn log(&self) -> String {
+        self.log.lock().unwrap().join("\n")
+    }
 }
 
 /// Starts `servo-server` on the given ports and waits (at most 30 s) for its ready line.
@@ -107,12 +119,18 @@ pub fn server_with(
         Some(path) => cmd.arg("--store").arg(path),
         None => cmd.arg("--no-store"),
     };
-    let (child, _) =
-        servo_testkit::spawn_until_ready(&mut cmd, "servo-server ready", Duration::from_secs(30));
+    let log = std::sync::Arc::default();
+    let (child, _) = servo_testkit::spawn_until_ready_keeping(
+        &mut cmd,
+        "servo-server ready",
+        Duration::from_secs(30),
+        std::sync::Arc::clone(&log),
+    );
     Server {
         process: Process { child },
         http: format!("http://127.0.0.1:{http_port}"),
         zenoh: format!("tcp/127.0.0.1:{zenoh_port}"),
+        log,
     }
 }
 

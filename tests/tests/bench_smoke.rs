@@ -65,6 +65,11 @@ fn servo_bench_quick_runs_and_reports() {
     }
     // Ten dashboards read the watched session's steps; the dashboard fleets ran watched by
     // nobody, by the list, and on every session, and the watchers read events.
+    // The same round trip to a service whose robots log in, under access control.
+    let guarded = &report["access_control_round_trips"];
+    for side in ["open", "guarded"] {
+        assert!(guarded[side]["p50_us"].as_u64().unwrap() > 0, "{guarded}");
+    }
     let watched = &report["watched_round_trips"];
     assert!(watched["ten"]["p50_us"].as_u64().unwrap() > 0, "{watched}");
     assert!(watched["events"].as_u64().unwrap() >= 10 * 200, "{watched}");

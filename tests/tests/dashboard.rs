@@ -225,8 +225,13 @@ fn the_dashboard_shows_a_servo_loop_live_and_its_buttons_act() {
 }
 
 #[test]
-fn with_a_token_the_dashboard_shows_nothing_until_it_is_given() {
-    let server = server_with(free_port(), free_port(), None, &["--token", "s3cret"]);
+fn with_a_token_the_dashboard_shows_nothing_until_it_is_given_and_a_viewer_only_looks() {
+    let server = server_with(
+        free_port(),
+        free_port(),
+        None,
+        &["--token", "s3cret", "--viewer-token", "v1ewer"],
+    );
     let rt = runtime();
     let rest = servo_client::Client::http(&server.http, Some("s3cret".into())).unwrap();
     let mut config = proto::SessionConfig::new(
@@ -265,16 +270,46 @@ fn with_a_token_the_dashboard_shows_nothing_until_it_is_given() {
     ));
     assert!(!browser.text("body").contains("hidden-arm"));
 
+    // The viewer's token shows the sessions, and the page offers nothing it would refuse.
     browser.eval("document.getElementById('token').value = ''; return true");
-    browser.type_into("#token", "s3cret");
+    browser.type_into("#token", "v1ewer");
     browser.click("#login-button");
     assert!(
         browser.until(
             Duration::from_secs(10),
             "return document.querySelector('tr[data-session=\"hidden-arm\"]') !== null"
         ),
-        "with the token the sessions show: {}",
+        "with the viewer's token the sessions show: {}",
         browser.text("body")
     );
     assert!(!browser.visible("#login"));
+    assert!(browser.visible("#role"), "the page says it is view only");
+    browser.open(&format!("{}/#/s/hidden-arm", server.http));
+    assert!(browser.until(
+        Duration::from_secs(10),
+        "return !document.getElementById('session-view').hidden && document.getElementById('reset').disabled"
+    ));
+    for control in ["reset", "delete", "setpoint-upload", "setpoint-text"] {
+        assert_eq!(
+            browser.eval(&format!(
+                "return document.getElementById('{control}').disabled"
+            )),
+            serde_json::Value::Bool(true),
+            "{control} is disabled for a viewer"
+        );
+    }
+    assert!(browser.text("#role").contains("view only"));
+    browser.screenshot(&screenshots().join("viewer.png"));
+
+    // The operator's token gets the controls back.
+    browser.eval("sessionStorage.setItem('servo-token', 's3cret'); location.reload(); return true");
+    assert!(
+        browser.until(
+            Duration::from_secs(10),
+            "return !document.getElementById('session-view').hidden && !document.getElementById('reset').disabled"
+        ),
+        "with the operator's token the controls work: {}",
+        browser.text("body")
+    );
+    assert!(!browser.visible("#role"));
 }

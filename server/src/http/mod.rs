@@ -4,7 +4,8 @@
 //!
 //! Errors are `{"error": {"code", "message"}}` with the same [`ErrorCode`] the zenoh door
 //! gives for the same fault ([`crate::payload`] reads bodies for both); the status follows
-//! the code: 400 unreadable JSON or query, 401 missing or wrong token, 404 unknown session or
+//! the code: 400 unreadable JSON or query, 401 missing or wrong token, 403 a viewer's token on
+//! a route that changes something, 404 unknown session or
 //! route, 409 duplicate id, 413 body over the limit, 415 not JSON, 421 a session another
 //! service serves (the message says which, and where its HTTP door is), 422 well-formed but
 //! invalid values, 429 a service limit reached.
@@ -20,14 +21,15 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post, put};
 use axum::{Json, Router};
 use proto::{
-    ErrorBody, ErrorCode, History, HistoryQuery, Measurement, SessionConfig, SessionInfo,
-    SessionList, Setpoint, StepResult,
+    Access, ErrorBody, ErrorCode, History, HistoryQuery, Measurement, Role, SessionConfig,
+    SessionInfo, SessionList, Setpoint, StepResult,
 };
 use utoipa::OpenApi;
 
 use crate::engine::Engine;
 use crate::error::ServiceError;
 use crate::payload::{self, Payload};
+use crate::security::Secret;
 
 mod dashboard;
 mod events;
@@ -36,10 +38,38 @@ mod events;
 #[derive(Clone)]
 pub struct HttpState {
     pub engine: Arc<Engine>,
-    /// When set, every `/v1` route needs `Authorization: Bearer <token>`.
-    pub token: Option<Arc<str>>,
+    /// Who may use the `/v1` routes.
+    pub tokens: Arc<Tokens>,
     /// The other services on the zenoh network, whose sessions the list includes.
     pub remote: Option<Arc<crate::zenoh_transport::Remote>>,
+}
+
+/// The bearer tokens and the role each gives. With no operator token every request is the
+/// operator's (a service on loopback only, [`crate::security::exposure`]).
+#[derive(Debug, Default)]
+pub struct Tokens {
+    pub operator: Option<Secret>,
+    pub viewer: Option<Secret>,
+}
+
+impl Tokens {
+    /// The role `given` (the bearer token, if any) has; `None` when it has none.
+    fn role(&self, given: Option<&[u8]>) -> Option<Role> {
+        let Some(operator) = &self.operator else {
+            return Some(Role::Operator);
+        };
+        let given = given?;
+        // Both compared whichever matches, so the time says nothing of which one it was.
+        let is_operator = operator.matches(given);
+        let is_viewer = self.viewer.as_ref().is_some_and(|v| v.matches(given));
+        if is_operator {
+            Some(Role::Operator)
+        } else if is_viewer {
+            Some(Role::Viewer)
+        } else {
+            None
+        }
+    }
 }
 
 /// An error response: the status for its code, and the body every door reports.
@@ -61,6 +91,7 @@ fn status_of(code: ErrorCode) -> StatusCode {
         ErrorCode::ServedElsewhere => StatusCode::MISDIRECTED_REQUEST,
         ErrorCode::TooLarge => StatusCode::PAYLOAD_TOO_LARGE,
         ErrorCode::Unauthorized => StatusCode::UNAUTHORIZED,
+        ErrorCode::Forbidden => StatusCode::FORBIDDEN,
         ErrorCode::LimitReached => StatusCode::TOO_MANY_REQUESTS,
         ErrorCode::Internal | ErrorCode::Unknown => StatusCode::INTERNAL_SERVER_ERROR,
     }
@@ -150,9 +181,12 @@ where
         events::all_events,
         healthz,
         metrics,
-        openapi
+        openapi,
+        access
     ),
     components(schemas(
+        Access,
+        Role,
         ErrorBody,
         SessionConfig,
         SessionInfo,
@@ -184,6 +218,7 @@ pub fn router(state: HttpState, body_limit: usize) -> Router {
         .route("/v1/sessions/{id}/events", get(events::session_events))
         .route("/v1/events", get(events::all_events))
         .route("/v1/openapi.json", get(openapi))
+        .route("/v1/access", get(access))
         .route_layer(middleware::from_fn_with_state(state.clone(), require_token));
     Router::new()
         .merge(v1)
@@ -195,28 +230,48 @@ pub fn router(state: HttpState, body_limit: usize) -> Router {
         .with_state(state)
 }
 
-/// Compares in time independent of where the strings differ.
-fn same_secret(a: &[u8], b: &[u8]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
-}
-
+/// Lets a request through when its token's role allows its method: a viewer only reads
+/// (GET). Refusals are counted and logged, at most once a second, with no token in them.
 async fn require_token(
     State(state): State<HttpState>,
     headers: HeaderMap,
-    request: Request,
+    mut request: Request,
     next: Next,
 ) -> Response {
-    if let Some(token) = &state.token {
-        let given = headers
-            .get(header::AUTHORIZATION)
-            .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.strip_prefix("Bearer "));
-        if !given.is_some_and(|g| same_secret(g.as_bytes(), token.as_bytes())) {
-            return ApiError::new(ErrorCode::Unauthorized, "a valid bearer token is required")
-                .into_response();
+    let given = headers
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.as_bytes().strip_prefix(b"Bearer "));
+    let metrics = &state.engine.metrics;
+    let Some(role) = state.tokens.role(given) else {
+        metrics.count_unauthorized();
+        if crate::security::once_a_second(&UNAUTHORIZED_LOGGED) {
+            tracing::warn!(method = %request.method(), path = %request.uri().path(), token = given.is_some(), "HTTP request refused: no valid token");
         }
+        return ApiError::new(ErrorCode::Unauthorized, "a valid bearer token is required")
+            .into_response();
+    };
+    if role == Role::Viewer && request.method() != axum::http::Method::GET {
+        metrics.count_forbidden();
+        if crate::security::once_a_second(&FORBIDDEN_LOGGED) {
+            tracing::warn!(method = %request.method(), path = %request.uri().path(), "HTTP request refused: a viewer's token");
+        }
+        return ApiError::new(
+            ErrorCode::Forbidden,
+            "this token may only read: changing a session needs the operator's token",
+        )
+        .into_response();
     }
+    request.extensions_mut().insert(role);
     next.run(request).await
+}
+
+static UNAUTHORIZED_LOGGED: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+static FORBIDDEN_LOGGED: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// What the request's token may do: the dashboard asks, to offer only what works.
+#[utoipa::path(get, path = "/v1/access", responses((status = 200, body = Access)))]
+async fn access(axum::Extension(role): axum::Extension<Role>) -> Json<Access> {
+    Json(Access { role })
 }
 
 #[utoipa::path(post, path = "/v1/sessions", request_body = SessionConfig,

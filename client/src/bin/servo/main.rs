@@ -40,6 +40,16 @@ struct Cli {
     /// Bearer token for a service that requires one.
     #[arg(long, env = "SERVO_TOKEN", hide_env_values = true)]
     token: Option<String>,
+    /// Over https://, the certificate (PEM) of the authority that signed the service's.
+    #[arg(long, env = "SERVO_CA")]
+    ca: Option<std::path::PathBuf>,
+    /// Over zenoh, the user to log in as (an operator or viewer of the service's
+    /// [zenoh.auth]).
+    #[arg(long, env = "SERVO_ZENOH_USER")]
+    zenoh_user: Option<String>,
+    /// Its password.
+    #[arg(long, env = "SERVO_ZENOH_PASSWORD", hide_env_values = true)]
+    zenoh_password: Option<String>,
     /// Print JSON instead of text.
     #[arg(long, global = true)]
     json: bool,
@@ -267,9 +277,16 @@ async fn run(cli: Cli) -> Result<(), Failure> {
             let mut options = ZenohOptions::connect(endpoint.clone());
             options.connect.clone_from(&cli.zenoh);
             options.prefix = cli.prefix.clone();
+            options.credentials = cli
+                .zenoh_user
+                .clone()
+                .map(|user| servo_client::Credentials {
+                    user,
+                    password: cli.zenoh_password.clone().unwrap_or_default(),
+                });
             Client::zenoh(&options).await?
         }
-        None => Client::http(&cli.http, cli.token.clone())?,
+        None => Client::https(&cli.http, cli.token.clone(), cli.ca.as_deref())?,
     };
     let outcome = command(&cli, &client).await;
     client.close().await;

@@ -1,0 +1,28 @@
+//! The ROS 2 wire: CDR `PolygonStamped` and `TwistStamped`, and rmw_zenoh's attachment.
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+use proto::ros2::cdr::TwistStamped;
+use proto::ros2::{Attachment, PolygonStamped};
+
+fuzz_target!(|bytes: &[u8]| {
+    if let Ok(p) = PolygonStamped::decode(bytes) {
+        let mut once = Vec::new();
+        p.encode(&mut once);
+        let mut again = Vec::new();
+        PolygonStamped::decode(&once)
+            .expect("a decoded polygon encodes and decodes")
+            .encode(&mut again);
+        assert_eq!(again, once);
+    }
+    if let Ok(t) = TwistStamped::decode(bytes) {
+        let mut once = Vec::new();
+        t.encode(&mut once);
+        let mut again = Vec::new();
+        TwistStamped::decode(&once).expect("a decoded twist decodes again").encode(&mut again);
+        assert_eq!(again, once);
+    }
+    if let Ok(a) = Attachment::decode(bytes) {
+        assert_eq!(Attachment::decode(&a.encode()).expect("round trip").encode(), a.encode());
+    }
+});

@@ -1,0 +1,162 @@
+//! Every decoder of bytes from the network, fed arbitrary and damaged bytes all the way into
+//! the engine, as the doors do: JSON configurations, measurements, set-points and history
+//! queries (`payload::decode`), compact measurements, CDR `PolygonStamped` and rmw_zenoh
+//! attachments, and replicas. None panics; what is refused changes nothing; the session
+//! still steps a good measurement afterwards. (The coverage-guided runs of the same decoders
+//! are `fuzz/`, docs/security.md.)
+
+use std::sync::Arc;
+
+use proptest::prelude::*;
+use proto::compact::Reply;
+use proto::ros2::{Attachment, PolygonStamped};
+use proto::{HistoryQuery, Measurement, Replication, SessionConfig, Setpoint};
+use servo_server::engine::{Engine, EngineLimits};
+use servo_server::payload;
+
+mod support;
+use support::{config, measurement, scene};
+
+fn engine() -> Arc<Engine> {
+    let engine = Engine::new(EngineLimits::default(), Vec::new(), None, None).unwrap();
+    engine.create(config("s")).unwrap();
+    Arc::new(engine)
+}
+
+/// A valid encoding with a few bytes overwritten, and cut short or extended.
+fn damaged(valid: Vec<u8>) -> impl Strategy<Value = Vec<u8>> {
+    let len = valid.len();
+    (
+        prop::collection::vec((0..len, any::<u8>()), 0..6),
+        prop_oneof![
+            Just(None),
+            (0..len).prop_map(Some),
+            (len..len + 64).prop_map(Some)
+        ],
+    )
+        .prop_map(move |(writes, end)| {
+            let mut bytes = valid.clone();
+            for (at, value) in writes {
+                bytes[at] = value;
+            }
+            if let Some(end) = end {
+                bytes.resize(end, b'9');
+            }
+            bytes
+        })
+}
+
+fn bytes_or_damaged(valid: Vec<u8>) -> impl Strategy<Value = Vec<u8>> {
+    prop_oneof![prop::collection::vec(any::<u8>(), 0..512), damaged(valid)]
+}
+
+/// What the operator would see change in session `s`.
+fn fingerprint(engine: &Engine) -> (u64, Option<Vec<[f64; 2]>>, usize) {
+    let info = engine.info("s").unwrap();
+    (info.steps, info.config.setpoint, info.config.points)
+}
+
+/// The session still steps: the engine was not left broken.
+fn still_steps(engine: &Engine, seq: u64) {
+    let r = engine.step("s", &measurement(seq, 0.01));
+    assert!(r.is_ok(), "{r:?}");
+}
+
+fn json<T: serde::Serialize>(v: &T) -> Vec<u8> {
+    serde_json::to_vec(v).unwrap()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(3000))]
+
+    #[test]
+    fn measurements_as_json(bytes in bytes_or_damaged(json(&measurement(5, 0.02)))) {
+        let engine = engine();
+        let before = fingerprint(&engine);
+        match payload::decode::<Measurement>(&bytes) {
+            Ok(m) => {
+                let seq = m.seq;
+                if engine.step("s", &m).is_err() {
+                    prop_assert_eq!(fingerprint(&engine).0, before.0);
+                }
+                still_steps(&engine, seq.saturating_add(1).max(1_000_000));
+            }
+            Err(e) => {
+                prop_assert!(!e.to_string().is_empty());
+                prop_assert_eq!(fingerprint(&engine), before);
+                still_steps(&engine, 1);
+            }
+        }
+    }
+
+    #[test]
+    fn measurements_compact(bytes in bytes_or_damaged(
+        measurement(5, 0.02).to_compact(Reply::Compact).unwrap()
+    )) {
+        let engine = engine();
+        let before = fingerprint(&engine);
+        match Measurement::from_compact(&bytes) {
+            Ok((m, _)) => {
+                if engine.step("s", &m).is_err() {
+                    prop_assert_eq!(fingerprint(&engine).0, before.0);
+                }
+            }
+            Err(_) => prop_assert_eq!(fingerprint(&engine), before),
+        }
+        still_steps(&engine, u64::MAX);
+    }
+
+    #[test]
+    fn configurations_and_set_points(
+        config_bytes in bytes_or_damaged(json(&config("t"))),
+        setpoint_bytes in bytes_or_damaged(json(&Setpoint { points: scene(0.1) })),
+    ) {
+        let engine = engine();
+        let before = fingerprint(&engine);
+        if let Ok(c) = payload::decode::<SessionConfig>(&config_bytes) {
+            match engine.create(c) {
+                Ok(info) => prop_assert!(engine.has(&info.id) && engine.len() == 2),
+                Err(_) => prop_assert_eq!(engine.len(), 1),
+            }
+        }
+        if let Ok(s) = payload::decode::<Setpoint>(&setpoint_bytes)
+            && engine.set_setpoint("s", &s.points).is_err()
+        {
+            prop_assert_eq!(fingerprint(&engine).1, before.1);
+        }
+        prop_assert_eq!(fingerprint(&engine).2, before.2);
+        still_steps(&engine, 1);
+    }
+
+    #[test]
+    fn history_queries_and_replicas(
+        query in bytes_or_damaged(json(&HistoryQuery { last: Some(5) })),
+        replica in prop::collection::vec(any::<u8>(), 0..512),
+    ) {
+        let engine = engine();
+        if let Ok(q) = payload::decode::<HistoryQuery>(&query) {
+            let _ = engine.history("s", q.last.unwrap_or(10));
+        }
+        if let Ok(r) = serde_json::from_slice::<Replication>(&replica) {
+            for one in r.replicas {
+                let _ = engine.adopt(one);
+            }
+        }
+        still_steps(&engine, 1);
+    }
+
+    #[test]
+    fn ros2_polygons_and_attachments(
+        cdr in prop::collection::vec(any::<u8>(), 0..512),
+        attachment in prop::collection::vec(any::<u8>(), 0..64),
+    ) {
+        if let Ok(p) = PolygonStamped::decode(&cdr) {
+            let mut again = Vec::new();
+            p.encode(&mut again);
+            prop_assert!(PolygonStamped::decode(&again).is_ok());
+        }
+        if let Ok(a) = Attachment::decode(&attachment) {
+            prop_assert_eq!(Attachment::decode(&a.encode()).unwrap().encode(), a.encode());
+        }
+    }
+}
