@@ -205,31 +205,23 @@ impl Metrics {
             self.errors(),
         );
         let refused = &crate::security::audit::REFUSED;
-        family(
+        by_door(
             o,
             "servo_auth_failures_total",
-            "counter",
             "Requests or logins with no valid credentials, by door.",
+            [
+                self.http_unauthorized.load(Ordering::Relaxed),
+                refused.logins(),
+            ],
         );
-        let http = self.http_unauthorized.load(Ordering::Relaxed);
-        let _ = writeln!(o, "servo_auth_failures_total{{door=\"http\"}} {http}");
-        let _ = writeln!(
-            o,
-            "servo_auth_failures_total{{door=\"zenoh\"}} {}",
-            refused.logins()
-        );
-        family(
+        by_door(
             o,
             "servo_denied_total",
-            "counter",
             "Requests or messages whose credentials' role does not allow them, by door.",
-        );
-        let http = self.http_forbidden.load(Ordering::Relaxed);
-        let _ = writeln!(o, "servo_denied_total{{door=\"http\"}} {http}");
-        let _ = writeln!(
-            o,
-            "servo_denied_total{{door=\"zenoh\"}} {}",
-            refused.denied()
+            [
+                self.http_forbidden.load(Ordering::Relaxed),
+                refused.denied(),
+            ],
         );
         self.render_histogram(o);
         out
@@ -280,6 +272,13 @@ pub(crate) fn metric(
 }
 
 /// The `# HELP` and `# TYPE` lines of a metric family.
+/// A counter with an HTTP and a zenoh value.
+fn by_door(out: &mut String, name: &str, help: &str, [http, zenoh]: [u64; 2]) {
+    family(out, name, "counter", help);
+    let _ = writeln!(out, "{name}{{door=\"http\"}} {http}");
+    let _ = writeln!(out, "{name}{{door=\"zenoh\"}} {zenoh}");
+}
+
 fn family(out: &mut String, name: &str, kind: &str, help: &str) {
     let _ = writeln!(out, "# HELP {name} {help}");
     let _ = writeln!(out, "# TYPE {name} {kind}");

@@ -82,7 +82,8 @@ pub struct ZenohSettings {
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ZenohAuth {
-    /// The user this service logs in as to the others (a service in their `services`).
+    /// The user this service logs in as where it connects and a login is asked for (a
+    /// zenoh router's); the rules here count it as a service too.
     pub user: Option<String>,
     pub password: Option<Secret>,
     /// zenoh's dictionary of users who may log in here: a `user:password` line each.
@@ -221,6 +222,17 @@ impl ZenohSettings {
             {
                 anyhow::bail!(
                     "the zenoh config file has its own access_control and [zenoh.auth] has roles: keep one"
+                );
+            }
+            // zenoh's password login proves only the peer that connects: a peer this service
+            // connects to is known to the rules by its certificate alone.
+            let endpoints = crate::security::exposure::endpoints(config);
+            if let Some((_, e)) = endpoints
+                .iter()
+                .find(|(what, e)| *what == "connect to" && !e.starts_with("tls/"))
+            {
+                anyhow::bail!(
+                    "[zenoh.auth] rules are on, and this service connects to {e}: zenoh cannot tell who answers there without TLS, so the rules would deny it everything. Connect over tls/ with certificates (docs/security.md, several services)"
                 );
             }
             let rules = crate::security::acl::rules(&self.prefix, auth)?;

@@ -750,22 +750,41 @@ fn authority(dir: &Path, name: &str) -> (rcgen::CertificateParams, rcgen::KeyPai
     (params, key)
 }
 
-/// A zenoh configuration file for a TLS peer that trusts `ca` and shows certificate `name`.
-fn tls_config(dir: &Path, ca: &str, name: &str, listen: bool) -> std::path::PathBuf {
+/// A zenoh configuration file for a TLS peer that trusts `ca` and shows certificate `name`
+/// on the links it opens and, for a service, on those it accepts.
+fn tls_config(dir: &Path, ca: &str, name: &str, service: bool) -> std::path::PathBuf {
     let p = |f: String| dir.join(f).display().to_string();
     let (cert, key) = (p(format!("{name}.pem")), p(format!("{name}-key.pem")));
-    let side = if listen { "listen" } else { "connect" };
+    let listen = match service {
+        true => format!("listen_certificate: {cert:?}, listen_private_key: {key:?},"),
+        false => String::new(),
+    };
     let file = dir.join(format!("{name}-zenoh.json5"));
     std::fs::write(
         &file,
         format!(
-            r#"{{ transport: {{ link: {{ tls: {{ root_ca_certificate: {:?}, enable_mtls: true,
-               {side}_certificate: {cert:?}, {side}_private_key: {key:?} }} }} }} }}"#,
+            r#"{{ transport: {{ link: {{ tls: {{ root_ca_certificate: {:?}, enable_mtls: true, {listen}
+               connect_certificate: {cert:?}, connect_private_key: {key:?} }} }} }} }}"#,
             p(format!("{ca}.pem"))
         ),
     )
     .unwrap();
     file
+}
+
+/// A measurement stepped by `robot` on `id`: the first one or two may be lost while zenoh
+/// tells the new peer where measurements go, as at a robot's 12.5 Hz the next would follow.
+async fn first_step(robot: &Client, id: &str) -> Result<proto::StepResult, ClientError> {
+    let mut last = Err(ClientError::Timeout(Duration::ZERO));
+    for seq in 1..=5 {
+        last = robot
+            .step(id, &measurement(seq), Duration::from_secs(2))
+            .await;
+        if !matches!(last, Err(ClientError::Timeout(_))) {
+            break;
+        }
+    }
+    last
 }
 
 #[tokio::test(flavor = "multi_thread")]
@@ -810,11 +829,10 @@ async fn over_zenoh_tls_a_certificate_is_the_login_and_its_name_the_role() {
     let robot = Client::zenoh(&with_cert("arm-a", "ca"))
         .await
         .expect("robot A's certificate");
-    let stepped = robot
-        .step("a", &measurement(1), Duration::from_secs(5))
+    let stepped = first_step(&robot, "a")
         .await
         .expect("robot A steps its session");
-    assert_eq!(stepped.seq, Some(1));
+    assert!(stepped.seq.is_some());
     let on_b = robot
         .step("b", &measurement(1), Duration::from_secs(1))
         .await;
@@ -830,5 +848,91 @@ async fn over_zenoh_tls_a_certificate_is_the_login_and_its_name_the_role() {
     let bare = Client::zenoh(&options(&endpoint, None, "client")).await;
     assert!(bare.is_err());
     assert_eq!(ops.state("b").await.unwrap().steps, 0, "b untouched");
-    assert_eq!(ops.state("a").await.unwrap().steps, 1);
+    assert!(ops.state("a").await.unwrap().steps >= 1);
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn two_services_know_each_other_by_certificate_and_serve_one_cluster_under_the_rules() {
+    // zenoh's password login proves the peer that connects to the one that listens, not
+    // the other way: services that apply rules know each other by certificate, each
+    // listening and connecting with its own (docs/security.md).
+    let dir = temp_dir("sec-cluster");
+    let ca = authority(&dir, "ca");
+    for name in ["pc-1", "pc-2"] {
+        leaf(&dir, name, "servo", &["127.0.0.1"], &ca);
+    }
+    leaf(&dir, "ops", "ops", &[], &ca);
+    leaf(&dir, "arm-a", "arm-a", &[], &ca);
+    let settings = dir.join("servo.toml");
+    std::fs::write(
+        &settings,
+        "[zenoh.auth]\nservices = [\"servo\"]\noperators = [\"ops\"]\nrobots = [{ user = \"arm-a\", sessions = [\"a\"] }]\n",
+    )
+    .unwrap();
+    let endpoints = [free_port(), free_port()].map(|p| format!("tls/127.0.0.1:{p}"));
+    let start = |i: usize, connect: &[&str]| {
+        let name = format!("pc-{}", i + 1);
+        let mut cmd = std::process::Command::new(binary("servo-server"));
+        cmd.arg("--config")
+            .arg(&settings)
+            .arg("--zenoh-config")
+            .arg(tls_config(&dir, "ca", &name, true))
+            .args(["--zenoh-listen", &endpoints[i], "--service-id", &name])
+            .args([
+                "--no-store",
+                "--http-listen",
+                &format!("127.0.0.1:{}", free_port()),
+            ])
+            .env("RUST_LOG", "warn");
+        if !connect.is_empty() {
+            cmd.args(["--zenoh-connect", &connect.join(",")]);
+        }
+        let (child, rest) = servo_testkit::spawn_until_ready(
+            &mut cmd,
+            "servo-server ready",
+            Duration::from_secs(30),
+        );
+        let http = servo_testkit::http_of_ready_line(&rest).expect("its HTTP address");
+        (Process { child }, format!("http://{http}"))
+    };
+    let (_pc1, http1) = start(0, &[]);
+    let (_pc2, http2) = start(1, &[&endpoints[0]]);
+    let live = eventually(Duration::from_secs(10), async || {
+        metric(&http1, "servo_services_live").await == Some(2.0)
+            && metric(&http2, "servo_services_live").await == Some(2.0)
+    })
+    .await;
+    assert!(live, "the two services see each other");
+
+    let with_cert = |name: &str, endpoint: &str| {
+        let mut o = options(endpoint, None, "client");
+        o.config_file = Some(tls_config(&dir, "ca", name, false));
+        o
+    };
+    let ops = Client::zenoh(&with_cert("ops", &endpoints[0]))
+        .await
+        .unwrap();
+    ops.create(&config("a"))
+        .await
+        .expect("the operator creates");
+    let listed = eventually(Duration::from_secs(5), async || {
+        sessions(&Client::http(&http2, None).unwrap()).await == ["a"]
+            && sessions(&Client::http(&http1, None).unwrap()).await == ["a"]
+    })
+    .await;
+    assert!(listed, "both services list the one session");
+
+    // Robot A, a client of pc-2, steps its session wherever it is served.
+    let robot = Client::zenoh(&with_cert("arm-a", &endpoints[1]))
+        .await
+        .unwrap();
+    let stepped = first_step(&robot, "a")
+        .await
+        .expect("robot A steps through pc-2");
+    assert!(stepped.seq.is_some());
+    assert_eq!(robot.zenoh_transport().unwrap().refused_twists(), 0);
+    let on_b = robot
+        .step("b", &measurement(9), Duration::from_secs(1))
+        .await;
+    assert!(on_b.is_err(), "and still nothing else: {on_b:?}");
 }

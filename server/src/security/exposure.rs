@@ -51,7 +51,7 @@ fn logins_required(config: &zenoh::Config) -> bool {
 
 /// The endpoints zenoh will listen on and connect to, as strings. A mode-dependent value
 /// (`{"peer": [...], "router": [...]}`) gives all its lists.
-fn endpoints(config: &zenoh::Config) -> Vec<(&'static str, String)> {
+pub(crate) fn endpoints(config: &zenoh::Config) -> Vec<(&'static str, String)> {
     let mut out = Vec::new();
     for (what, key) in [
         ("listen on", "listen/endpoints"),
@@ -173,6 +173,16 @@ mod tests {
         };
         zenoh.auth.users_file = Some(file.clone());
         let config = zenoh.to_config().unwrap();
+        // A peer it connects to could not be told apart without a certificate.
+        let mut outward = zenoh.clone();
+        outward.connect = vec!["tcp/10.0.0.6:7447".into()];
+        let why = outward.to_config().unwrap_err().to_string();
+        assert!(
+            why.contains("tcp/10.0.0.6:7447") && why.contains("tls/"),
+            "{why}"
+        );
+        outward.connect = vec!["tls/10.0.0.6:7447".into()];
+        outward.to_config().expect("over TLS it can");
         let _ = std::fs::remove_file(&file);
         check(&Settings::default(), Some(&config)).expect("peers must log in");
         assert_eq!(
