@@ -354,7 +354,7 @@ pub struct Args {
     /// HTTPS: the private key, PEM.
     #[arg(long, env = "SERVO_TLS_KEY", requires = "tls_cert")]
     pub tls_key: Option<PathBuf>,
-    /// The zenoh user this service logs in as to other services.
+    /// The zenoh user this service logs in as where it connects and a login is asked for.
     #[arg(long, env = "SERVO_ZENOH_USER")]
     pub zenoh_user: Option<String>,
     /// Its zenoh password.

@@ -855,21 +855,26 @@ async fn over_zenoh_tls_a_certificate_is_the_login_and_its_name_the_role() {
 async fn two_services_know_each_other_by_certificate_and_serve_one_cluster_under_the_rules() {
     // zenoh's password login proves the peer that connects to the one that listens, not
     // the other way: services that apply rules know each other by certificate, each
-    // listening and connecting with its own (docs/security.md).
+    // listening and connecting with its own; robots and people log in by password beside
+    // them, so the services do too (docs/deployment.md).
     let dir = temp_dir("sec-cluster");
     let ca = authority(&dir, "ca");
     for name in ["pc-1", "pc-2"] {
         leaf(&dir, name, "servo", &["127.0.0.1"], &ca);
     }
-    leaf(&dir, "ops", "ops", &[], &ca);
-    leaf(&dir, "arm-a", "arm-a", &[], &ca);
+    let users = dir.join("users.txt");
+    std::fs::write(&users, "servo:svc-pw\nops:ops-pw\narm-a:a-pw\n").unwrap();
     let settings = dir.join("servo.toml");
     std::fs::write(
         &settings,
-        "[zenoh.auth]\nservices = [\"servo\"]\noperators = [\"ops\"]\nrobots = [{ user = \"arm-a\", sessions = [\"a\"] }]\n",
+        format!(
+            "[zenoh.auth]\nuser = \"servo\"\npassword = \"svc-pw\"\nusers_file = {:?}\nservices = [\"servo\"]\noperators = [\"ops\"]\nrobots = [{{ user = \"arm-a\", sessions = [\"a\"] }}]\n",
+            users.display().to_string()
+        ),
     )
     .unwrap();
     let endpoints = [free_port(), free_port()].map(|p| format!("tls/127.0.0.1:{p}"));
+    let passwords = [free_port(), free_port()].map(|p| format!("tcp/127.0.0.1:{p}"));
     let start = |i: usize, connect: &[&str]| {
         let name = format!("pc-{}", i + 1);
         let mut cmd = std::process::Command::new(binary("servo-server"));
@@ -877,7 +882,11 @@ async fn two_services_know_each_other_by_certificate_and_serve_one_cluster_under
             .arg(&settings)
             .arg("--zenoh-config")
             .arg(tls_config(&dir, "ca", &name, true))
-            .args(["--zenoh-listen", &endpoints[i], "--service-id", &name])
+            .args([
+                "--zenoh-listen",
+                &format!("{},{}", endpoints[i], passwords[i]),
+            ])
+            .args(["--service-id", &name])
             .args([
                 "--no-store",
                 "--http-listen",
@@ -904,12 +913,7 @@ async fn two_services_know_each_other_by_certificate_and_serve_one_cluster_under
     .await;
     assert!(live, "the two services see each other");
 
-    let with_cert = |name: &str, endpoint: &str| {
-        let mut o = options(endpoint, None, "client");
-        o.config_file = Some(tls_config(&dir, "ca", name, false));
-        o
-    };
-    let ops = Client::zenoh(&with_cert("ops", &endpoints[0]))
+    let ops = Client::zenoh(&options(&passwords[0], Some(("ops", "ops-pw")), "client"))
         .await
         .unwrap();
     ops.create(&config("a"))
@@ -923,7 +927,7 @@ async fn two_services_know_each_other_by_certificate_and_serve_one_cluster_under
     assert!(listed, "both services list the one session");
 
     // Robot A, a client of pc-2, steps its session wherever it is served.
-    let robot = Client::zenoh(&with_cert("arm-a", &endpoints[1]))
+    let robot = Client::zenoh(&options(&passwords[1], Some(("arm-a", "a-pw")), "client"))
         .await
         .unwrap();
     let stepped = first_step(&robot, "a")

@@ -4,11 +4,11 @@
 //!
 //! Errors are `{"error": {"code", "message"}}` with the same [`ErrorCode`] the zenoh door
 //! gives for the same fault ([`crate::payload`] reads bodies for both); the status follows
-//! the code: 400 unreadable JSON or query, 401 missing or wrong token, 403 a viewer's token on
-//! a route that changes something, 404 unknown session or
-//! route, 409 duplicate id, 413 body over the limit, 415 not JSON, 421 a session another
-//! service serves (the message says which, and where its HTTP door is), 422 well-formed but
-//! invalid values, 429 a service limit reached.
+//! the code: 400 unreadable JSON or query, 401 missing or wrong token, 403 a viewer's token
+//! on a route that changes something, 404 unknown session or route, 409 duplicate id, 413
+//! body over the limit, 415 not JSON, 421 a session another service serves (the message says
+//! which, and where its HTTP door is), 422 well-formed but invalid values, 429 a service
+//! limit reached.
 
 use std::sync::Arc;
 
