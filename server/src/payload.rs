@@ -40,6 +40,19 @@ impl Payload for proto::HistoryQuery {
     }
 }
 
+/// The largest payload the zenoh door reads (a measurement, a set-point, a query's): what
+/// HTTP takes by default. A measurement is a few hundred bytes; the bound keeps what a peer
+/// can make the service allocate in proportion to something small.
+pub const MAX_ZENOH_PAYLOAD: usize = 1 << 20;
+
+/// `bytes`, unless there are more than [`MAX_ZENOH_PAYLOAD`] of them.
+pub fn bounded(bytes: &[u8]) -> Result<&[u8], ServiceError> {
+    match bytes.len() {
+        n if n > MAX_ZENOH_PAYLOAD => Err(ServiceError::TooLarge(n)),
+        _ => Ok(bytes),
+    }
+}
+
 /// Reads `bytes` as a `T`.
 ///
 /// A number too large for an `f64` (`1e999`) is valid JSON that serde_json files with its

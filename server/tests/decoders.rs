@@ -160,3 +160,56 @@ proptest! {
         }
     }
 }
+
+/// Over real zenoh: a measurement, a set-point or a query payload over the bound is refused
+/// as `too_large` before it is read (a zero twist, or an error reply), and changes nothing.
+#[tokio::test(flavor = "multi_thread")]
+async fn payloads_over_the_bound_are_refused_unread() {
+    use proto::{ErrorCode, StepStatus};
+    let running = support::start(|_| {}).await;
+    let client = support::zenoh_client(&running.zenoh).await;
+    client.create(&config("big")).await.unwrap();
+    let mut results = client
+        .subscribe("big", std::time::Duration::from_millis(50))
+        .await
+        .unwrap();
+    let z = client.zenoh_transport().unwrap().session();
+    let huge = vec![b' '; payload::MAX_ZENOH_PAYLOAD + 1];
+    let next = async |results: &mut servo_client::TwistStream| {
+        tokio::time::timeout(support::STEP_TIMEOUT, results.next())
+            .await
+            .expect("an answer")
+            .expect("the stream")
+    };
+    for key in ["servo/sessions/big/features", "servo/sessions/big/setpoint"] {
+        z.put(key, huge.clone()).await.unwrap();
+        let r = next(&mut results).await;
+        assert_eq!(r.status, StepStatus::Rejected, "{key}");
+        assert_eq!(r.twist, proto::Twist::ZERO);
+        assert_eq!(r.error.as_ref().unwrap().code, ErrorCode::TooLarge, "{key}");
+    }
+    let replies = z
+        .get("servo/sessions/big/config")
+        .payload(huge.clone())
+        .await
+        .unwrap();
+    let reply = replies.recv_async().await.expect("one reply");
+    let body: proto::ErrorBody = serde_json::from_slice(
+        &reply
+            .result()
+            .expect_err("an error reply")
+            .payload()
+            .to_bytes(),
+    )
+    .unwrap();
+    assert_eq!(body.error.code, ErrorCode::TooLarge);
+    let info = client.state("big").await.unwrap();
+    assert_eq!((info.steps, info.config.setpoint), (0, Some(scene(0.0))));
+    // Just under the bound is read (and refused for what it is, not for its size).
+    let mut padded = serde_json::to_vec(&measurement(1, 0.01)).unwrap();
+    padded.resize(payload::MAX_ZENOH_PAYLOAD, b' ');
+    z.put("servo/sessions/big/features", padded).await.unwrap();
+    let r = next(&mut results).await;
+    assert_eq!(r.seq, Some(1), "{r:?}");
+    assert_ne!(r.status, StepStatus::Rejected);
+}

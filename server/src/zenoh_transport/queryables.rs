@@ -35,17 +35,24 @@ async fn reply_err(query: &Query, body: ErrorBody) -> zenoh::Result<()> {
         .await
 }
 
-/// The query's payload, when it has a non-empty one.
-fn payload_of(query: &Query) -> Option<Vec<u8>> {
-    query
-        .payload()
-        .map(|p| p.to_bytes().into_owned())
-        .filter(|p| !p.is_empty())
+/// The query's payload, when it has a non-empty one; refused, before it is copied, when it
+/// is over [`payload::MAX_ZENOH_PAYLOAD`].
+fn payload_of(query: &Query) -> Result<Option<Vec<u8>>, ServiceError> {
+    let Some(p) = query.payload() else {
+        return Ok(None);
+    };
+    if p.len() > payload::MAX_ZENOH_PAYLOAD {
+        return Err(ServiceError::TooLarge(p.len()));
+    }
+    Ok(Some(p.to_bytes().into_owned()).filter(|p| !p.is_empty()))
 }
 
 /// Answers one query about session `id`.
 async fn answer(engine: &Engine, id: &str, what: SessionQuery, query: &Query) {
-    let payload = payload_of(query);
+    let payload = match payload_of(query) {
+        Ok(payload) => payload,
+        Err(e) => return reply::<()>(query, Err(e)).await,
+    };
     match what {
         SessionQuery::State => reply(query, engine.info(id)).await,
         SessionQuery::Config => match payload {

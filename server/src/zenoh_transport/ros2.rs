@@ -282,7 +282,9 @@ fn measurement(sample: &Sample) -> Result<Measurement, (Option<u64>, ErrorDetail
         .map_err(|e| invalid(None, e))?;
     let seq = u64::try_from(attachment.sequence_number)
         .map_err(|_| invalid(None, "a negative sequence number in the attachment".into()))?;
-    let polygon = PolygonStamped::decode(&sample.payload().to_bytes()).map_err(|e| {
+    let bytes = sample.payload().to_bytes();
+    crate::payload::bounded(&bytes).map_err(|e| (Some(seq), e.detail()))?;
+    let polygon = PolygonStamped::decode(&bytes).map_err(|e| {
         invalid(
             Some(seq),
             format!("not a geometry_msgs/msg/PolygonStamped: {e}"),

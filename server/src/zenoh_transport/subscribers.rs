@@ -57,7 +57,9 @@ pub(super) fn on_measurement(
         }
     }
     let bytes = sample.payload().to_bytes();
-    let measurement = if sample.encoding() == compact_encoding {
+    let measurement = if let Err(e) = payload::bounded(&bytes) {
+        Err((None, e))
+    } else if sample.encoding() == compact_encoding {
         proto::Measurement::from_compact(&bytes)
             .map_err(|e| (compact::seq_of(&bytes), ServiceError::from(e)))
     } else {
@@ -96,7 +98,9 @@ pub(super) fn on_setpoint(engine: &Engine, twists: &Twists, prefix: &str, sample
     let Some(id) = keys::session_of(prefix, sample.key_expr().as_str()) else {
         return;
     };
-    let outcome = payload::decode::<proto::Setpoint>(&sample.payload().to_bytes())
+    let bytes = sample.payload().to_bytes();
+    let outcome = payload::bounded(&bytes)
+        .and_then(payload::decode::<proto::Setpoint>)
         .and_then(|s| engine.set_setpoint(id, &s.points));
     if let Err(e) = outcome
         && super::speaks_for(engine, id)
