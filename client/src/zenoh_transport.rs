@@ -35,6 +35,16 @@ pub struct Credentials {
     pub password: String,
 }
 
+impl Credentials {
+    /// The login of `user`, when there is one, with `password` (empty when none is given).
+    pub fn of(user: Option<String>, password: Option<String>) -> Option<Self> {
+        user.map(|user| Self {
+            user,
+            password: password.unwrap_or_default(),
+        })
+    }
+}
+
 impl std::fmt::Debug for Credentials {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(

@@ -54,15 +54,16 @@ impl Service {
         let http_addr = listener.as_ref().map(|l| l.local_addr()).transpose()?;
         // Before any stored session is restored: one that another service took over while
         // this one was away stays with it.
-        let joined = if settings.zenoh.enabled {
+        let joined = if let Some(config) = zenoh_config {
             let advertised = settings.cluster.advertise_http.clone().or_else(|| {
                 http_addr
                     .filter(|a| !a.ip().is_unspecified())
                     .map(|a| format!("http://{a}"))
             });
-            let joined = zenoh_transport::join(&settings.zenoh, &settings.cluster, advertised)
-                .await
-                .context("joining zenoh")?;
+            let joined =
+                zenoh_transport::join(config, &settings.zenoh, &settings.cluster, advertised)
+                    .await
+                    .context("joining zenoh")?;
             saved.retain(|s| {
                 let id = s.config.id.as_deref().unwrap_or_default();
                 let Some(owner) = joined.cluster.owner(id) else {

@@ -235,13 +235,8 @@ async fn main() -> anyhow::Result<()> {
             o.compact = args.compact;
             o.mode.clone_from(&args.zenoh_mode);
             o.services.clone_from(&args.trust_service);
-            o.credentials = args
-                .zenoh_user
-                .clone()
-                .map(|user| servo_client::Credentials {
-                    user,
-                    password: args.zenoh_password.clone().unwrap_or_default(),
-                });
+            o.credentials =
+                servo_client::Credentials::of(args.zenoh_user.clone(), args.zenoh_password.clone());
             Client::zenoh(&o).await?
         }
         (None, Some(url)) => Client::https(url, args.token.clone(), args.ca.as_deref())?,

@@ -200,9 +200,8 @@ async fn try_everything(z: &zenoh::Session, target: &str) -> usize {
     answers.into_iter().sum()
 }
 
-/// Puts on `target`'s twist key a result that claims to be the service's and would move
-/// the arm.
-fn forge_twist(z: &zenoh::Session, target: &str) {
+/// A result for `target` that would move the arm, with a `seq` no robot sent.
+fn forged(target: &str) -> proto::StepResult {
     let mut forged = proto::StepResult::rejected(
         target,
         Some(FORGED_SEQ),
@@ -211,8 +210,17 @@ fn forge_twist(z: &zenoh::Session, target: &str) {
     forged.status = proto::StepStatus::Tracking;
     forged.error = None;
     forged.twist.linear = [0.1, 0.0, 0.0];
+    forged
+}
+
+/// Puts on `target`'s twist key a result that claims to be the service's and would move
+/// the arm.
+fn forge_twist(z: &zenoh::Session, target: &str) {
     let _ = z
-        .put(keys::twist(keys::DEFAULT_PREFIX, target), json(&forged))
+        .put(
+            keys::twist(keys::DEFAULT_PREFIX, target),
+            json(&forged(target)),
+        )
         .attachment(SERVICE.as_bytes().to_vec())
         .wait();
 }
@@ -683,13 +691,7 @@ async fn without_access_control_the_client_still_refuses_twists_no_trusted_servi
         .await
         .unwrap();
     let z = intruder.zenoh_transport().unwrap().session();
-    let mut forged = proto::StepResult::rejected(
-        "a",
-        Some(FORGED_SEQ),
-        proto::ErrorDetail::new(ErrorCode::Internal, "forged"),
-    );
-    forged.status = proto::StepStatus::Tracking;
-    forged.error = None;
+    let forged = forged("a");
     let key = keys::twist(keys::DEFAULT_PREFIX, "a");
     // No sender, a sender that is no service id, and a service this robot does not trust.
     z.put(&key, json(&forged)).await.unwrap();

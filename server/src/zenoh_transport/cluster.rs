@@ -113,9 +113,11 @@ fn on_replication(cluster: &Cluster, prefix: &str, s: &Sample) {
     }
 }
 
-/// Opens the zenoh session and learns who is live, who serves what, and the replicas of
-/// the others' sessions; then announces this service.
+/// Opens the zenoh session with `config` (what `settings` describe, already checked by the
+/// caller) and learns who is live, who serves what, and the replicas of the others'
+/// sessions; then announces this service.
 pub async fn join(
+    config: zenoh::Config,
     settings: &ZenohSettings,
     cluster_settings: &ClusterSettings,
     http: Option<String>,
@@ -125,7 +127,7 @@ pub async fn join(
         "invalid key prefix {:?}",
         settings.prefix
     );
-    let session = zenoh::open(settings.to_config()?)
+    let session = zenoh::open(config)
         .await
         .map_err(|e| anyhow::anyhow!("opening the zenoh session: {e}"))?;
     let me = match &cluster_settings.service_id {

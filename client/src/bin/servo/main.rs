@@ -277,13 +277,8 @@ async fn run(cli: Cli) -> Result<(), Failure> {
             let mut options = ZenohOptions::connect(endpoint.clone());
             options.connect.clone_from(&cli.zenoh);
             options.prefix = cli.prefix.clone();
-            options.credentials = cli
-                .zenoh_user
-                .clone()
-                .map(|user| servo_client::Credentials {
-                    user,
-                    password: cli.zenoh_password.clone().unwrap_or_default(),
-                });
+            options.credentials =
+                servo_client::Credentials::of(cli.zenoh_user.clone(), cli.zenoh_password.clone());
             Client::zenoh(&options).await?
         }
         None => Client::https(&cli.http, cli.token.clone(), cli.ca.as_deref())?,
