@@ -21,68 +21,7 @@ use crate::error::ClientError;
 /// Waits between retries of an idempotent call: about 3.5 s in all.
 const BACKOFF_MS: [u64; 5] = [50, 150, 400, 1000, 2000];
 
-/// One server-sent event: its name and its data.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ServerEvent {
-    /// `event:`, `message` when the event names none.
-    pub name: String,
-    /// `data:`, its lines joined.
-    pub data: String,
-}
-
-/// A stream of server-sent events (`GET /v1/sessions/{id}/events`, `GET /v1/events`).
-pub struct EventStream {
-    body: hyper::body::Incoming,
-    buf: Vec<u8>,
-}
-
-/// Longest event read, bytes: a session's events are a few KiB.
-const MAX_EVENT: usize = 16 << 20;
-
-impl EventStream {
-    /// The next event; `None` when the stream has ended.
-    pub async fn next(&mut self) -> Result<Option<ServerEvent>, ClientError> {
-        loop {
-            if let Some(end) = self.buf.windows(2).position(|w| w == b"\n\n") {
-                let block: Vec<u8> = self.buf.drain(..end + 2).collect();
-                if let Some(event) = parse_event(&String::from_utf8_lossy(&block)) {
-                    return Ok(Some(event));
-                }
-                continue;
-            }
-            if self.buf.len() > MAX_EVENT {
-                return Err(ClientError::Protocol("an event larger than 16 MiB".into()));
-            }
-            match self.body.frame().await {
-                None => return Ok(None),
-                Some(Err(e)) => return Err(ClientError::Unreachable(e.to_string())),
-                Some(Ok(frame)) => {
-                    if let Ok(data) = frame.into_data() {
-                        self.buf.extend_from_slice(&data);
-                    }
-                }
-            }
-        }
-    }
-}
-
-/// One block of `field: value` lines; comments (keep-alives) give nothing.
-fn parse_event(block: &str) -> Option<ServerEvent> {
-    let (mut name, mut data) = (String::from("message"), Vec::new());
-    for line in block.lines() {
-        let (field, value) = line.split_once(':').unwrap_or((line, ""));
-        let value = value.strip_prefix(' ').unwrap_or(value);
-        match field {
-            "event" => name = value.to_string(),
-            "data" => data.push(value),
-            _ => {}
-        }
-    }
-    (!data.is_empty()).then(|| ServerEvent {
-        name,
-        data: data.join("\n"),
-    })
-}
+pub use crate::event_stream::{EventStream, ServerEvent};
 
 #[cfg(feature = "tls")]
 type Connector = hyper_rustls::HttpsConnector<HttpConnector>;
@@ -184,10 +123,7 @@ impl HttpTransport {
             let reply = body_of(response).await?;
             return Err(refusal(status, &reply, session));
         }
-        Ok(EventStream {
-            body: response.into_body(),
-            buf: Vec::new(),
-        })
+        Ok(EventStream::new(response.into_body()))
     }
 
     /// One call; `Ok(None)` for 204.
@@ -302,19 +238,5 @@ fn refusal(status: StatusCode, reply: &[u8], session: Option<&str>) -> ClientErr
         Err(_) => {
             ClientError::Protocol(format!("HTTP {status}: {}", String::from_utf8_lossy(reply)))
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn events_read_as_the_service_writes_them() {
-        let e = parse_event("event: step\ndata: {\"a\":1}\n\n").unwrap();
-        assert_eq!((e.name.as_str(), e.data.as_str()), ("step", "{\"a\":1}"));
-        let e = parse_event("data:x\ndata: y\n").unwrap();
-        assert_eq!((e.name.as_str(), e.data.as_str()), ("message", "x\ny"));
-        assert_eq!(parse_event(": keep-alive\n\n"), None);
     }
 }

@@ -61,6 +61,7 @@
 #![warn(missing_docs)]
 
 pub mod error;
+pub mod event_stream;
 pub mod http;
 pub mod zenoh_transport;
 
