@@ -906,8 +906,8 @@ async fn two_services_know_each_other_by_certificate_and_serve_one_cluster_under
         let http = servo_testkit::http_of_ready_line(&rest).expect("its HTTP address");
         (Process { child }, format!("http://{http}"))
     };
-    let (_pc1, http1) = start(0, &[]);
-    let (_pc2, http2) = start(1, &[&endpoints[0]]);
+    let (pc1, http1) = start(0, &[]);
+    let (pc2, http2) = start(1, &[&endpoints[0]]);
     let live = eventually(Duration::from_secs(10), async || {
         metric(&http1, "servo_services_live").await == Some(2.0)
             && metric(&http2, "servo_services_live").await == Some(2.0)
@@ -928,17 +928,91 @@ async fn two_services_know_each_other_by_certificate_and_serve_one_cluster_under
     .await;
     assert!(listed, "both services list the one session");
 
-    // Robot A, a client of pc-2, steps its session wherever it is served.
-    let robot = Client::zenoh(&options(&passwords[1], Some(("arm-a", "a-pw")), "client"))
+    // Placement picks the session's service; robot A is a client of the other one, so
+    // that its measurements and twists cross from one service to the other.
+    let owner = Client::http(&http1, None)
+        .unwrap()
+        .list()
         .await
-        .unwrap();
+        .expect("the list")
+        .sessions
+        .into_iter()
+        .find(|s| s.id == "a")
+        .and_then(|s| s.service)
+        .expect("the session's service");
+    let (o, other) = if owner == "pc-1" { (0, 1) } else { (1, 0) };
+    let robot = Client::zenoh(&options(
+        &passwords[other],
+        Some(("arm-a", "a-pw")),
+        "client",
+    ))
+    .await
+    .unwrap();
     let stepped = first_step(&robot, "a")
         .await
-        .expect("robot A steps through pc-2");
+        .expect("robot A steps through the other service");
     assert!(stepped.seq.is_some());
     assert_eq!(robot.zenoh_transport().unwrap().refused_twists(), 0);
     let on_b = robot
         .step("b", &measurement(9), Duration::from_secs(1))
         .await;
     assert!(on_b.is_err(), "and still nothing else: {on_b:?}");
+
+    // The session's service is killed: the other takes it over under the same rules, and
+    // robot A goes on stepping it, its steps carried over.
+    let (https, mut processes) = ([http1, http2], [Some(pc1), Some(pc2)]);
+    let served = Client::http(&https[o], None)
+        .unwrap()
+        .state("a")
+        .await
+        .expect("its service reads the session");
+    let heir = Client::http(&https[other], None).unwrap();
+    let replicated = eventually(Duration::from_secs(5), async || {
+        heir.list().await.is_ok_and(|l| {
+            l.sessions
+                .iter()
+                .any(|s| s.id == "a" && s.steps >= served.steps)
+        })
+    })
+    .await;
+    assert!(
+        replicated,
+        "the other service holds the replica of the steps"
+    );
+    drop(processes[o].take());
+    let mut seq = 100;
+    let mut after = None;
+    let resumed = eventually(Duration::from_secs(15), async || {
+        seq += 1;
+        after = robot
+            .step("a", &measurement(seq), Duration::from_millis(500))
+            .await
+            .ok();
+        after.is_some()
+    })
+    .await;
+    assert!(
+        resumed,
+        "robot A steps again once the other service has taken over"
+    );
+    let taken = heir.state("a").await.expect("the heir serves the session");
+    assert_eq!(
+        (taken.service.as_deref(), taken.epoch),
+        (Some(format!("pc-{}", other + 1).as_str()), served.epoch + 1)
+    );
+    assert!(
+        taken.steps > served.steps,
+        "the steps went on from the replica: {} then {}",
+        served.steps,
+        taken.steps
+    );
+    assert_eq!(after.and_then(|r| r.seq), Some(seq));
+    assert_eq!(robot.zenoh_transport().unwrap().refused_twists(), 0);
+    let on_b = robot
+        .step("b", &measurement(seq + 1), Duration::from_secs(1))
+        .await;
+    assert!(
+        on_b.is_err(),
+        "and after the takeover still nothing else: {on_b:?}"
+    );
 }
