@@ -6,6 +6,7 @@
 //! than a buffer that grows without end.
 
 use bytes::{Buf, BytesMut};
+use http_body_util::BodyExt;
 
 use crate::error::ClientError;
 
@@ -37,7 +38,6 @@ impl EventStream {
 
     /// The next event; `None` when the stream has ended.
     pub async fn next(&mut self) -> Result<Option<ServerEvent>, ClientError> {
-        use http_body_util::BodyExt;
         loop {
             if let Some(event) = self.events.next_event()? {
                 return Ok(Some(event));

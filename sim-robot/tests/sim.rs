@@ -22,6 +22,20 @@ async fn service() -> (Service, Client) {
     (service, client)
 }
 
+/// The scenario `s` configured as session `id` and run as fast as the service answers.
+async fn servo_fast(client: &Client, id: &str, s: &Scenario) -> sim_robot::run::Outcome {
+    run(
+        client,
+        id,
+        s,
+        Setup::Configure,
+        Pace::Fast,
+        Duration::from_secs(5),
+    )
+    .await
+    .unwrap()
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn joint_velocity_limits_hold_at_every_step() {
     let (service, client) = service().await;
@@ -33,16 +47,7 @@ async fn joint_velocity_limits_hold_at_every_step() {
         max_angular: 20.0,
     };
     s.duration = 3.0;
-    let outcome = run(
-        &client,
-        "fast-arm",
-        &s,
-        Setup::Configure,
-        Pace::Fast,
-        Duration::from_secs(5),
-    )
-    .await
-    .unwrap();
+    let outcome = servo_fast(&client, "fast-arm", &s).await;
     assert!(
         outcome.summary.velocity_limit_hits > 0,
         "the limits were reached"
@@ -105,16 +110,7 @@ async fn servoing_goes_on_with_points_out_of_view() {
     // Start far enough aside that some points begin out of the image.
     s.robot.start[0] += 0.05;
     s.duration = 12.0;
-    let outcome = run(
-        &client,
-        "partial",
-        &s,
-        Setup::Configure,
-        Pace::Fast,
-        Duration::from_secs(5),
-    )
-    .await
-    .unwrap();
+    let outcome = servo_fast(&client, "partial", &s).await;
     let first = &outcome.records[0];
     assert!(
         first.points.iter().any(Option::is_none),
@@ -188,16 +184,7 @@ async fn without_twists_the_arm_stops() {
 async fn paper_fig2_keeps_every_point_in_view_from_start_to_goal() {
     let (service, client) = service().await;
     let s = Scenario::load("paper-fig2").unwrap();
-    let outcome = run(
-        &client,
-        "in-view",
-        &s,
-        Setup::Configure,
-        Pace::Fast,
-        Duration::from_secs(5),
-    )
-    .await
-    .unwrap();
+    let outcome = servo_fast(&client, "in-view", &s).await;
     assert_eq!(outcome.records.len(), 250);
     for r in &outcome.records {
         assert!(
