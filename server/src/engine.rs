@@ -34,7 +34,7 @@ impl Default for EngineLimits {
     fn default() -> Self {
         Self {
             max_sessions: 20_000,
-            max_points: crate::control::MAX_POINTS,
+            max_points: servo_law::MAX_POINTS,
         }
     }
 }

@@ -3,7 +3,7 @@
 use proto::ErrorCode;
 use thiserror::Error;
 
-use crate::control::{ConfigError, InputError};
+use servo_law::{ConfigError, InputError, LawError};
 
 #[derive(Debug, Error)]
 pub enum ServiceError {
@@ -50,6 +50,15 @@ pub enum ServiceError {
 impl From<ConfigError> for ServiceError {
     fn from(e: ConfigError) -> Self {
         ServiceError::InvalidConfig(e.to_string())
+    }
+}
+
+impl From<LawError> for ServiceError {
+    fn from(e: LawError) -> Self {
+        match e {
+            LawError::Config(e) => e.into(),
+            LawError::Input(e) => e.into(),
+        }
     }
 }
 

@@ -14,19 +14,16 @@
 //! - [`metrics`], [`settings`], [`service`]: counting, configuring, running it all.
 
 pub mod cluster;
-pub mod control;
 pub mod engine;
 pub mod error;
 pub mod http;
 pub mod metrics;
 pub mod payload;
 pub mod recorder;
-pub mod replay;
 pub mod security;
 pub mod service;
 pub mod session;
 pub mod settings;
 pub mod store;
 pub mod viewers;
-pub mod wire;
 pub mod zenoh_transport;

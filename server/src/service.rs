@@ -36,7 +36,7 @@ impl Service {
         crate::security::exposure::check(settings, zenoh_config.as_ref())?;
         let limits = EngineLimits {
             max_sessions: settings.limits.max_sessions,
-            max_points: settings.limits.max_points.min(crate::control::MAX_POINTS),
+            max_points: settings.limits.max_points.min(servo_law::MAX_POINTS),
         };
         let (mut saved, store) = match settings.store.path.clone() {
             Some(path) => open_store(path).await?,

@@ -11,11 +11,11 @@ use proto::{
     HistoryEntry, Liveness, SessionConfig, SessionInfo, SessionSummary, StepResult, StepStatus,
 };
 
-use crate::control::{DepthEstimator, EstimatorOutcome, ServoLaw, ServoState, StepOutput};
 use crate::error::ServiceError;
 use crate::recorder::{self, Recording};
 use crate::viewers::{Receiver, SessionEvent, Viewers};
-use crate::wire::{self, Estimator};
+use servo_law::proto_conversion::{self as wire, Estimator};
+use servo_law::{DepthEstimator, EstimatorOutcome, ServoLaw, ServoState, StepOutput};
 
 /// One step, as the history keeps it (depths are kept beside, in one flat ring).
 #[derive(Debug, Clone, Copy)]
@@ -138,6 +138,7 @@ pub struct Session {
 impl Session {
     /// A new session; `config.id` must already be set and valid.
     pub fn new(id: String, mut config: SessionConfig) -> Result<Self, ServiceError> {
+        check_service_fields(&config)?;
         let (law, state) = wire::law_and_state(&config)?;
         config.id = Some(id.clone());
         let n = config.points;
@@ -187,7 +188,7 @@ impl Session {
         let interrupted = gap || self.stale;
         let out = match wire::step(&self.law, &mut self.state, m, interrupted) {
             Ok(out) => out,
-            Err(e) => return Err(self.refuse(m, interrupted, e)),
+            Err(e) => return Err(self.refuse(m, interrupted, e.into())),
         };
         if let Some(t) = self.last_seen {
             let dt = now.duration_since(t).as_secs_f64();
@@ -447,4 +448,23 @@ impl Session {
     pub fn history(&self, last: usize) -> Vec<HistoryEntry> {
         self.history.last(last)
     }
+}
+
+/// What only a service reads of a configuration (the law checks the rest).
+fn check_service_fields(config: &SessionConfig) -> Result<(), ServiceError> {
+    if !(config.watchdog.is_finite() && config.watchdog > 0.0) {
+        return Err(ServiceError::InvalidConfig(
+            "watchdog must be finite and positive".into(),
+        ));
+    }
+    if !(1..=proto::MAX_HISTORY).contains(&config.history) {
+        return Err(ServiceError::InvalidConfig(format!(
+            "history must be from 1 to {}",
+            proto::MAX_HISTORY
+        )));
+    }
+    if let Some(ros2) = &config.ros2 {
+        proto::ros2::graph::check(ros2).map_err(|e| ServiceError::InvalidConfig(e.to_string()))?;
+    }
+    Ok(())
 }

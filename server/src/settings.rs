@@ -329,6 +329,22 @@ pub struct Settings {
     pub security: SecuritySettings,
 }
 
+impl Settings {
+    /// A service that talks to loopback only and keeps nothing on disk: HTTP on
+    /// `127.0.0.1:http_port` (0 for any port), zenoh listening on
+    /// `tcp/127.0.0.1:zenoh_port` with multicast scouting off, no store and no recording
+    /// folder. What tests and an embedded service (sim-robot's) start from.
+    pub fn loopback(http_port: u16, zenoh_port: u16) -> Self {
+        let mut settings = Settings::default();
+        settings.http.listen = ([127, 0, 0, 1], http_port).into();
+        settings.zenoh.listen = vec![format!("tcp/127.0.0.1:{zenoh_port}")];
+        settings.zenoh.multicast_scouting = false;
+        settings.store.path = None;
+        settings.store.recordings = None;
+        settings
+    }
+}
+
 /// `servo-server`: the adaptive visual-servoing controller service.
 #[derive(Debug, Parser)]
 #[command(version, about)]

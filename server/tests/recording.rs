@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use proto::ros2::cdr::TwistStamped;
+use servo_law::replay;
 use servo_record::{Entry, layout};
-use servo_server::replay;
 use servo_server::session::Session;
 use support::{STEP_TIMEOUT, config, eventually, measurement, start, zenoh_client};
 

@@ -9,7 +9,7 @@
 //! really moved with, as `sim-robot` does.
 //!
 //! Every law is built from a session configuration through the service's own code
-//! (`servo_server::wire::law_and_state`), at the session defaults but for the law and its
+//! (`servo_law::proto_conversion::law_and_state`), at the session defaults but for the law and its
 //! initial depths. A run succeeds when the true (noise-free) RMS image error falls below
 //! 0.5 px within 20 s without losing a point.
 
@@ -18,8 +18,8 @@ use std::path::Path;
 use nalgebra::{Rotation3, Unit, Vector3};
 use plotters::prelude::*;
 use proto::{AdaptiveConfig, InteractionAt, LawConfig, ObserverLawConfig, SessionConfig};
-use servo_server::control::{CameraTwist, Observation, ServoLaw, ServoState};
-use servo_server::wire::{self, Estimator};
+use servo_law::proto_conversion::{Estimator, law_and_state};
+use servo_law::{CameraTwist, Observation, ServoLaw, ServoState};
 
 use crate::noise::Gaussian;
 
@@ -219,7 +219,7 @@ pub fn run(law: &str, start: &Start, condition: Condition, seed: u64) -> RunResu
     config.actuation_delay = condition.delay;
     config.setpoint = Some(setpoint.clone());
     let (servo, mut state): (ServoLaw, ServoState<Estimator>) =
-        wire::law_and_state(&config).expect("the evaluation's configurations are valid");
+        law_and_state(&config).expect("the evaluation's configurations are valid");
     let mut noise = Gaussian::new(seed, condition.noise);
     let mut applied = CameraTwist::ZERO;
     let mut measured = CameraTwist::ZERO;

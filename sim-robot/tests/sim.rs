@@ -13,7 +13,7 @@ use sim_robot::scenario::Scenario;
 
 async fn service() -> (Service, Client) {
     let port = servo_testkit::free_port();
-    let mut s = servo_testkit::loopback_settings(0, port);
+    let mut s = servo_server::settings::Settings::loopback(0, port);
     s.http.enabled = false;
     let service = Service::start(&s).await.unwrap();
     let client = Client::zenoh(&ZenohOptions::connect(servo_testkit::zenoh_endpoint(port)))

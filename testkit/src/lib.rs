@@ -1,6 +1,8 @@
-//! What the workspace's tests share, in one place: a free loopback port, the settings of a
-//! service that talks to loopback only (zenoh multicast scouting off, no store), and a
-//! process started and waited for until it says it is ready, bounded in time.
+//! What the workspace's tests share, in one place: a free loopback port, a process started
+//! and waited for until it says it is ready, bounded in time, a condition polled until it
+//! holds (bounded too), one sample of a service's `/metrics`, and the camera most tests look
+//! through. It depends on no crate of ours but `proto`, so that any of them can use it.
+//! (The settings of a service on loopback are `servo_server::settings::Settings::loopback`.)
 
 use std::io::{BufRead, BufReader};
 use std::net::TcpListener;
@@ -8,27 +10,12 @@ use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::Duration;
 
-use servo_server::settings::Settings;
-
 /// A loopback port nobody listens on right now (bound, then released).
 pub fn free_port() -> u16 {
     TcpListener::bind("127.0.0.1:0")
         .and_then(|l| l.local_addr())
         .map(|a| a.port())
         .expect("a free loopback port")
-}
-
-/// A service's settings for a test: HTTP on `127.0.0.1:http_port` (0 for any port), zenoh
-/// listening on `tcp/127.0.0.1:zenoh_port` with multicast scouting off, no store and no
-/// recording folder.
-pub fn loopback_settings(http_port: u16, zenoh_port: u16) -> Settings {
-    let mut settings = Settings::default();
-    settings.http.listen = ([127, 0, 0, 1], http_port).into();
-    settings.zenoh.listen = vec![zenoh_endpoint(zenoh_port)];
-    settings.zenoh.multicast_scouting = false;
-    settings.store.path = None;
-    settings.store.recordings = None;
-    settings
 }
 
 /// `tcp/127.0.0.1:<port>`.
@@ -119,6 +106,51 @@ pub fn http_of_ready_line(rest: &str) -> Option<String> {
         .find_map(|w| w.strip_prefix("http="))
         .filter(|a| *a != "off")
         .map(str::to_string)
+}
+
+/// The camera of most tests: 800 px focal length, principal point at the centre of a
+/// 640 x 480 image.
+pub fn camera() -> proto::Camera {
+    proto::Camera {
+        fx: 800.0,
+        fy: 800.0,
+        cx: 320.0,
+        cy: 240.0,
+    }
+}
+
+/// Polls `f` every 20 ms until it is true or `limit` passes; whether it became true.
+pub async fn eventually(limit: Duration, mut f: impl AsyncFnMut() -> bool) -> bool {
+    let end = tokio::time::Instant::now() + limit;
+    loop {
+        if f().await {
+            return true;
+        }
+        if tokio::time::Instant::now() >= end {
+            return false;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+/// One sample of the `GET /metrics` of the service at `base` (`http://host:port`), if it
+/// answers within 5 s and has it.
+pub async fn metric(base: &str, name: &str) -> Option<f64> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let addr = base.trim_start_matches("http://");
+    let exchange = async {
+        let mut stream = tokio::net::TcpStream::connect(addr).await.ok()?;
+        let request = format!("GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
+        stream.write_all(request.as_bytes()).await.ok()?;
+        let mut text = String::new();
+        stream.read_to_string(&mut text).await.ok()?;
+        Some(text)
+    };
+    let text = tokio::time::timeout(Duration::from_secs(5), exchange)
+        .await
+        .ok()??;
+    text.lines()
+        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.trim().parse().ok())
 }
 
 #[cfg(test)]

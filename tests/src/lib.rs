@@ -33,6 +33,8 @@ pub fn binary(name: &str) -> PathBuf {
             "sim-robot",
             "-p",
             "servo-bench",
+            "-p",
+            "servo-client",
             // Selected so that its features (TLS) are the binaries' too, as in `cargo test`.
             "-p",
             "servo-e2e",

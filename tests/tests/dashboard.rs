@@ -41,8 +41,12 @@ fn the_dashboard_shows_a_servo_loop_live_and_its_buttons_act() {
         ),
         "the list's stream is live"
     );
+    // "live" is the stream's headers; the list comes with its first event.
     assert!(
-        browser.visible("#no-sessions"),
+        browser.until(
+            Duration::from_secs(5),
+            "return !document.getElementById('no-sessions').hidden"
+        ),
         "no sessions yet, and the page says so"
     );
 

@@ -23,7 +23,7 @@ pub struct Running {
 pub async fn start(customise: impl FnOnce(&mut Settings)) -> Running {
     let port = free_port();
     let zenoh = servo_testkit::zenoh_endpoint(port);
-    let mut settings = servo_testkit::loopback_settings(0, port);
+    let mut settings = servo_server::settings::Settings::loopback(0, port);
     customise(&mut settings);
     let service = Service::start(&settings).await.expect("service starts");
     let http = format!("http://{}", service.http_addr.expect("HTTP on"));

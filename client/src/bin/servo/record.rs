@@ -8,9 +8,9 @@ use std::path::Path;
 use plotters::prelude::*;
 use proto::{SessionInfo, Setpoint, StepEvent};
 use servo_client::Client;
+use servo_law::replay::{self, Replay};
 use servo_record::Writer;
 use servo_record::plot::{Series, panel, register_font};
-use servo_server::replay::{self, Replay};
 
 use crate::Failure;
 
@@ -142,7 +142,7 @@ pub fn replay(
     law: Option<&str>,
     sets: &[String],
 ) -> Result<Replay, Failure> {
-    let refused = |e: servo_server::error::ServiceError| Failure(2, e.to_string());
+    let refused = |e: servo_law::LawError| Failure(2, e.to_string());
     let config = replay::with_overrides(&recording.config, law, sets).map_err(refused)?;
     replay::replay(recording, &config).map_err(refused)
 }
@@ -190,7 +190,7 @@ pub fn print(replay: &Replay, every: usize) {
 pub fn plot(replay: &Replay, out: &Path) -> Result<(), Failure> {
     register_font();
     let t0 = replay.steps.first().map_or(0, |s| s.log_time);
-    let t = |s: &servo_server::replay::ReplayedStep| (s.log_time - t0) as f64 * 1e-9;
+    let t = |s: &replay::ReplayedStep| (s.log_time - t0) as f64 * 1e-9;
     type Line = Vec<(f64, f64)>;
     let series = |f: &dyn Fn(&proto::StepResult) -> f64| -> (Line, Line) {
         let rec = replay

@@ -3,8 +3,8 @@
 
 use nalgebra::{DMatrix, DVector, Vector6};
 use proptest::prelude::*;
-use servo_server::control::interaction_matrix::interaction_matrix;
-use servo_server::control::*;
+use servo_law::interaction_matrix::interaction_matrix;
+use servo_law::*;
 
 const T: f64 = 0.08;
 

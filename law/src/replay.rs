@@ -1,6 +1,6 @@
 //! A recording run again through a law, in process (`servo replay`): the recorded
 //! measurements, interruptions, set-points and resets, in their order, through the same
-//! steps a session takes ([`wire::step`]). With the recorded configuration the replayed
+//! steps a session takes ([`proto_conversion::step`]). With the recorded configuration the replayed
 //! twists are the recorded ones, bit for bit; with another law or other gains they are what
 //! that law would have answered to the same images.
 //!
@@ -9,8 +9,8 @@
 use proto::{SessionConfig, StepResult};
 use servo_record::{Entry, Recording};
 
-use crate::error::ServiceError;
-use crate::wire;
+use crate::error::{ConfigError, LawError};
+use crate::proto_conversion;
 
 /// One measurement of the recording, as recorded and as replayed.
 #[derive(Debug, Clone, PartialEq)]
@@ -52,8 +52,8 @@ pub struct Replay {
 }
 
 /// Runs `recording` through the law of `config` (the recorded one, or one with overrides).
-pub fn replay(recording: &Recording, config: &SessionConfig) -> Result<Replay, ServiceError> {
-    let (law, mut state) = wire::law_and_state(config)?;
+pub fn replay(recording: &Recording, config: &SessionConfig) -> Result<Replay, LawError> {
+    let (law, mut state) = proto_conversion::law_and_state(config)?;
     if let Some(points) = &config.setpoint {
         law.set_desired(&mut state, points)?;
     }
@@ -73,8 +73,8 @@ pub fn replay(recording: &Recording, config: &SessionConfig) -> Result<Replay, S
             }
             Entry::Interruption(_) => interrupted = true,
             Entry::Measurement(m) => {
-                let replayed = match wire::step(&law, &mut state, m, interrupted) {
-                    Ok(out) => wire::result_of(&id, &out, &state),
+                let replayed = match proto_conversion::step(&law, &mut state, m, interrupted) {
+                    Ok(out) => proto_conversion::result_of(&id, &out, &state),
                     Err(e) => StepResult::rejected(id.clone(), Some(m.seq), e.detail()),
                 };
                 interrupted = false;
@@ -119,8 +119,8 @@ pub fn with_overrides(
     config: &SessionConfig,
     law: Option<&str>,
     sets: &[String],
-) -> Result<SessionConfig, ServiceError> {
-    let invalid = ServiceError::InvalidConfig;
+) -> Result<SessionConfig, LawError> {
+    let invalid = |message: String| LawError::Config(ConfigError::Override(message));
     let mut value = serde_json::to_value(config).map_err(|e| invalid(e.to_string()))?;
     if let Some(kind) = law {
         // Checked with the rest below, after `--set law.x=...` may have given what it needs.
@@ -143,7 +143,7 @@ pub fn with_overrides(
     }
     let config: SessionConfig =
         serde_json::from_value(value).map_err(|e| invalid(format!("the overrides: {e}")))?;
-    wire::law_and_state(&config)?;
+    proto_conversion::law_and_state(&config)?;
     Ok(config)
 }
 

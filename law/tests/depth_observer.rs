@@ -4,8 +4,8 @@
 //! (NEES), and what it must not do: learn without translation, or jump on one bad sample.
 
 use nalgebra::Vector3;
-use servo_server::control::depth_observer::{OUTLIER_GATE, inverse_depth_rate};
-use servo_server::control::*;
+use servo_law::depth_observer::{OUTLIER_GATE, inverse_depth_rate};
+use servo_law::*;
 
 const F: f64 = 800.0;
 const T: f64 = 0.08;

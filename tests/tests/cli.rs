@@ -5,11 +5,12 @@ use std::process::{Command, Output};
 use std::time::Duration;
 
 use servo_server::service::Service;
-use servo_testkit::{free_port, loopback_settings};
+use servo_server::settings::Settings;
+use servo_testkit::free_port;
 
 async fn servo(args: Vec<String>) -> Output {
     tokio::task::spawn_blocking(move || {
-        Command::new(env!("CARGO_BIN_EXE_servo"))
+        Command::new(servo_e2e::binary("servo"))
             .args(&args)
             .output()
             .expect("servo runs")
@@ -25,7 +26,7 @@ fn text(o: &Output) -> String {
 #[tokio::test(flavor = "multi_thread")]
 async fn the_cli_over_both_doors() {
     let (hp, zp) = (free_port(), free_port());
-    let s = loopback_settings(hp, zp);
+    let s = Settings::loopback(hp, zp);
     let service = Service::start(&s).await.unwrap();
     let dir = std::env::temp_dir().join(format!("servo-cli-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -77,7 +78,7 @@ async fn the_cli_over_both_doors() {
 
     // watch (over zenoh): two steps made by a robot over HTTP while it runs. The process is
     // killed if it has not ended by the end of the loop, so nothing here can hang.
-    let mut watch = Command::new(env!("CARGO_BIN_EXE_servo"))
+    let mut watch = Command::new(servo_e2e::binary("servo"))
         .args(with(&z, &["--json", "watch", "cam1", "--count", "2"]))
         .stdout(std::process::Stdio::piped())
         .spawn()
@@ -166,7 +167,7 @@ fn box_points(shift: f64) -> Vec<Option<[f64; 2]>> {
 #[tokio::test(flavor = "multi_thread")]
 async fn servo_record_then_replay_gives_back_the_twists_and_survives_a_cut_file() {
     let (hp, zp) = (free_port(), free_port());
-    let service = Service::start(&loopback_settings(hp, zp)).await.unwrap();
+    let service = Service::start(&Settings::loopback(hp, zp)).await.unwrap();
     let http = format!("http://127.0.0.1:{hp}");
     let dir = std::env::temp_dir().join(format!("servo-cli-rec-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

@@ -12,7 +12,7 @@
 
 use nalgebra::{Matrix6, Vector6};
 
-use crate::control::interaction_matrix::NormalEquations;
+use crate::interaction_matrix::NormalEquations;
 
 /// The conditioning of `G_d` at one step.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -326,9 +326,7 @@ const fn strictly_lower(i: usize, k: usize) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::interaction_matrix::{
-        NormalEquationsBuilder, interaction_matrix, point_rows,
-    };
+    use crate::interaction_matrix::{NormalEquationsBuilder, interaction_matrix, point_rows};
     use nalgebra::DVector;
     use proptest::prelude::*;
 

@@ -28,10 +28,10 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use crate::control::camera::ImagePoint;
-use crate::control::depth_estimator::{DepthEstimator, EstimatorOutcome, Transition};
-use crate::control::error::ConfigError;
-use crate::control::twist::CameraTwist;
+use crate::camera::ImagePoint;
+use crate::depth_estimator::{DepthEstimator, EstimatorOutcome, Transition};
+use crate::error::ConfigError;
+use crate::twist::CameraTwist;
 
 /// Innovations beyond this many standard deviations (Mahalanobis) are down-weighted to it.
 pub const OUTLIER_GATE: f64 = 3.0;

@@ -6,7 +6,7 @@
 //! `cargo run --release -p servo-server --example servo_loop [observer] [gamma1 gamma2 sigma]`
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
-use servo_server::control::*;
+use servo_law::*;
 
 fn main() {
     let observer = std::env::args().nth(1).as_deref() == Some("observer");

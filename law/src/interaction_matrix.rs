@@ -16,7 +16,7 @@
 
 use nalgebra::{DMatrix, Matrix6, Vector6};
 
-use crate::control::camera::ImagePoint;
+use crate::camera::ImagePoint;
 
 /// The two rows of `G_i` (eq. 2) for one point at inverse depth `theta`.
 #[inline]

@@ -1,8 +1,8 @@
 //! First-order low-pass (IIR) smoothing of the measured points, as in the paper's section 4:
 //! `p_f(k) = alpha p_f(k-1) + (1 - alpha) p(k)`. Off (`alpha = 0`) by default.
 
-use crate::control::camera::ImagePoint;
-use crate::control::error::ConfigError;
+use crate::camera::ImagePoint;
+use crate::error::ConfigError;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LowPass {

@@ -4,14 +4,11 @@
 //! their errors, the twist that was applied, and (when it can be trusted) how far the points
 //! actually moved. The estimator keeps inverse depths `theta_i = 1/z_i` and updates them. The
 //! law only reads [`DepthEstimator::inverse_depths`]; the paper's estimator
-//! ([`crate::control::depth_adaptation`]) and the observer ([`crate::control::depth_observer`])
-//! implement this trait, and [`Estimator`] is either, for a session that may run both.
+//! ([`crate::depth_adaptation`]) and the observer ([`crate::depth_observer`]) implement
+//! this trait, and [`crate::Estimator`] is either, for a session that may run both.
 
-use crate::control::camera::ImagePoint;
-use crate::control::depth_adaptation::NonlinearDepthAdaptation;
-use crate::control::depth_observer::DepthObserver;
-use crate::control::error::ConfigError;
-use crate::control::twist::CameraTwist;
+use crate::camera::ImagePoint;
+use crate::twist::CameraTwist;
 
 /// What happened between two control samples, as the estimator sees it.
 ///
@@ -73,72 +70,4 @@ pub trait DepthEstimator: Clone {
 
     /// Returns every estimate to its initial value.
     fn reset(&mut self);
-}
-
-/// Either estimator, for a session whose law is chosen by configuration.
-#[derive(Debug, PartialEq)]
-pub enum Estimator {
-    /// The paper's eq. (9)-(10).
-    Adaptation(NonlinearDepthAdaptation),
-    /// The per-point Kalman observer.
-    Observer(DepthObserver),
-}
-
-impl Estimator {
-    /// Replaces the estimates (a restored session); values are clamped into the bounds.
-    pub fn restore(&mut self, inverse_depths: &[f64]) -> Result<(), ConfigError> {
-        match self {
-            Estimator::Adaptation(e) => e.restore(inverse_depths),
-            Estimator::Observer(e) => e.restore(inverse_depths),
-        }
-    }
-}
-
-impl DepthEstimator for Estimator {
-    fn inverse_depths(&self) -> &[f64] {
-        match self {
-            Estimator::Adaptation(e) => e.inverse_depths(),
-            Estimator::Observer(e) => e.inverse_depths(),
-        }
-    }
-
-    fn inverse_depth_variance(&self, i: usize) -> Option<f64> {
-        match self {
-            Estimator::Adaptation(e) => e.inverse_depth_variance(i),
-            Estimator::Observer(e) => e.inverse_depth_variance(i),
-        }
-    }
-
-    fn update(&mut self, transition: &Transition<'_>) -> EstimatorOutcome {
-        match self {
-            Estimator::Adaptation(e) => e.update(transition),
-            Estimator::Observer(e) => e.update(transition),
-        }
-    }
-
-    fn reset(&mut self) {
-        match self {
-            Estimator::Adaptation(e) => e.reset(),
-            Estimator::Observer(e) => e.reset(),
-        }
-    }
-}
-
-impl Clone for Estimator {
-    fn clone(&self) -> Self {
-        match self {
-            Estimator::Adaptation(e) => Estimator::Adaptation(e.clone()),
-            Estimator::Observer(e) => Estimator::Observer(e.clone()),
-        }
-    }
-
-    /// Reuses the buffers when both are the same kind (always, within one session): a
-    /// derived `clone_from` would allocate a fresh copy every step.
-    fn clone_from(&mut self, source: &Self) {
-        match (self, source) {
-            (Estimator::Adaptation(a), Estimator::Adaptation(b)) => a.clone_from(b),
-            (Estimator::Observer(a), Estimator::Observer(b)) => a.clone_from(b),
-            (dst, src) => *dst = src.clone(),
-        }
-    }
 }

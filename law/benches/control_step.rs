@@ -9,7 +9,7 @@
 //! `cargo bench -p servo-server --bench control_step`
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
-use servo_server::control::*;
+use servo_law::*;
 use std::hint::black_box;
 
 fn frame(n: usize, shift: f64) -> Vec<Option<PixelPoint>> {
@@ -107,8 +107,8 @@ fn bench_step(c: &mut Criterion) {
 
 /// The parts of a step, to see where its time goes.
 fn bench_parts(c: &mut Criterion) {
-    use servo_server::control::interaction_matrix::{NormalEquationsBuilder, point_rows};
-    use servo_server::control::pseudo_inverse::{conditioning, pseudo_inverse_times};
+    use servo_law::interaction_matrix::{NormalEquationsBuilder, point_rows};
+    use servo_law::pseudo_inverse::{conditioning, pseudo_inverse_times};
     let k = intrinsics();
     let points: Vec<ImagePoint> = frame(12, 0.0)
         .into_iter()

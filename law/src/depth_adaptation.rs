@@ -21,9 +21,9 @@
 //! the measured flow) the prediction term is scaled back to it. Below that the update is
 //! eq. (9) exactly; the projection bounds the estimate whatever happens.
 
-use crate::control::depth_estimator::{DepthEstimator, EstimatorOutcome, Transition};
-use crate::control::error::ConfigError;
-use crate::control::interaction_matrix::rotational_flow;
+use crate::depth_estimator::{DepthEstimator, EstimatorOutcome, Transition};
+use crate::error::ConfigError;
+use crate::interaction_matrix::rotational_flow;
 
 /// Gains and safeguards of the adaptation.
 #[derive(Debug, Clone, Copy, PartialEq)]

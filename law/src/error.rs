@@ -1,5 +1,6 @@
-//! Typed errors of the control law: a bad configuration, or a bad measurement or set-point.
-//! An input error never changes the state it was offered to.
+//! Typed errors of the control law: a bad configuration ([`ConfigError`]), or a bad
+//! measurement or set-point ([`InputError`]); [`LawError`] is either, as the conversions from
+//! the wire types return them. An input error never changes the state it was offered to.
 
 use thiserror::Error;
 
@@ -20,8 +21,13 @@ pub enum ConfigError {
     Law(&'static str),
     #[error("invalid limits: {0}")]
     Limits(&'static str),
-    #[error("invalid point count {0}: a session has from {min} to {max} points", min = crate::control::MIN_POINTS, max = crate::control::MAX_POINTS)]
+    #[error("invalid point count {0}: a session has from {min} to {max} points", min = crate::MIN_POINTS, max = crate::MAX_POINTS)]
     PointCount(usize),
+    #[error("initial_depths has {given} entries for {points} points")]
+    InitialDepths { given: usize, points: usize },
+    /// A change to a configuration (`servo replay --set`) that does not make one.
+    #[error("{0}")]
+    Override(String),
 }
 
 /// A measurement or set-point the law refuses.
@@ -45,4 +51,29 @@ pub enum InputError {
     NoSetpoint,
     #[error("sequence number {0} was already processed")]
     DuplicateSequence(u64),
+}
+
+/// Either error, as the conversions from the wire types ([`crate::proto_conversion`]) and a
+/// replay ([`crate::replay`]) report them.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum LawError {
+    #[error("invalid configuration: {0}")]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Input(#[from] InputError),
+}
+
+impl LawError {
+    /// The stable code a door reports for it.
+    pub fn code(&self) -> proto::ErrorCode {
+        match self {
+            LawError::Config(_) => proto::ErrorCode::InvalidConfig,
+            LawError::Input(_) => proto::ErrorCode::InvalidInput,
+        }
+    }
+
+    /// The error as every door reports it.
+    pub fn detail(&self) -> proto::ErrorDetail {
+        proto::ErrorDetail::new(self.code(), self.to_string())
+    }
 }

@@ -7,10 +7,11 @@ use proto::ErrorCode;
 use proto::{Liveness, StepStatus};
 use servo_client::{Client, ClientError, ZenohOptions};
 use servo_server::service::Service;
-use servo_testkit::{free_port, loopback_settings};
+use servo_server::settings::Settings;
+use servo_testkit::free_port;
 
 async fn service(http_port: u16, zenoh_port: u16, store: Option<std::path::PathBuf>) -> Service {
-    let mut s = loopback_settings(http_port, zenoh_port);
+    let mut s = Settings::loopback(http_port, zenoh_port);
     s.store.path = store;
     s.store.flush_interval = 0.05;
     Service::start(&s).await.expect("service starts")
@@ -243,4 +244,70 @@ async fn a_service_restart_in_the_middle_of_a_stream() {
     zenoh.close().await;
     second.shutdown().await.unwrap();
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The two examples of the client library's documentation, as written there, against a
+/// real service: over zenoh (a robot) and over HTTP (a tool).
+#[tokio::test(flavor = "multi_thread")]
+async fn the_documented_examples_run_as_written() {
+    let (hp, zp) = (free_port(), free_port());
+    let s = service(hp, zp, None).await;
+    let measurement = || proto::Measurement {
+        seq: 0,
+        points: vec![
+            Some([290.0, 190.0]),
+            Some([335.0, 195.0]),
+            Some([345.0, 285.0]),
+            Some([295.0, 290.0]),
+        ],
+        depths: None,
+        velocity: None,
+        stamp_ns: None,
+    };
+    let setpoint = vec![
+        [300.0, 200.0],
+        [340.0, 200.0],
+        [340.0, 280.0],
+        [300.0, 280.0],
+    ];
+    let camera = proto::Camera {
+        fx: 800.0,
+        fy: 800.0,
+        cx: 320.0,
+        cy: 240.0,
+    };
+
+    let client = Client::zenoh(&ZenohOptions::connect(format!("tcp/127.0.0.1:{zp}")))
+        .await
+        .unwrap();
+    let mut config = proto::SessionConfig::new(camera, 4);
+    config.id = Some("arm1".into());
+    config.setpoint = Some(setpoint.clone());
+    client.configure("arm1", &config).await.unwrap();
+    let result = client
+        .step("arm1", &measurement(), Duration::from_millis(100))
+        .await
+        .unwrap();
+    assert_ne!(result.twist, proto::Twist::ZERO, "{result:?}");
+    client.close().await;
+
+    let client = Client::http(&format!("http://127.0.0.1:{hp}"), None).unwrap();
+    let mut config = proto::SessionConfig::new(camera, 4);
+    config.id = Some("cam1".into());
+    config.law = proto::LawConfig::FixedDepth {
+        depth: 0.4,
+        at: proto::InteractionAt::Current,
+    };
+    config.setpoint = Some(setpoint);
+    client.create(&config).await.unwrap();
+    let result = client
+        .step("cam1", &measurement(), Duration::from_secs(1))
+        .await
+        .unwrap();
+    assert_eq!(result.status, StepStatus::Tracking);
+    assert_ne!(result.twist, proto::Twist::ZERO);
+    let sessions = client.list().await.unwrap().sessions;
+    let cam1 = sessions.iter().find(|s| s.id == "cam1").unwrap();
+    assert_eq!(cam1.steps, 1);
+    s.shutdown().await.unwrap();
 }

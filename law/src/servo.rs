@@ -18,14 +18,14 @@
 //! 6. adaptive law, lagged form: update `theta(k+1)` with `p(k) - p(k-1)` and `u(k)`;
 //! 7. keep the estimates only if the step produced a twist.
 
-use crate::control::camera::{ImagePoint, Intrinsics, PixelPoint};
-use crate::control::depth_estimator::{DepthEstimator, EstimatorOutcome, Transition};
-use crate::control::error::{ConfigError, InputError};
-use crate::control::filter::LowPass;
-use crate::control::interaction_matrix::{NormalEquationsBuilder, point_rows};
-use crate::control::pseudo_inverse::{Conditioning, conditioning, pseudo_inverse_times};
-use crate::control::twist::{CameraTwist, VelocityLimits};
-use crate::control::{MAX_POINTS, MIN_POINTS};
+use crate::camera::{ImagePoint, Intrinsics, PixelPoint};
+use crate::depth_estimator::{DepthEstimator, EstimatorOutcome, Transition};
+use crate::error::{ConfigError, InputError};
+use crate::filter::LowPass;
+use crate::interaction_matrix::{NormalEquationsBuilder, point_rows};
+use crate::pseudo_inverse::{Conditioning, conditioning, pseudo_inverse_times};
+use crate::twist::{CameraTwist, VelocityLimits};
+use crate::{MAX_POINTS, MIN_POINTS};
 
 /// Where the fixed-depth law evaluates the interaction matrix (ViSP's CURRENT, DESIRED, MEAN).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -54,7 +54,7 @@ pub enum Law {
     Adaptive { difference: Displacement },
     /// Classical IBVS: one constant depth guess for every point (metres).
     FixedDepth { depth: f64, at: EvaluatedAt },
-    /// Eq. (5) with the depths of a [`crate::control::DepthObserver`], updated in causal form.
+    /// Eq. (5) with the depths of a [`crate::DepthObserver`], updated in causal form.
     Observer,
 }
 
@@ -113,13 +113,14 @@ pub struct ServoConfig {
 }
 
 impl ServoConfig {
-    /// `law` through a camera with `intrinsics`, everything else at a session's defaults:
+    /// `law` through a camera with `intrinsics`, everything else at a session's defaults,
+    /// which are `proto::SessionConfig`'s (one source for the service and the library):
     /// `T = 0.08` s, `sigma = 0.1`, at most 0.1 m/s and 0.5 rad/s, slowing down from a
     /// condition number of 1e4 and halting at 1e5, no hold, no delay, no filter, converged
     /// below 0.5 px RMS. Change a field with struct update syntax:
     ///
     /// ```
-    /// use servo_server::control::{Intrinsics, Law, ServoConfig, ServoLaw};
+    /// use servo_law::{Intrinsics, Law, ServoConfig, ServoLaw};
     /// let intrinsics = Intrinsics::new(800.0, 800.0, 320.0, 240.0).unwrap();
     /// let config = ServoConfig {
     ///     sigma: 0.5,
@@ -128,23 +129,33 @@ impl ServoConfig {
     /// assert!(ServoLaw::new(config).is_ok());
     /// ```
     pub fn new(intrinsics: Intrinsics, law: Law) -> Self {
+        let camera = proto::Camera {
+            fx: intrinsics.fx,
+            fy: intrinsics.fy,
+            cx: intrinsics.cx,
+            cy: intrinsics.cy,
+        };
+        let d = proto::SessionConfig::new(camera, MIN_POINTS);
+        let filter = LowPass::new(d.filter_alpha)
+            .ok()
+            .filter(|f| f.alpha() > 0.0);
         Self {
             intrinsics,
-            period: 0.08,
-            sigma: 0.1,
+            period: d.period,
+            sigma: d.sigma,
             law,
             limits: VelocityLimits {
-                max_linear: 0.1,
-                max_angular: 0.5,
+                max_linear: d.limits.max_linear,
+                max_angular: d.limits.max_angular,
             },
             singularity: SingularityThresholds {
-                slow: 1e4,
-                halt: 1e5,
+                slow: d.singularity.slow,
+                halt: d.singularity.halt,
             },
-            hold_samples: 1,
-            actuation_delay: 0.0,
-            filter: None,
-            convergence_tolerance: 0.5,
+            hold_samples: d.hold_samples,
+            actuation_delay: d.actuation_delay,
+            filter,
+            convergence_tolerance: d.convergence_tolerance,
         }
     }
 }

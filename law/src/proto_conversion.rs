@@ -1,40 +1,30 @@
-//! The one place where the wire types of `proto` meet the types of the control library:
-//! a session configuration becomes a law, an estimator and a state; a measurement becomes
-//! the law's input; a step's output becomes a `StepResult`. Each name means one thing: the
-//! wire's `Measurement`, `Twist`, `InteractionAt` and `FlowDifference` are the control
-//! library's `Observation`, `CameraTwist`, `EvaluatedAt` and `Displacement`.
+//! The one place where the wire types of `proto` meet the law's own: a session
+//! configuration becomes a law, an estimator and a state; a measurement becomes the law's
+//! input; a step's output becomes a `StepResult`. Each name means one thing: the wire's
+//! `Measurement`, `Twist`, `InteractionAt` and `FlowDifference` are the law's `Observation`,
+//! `CameraTwist`, `EvaluatedAt` and `Displacement`.
+//!
+//! The service (`servo-server`), `servo replay` and `sim-robot eval` all build their laws
+//! here, so that the same configuration is the same law wherever it runs.
 
 use proto::{EstimatorStatus, ImageError, LawConfig, SessionConfig, StepResult, StepStatus};
 
-pub use crate::control::Estimator;
-use crate::control::{
-    self, AdaptationConfig, CameraTwist, DepthEstimator, DepthObserver, EstimatorOutcome,
+use crate::error::{ConfigError, LawError};
+pub use crate::estimators::Estimator;
+use crate::{
+    self as law, AdaptationConfig, CameraTwist, DepthEstimator, DepthObserver, EstimatorOutcome,
     Intrinsics, Law, LowPass, NonlinearDepthAdaptation, ObserverConfig, ServoConfig, ServoLaw,
     ServoState, SingularityThresholds, Status, StepOutput, VelocityLimits,
 };
-use crate::error::ServiceError;
 
-/// Checks a configuration and builds the law and state it describes.
+/// Checks what the law reads of a configuration and builds the law and state it describes.
+/// What only a service reads (the watchdog, the history, ROS 2) is the service's to check.
 pub fn law_and_state(
     config: &SessionConfig,
-) -> Result<(ServoLaw, ServoState<Estimator>), ServiceError> {
+) -> Result<(ServoLaw, ServoState<Estimator>), LawError> {
     let n = config.points;
-    if !(control::MIN_POINTS..=control::MAX_POINTS).contains(&n) {
-        return Err(control::ConfigError::PointCount(n).into());
-    }
-    if !(config.watchdog.is_finite() && config.watchdog > 0.0) {
-        return Err(ServiceError::InvalidConfig(
-            "watchdog must be finite and positive".into(),
-        ));
-    }
-    if !(1..=proto::MAX_HISTORY).contains(&config.history) {
-        return Err(ServiceError::InvalidConfig(format!(
-            "history must be from 1 to {}",
-            proto::MAX_HISTORY
-        )));
-    }
-    if let Some(ros2) = &config.ros2 {
-        proto::ros2::graph::check(ros2).map_err(|e| ServiceError::InvalidConfig(e.to_string()))?;
+    if !(law::MIN_POINTS..=law::MAX_POINTS).contains(&n) {
+        return Err(ConfigError::PointCount(n).into());
     }
     let c = config.camera;
     let intrinsics = Intrinsics::new(c.fx, c.fy, c.cx, c.cy)?;
@@ -70,19 +60,19 @@ pub fn law_and_state(
 }
 
 /// One initial depth per point: the list when given (of the right length), else `one`.
-fn initial_depths(n: usize, one: f64, each: &Option<Vec<f64>>) -> Result<Vec<f64>, ServiceError> {
+fn initial_depths(n: usize, one: f64, each: &Option<Vec<f64>>) -> Result<Vec<f64>, ConfigError> {
     match each {
-        Some(depths) if depths.len() != n => Err(ServiceError::InvalidConfig(format!(
-            "initial_depths has {} entries for {n} points",
-            depths.len()
-        ))),
+        Some(depths) if depths.len() != n => Err(ConfigError::InitialDepths {
+            given: depths.len(),
+            points: n,
+        }),
         Some(depths) => Ok(depths.clone()),
         None => Ok(vec![one; n]),
     }
 }
 
 /// The law a configuration names, with its estimator for the laws that estimate depth.
-fn law_of(config: &SessionConfig) -> Result<(Law, Option<Estimator>), ServiceError> {
+fn law_of(config: &SessionConfig) -> Result<(Law, Option<Estimator>), ConfigError> {
     let n = config.points;
     Ok(match &config.law {
         LawConfig::KnownDepth => (Law::KnownDepth, None),
@@ -134,24 +124,24 @@ fn law_of(config: &SessionConfig) -> Result<(Law, Option<Estimator>), ServiceErr
     })
 }
 
-fn interaction_at(at: proto::InteractionAt) -> control::EvaluatedAt {
+fn interaction_at(at: proto::InteractionAt) -> law::EvaluatedAt {
     match at {
-        proto::InteractionAt::Current => control::EvaluatedAt::Current,
-        proto::InteractionAt::Desired => control::EvaluatedAt::Desired,
-        proto::InteractionAt::Mean => control::EvaluatedAt::Mean,
+        proto::InteractionAt::Current => law::EvaluatedAt::Current,
+        proto::InteractionAt::Desired => law::EvaluatedAt::Desired,
+        proto::InteractionAt::Mean => law::EvaluatedAt::Mean,
     }
 }
 
-fn flow_difference(d: proto::FlowDifference) -> control::Displacement {
+fn flow_difference(d: proto::FlowDifference) -> law::Displacement {
     match d {
-        proto::FlowDifference::Forward => control::Displacement::Forward,
-        proto::FlowDifference::Lagged => control::Displacement::Lagged,
+        proto::FlowDifference::Forward => law::Displacement::Forward,
+        proto::FlowDifference::Lagged => law::Displacement::Lagged,
     }
 }
 
 /// The law's view of a measurement; borrows, copies nothing.
-pub fn measurement(m: &proto::Measurement) -> control::Observation<'_> {
-    control::Observation {
+pub fn measurement(m: &proto::Measurement) -> law::Observation<'_> {
+    law::Observation {
         sequence: m.seq,
         points: &m.points,
         depths: m.depths.as_deref(),
@@ -170,7 +160,7 @@ pub fn step(
     state: &mut ServoState<Estimator>,
     m: &proto::Measurement,
     interrupted: bool,
-) -> Result<StepOutput, ServiceError> {
+) -> Result<StepOutput, LawError> {
     let observation = measurement(m);
     if interrupted {
         law.check(state, &observation)?;
@@ -230,7 +220,7 @@ pub fn estimator_status(o: EstimatorOutcome) -> EstimatorStatus {
     }
 }
 
-pub fn twist(t: &control::CameraTwist) -> proto::Twist {
+pub fn twist(t: &law::CameraTwist) -> proto::Twist {
     proto::Twist {
         linear: [t.linear.x, t.linear.y, t.linear.z],
         angular: [t.angular.x, t.angular.y, t.angular.z],

@@ -4,7 +4,7 @@
 //! scaling the vertical axis by `fx / fy`, so that inside the law `f = fx` and every image
 //! quantity (points, errors, `G`) is in pixels of the horizontal axis.
 
-use crate::control::error::ConfigError;
+use crate::error::ConfigError;
 
 /// A point in the paper's image-plane coordinates `[p_x, p_y]`, pixels, origin at the
 /// principal point.
