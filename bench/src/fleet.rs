@@ -369,17 +369,14 @@ impl Template {
     }
 }
 
-/// Waits (bounded) until `done` holds, polling every 50 ms.
+/// Waits (bounded) until `done` holds; an error that says `what` did not happen in time.
 async fn eventually(
     limit: Duration,
     what: &str,
     mut done: impl FnMut() -> bool,
 ) -> anyhow::Result<()> {
-    let deadline = Instant::now() + limit;
-    while !done() {
-        anyhow::ensure!(Instant::now() < deadline, "{what}: not within {limit:?}");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    let held = servo_testkit::eventually(limit, async || done()).await;
+    anyhow::ensure!(held, "{what}: not within {limit:?}");
     Ok(())
 }
 
@@ -604,16 +601,8 @@ fn dir_bytes(dir: &std::path::Path) -> u64 {
 
 /// One sample of a service's `/metrics`.
 async fn metric(http_port: u16, name: &str) -> anyhow::Result<f64> {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    let mut stream = tokio::net::TcpStream::connect(("127.0.0.1", http_port)).await?;
-    stream
-        .write_all(b"GET /metrics HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n")
-        .await?;
-    let mut text = String::new();
-    stream.read_to_string(&mut text).await?;
-    text.lines()
-        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' '))
-        .and_then(|v| v.trim().parse::<f64>().ok())
+    servo_testkit::metric(&format!("http://127.0.0.1:{http_port}"), name)
+        .await
         .with_context(|| format!("no {name} in /metrics"))
 }
 

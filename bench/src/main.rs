@@ -32,7 +32,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use hdrhistogram::Histogram;
 use servo_client::{Client, ZenohOptions};
-use servo_testkit::free_port;
+use servo_testkit::{camera, free_port};
 use zenoh::Wait;
 use zenoh::qos::{CongestionControl, Priority};
 
@@ -75,6 +75,11 @@ struct Args {
     /// cost; 0 to skip.
     #[arg(long, default_value_t = 1000)]
     spread_fleet: usize,
+    /// Another build's `servo-server`: one robot's round trips (compact, JSON, HTTP) against
+    /// it and against this build's, in alternating blocks of one run, so that the machine's
+    /// drift falls on both alike (a change measured before and after).
+    #[arg(long, value_name = "PATH")]
+    baseline_server: Option<std::path::PathBuf>,
     /// The small case: 200 samples, 5 robots for 1 s in each encoding.
     #[arg(long)]
     quick: bool,
@@ -99,24 +104,19 @@ enum Role {
 const PERIOD: Duration = Duration::from_millis(80);
 
 fn zenoh_config(listen: Option<&str>, connect: Option<&str>) -> anyhow::Result<zenoh::Config> {
-    let mut c = zenoh::Config::default();
-    let mut set = |k: &str, v: String| {
-        c.insert_json5(k, &v)
-            .map_err(|e| anyhow::anyhow!("{k}: {e}"))
-    };
-    set("scouting/multicast/enabled", "false".into())?;
-    set(
-        "listen/endpoints",
-        serde_json::to_string(&listen.map_or(vec![], |l| vec![l]))?,
-    )?;
-    set(
-        "connect/endpoints",
-        serde_json::to_string(&connect.map_or(vec![], |c| vec![c]))?,
-    )?;
-    for (key, value) in proto::keys::LINK_TUNING {
-        set(key, value.to_string())?;
+    let (listen, connect): (Vec<String>, Vec<String>) = (
+        listen.into_iter().map(str::to_string).collect(),
+        connect.into_iter().map(str::to_string).collect(),
+    );
+    Ok(proto::zenoh_config::Join {
+        mode: "peer",
+        listen: Some(&listen),
+        connect: Some(&connect),
+        multicast_scouting: false,
+        file: None,
+        login: None,
     }
-    Ok(c)
+    .config()?)
 }
 
 /// A publisher with the QoS the service gives twists (real-time, express, drop on
@@ -173,8 +173,14 @@ fn wait_ready(child: &mut Child, line: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The service on loopback; `express` is its `--zenoh-express`.
-/// The service, recording into `recordings` when given.
+/// This build's `servo-server`, beside the benchmark.
+fn our_server() -> anyhow::Result<std::path::PathBuf> {
+    let exe = std::env::current_exe()?;
+    Ok(exe.parent().context("target dir")?.join("servo-server"))
+}
+
+/// The service on loopback; `express` is its `--zenoh-express`; recording into
+/// `recordings` when given.
 fn spawn_server(
     http: u16,
     zenoh: u16,
@@ -182,9 +188,19 @@ fn spawn_server(
     recordings: Option<&std::path::Path>,
     extra: &[String],
 ) -> anyhow::Result<Killed> {
-    let exe = std::env::current_exe()?;
-    let server = exe.parent().context("target dir")?.join("servo-server");
-    let mut command = Command::new(&server);
+    spawn_server_from(&our_server()?, http, zenoh, express, recordings, extra)
+}
+
+/// [`spawn_server`] from the binary `server`.
+fn spawn_server_from(
+    server: &std::path::Path,
+    http: u16,
+    zenoh: u16,
+    express: bool,
+    recordings: Option<&std::path::Path>,
+    extra: &[String],
+) -> anyhow::Result<Killed> {
+    let mut command = Command::new(server);
     if let Some(dir) = recordings {
         command.arg("--recordings").arg(dir);
     }
@@ -241,15 +257,6 @@ fn percentiles(h: &Histogram<u64>) -> Percentiles {
         p99_us: h.value_at_quantile(0.99),
         p999_us: h.value_at_quantile(0.999),
         max_us: h.max(),
-    }
-}
-
-fn camera() -> proto::Camera {
-    proto::Camera {
-        fx: 800.0,
-        fy: 800.0,
-        cx: 320.0,
-        cy: 240.0,
     }
 }
 
@@ -437,22 +444,63 @@ async fn main() -> anyhow::Result<()> {
         return floor(zenoh, http).await;
     }
     if args.quick {
-        args.samples = 200;
-        args.robots = vec![5];
-        args.dashboard_fleet = 5;
-        args.record_fleet = 5;
-        args.spread_fleet = 5;
-        args.duration = 1.0;
-        args.fleet_encoding = vec![
-            fleet::Encoding::Json,
-            fleet::Encoding::CompactMeasurements,
-            fleet::Encoding::Compact,
-        ];
+        quick(&mut args);
     }
+    let floors = floors(args.samples).await?;
+    let singles = single_robot(args.samples).await?;
+    print_round_trips(args.samples, &floors, &singles);
+    let baseline = match &args.baseline_server {
+        Some(path) => Some(baseline_round_trips(path, args.samples).await?),
+        None => None,
+    };
+    let fleets = fleet_rows(&args).await?;
+    let holding = largest_holding(&args, &fleets);
+    let dashboards = dashboard_fleets(&args).await?;
+    let recorded = recorded_fleets(&args).await?;
+    let spread = spread_fleets(&args).await?;
+    if let Some(path) = &args.json {
+        let out = serde_json::json!({
+            "watched_round_trips": singles.watched, "access_control_round_trips": singles.guarded,
+            "dashboard_fleets": dashboards, "recorded_fleets": recorded, "spread_fleets": spread,
+            "zenoh_floor": floors.zenoh_json, "zenoh_service": singles.json,
+            "zenoh_compact_floor": floors.zenoh_compact, "zenoh_compact_service": singles.compact,
+            "http_floor": floors.http, "http_service": singles.http,
+            "baseline_round_trips": baseline,
+            "fleets": fleets, "largest_fleet_holding": holding,
+        });
+        std::fs::write(path, serde_json::to_vec_pretty(&out)?)?;
+    }
+    Ok(())
+}
+
+/// `--quick`: the small case the test suite runs.
+fn quick(args: &mut Args) {
+    args.samples = 200;
+    args.robots = vec![5];
+    args.dashboard_fleet = 5;
+    args.record_fleet = 5;
+    args.spread_fleet = 5;
+    args.duration = 1.0;
+    args.fleet_encoding = vec![
+        fleet::Encoding::Json,
+        fleet::Encoding::CompactMeasurements,
+        fleet::Encoding::Compact,
+    ];
+}
+
+/// The network's own round trips, with the benchmark's measurement as the payload.
+struct Floors {
+    zenoh_json: Percentiles,
+    zenoh_compact: Percentiles,
+    http: Percentiles,
+}
+
+/// A zenoh ping-pong and an HTTP echo against a process of the benchmark's own, which
+/// answers as the service does (from its subscriber callback, on the same axum stack).
+async fn floors(samples: usize) -> anyhow::Result<Floors> {
     let payload = serde_json::to_vec(&measurement(1))?;
     let compact_payload = measurement(1).to_compact(proto::compact::Reply::Compact)?;
     let body: serde_json::Value = serde_json::from_slice(&payload)?;
-
     let (fz, fh) = (free_port(), free_port());
     let mut far = Command::new(std::env::current_exe()?)
         .args([
@@ -465,14 +513,27 @@ async fn main() -> anyhow::Result<()> {
         .stdout(Stdio::piped())
         .spawn()?;
     wait_ready(&mut far, "floor ready")?;
-    let far = Killed(far);
+    let _far = Killed(far);
     let far_zenoh = format!("tcp/127.0.0.1:{fz}");
-    let zf = percentiles(&zenoh_floor(&far_zenoh, args.samples, &payload).await?);
-    let zcf = percentiles(&zenoh_floor(&far_zenoh, args.samples, &compact_payload).await?);
-    let hf =
-        percentiles(&http_floor(&format!("http://127.0.0.1:{fh}"), args.samples, &body).await?);
-    drop(far);
+    Ok(Floors {
+        zenoh_json: percentiles(&zenoh_floor(&far_zenoh, samples, &payload).await?),
+        zenoh_compact: percentiles(&zenoh_floor(&far_zenoh, samples, &compact_payload).await?),
+        http: percentiles(&http_floor(&format!("http://127.0.0.1:{fh}"), samples, &body).await?),
+    })
+}
 
+/// One robot's round trips through the service, each way it can be driven.
+struct Singles {
+    json: Percentiles,
+    compact: Percentiles,
+    http: Percentiles,
+    ros2: Percentiles,
+    ros2_twists: u64,
+    watched: Watched,
+    guarded: Guarded,
+}
+
+async fn single_robot(samples: usize) -> anyhow::Result<Singles> {
     let (hp, zp) = (free_port(), free_port());
     let server = spawn_server(hp, zp, true, None, &[])?;
     let service_zenoh = ZenohOptions::connect(format!("tcp/127.0.0.1:{zp}"));
@@ -483,52 +544,73 @@ async fn main() -> anyhow::Result<()> {
     })
     .await?;
     let hc = Client::http(&format!("http://127.0.0.1:{hp}"), None)?;
-    let zs = percentiles(&service_round_trips(&zc, "bench-zenoh", args.samples).await?);
-    let zcs = percentiles(&service_round_trips(&zcc, "bench-compact", args.samples).await?);
-    let hs = percentiles(&service_round_trips(&hc, "bench-http", args.samples).await?);
-    let (ros, ros_twists) = ros2_round_trips(&zcc, args.samples).await?;
-    let watched = watched_round_trips(&zcc, hp, args.samples).await?;
+    let json = percentiles(&service_round_trips(&zc, "bench-zenoh", samples).await?);
+    let compact = percentiles(&service_round_trips(&zcc, "bench-compact", samples).await?);
+    let http = percentiles(&service_round_trips(&hc, "bench-http", samples).await?);
+    let (ros2, ros2_twists) = ros2_round_trips(&zcc, samples).await?;
+    let watched = watched_round_trips(&zcc, hp, samples).await?;
     zc.close().await;
     zcc.close().await;
     drop(server);
-    let guarded = access_control_round_trips(args.samples).await?;
+    let guarded = access_control_round_trips(samples).await?;
+    Ok(Singles {
+        json,
+        compact,
+        http,
+        ros2,
+        ros2_twists,
+        watched,
+        guarded,
+    })
+}
 
+/// A table row: the percentiles, and their ratios to a floor when given.
+fn row(name: &str, p: Percentiles, floor: Option<Percentiles>) {
+    let r = floor.map(|f| ratio(p, f)).map_or("-".to_string(), |r| {
+        format!("{:.2} / {:.2} / {:.2} / {:.2}", r[0], r[1], r[2], r[3])
+    });
     println!(
-        "round trips on loopback, {} samples each, microseconds:",
-        args.samples
+        "| {name} | {} | {} | {} | {} | {r} |",
+        p.p50_us, p.p99_us, p.p999_us, p.max_us
     );
+}
+
+fn print_round_trips(samples: usize, floors: &Floors, singles: &Singles) {
+    let (zf, zcf) = (Some(floors.zenoh_json), Some(floors.zenoh_compact));
+    println!("round trips on loopback, {samples} samples each, microseconds:");
     println!("| path | p50 | p99 | p99.9 | max | ratio to floor (p50 / p99 / p99.9 / max) |");
     println!("| --- | --- | --- | --- | --- | --- |");
-    let row = |name: &str, p: Percentiles, r: Option<[f64; 4]>| {
-        let r = r.map_or("-".to_string(), |r| {
-            format!("{:.2} / {:.2} / {:.2} / {:.2}", r[0], r[1], r[2], r[3])
-        });
-        println!(
-            "| {name} | {} | {} | {} | {} | {r} |",
-            p.p50_us, p.p99_us, p.p999_us, p.max_us
-        );
-    };
-    row("zenoh ping-pong, JSON measurement (floor)", zf, None);
-    row("service over zenoh, JSON", zs, Some(ratio(zs, zf)));
-    row("zenoh ping-pong, compact measurement (floor)", zcf, None);
-    row("service over zenoh, compact", zcs, Some(ratio(zcs, zcf)));
+    row(
+        "zenoh ping-pong, JSON measurement (floor)",
+        floors.zenoh_json,
+        None,
+    );
+    row("service over zenoh, JSON", singles.json, zf);
+    row(
+        "zenoh ping-pong, compact measurement (floor)",
+        floors.zenoh_compact,
+        None,
+    );
+    row("service over zenoh, compact", singles.compact, zcf);
     row(
         "service over zenoh, compact, the session a ROS 2 node",
-        ros,
-        Some(ratio(ros, zcf)),
+        singles.ros2,
+        zcf,
     );
     println!(
-        "(the ROS 2 node's TwistStamped went to a subscriber beside the robot: {ros_twists} received)"
+        "(the ROS 2 node's TwistStamped went to a subscriber beside the robot: {} received)",
+        singles.ros2_twists
     );
+    let watched = &singles.watched;
     row(
         "service over zenoh, compact, no dashboard (interleaved with the next row)",
         watched.none,
-        Some(ratio(watched.none, zcf)),
+        zcf,
     );
     row(
         "service over zenoh, compact, ten dashboards on the session",
         watched.ten,
-        Some(ratio(watched.ten, zcf)),
+        zcf,
     );
     println!(
         "(ten dashboards against none: p50 {:+.1} %, p99 {:+.1} %; they read {} step events)",
@@ -536,24 +618,28 @@ async fn main() -> anyhow::Result<()> {
         change(watched.ten.p99_us, watched.none.p99_us),
         watched.events
     );
+    let guarded = &singles.guarded;
     row(
         "service over zenoh, compact, no login or access control (interleaved with the next row)",
         guarded.open,
-        Some(ratio(guarded.open, zcf)),
+        zcf,
     );
     row(
         "service over zenoh, compact, a robot logged in, under access control",
         guarded.guarded,
-        Some(ratio(guarded.guarded, zcf)),
+        zcf,
     );
     println!(
         "(logins and access control against none: p50 {:+.1} %, p99 {:+.1} %)",
         change(guarded.guarded.p50_us, guarded.open.p50_us),
         change(guarded.guarded.p99_us, guarded.open.p99_us),
     );
-    row("HTTP echo (floor)", hf, None);
-    row("service over HTTP", hs, Some(ratio(hs, hf)));
+    row("HTTP echo (floor)", floors.http, None);
+    row("service over HTTP", singles.http, Some(floors.http));
+}
 
+/// Every fleet size in every encoding, a row each.
+async fn fleet_rows(args: &Args) -> anyhow::Result<Vec<fleet::FleetResult>> {
     println!(
         "\nrobots at 12.5 Hz over zenoh, {} s each, express {}, {} robots to a link:",
         args.duration, args.fleet_express, args.robots_per_link
@@ -596,6 +682,14 @@ async fn main() -> anyhow::Result<()> {
             fleets.push(f);
         }
     }
+    Ok(fleets)
+}
+
+/// For each encoding, the largest fleet run with p99 below 5 ms and nothing lost or late.
+fn largest_holding(
+    args: &Args,
+    fleets: &[fleet::FleetResult],
+) -> serde_json::Map<String, serde_json::Value> {
     let mut holding = serde_json::Map::new();
     for &encoding in &args.fleet_encoding {
         let largest = fleets
@@ -611,21 +705,90 @@ async fn main() -> anyhow::Result<()> {
         );
         holding.insert(encoding.name().into(), largest.into());
     }
-    let dashboards = dashboard_fleets(&args).await?;
-    let recorded = recorded_fleets(&args).await?;
-    let spread = spread_fleets(&args).await?;
-    if let Some(path) = &args.json {
-        let out = serde_json::json!({
-            "watched_round_trips": watched, "access_control_round_trips": guarded, "dashboard_fleets": dashboards,
-            "recorded_fleets": recorded, "spread_fleets": spread,
-            "zenoh_floor": zf, "zenoh_service": zs,
-            "zenoh_compact_floor": zcf, "zenoh_compact_service": zcs,
-            "http_floor": hf, "http_service": hs,
-            "fleets": fleets, "largest_fleet_holding": holding,
-        });
-        std::fs::write(path, serde_json::to_vec_pretty(&out)?)?;
+    holding
+}
+
+/// One robot's round trips to this build's service and to the baseline's, each way.
+#[derive(serde::Serialize)]
+struct Baseline {
+    compact: [Percentiles; 2],
+    json: [Percentiles; 2],
+    http: [Percentiles; 2],
+}
+
+/// This build's service and `baseline`'s side by side: the same robot's compact, JSON and
+/// HTTP round trips, in blocks of 100 that alternate between the two, so that the
+/// machine's drift falls on both alike.
+async fn baseline_round_trips(
+    baseline: &std::path::Path,
+    samples: usize,
+) -> anyhow::Result<Baseline> {
+    let ours = our_server()?;
+    let mut services = Vec::new();
+    let mut clients = Vec::new();
+    for server in [ours.as_path(), baseline] {
+        let (hp, zp) = (free_port(), free_port());
+        services.push(spawn_server_from(server, hp, zp, true, None, &[])?);
+        let zenoh = ZenohOptions::connect(format!("tcp/127.0.0.1:{zp}"));
+        let compact = Client::zenoh(&ZenohOptions {
+            compact: true,
+            ..zenoh.clone()
+        })
+        .await?;
+        let json = Client::zenoh(&zenoh).await?;
+        let http = Client::http(&format!("http://127.0.0.1:{hp}"), None)?;
+        for (client, id) in [(&compact, "compact"), (&json, "json"), (&http, "http")] {
+            client.configure(id, &session_config(id)).await?;
+        }
+        clients.push([(compact, "compact"), (json, "json"), (http, "http")]);
     }
-    Ok(())
+    let mut h: Vec<[Histogram<u64>; 3]> = (0..2).map(|_| [(); 3].map(|()| histogram())).collect();
+    let warm = (samples / 10).max(10) as u64;
+    let mut seq = 0u64;
+    while h[1][2].len() < samples as u64 {
+        for way in 0..3 {
+            for (build, clients) in clients.iter().enumerate() {
+                let (client, id) = &clients[way];
+                for i in 0..100u64 {
+                    let m = measurement(seq + i);
+                    let t = Instant::now();
+                    client.step(id, &m, Duration::from_secs(2)).await?;
+                    if seq + i >= warm {
+                        h[build][way].record(us(t.elapsed()))?;
+                    }
+                }
+            }
+        }
+        seq += 100;
+    }
+    for [(compact, _), (json, _), _] in clients {
+        compact.close().await;
+        json.close().await;
+    }
+    drop(services);
+    let p = |build: usize, way: usize| percentiles(&h[build][way]);
+    let result = Baseline {
+        compact: [p(0, 0), p(1, 0)],
+        json: [p(0, 1), p(1, 1)],
+        http: [p(0, 2), p(1, 2)],
+    };
+    println!(
+        "\none robot's round trips, this build against {}, interleaved, {samples} samples each, microseconds:",
+        baseline.display()
+    );
+    println!(
+        "| path | p50 | p99 | p99.9 | max | ratio to the baseline (p50 / p99 / p99.9 / max) |"
+    );
+    println!("| --- | --- | --- | --- | --- | --- |");
+    for (way, [now, before]) in [
+        ("compact", result.compact),
+        ("JSON", result.json),
+        ("HTTP", result.http),
+    ] {
+        row(&format!("baseline, {way}"), before, None);
+        row(&format!("this build, {way}"), now, Some(before));
+    }
+    Ok(result)
 }
 
 fn change(now: u64, before: u64) -> f64 {

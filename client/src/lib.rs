@@ -102,6 +102,54 @@ fn expect<T>(value: Option<T>) -> Result<T, ClientError> {
     value.ok_or_else(|| ClientError::Protocol("empty answer".into()))
 }
 
+/// How long a subscription over HTTP waits before it opens its stream again.
+const REOPEN_AFTER: Duration = Duration::from_millis(250);
+
+fn events_path(id: &str) -> String {
+    format!("/v1/sessions/{id}/events")
+}
+
+/// Passes the results of a session's `step` events to `tx` until nobody reads them or the
+/// session is gone, opening the stream again each time it ends (the service restarted).
+async fn follow_steps(
+    http: HttpTransport,
+    id: String,
+    mut events: http::EventStream,
+    tx: mpsc::Sender<StepResult>,
+) {
+    loop {
+        loop {
+            let next = tokio::select! {
+                next = events.next() => next,
+                () = tx.closed() => return,
+            };
+            match next {
+                Ok(Some(event)) if event.name == "step" => {
+                    match serde_json::from_str::<proto::StepEvent>(&event.data) {
+                        // A slow reader loses old twists rather than hold up the stream.
+                        Ok(step) => drop(tx.try_send(step.result)),
+                        Err(e) => tracing::warn!(error = %e, "unreadable step event skipped"),
+                    }
+                }
+                Ok(Some(event)) if event.name == "deleted" => return,
+                Ok(Some(_)) => {}
+                Ok(None) | Err(_) => break,
+            }
+        }
+        events = loop {
+            tokio::select! {
+                () = tokio::time::sleep(REOPEN_AFTER) => {}
+                () = tx.closed() => return,
+            }
+            match http.events(&events_path(&id), Some(&id)).await {
+                Ok(events) => break events,
+                Err(ClientError::UnknownSession(_)) => return,
+                Err(e) => tracing::debug!(error = %e, "the session's stream: trying again"),
+            }
+        };
+    }
+}
+
 /// Results of one session as they are produced.
 pub struct TwistStream {
     rx: mpsc::Receiver<StepResult>,
@@ -142,13 +190,12 @@ impl Client {
     }
 
     /// A session's live events (`session`, `step`, `setpoint`, ...: docs/protocol.md), over
-    /// HTTP; the zenoh door has no streams of its own.
+    /// HTTP; the zenoh door has no streams of its own ([`Client::subscribe`] has the
+    /// results over either).
     pub async fn events(&self, id: &str) -> Result<http::EventStream, ClientError> {
+        let id = checked(id)?;
         match &self.transport {
-            Transport::Http(h) => {
-                h.events(&format!("/v1/sessions/{id}/events"), Some(id))
-                    .await
-            }
+            Transport::Http(h) => h.events(&events_path(id), Some(id)).await,
             Transport::Zenoh(_) => Err(ClientError::InvalidArgument(
                 "a session's live events are on the HTTP door (--http)".into(),
             )),
@@ -299,43 +346,20 @@ impl Client {
         }
     }
 
-    /// Every result of the session from now on. Over zenoh these are the published twists;
-    /// over HTTP the session's last result, polled every `poll` and yielded when it changes.
-    pub async fn subscribe(&self, id: &str, poll: Duration) -> Result<TwistStream, ClientError> {
+    /// Every result of the session from now on, refusals included: over zenoh the twists
+    /// published on its key; over HTTP the `step` events of its live stream, which is
+    /// opened again when the service comes back. A reader that falls behind loses the
+    /// oldest results rather than hold anything up.
+    pub async fn subscribe(&self, id: &str) -> Result<TwistStream, ClientError> {
         let id = checked(id)?.to_string();
         match &self.transport {
             Transport::Zenoh(z) => Ok(TwistStream {
                 rx: z.subscribe(&id).await?,
             }),
             Transport::Http(h) => {
+                let events = h.events(&events_path(&id), Some(&id)).await?;
                 let (tx, rx) = mpsc::channel(64);
-                let h = h.clone();
-                tokio::spawn(async move {
-                    let mut last_seq = None;
-                    let path = format!("/v1/sessions/{id}");
-                    while !tx.is_closed() {
-                        let info = h
-                            .call::<(), SessionInfo>(
-                                Method::GET,
-                                &path,
-                                None,
-                                Some(&id),
-                                CALL_TIMEOUT,
-                            )
-                            .await;
-                        if let Ok(Some(SessionInfo {
-                            last: Some(last), ..
-                        })) = info
-                            && last.seq != last_seq
-                        {
-                            last_seq = last.seq;
-                            if tx.send(last).await.is_err() {
-                                break;
-                            }
-                        }
-                        tokio::time::sleep(poll).await;
-                    }
-                });
+                tokio::spawn(follow_steps(h.clone(), id, events, tx));
                 Ok(TwistStream { rx })
             }
         }

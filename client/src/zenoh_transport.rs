@@ -79,7 +79,8 @@ pub struct ZenohOptions {
     /// The ids of the services whose twists count; empty (the default): any service's.
     pub services: Vec<String>,
     /// A zenoh configuration file applied first (TLS certificates, say); the options
-    /// above then override its mode, endpoints and scouting.
+    /// above then override its mode, endpoints, scouting and login, and its link settings
+    /// are kept (`proto::keys::LINK_TUNING` applies only without a file).
     pub config_file: Option<std::path::PathBuf>,
 }
 
@@ -99,37 +100,23 @@ impl ZenohOptions {
         }
     }
 
+    /// The zenoh configuration, built as every program of the project builds one
+    /// (`proto::zenoh_config`): a client connects and never listens, and its link tuning
+    /// applies unless [`ZenohOptions::config_file`] is given.
     fn config(&self) -> Result<zenoh::Config, ClientError> {
-        let mut c = match &self.config_file {
-            Some(path) => zenoh::Config::from_file(path).map_err(|e| {
-                ClientError::InvalidArgument(format!("zenoh config {}: {e}", path.display()))
-            })?,
-            None => zenoh::Config::default(),
-        };
-        let mut set = |k: &str, v: String| {
-            c.insert_json5(k, &v)
-                .map_err(|e| ClientError::InvalidArgument(format!("zenoh {k} = {v}: {e}")))
-        };
-        set("mode", format!("{:?}", self.mode))?;
-        set(
-            "connect/endpoints",
-            serde_json::to_string(&self.connect).unwrap_or_default(),
-        )?;
-        set("listen/endpoints", "[]".into())?;
-        set(
-            "scouting/multicast/enabled",
-            self.multicast_scouting.to_string(),
-        )?;
-        for (key, value) in keys::LINK_TUNING {
-            set(key, value.to_string())?;
+        proto::zenoh_config::Join {
+            mode: &self.mode,
+            listen: Some(&[]),
+            connect: Some(&self.connect),
+            multicast_scouting: self.multicast_scouting,
+            file: self.config_file.as_deref(),
+            login: self
+                .credentials
+                .as_ref()
+                .map(|c| (c.user.as_str(), c.password.as_str())),
         }
-        if let Some(Credentials { user, password }) = &self.credentials {
-            let quoted = |v: &str| serde_json::to_string(v).unwrap_or_default();
-            set("transport/auth/usrpwd/user", quoted(user))?;
-            c.insert_json5("transport/auth/usrpwd/password", &quoted(password))
-                .map_err(|_| ClientError::InvalidArgument("the zenoh password".into()))?;
-        }
-        Ok(c)
+        .config()
+        .map_err(|e| ClientError::InvalidArgument(e.to_string()))
     }
 }
 

@@ -10,9 +10,19 @@
 
 use std::collections::{BTreeSet, HashMap};
 use std::sync::{RwLock, RwLockReadGuard, RwLockWriteGuard};
+use std::time::Duration;
 
-use proto::Replica;
+use futures_util::future::BoxFuture;
+
 use proto::placement::{place, score};
+use proto::{Replica, SessionSummary};
+
+/// The other services as a door asks them, over whatever reaches them (the zenoh door's
+/// queries): for the HTTP door's list of every service's sessions.
+pub trait OtherServices: Send + Sync {
+    /// The sessions the other live services serve, each at most `timeout` away.
+    fn sessions(&self, timeout: Duration) -> BoxFuture<'_, anyhow::Result<Vec<SessionSummary>>>;
+}
 
 /// Another live service that serves a session.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -248,12 +258,7 @@ mod tests {
     use super::*;
 
     fn replica(id: &str, service: &str, epoch: u64) -> Replica {
-        let camera = proto::Camera {
-            fx: 800.0,
-            fy: 800.0,
-            cx: 320.0,
-            cy: 240.0,
-        };
+        let camera = servo_testkit::camera();
         let mut config = proto::SessionConfig::new(camera, 4);
         config.id = Some(id.into());
         Replica {

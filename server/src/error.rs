@@ -16,8 +16,8 @@ pub enum ServiceError {
     /// Query parameters that cannot be read.
     #[error("unreadable query: {0}")]
     BadQuery(String),
-    #[error("a payload of {0} bytes: the most a zenoh payload may have is {max}", max = crate::payload::MAX_ZENOH_PAYLOAD)]
-    TooLarge(usize),
+    #[error("a payload of {size} bytes: the most a zenoh payload may have is {max}")]
+    TooLarge { size: usize, max: usize },
     #[error("no session {0:?}")]
     UnknownSession(String),
     /// Another live service serves the session.
@@ -69,7 +69,7 @@ impl ServiceError {
             ServiceError::BadJson(_) => ErrorCode::BadJson,
             ServiceError::BadCompact(_) => ErrorCode::BadCompact,
             ServiceError::BadQuery(_) => ErrorCode::BadQuery,
-            ServiceError::TooLarge(_) => ErrorCode::TooLarge,
+            ServiceError::TooLarge { .. } => ErrorCode::TooLarge,
             ServiceError::UnknownSession(_) => ErrorCode::UnknownSession,
             ServiceError::DuplicateSession(_) => ErrorCode::DuplicateSession,
             ServiceError::Elsewhere { .. } => ErrorCode::ServedElsewhere,

@@ -1,29 +1,42 @@
-//! `servo-server`: adaptive image-based visual servoing as a service.
+//! `servo-server`: adaptive image-based visual servoing as a service. The law is the
+//! `servo-law` crate; this crate keeps sessions of it and opens doors to them.
 //!
-//! - [`control`]: the control law, a pure library (no I/O, no async, no clock).
-//! - [`session`]: one session: configuration, law state, history; [`wire`]: its conversion
-//!   between `proto` and the control library.
-//! - [`engine`]: every session, behind the one API both doors call; [`viewers`]: who
-//!   watches a session live.
-//! - [`store`]: sessions kept across restarts (redb); [`recorder`]: sessions recorded to
-//!   MCAP; [`replay`]: a recording run again through a law.
-//! - [`http`], [`zenoh_transport`]: the two doors; [`payload`]: how both read JSON.
-//! - [`cluster`]: the other services on the zenoh network, and who serves which session.
-//! - [`security`]: who may do what on both doors: tokens, zenoh's logins and access rules,
-//!   the refusal to open a door beyond loopback unguarded, TLS.
-//! - [`metrics`], [`settings`], [`service`]: counting, configuring, running it all.
+//! What a program that runs or embeds the service uses:
+//! - [`service`]: the whole service in one value, started from [`settings`];
+//! - [`engine`]: every session, behind the one API every door calls (for a program that
+//!   runs sessions in process, without doors); [`store`]: where it keeps them;
+//!   [`error`]: what it refuses; [`payload`]: how the doors read JSON.
+//!
+//! Inside, one concern a module:
+//! - `session`: one session (its law and state, activity, copies, watchers);
+//! - `outbox`: the one way out of the engine, which every door and watcher follows;
+//! - `viewers`: who watches a session live; `recorder`: sessions recorded to MCAP;
+//! - `http`, `zenoh_transport`: the two doors;
+//! - `cluster`: the other services on the zenoh network, and who serves which session;
+//! - `security`: who may do what on both doors: tokens, zenoh's logins and access rules,
+//!   the refusal to open a door beyond loopback unguarded, TLS;
+//! - `metrics`, `log_gate`, `clock`: counting, logging refusals, telling the time.
 
-pub mod cluster;
 pub mod engine;
 pub mod error;
-pub mod http;
-pub mod metrics;
 pub mod payload;
-pub mod recorder;
-pub mod security;
 pub mod service;
-pub mod session;
 pub mod settings;
 pub mod store;
-pub mod viewers;
-pub mod zenoh_transport;
+
+mod clock;
+mod cluster;
+mod http;
+mod log_gate;
+mod metrics;
+mod outbox;
+mod recorder;
+mod security;
+mod session;
+mod viewers;
+mod zenoh_transport;
+
+/// The tracing layer that counts and logs what zenoh refuses (`servo-server`'s log has it).
+pub use security::audit::layer as audit_layer;
+/// A token or password in the settings: compared in constant time, never printed.
+pub use settings::secret::Secret;

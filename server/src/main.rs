@@ -3,7 +3,7 @@
 use anyhow::Context;
 use clap::Parser;
 use servo_server::service::Service;
-use servo_server::settings::Args;
+use servo_server::settings::args::Args;
 use tracing_subscriber::prelude::*;
 use tracing_subscriber::{EnvFilter, Layer};
 
@@ -21,7 +21,7 @@ async fn main() -> anyhow::Result<()> {
     };
     tracing_subscriber::registry()
         .with(log)
-        .with(servo_server::security::audit::layer())
+        .with(servo_server::audit_layer())
         .init();
     let settings = args.settings()?;
     let service = Service::start(&settings)

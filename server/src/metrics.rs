@@ -1,4 +1,5 @@
-//! Counters and a step-latency histogram, rendered as Prometheus text for `GET /metrics`.
+//! Counters and a step-latency histogram, with the engine's gauges rendered as Prometheus
+//! text for `GET /metrics`. One [`Metrics`] per service, shared by the engine and the doors.
 //! Everything is a relaxed atomic: counting costs the measurement path a few nanoseconds and
 //! takes no lock (the `prometheus-client` crate's histogram locks a mutex per observation;
 //! docs/performance-log.md has the measurement that keeps these).
@@ -7,10 +8,24 @@ use std::fmt::Write;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
-use crate::store::StoreStats;
+use crate::store::StoreGauges;
 
 /// Upper bounds of the latency buckets, seconds.
 const BUCKETS: [f64; 10] = [1e-6, 2e-6, 5e-6, 1e-5, 2e-5, 5e-5, 1e-4, 1e-3, 1e-2, 1e-1];
+
+/// What the engine knows of itself now, shown beside the counters.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Gauges {
+    pub sessions: usize,
+    /// The store's, when the service has one.
+    pub store: Option<StoreGauges>,
+    /// With other services: the replicas held of their sessions, and how many are live.
+    pub replicas_held: Option<usize>,
+    pub services_live: Option<usize>,
+    /// What zenoh refused (`crate::security::audit`): logins, and messages denied.
+    pub zenoh_refused_logins: u64,
+    pub zenoh_denied: u64,
+}
 
 #[derive(Debug, Default)]
 pub struct Metrics {
@@ -113,10 +128,10 @@ impl Metrics {
         self.errors.load(Ordering::Relaxed)
     }
 
-    /// The Prometheus text exposition; `store` when the service has one.
-    pub fn render(&self, sessions: usize, store: Option<&StoreStats>) -> String {
+    /// The Prometheus text exposition, with the engine's `gauges`.
+    pub fn render(&self, gauges: &Gauges) -> String {
         let mut out = String::new();
-        if let Some(store) = store {
+        if let Some(store) = &gauges.store {
             render_store(&mut out, store);
         }
         let o = &mut out;
@@ -125,8 +140,26 @@ impl Metrics {
             "servo_sessions",
             "gauge",
             "Sessions held by the service.",
-            sessions,
+            gauges.sessions,
         );
+        if let Some(held) = gauges.replicas_held {
+            metric(
+                o,
+                "servo_replicas_held",
+                "gauge",
+                "Replicas this service keeps of sessions other services serve.",
+                held,
+            );
+        }
+        if let Some(live) = gauges.services_live {
+            metric(
+                o,
+                "servo_services_live",
+                "gauge",
+                "Services on the zenoh network under this prefix, this one among them.",
+                live,
+            );
+        }
         metric(
             o,
             "servo_zenoh_declared_sessions",
@@ -204,14 +237,13 @@ impl Metrics {
             "Measurements refused.",
             self.errors(),
         );
-        let refused = &crate::security::audit::REFUSED;
         by_door(
             o,
             "servo_auth_failures_total",
             "Requests or logins with no valid credentials, by door.",
             [
                 self.http_unauthorized.load(Ordering::Relaxed),
-                refused.logins(),
+                gauges.zenoh_refused_logins,
             ],
         );
         by_door(
@@ -220,7 +252,7 @@ impl Metrics {
             "Requests or messages whose credentials' role does not allow them, by door.",
             [
                 self.http_forbidden.load(Ordering::Relaxed),
-                refused.denied(),
+                gauges.zenoh_denied,
             ],
         );
         self.render_histogram(o);
@@ -247,26 +279,19 @@ impl Metrics {
     }
 }
 
-fn render_store(out: &mut String, store: &StoreStats) {
-    let commits = store.commits.load(Ordering::Relaxed);
-    let failures = store.failures.load(Ordering::Relaxed);
+fn render_store(out: &mut String, store: &StoreGauges) {
+    let (commits, failures) = (store.commits, store.failures);
     let help = "Transactions the store writer committed.";
     metric(out, "servo_store_commits_total", "counter", help, commits);
     let help = "Transactions the store writer could not commit.";
     metric(out, "servo_store_failures_total", "counter", help, failures);
     let help = "Unix time up to which every change is on disk.";
-    let synced = format!("{:.3}", store.synced_seconds());
+    let synced = format!("{:.3}", store.synced_seconds);
     metric(out, "servo_store_synced_seconds", "gauge", help, synced);
 }
 
 /// One metric without labels: its family's lines and its value.
-pub(crate) fn metric(
-    out: &mut String,
-    name: &str,
-    kind: &str,
-    help: &str,
-    value: impl std::fmt::Display,
-) {
+fn metric(out: &mut String, name: &str, kind: &str, help: &str, value: impl std::fmt::Display) {
     family(out, name, kind, help);
     let _ = writeln!(out, "{name} {value}");
 }
@@ -294,12 +319,19 @@ mod tests {
         m.count_step(Duration::from_nanos(1500));
         m.count_step(Duration::from_micros(30));
         m.count_error();
-        let text = m.render(3, None);
+        let text = m.render(&Gauges {
+            sessions: 3,
+            ..Gauges::default()
+        });
         assert!(text.contains("servo_sessions 3"));
         assert!(text.contains("servo_steps_total 2"));
         assert!(text.contains("servo_errors_total 1"));
         assert!(text.contains("servo_step_seconds_bucket{le=\"0.000002\"} 1"));
         assert!(text.contains("servo_step_seconds_bucket{le=\"0.00005\"} 2"));
         assert!(text.contains("servo_step_seconds_count 2"));
+        assert!(
+            !text.contains("servo_replicas_held"),
+            "alone, no cluster gauges"
+        );
     }
 }

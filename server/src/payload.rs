@@ -48,7 +48,10 @@ pub const MAX_ZENOH_PAYLOAD: usize = 1 << 20;
 /// `bytes`, unless there are more than [`MAX_ZENOH_PAYLOAD`] of them.
 pub fn bounded(bytes: &[u8]) -> Result<&[u8], ServiceError> {
     match bytes.len() {
-        n if n > MAX_ZENOH_PAYLOAD => Err(ServiceError::TooLarge(n)),
+        size if size > MAX_ZENOH_PAYLOAD => Err(ServiceError::TooLarge {
+            size,
+            max: MAX_ZENOH_PAYLOAD,
+        }),
         _ => Ok(bytes),
     }
 }
@@ -66,6 +69,15 @@ pub fn decode<T: Payload>(bytes: &[u8]) -> Result<T, ServiceError> {
             ServiceError::BadJson(e.to_string())
         }
     })
+}
+
+/// The `seq` of a payload that is JSON but not a valid measurement, so that its refusal can
+/// say which measurement it refuses.
+pub fn seq_of(bytes: &[u8]) -> Option<u64> {
+    serde_json::from_slice::<serde_json::Value>(bytes)
+        .ok()?
+        .get("seq")?
+        .as_u64()
 }
 
 #[cfg(test)]

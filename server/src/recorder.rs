@@ -19,8 +19,8 @@ use std::time::{Duration, Instant};
 use proto::{RecordingState, SessionConfig};
 use servo_record::{WriteError, Writer};
 
+use crate::clock::unix_ns;
 use crate::error::ServiceError;
-use crate::session::unix_ns;
 use crate::viewers::{Next, Receiver, SessionEvent};
 
 /// How often the recorder looks at its sessions' events: a ring of
@@ -143,8 +143,37 @@ impl std::fmt::Debug for Prepared {
     }
 }
 
+/// Where the sessions whose configuration asks to be recorded are recorded: the service's
+/// recording folder, or nowhere (such a configuration is then refused).
+#[derive(Debug, Clone, Default)]
+pub struct Recordings {
+    dir: Option<PathBuf>,
+}
+
+impl Recordings {
+    pub fn new(dir: Option<PathBuf>) -> Self {
+        Self { dir }
+    }
+
+    /// The recording the configuration of session `id` asks for, its file made: before
+    /// anything changes, since this can fail.
+    pub fn prepare(
+        &self,
+        id: &str,
+        config: &SessionConfig,
+    ) -> Result<Option<Prepared>, ServiceError> {
+        match (&self.dir, config.record) {
+            (_, false) => Ok(None),
+            (None, true) => Err(ServiceError::InvalidConfig(
+                "`record` is set, but this service records nowhere (no recording folder)".into(),
+            )),
+            (Some(dir), true) => prepare(dir, id, config).map(Some),
+        }
+    }
+}
+
 /// Makes the file of a recording of session `id` in `dir`, and writes its configuration.
-pub fn prepare(dir: &Path, id: &str, config: &SessionConfig) -> Result<Prepared, ServiceError> {
+fn prepare(dir: &Path, id: &str, config: &SessionConfig) -> Result<Prepared, ServiceError> {
     let failed = |what: &str, path: &Path, e: &dyn std::fmt::Display| {
         ServiceError::Recording(format!("{what} {}: {e}", path.display()))
     };
@@ -333,15 +362,7 @@ mod tests {
 
     #[test]
     fn a_full_disk_stops_the_recording_and_says_why_and_the_events_go_on() {
-        let config = proto::SessionConfig::new(
-            proto::Camera {
-                fx: 800.0,
-                fy: 800.0,
-                cx: 320.0,
-                cy: 240.0,
-            },
-            4,
-        );
+        let config = proto::SessionConfig::new(servo_testkit::camera(), 4);
         let (room, used) = (
             Arc::new(AtomicU64::new(u64::MAX)),
             Arc::new(AtomicU64::new(0)),
@@ -393,15 +414,7 @@ mod tests {
 
     #[test]
     fn a_recorder_that_falls_behind_counts_what_it_lost_and_marks_it_in_the_file() {
-        let config = proto::SessionConfig::new(
-            proto::Camera {
-                fx: 800.0,
-                fy: 800.0,
-                cx: 320.0,
-                cy: 240.0,
-            },
-            4,
-        );
+        let config = proto::SessionConfig::new(servo_testkit::camera(), 4);
         let writer = Writer::new(std::io::Cursor::new(Vec::new()), &config, 1).unwrap();
         let mut viewers = Viewers::default();
         let mut job = Job {

@@ -9,11 +9,12 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use tokio::sync::watch;
 
+use crate::cluster::OtherServices;
 use crate::engine::{Engine, EngineLimits};
 use crate::http::{HttpState, router};
 use crate::settings::Settings;
 use crate::store::{Change, RedbDisk, StoreWriter};
-use crate::zenoh_transport::{self, Remote, ZenohDoor};
+use crate::zenoh_transport::{self, ZenohDoor};
 
 /// A running service.
 pub struct Service {
@@ -30,14 +31,11 @@ impl Service {
     /// Opens the store, the doors the settings ask for, and the background work.
     pub async fn start(settings: &Settings) -> anyhow::Result<Self> {
         let zenoh_config = match settings.zenoh.enabled {
-            true => Some(settings.zenoh.to_config()?),
+            true => Some(zenoh_transport::config::config(&settings.zenoh)?),
             false => None,
         };
         crate::security::exposure::check(settings, zenoh_config.as_ref())?;
-        let limits = EngineLimits {
-            max_sessions: settings.limits.max_sessions,
-            max_points: settings.limits.max_points.min(servo_law::MAX_POINTS),
-        };
+        let limits = EngineLimits::from(&settings.limits);
         let (mut saved, store) = match settings.store.path.clone() {
             Some(path) => open_store(path).await?,
             None => (Vec::new(), None),
@@ -79,23 +77,20 @@ impl Service {
         } else {
             None
         };
-        let engine = Arc::new(Engine::new(
-            limits,
-            saved,
-            store,
-            settings.store.recordings.clone(),
-        )?);
+        let engine = Engine::new(limits, saved, store, settings.store.recordings.clone())?;
+        let engine = Arc::new(match &joined {
+            Some(joined) => engine.in_cluster(joined.cluster.clone()),
+            None => engine,
+        });
         let (stop, stopped) = watch::channel(false);
         let zenoh = match joined {
             Some(joined) => Some(ZenohDoor::start(engine.clone(), &settings.zenoh, joined).await?),
             None => None,
         };
-        let remote = zenoh
-            .as_ref()
-            .map(|z| Arc::new(z.remote(&settings.zenoh.prefix)));
+        let others = zenoh.as_ref().map(ZenohDoor::others);
         let http = match listener {
             Some(listener) => {
-                Some(serve_http(&engine, settings, listener, remote, stopped.clone()).await?)
+                Some(serve_http(&engine, settings, listener, others, stopped.clone()).await?)
             }
             None => None,
         };
@@ -176,7 +171,7 @@ async fn serve_http(
     engine: &Arc<Engine>,
     settings: &Settings,
     listener: tokio::net::TcpListener,
-    remote: Option<Arc<Remote>>,
+    others: Option<Arc<dyn OtherServices>>,
     mut stopped: watch::Receiver<bool>,
 ) -> anyhow::Result<tokio::task::JoinHandle<()>> {
     let addr = listener.local_addr()?;
@@ -186,7 +181,7 @@ async fn serve_http(
             operator: settings.http.token.clone(),
             viewer: settings.http.viewer_token.clone(),
         }),
-        remote,
+        others,
     };
     let app = router(state, settings.http.body_limit);
     if let Some(files) = &settings.http.tls {

@@ -20,7 +20,6 @@ use redb::{Database, ReadableDatabase, ReadableTable, TableDefinition};
 use serde::{Deserialize, Serialize};
 
 use crate::error::ServiceError;
-use crate::session::Session;
 
 const SESSIONS: TableDefinition<&str, &[u8]> = TableDefinition::new("sessions_v1");
 
@@ -37,14 +36,6 @@ pub struct PersistedSession {
 }
 
 impl PersistedSession {
-    pub fn of(session: &Session) -> Self {
-        Self {
-            config: session.config().clone(),
-            inverse_depths: session.estimates().map(<[f64]>::to_vec),
-            epoch: session.epoch(),
-        }
-    }
-
     fn id(&self) -> &str {
         self.config.id.as_deref().unwrap_or_default()
     }
@@ -147,6 +138,23 @@ impl StoreStats {
     pub fn synced_seconds(&self) -> f64 {
         self.synced_ms.load(Ordering::Relaxed) as f64 / 1e3
     }
+
+    /// The figures `/metrics` shows.
+    pub fn gauges(&self) -> StoreGauges {
+        StoreGauges {
+            commits: self.commits.load(Ordering::Relaxed),
+            failures: self.failures.load(Ordering::Relaxed),
+            synced_seconds: self.synced_seconds(),
+        }
+    }
+}
+
+/// The store's figures at one moment.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StoreGauges {
+    pub commits: u64,
+    pub failures: u64,
+    pub synced_seconds: f64,
 }
 
 /// The handle through which the engine sends records to the writer thread; dropping it
@@ -257,12 +265,7 @@ mod tests {
     use super::*;
 
     fn record(id: &str) -> PersistedSession {
-        let camera = proto::Camera {
-            fx: 800.0,
-            fy: 800.0,
-            cx: 320.0,
-            cy: 240.0,
-        };
+        let camera = servo_testkit::camera();
         let mut config = proto::SessionConfig::new(camera, 4);
         config.id = Some(id.into());
         PersistedSession {

@@ -72,7 +72,7 @@ impl Viewers {
             && ring
                 .send(Arc::new(Published {
                     event,
-                    at_ns: crate::session::unix_ns(),
+                    at_ns: crate::clock::unix_ns(),
                     encoded: OnceLock::new(),
                 }))
                 .is_err()

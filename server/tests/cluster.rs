@@ -100,7 +100,14 @@ async fn one_service_answers_for_each_session() {
             .is_empty())
         .await
     );
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    // And no second one: both services hear the same put at once, so another's refusal
+    // would come within milliseconds of the first. The window is the claim, many times
+    // that; the look fails as soon as a second arrives.
+    let second = eventually(Duration::from_millis(500), async || {
+        heard.lock().unwrap().len() > 1
+    })
+    .await;
+    assert!(!second, "{:?}", heard.lock().unwrap());
     {
         let heard = heard.lock().unwrap();
         assert_eq!(heard.len(), 1, "{heard:?}");

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use proto::ros2::cdr::TwistStamped;
 use servo_law::replay;
 use servo_record::{Entry, layout};
-use servo_server::session::Session;
+use servo_server::engine::{Engine, EngineLimits};
 use support::{STEP_TIMEOUT, config, eventually, measurement, start, zenoh_client};
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -175,18 +175,25 @@ async fn a_recorded_session_reads_back_as_the_doors_saw_it_and_replays_bit_for_b
     // (its own watchdog finds the silence).
     let observer = replay::with_overrides(&recording.config, Some("observer"), &[]).unwrap();
     let other = replay::replay(&recording, &observer).unwrap();
-    let mut direct = Session::new("rec".into(), observer.clone()).unwrap();
+    let direct = Engine::new(EngineLimits::default(), Vec::new(), None, None).unwrap();
+    // The same session unrecorded (this engine records nowhere).
+    direct
+        .create(proto::SessionConfig {
+            record: false,
+            ..observer.clone()
+        })
+        .unwrap();
     let t0 = Instant::now();
     let mut expected = Vec::new();
     for logged in &recording.entries {
         let now = t0 + Duration::from_nanos(logged.log_time - recording.start_ns);
         match &logged.entry {
-            Entry::Measurement(m) => expected.push(match direct.step(m, now) {
+            Entry::Measurement(m) => expected.push(match direct.step_at("rec", m, now) {
                 Ok(r) => r.twist,
                 Err(_) => proto::Twist::ZERO,
             }),
-            Entry::Setpoint(p) => direct.set_setpoint(p).unwrap(),
-            Entry::Reset => direct.reset(),
+            Entry::Setpoint(p) => direct.set_setpoint("rec", p).unwrap(),
+            Entry::Reset => direct.reset("rec").unwrap(),
             _ => {}
         }
     }

@@ -241,10 +241,7 @@ async fn a_session_is_a_ros2_node_that_publishes_every_twist_and_steps_on_polygo
         let (twist, _) = read(&next(&humble_twists).await);
         assert_eq!(twist.frame_id, "tool0");
     }
-    let mut json_twists = client
-        .subscribe("ros", Duration::from_millis(50))
-        .await
-        .unwrap();
+    let mut json_twists = client.subscribe("ros").await.unwrap();
 
     // A PolygonStamped steps the session: its twist comes back on both keys, stamped with
     // the polygon's header, numbered by its attachment.

@@ -303,10 +303,7 @@ async fn invalid_zenoh_input_gets_a_rejection_with_a_zero_twist() {
     let zenoh = zenoh_client(&running.zenoh).await;
     zenoh.create(&config("z")).await.unwrap();
     let transport = zenoh.zenoh_transport().unwrap();
-    let mut results = zenoh
-        .subscribe("z", Duration::from_millis(50))
-        .await
-        .unwrap();
+    let mut results = zenoh.subscribe("z").await.unwrap();
 
     // Garbage on the features key: a rejection, never silence.
     transport
@@ -438,10 +435,7 @@ async fn compact_messages_step_exactly_as_json_and_broken_ones_are_refused() {
 
     // Compact bytes that do not add up: a rejection that says why, with the seq when the
     // header has one, a zero twist, and nothing changed.
-    let mut results = compact
-        .subscribe("compact", Duration::from_millis(50))
-        .await
-        .unwrap();
+    let mut results = compact.subscribe("compact").await.unwrap();
     let session = compact.zenoh_transport().unwrap().session();
     let mut put_as_compact = async |payload: Vec<u8>| {
         session
@@ -547,15 +541,13 @@ async fn a_hundred_sessions_stepped_concurrently_stay_independent() {
     // The same inputs through a session of its own, in this process, give the same twists.
     for task in tasks {
         let (i, twists) = task.await.unwrap();
-        let mut alone =
-            servo_server::session::Session::new(format!("robot-{i}"), config("x")).unwrap();
+        let alone =
+            servo_server::engine::Engine::new(Default::default(), vec![], None, None).unwrap();
+        alone.create(config("alone")).unwrap();
         let shift = 0.001 * (i % 17) as f64;
         for (k, twist) in twists.iter().enumerate() {
             let expected = alone
-                .step(
-                    &measurement(k as u64, shift + 0.01),
-                    std::time::Instant::now(),
-                )
+                .step("alone", &measurement(k as u64, shift + 0.01))
                 .unwrap();
             assert_eq!(&expected.twist, twist, "session {i}, step {k}");
         }
@@ -965,10 +957,7 @@ async fn each_fault_gets_the_same_code_through_both_doors() {
     assert!(http.contains("sigma"), "{http}");
 
     // Measurements: an HTTP answer, or a rejected result on the twist key.
-    let mut results = zenoh
-        .subscribe("f", Duration::from_millis(50))
-        .await
-        .unwrap();
+    let mut results = zenoh.subscribe("f").await.unwrap();
     let mut negative_depth = measurement(1, 0.009);
     negative_depth.depths = Some(vec![Some(-1.0); 8]);
     let negative_depth = serde_json::to_string(&negative_depth).unwrap();
@@ -1014,32 +1003,38 @@ async fn each_fault_gets_the_same_code_through_both_doors() {
             ErrorCode::InvalidInput,
         ),
     ];
-    for (what, body, code) in &measurements {
-        let (_, http) = raw(base, "POST", "/v1/sessions/f/measurements", JSON, body).await;
-        session
-            .put("servo/sessions/f/features", body.clone())
-            .await
-            .unwrap();
-        let r = tokio::time::timeout(STEP_TIMEOUT, results.next())
+    let mut next = async || {
+        tokio::time::timeout(STEP_TIMEOUT, results.next())
             .await
             .expect("a result in time")
-            .expect("the stream is open");
+            .expect("the stream is open")
+    };
+    for (what, body, code) in &measurements {
+        let (_, http) = raw(base, "POST", "/v1/sessions/f/measurements", JSON, body).await;
         assert_eq!(
             code_of(&http),
             code.as_str(),
             "measurement {what} over HTTP: {http}"
         );
-        assert_eq!(
-            r.status,
-            StepStatus::Rejected,
-            "measurement {what} over zenoh"
-        );
-        assert_eq!(r.twist, proto::Twist::ZERO);
-        assert_eq!(
-            r.error.map(|e| e.code),
-            Some(*code),
-            "measurement {what} over zenoh"
-        );
+        // Every refusal leaves the engine on the twist key too, whichever door it came by.
+        let seen = next().await;
+        session
+            .put("servo/sessions/f/features", body.clone())
+            .await
+            .unwrap();
+        for (door, r) in [("HTTP", seen), ("zenoh", next().await)] {
+            assert_eq!(
+                r.status,
+                StepStatus::Rejected,
+                "measurement {what} over {door}, on the twist key"
+            );
+            assert_eq!(r.twist, proto::Twist::ZERO);
+            assert_eq!(
+                r.error.map(|e| e.code),
+                Some(*code),
+                "measurement {what} over {door}, on the twist key"
+            );
+        }
     }
 
     let after = zenoh.state("f").await.unwrap();
@@ -1086,5 +1081,22 @@ async fn reconfiguring_without_a_setpoint_keeps_the_setpoint() {
     let info = http.configure("keep", &replaced).await.unwrap();
     assert_eq!(info.setpoint, replaced.setpoint);
     zenoh.close().await;
+    running.service.shutdown().await.unwrap();
+}
+
+/// `PUT` of a configuration says which it did: 201 when it made the session, 200 when it
+/// replaced one (as `POST` answers 201).
+#[tokio::test(flavor = "multi_thread")]
+async fn a_put_that_creates_answers_201_and_one_that_replaces_200() {
+    let running = start(|_| {}).await;
+    let body = serde_json::to_string(&config("put")).unwrap();
+    let (status, created) = raw(&running.http, "PUT", "/v1/sessions/put", JSON, &body).await;
+    assert_eq!(status, 201, "{created}");
+    let info: proto::SessionInfo = serde_json::from_str(&created).unwrap();
+    assert_eq!(info.id, "put");
+    let (status, replaced) = raw(&running.http, "PUT", "/v1/sessions/put", JSON, &body).await;
+    assert_eq!(status, 200, "{replaced}");
+    let (status, _) = raw(&running.http, "PUT", "/v1/sessions/bad%20id", JSON, &body).await;
+    assert_eq!(status, 422);
     running.service.shutdown().await.unwrap();
 }

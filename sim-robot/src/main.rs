@@ -1,15 +1,17 @@
 //! `sim-robot`: runs a scenario and leaves a step log, a Fig. 2 picture and a summary.
 //!
-//! With neither `--connect` nor `--http` it starts a service inside the process (zenoh on a
+//! With neither `--zenoh-connect` nor `--http` it starts a service inside the process (zenoh on a
 //! free loopback port, sessions in memory), so one command runs the whole loop.
 
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::Context;
 use clap::Parser;
 use servo_client::{Client, ZenohOptions};
+use servo_server::service::Service;
+use servo_server::settings::Settings;
 use sim_robot::run::{self, Pace};
 use sim_robot::scenario::{BUILT_IN, Scenario};
 
@@ -28,8 +30,15 @@ struct Args {
     fast: bool,
     /// A running servo-server's zenoh endpoint, e.g. tcp/127.0.0.1:7447; several, comma
     /// separated, to stay connected when one of several services goes.
-    #[arg(long, conflicts_with = "http", value_delimiter = ',')]
-    connect: Vec<String>,
+    /// (`--connect` is the old name, kept for now.)
+    #[arg(
+        long,
+        env = "SERVO_ZENOH_CONNECT",
+        alias = "connect",
+        conflicts_with = "http",
+        value_delimiter = ','
+    )]
+    zenoh_connect: Vec<String>,
     /// A running servo-server's HTTP address instead, e.g. http://127.0.0.1:8700.
     #[arg(long)]
     http: Option<String>,
@@ -40,7 +49,7 @@ struct Args {
     #[arg(long, env = "SERVO_CA", requires = "http")]
     ca: Option<PathBuf>,
     /// The zenoh user to log in as (a robot of the service's [zenoh.auth]).
-    #[arg(long, env = "SERVO_ZENOH_USER", requires = "connect")]
+    #[arg(long, env = "SERVO_ZENOH_USER", requires = "zenoh_connect")]
     zenoh_user: Option<String>,
     /// Its password.
     #[arg(
@@ -52,10 +61,10 @@ struct Args {
     zenoh_password: Option<String>,
     /// zenoh mode: peer (default) or client. A robot behind a service's access control is
     /// a client: everything it hears then comes through the service.
-    #[arg(long, default_value = "peer", requires = "connect")]
+    #[arg(long, default_value = "peer", requires = "zenoh_connect")]
     zenoh_mode: String,
     /// Act only on twists from these services (their ids, comma separated).
-    #[arg(long, value_delimiter = ',', requires = "connect")]
+    #[arg(long, value_delimiter = ',', requires = "zenoh_connect")]
     trust_service: Vec<String>,
     /// Do not configure the session: an operator made it (from --print-config).
     #[arg(long)]
@@ -95,10 +104,10 @@ struct Args {
     no_true_depths: bool,
     /// Where the embedded service's HTTP door (the dashboard) listens; another free port
     /// on loopback if this one is taken.
-    #[arg(long, default_value = "127.0.0.1:8700", conflicts_with_all = ["connect", "http"])]
+    #[arg(long, default_value = "127.0.0.1:8700", conflicts_with_all = ["zenoh_connect", "http"])]
     dashboard: std::net::SocketAddr,
     /// After the run, keep the embedded service (and its dashboard) up until Ctrl-C.
-    #[arg(long, conflicts_with_all = ["connect", "http"])]
+    #[arg(long, conflicts_with_all = ["zenoh_connect", "http"])]
     hold: bool,
     #[command(subcommand)]
     command: Option<Command>,
@@ -204,16 +213,7 @@ async fn main() -> anyhow::Result<()> {
         }
         return Ok(());
     }
-    let mut scenario = Scenario::load(&args.scenario)?;
-    if let Some(d) = args.duration {
-        scenario.duration = d;
-    }
-    if args.no_measured_velocity {
-        scenario.robot.measured_velocity = false;
-    }
-    if args.no_true_depths {
-        scenario.robot.send_true_depths = false;
-    }
+    let scenario = scenario_of(&args)?;
     let id = args
         .session
         .clone()
@@ -225,99 +225,23 @@ async fn main() -> anyhow::Result<()> {
         );
         return Ok(());
     }
-
-    let mut embedded = None;
-    let client = match (args.connect.first(), &args.http) {
-        (Some(endpoint), _) => {
-            let mut o = ZenohOptions::connect(endpoint.clone());
-            o.connect.clone_from(&args.connect);
-            o.prefix = args.prefix.clone();
-            o.compact = args.compact;
-            o.mode.clone_from(&args.zenoh_mode);
-            o.services.clone_from(&args.trust_service);
-            o.credentials =
-                servo_client::Credentials::of(args.zenoh_user.clone(), args.zenoh_password.clone());
-            Client::zenoh(&o).await?
-        }
-        (None, Some(url)) => Client::https(url, args.token.clone(), args.ca.as_deref())?,
-        (None, None) => {
-            let port = std::net::TcpListener::bind("127.0.0.1:0")?
-                .local_addr()?
-                .port();
-            let endpoint = format!("tcp/127.0.0.1:{port}");
-            let mut settings = servo_server::settings::Settings::default();
-            settings.http.listen = args.dashboard;
-            settings.store.path = None;
-            settings.zenoh.listen = vec![endpoint.clone()];
-            settings.zenoh.prefix = args.prefix.clone();
-            let service = match servo_server::service::Service::start(&settings).await {
-                Ok(service) => service,
-                Err(e) => {
-                    tracing::info!(error = %e, "the dashboard goes on another port");
-                    settings.http.listen.set_port(0);
-                    servo_server::service::Service::start(&settings)
-                        .await
-                        .context("starting the embedded service")?
-                }
-            };
-            if let Some(addr) = service.http_addr {
-                println!("dashboard: http://{addr}/#/s/{id}");
-            }
-            embedded = Some(service);
-            let mut o = ZenohOptions::connect(endpoint);
-            o.prefix = args.prefix.clone();
-            o.compact = args.compact;
-            Client::zenoh(&o).await?
-        }
-    };
+    let (client, embedded) = connect(&args, &id).await?;
     // Over zenoh the robot announces itself: if it dies, the service knows at once.
-    let _alive = client
+    let alive = client
         .zenoh_transport()
         .map(|z| z.declare_robot(&id))
         .transpose()?;
-
-    let pace = if args.fast {
-        Pace::Fast
-    } else {
-        Pace::RealTime
-    };
-    let timeout = if args.fast {
-        Duration::from_secs(5)
-    } else {
-        Duration::from_millis(args.timeout_ms)
+    let (pace, timeout) = match args.fast {
+        true => (Pace::Fast, Duration::from_secs(5)),
+        false => (Pace::RealTime, Duration::from_millis(args.timeout_ms)),
     };
     let setup = match args.attach {
         true => run::Setup::Attach,
         false => run::Setup::Configure,
     };
     let outcome = run::run(&client, &id, &scenario, setup, pace, timeout).await?;
-
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
-    let log_path = args.out.join(format!("{}.jsonl", scenario.name));
-    let mut log = std::io::BufWriter::new(std::fs::File::create(&log_path)?);
-    for r in &outcome.records {
-        serde_json::to_writer(&mut log, r)?;
-        log.write_all(b"\n")?;
-    }
-    log.flush()?;
-    std::fs::write(
-        args.out.join(format!("{}-summary.json", scenario.name)),
-        serde_json::to_vec_pretty(&outcome.summary)?,
-    )?;
-    let mcap_path = args.out.join(format!("{}.mcap", scenario.name));
-    run::write_recording(&mcap_path, &scenario.session_config(&id)?, &outcome)?;
-    let stem = format!("{}-fig2", scenario.name);
-    sim_robot::plot::write(&args.out, &stem, &scenario.description, &outcome.records)?;
-    println!("{}", outcome.summary.line());
-    println!("log: {}", log_path.display());
-    println!("recording: {}", mcap_path.display());
-    println!(
-        "picture: {}",
-        args.out.join(format!("{stem}.png")).display()
-    );
-
-    drop(_alive);
+    write_outputs(&args.out, &scenario, &id, &outcome)?;
+    drop(alive);
     if args.hold
         && let Some(addr) = embedded.as_ref().and_then(|s| s.http_addr)
     {
@@ -328,5 +252,101 @@ async fn main() -> anyhow::Result<()> {
     if let Some(service) = embedded {
         service.shutdown().await?;
     }
+    Ok(())
+}
+
+/// The scenario the flags name, with what they change in it.
+fn scenario_of(args: &Args) -> anyhow::Result<Scenario> {
+    let mut scenario = Scenario::load(&args.scenario)?;
+    if let Some(d) = args.duration {
+        scenario.duration = d;
+    }
+    if args.no_measured_velocity {
+        scenario.robot.measured_velocity = false;
+    }
+    if args.no_true_depths {
+        scenario.robot.send_true_depths = false;
+    }
+    Ok(scenario)
+}
+
+/// The client of the service the flags name: over zenoh, over HTTP, or (with neither) of
+/// a service started in this process, which is returned too.
+async fn connect(args: &Args, id: &str) -> anyhow::Result<(Client, Option<Service>)> {
+    if let Some(endpoint) = args.zenoh_connect.first() {
+        let mut o = ZenohOptions::connect(endpoint.clone());
+        o.connect.clone_from(&args.zenoh_connect);
+        o.prefix = args.prefix.clone();
+        o.compact = args.compact;
+        o.mode.clone_from(&args.zenoh_mode);
+        o.services.clone_from(&args.trust_service);
+        o.credentials =
+            servo_client::Credentials::of(args.zenoh_user.clone(), args.zenoh_password.clone());
+        return Ok((Client::zenoh(&o).await?, None));
+    }
+    if let Some(url) = &args.http {
+        let client = Client::https(url, args.token.clone(), args.ca.as_deref())?;
+        return Ok((client, None));
+    }
+    let (service, endpoint) = embedded_service(args).await?;
+    if let Some(addr) = service.http_addr {
+        println!("dashboard: http://{addr}/#/s/{id}");
+    }
+    let mut o = ZenohOptions::connect(endpoint);
+    o.prefix = args.prefix.clone();
+    o.compact = args.compact;
+    Ok((Client::zenoh(&o).await?, Some(service)))
+}
+
+/// A service in this process: zenoh on a free loopback port, sessions in memory, its
+/// dashboard on `--dashboard` (another free port if that one is taken); and its endpoint.
+async fn embedded_service(args: &Args) -> anyhow::Result<(Service, String)> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let mut settings = Settings::loopback(args.dashboard.port(), port);
+    settings.http.listen = args.dashboard;
+    settings.zenoh.prefix = args.prefix.clone();
+    // The recordings are sim-robot's own (`<out>/<scenario>.mcap`).
+    let service = match Service::start(&settings).await {
+        Ok(service) => service,
+        Err(e) => {
+            tracing::info!(error = %e, "the dashboard goes on another port");
+            settings.http.listen.set_port(0);
+            Service::start(&settings)
+                .await
+                .context("starting the embedded service")?
+        }
+    };
+    Ok((service, format!("tcp/127.0.0.1:{port}")))
+}
+
+/// The step log, the summary, the recording and the Fig. 2 picture, into `out`.
+fn write_outputs(
+    out: &Path,
+    scenario: &Scenario,
+    id: &str,
+    outcome: &run::Outcome,
+) -> anyhow::Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let log_path = out.join(format!("{}.jsonl", scenario.name));
+    let mut log = std::io::BufWriter::new(std::fs::File::create(&log_path)?);
+    for r in &outcome.records {
+        serde_json::to_writer(&mut log, r)?;
+        log.write_all(b"\n")?;
+    }
+    log.flush()?;
+    std::fs::write(
+        out.join(format!("{}-summary.json", scenario.name)),
+        serde_json::to_vec_pretty(&outcome.summary)?,
+    )?;
+    let mcap_path = out.join(format!("{}.mcap", scenario.name));
+    run::write_recording(&mcap_path, &scenario.session_config(id)?, outcome)?;
+    let stem = format!("{}-fig2", scenario.name);
+    sim_robot::plot::write(out, &stem, &scenario.description, &outcome.records)?;
+    println!("{}", outcome.summary.line());
+    println!("log: {}", log_path.display());
+    println!("recording: {}", mcap_path.display());
+    println!("picture: {}", out.join(format!("{stem}.png")).display());
     Ok(())
 }

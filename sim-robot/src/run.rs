@@ -118,7 +118,6 @@ pub struct Outcome {
     pub summary: Summary,
 }
 
-/// Runs `scenario` as session `id` through `client`.
 /// One measurement as sent and its answer (`None` when none came in time).
 #[derive(Debug, Clone)]
 pub struct Exchange {
@@ -142,6 +141,187 @@ pub enum Setup {
     Attach,
 }
 
+/// The robot as the loop drives it: the arm, what its camera sees, what it was last told,
+/// and the counts the summary reports.
+struct Robot<'a> {
+    scenario: &'a Scenario,
+    object: Vec<nalgebra::Point3<f64>>,
+    noise: Gaussian,
+    arm: Arm,
+    /// Milliseconds after a frame until its twist takes over (the actuation delay).
+    delay_steps: usize,
+    /// The twist acting now, and the camera twist the arm really moved with over the last
+    /// period (the arm is at rest before the first frame).
+    applied: proto::Twist,
+    measured: proto::Twist,
+    /// No twist came in time: the arm is stopped until one does.
+    stopped: bool,
+    peak: [f64; 6],
+    timeouts: u64,
+    rejected: u64,
+    velocity_limit_hits: u64,
+}
+
+/// What came back for one frame, as the arm and the log take it.
+struct Answer {
+    twist: proto::Twist,
+    status: String,
+    depths: Vec<Option<f64>>,
+}
+
+impl<'a> Robot<'a> {
+    fn new(scenario: &'a Scenario) -> Self {
+        Self {
+            scenario,
+            object: scenario.object_in_world(),
+            noise: Gaussian::new(scenario.noise.seed, scenario.noise.pixels),
+            arm: Arm {
+                q: scenario.robot.start,
+                hand_eye: scenario.hand_eye.transform(),
+                damping_threshold: scenario.robot.damping_threshold,
+                damping: scenario.robot.damping,
+                position_limit_hits: 0,
+            },
+            delay_steps: ((scenario.robot.actuation_delay * 1000.0).round() as usize).min(INNER),
+            applied: proto::Twist::ZERO,
+            measured: proto::Twist::ZERO,
+            stopped: false,
+            peak: [0.0; 6],
+            timeouts: 0,
+            rejected: 0,
+            velocity_limit_hits: 0,
+        }
+    }
+
+    /// What the camera sees at frame `seq`, as the measurement sent; the true points and
+    /// depths beside.
+    fn observe(
+        &mut self,
+        seq: u64,
+        known_depth: bool,
+    ) -> (proto::Measurement, Vec<Option<[f64; 2]>>, Vec<f64>) {
+        let pose = self.arm.camera_pose();
+        let camera = &self.scenario.camera;
+        let (points, true_depths) = camera.observe(&pose, &self.object, &mut self.noise);
+        let (true_points, _) = camera.observe(&pose, &self.object, &mut Gaussian::new(0, 0.0));
+        let robot = &self.scenario.robot;
+        let m = proto::Measurement {
+            seq,
+            // The truth, where the point is seen: the known-depth law uses it, the others
+            // never read it, and the service's dashboard plots it beside the estimates.
+            depths: (known_depth || robot.send_true_depths).then(|| {
+                points
+                    .iter()
+                    .zip(&true_depths)
+                    .map(|(p, z)| p.and(Some(*z)))
+                    .collect()
+            }),
+            points,
+            velocity: robot.measured_velocity.then_some(self.measured),
+            stamp_ns: None,
+        };
+        (m, true_points, true_depths)
+    }
+
+    /// The service's answer to `m`, as the arm takes it: a missing twist stops the arm, a
+    /// refusal too.
+    fn answer(&mut self, seq: u64, answer: Result<proto::StepResult, ClientError>) -> Answer {
+        let none = || vec![None; self.object.len()];
+        match answer {
+            Ok(r) => {
+                if self.stopped {
+                    tracing::info!(seq, "twists are back: moving again");
+                    self.stopped = false;
+                }
+                Answer {
+                    twist: r.twist,
+                    status: format!("{:?}", r.status).to_lowercase(),
+                    depths: r.depths,
+                }
+            }
+            Err(e @ (ClientError::Timeout(_) | ClientError::Unreachable(_))) => {
+                self.timeouts += 1;
+                if !self.stopped {
+                    tracing::warn!(seq, error = %e, "no twist: the arm stops");
+                    self.stopped = true;
+                }
+                Answer {
+                    twist: proto::Twist::ZERO,
+                    status: "no_twist".into(),
+                    depths: none(),
+                }
+            }
+            Err(e) => {
+                self.rejected += 1;
+                tracing::warn!(seq, error = %e, "measurement refused: the arm stops");
+                Answer {
+                    twist: proto::Twist::ZERO,
+                    status: "rejected".into(),
+                    depths: none(),
+                }
+            }
+        }
+    }
+
+    /// One period of the arm's 1 kHz loop: the old twist until the actuation delay, then
+    /// `next`. Returns whether the joint velocities were limited, and the last of them.
+    fn actuate(&mut self, next: proto::Twist) -> (bool, [f64; 6]) {
+        let mut limited = false;
+        let mut last_qd = [0.0; 6];
+        let (mut linear, mut angular) = (Vector3::zeros(), Vector3::zeros());
+        for step in 0..INNER {
+            // A missing twist stops the arm at once.
+            let twist = if self.stopped {
+                proto::Twist::ZERO
+            } else if step < self.delay_steps {
+                self.applied
+            } else {
+                next
+            };
+            let arm = &mut self.arm;
+            let c = arm.command(Vector3::from(twist.linear), Vector3::from(twist.angular));
+            let (v, w) = arm.camera_twist(&c.qd);
+            linear += v / INNER as f64;
+            angular += w / INNER as f64;
+            arm.integrate(&c.qd, 1e-3);
+            limited |= c.velocity_limited;
+            for (peak, qd) in self.peak.iter_mut().zip(&c.qd) {
+                *peak = peak.max(qd.abs());
+            }
+            last_qd = c.qd.into();
+        }
+        self.applied = next;
+        self.measured = proto::Twist {
+            linear: linear.into(),
+            angular: angular.into(),
+        };
+        self.velocity_limit_hits += u64::from(limited);
+        (limited, last_qd)
+    }
+}
+
+/// What the run keeps of one measurement and its answer: an unanswered one has none, a
+/// refusal the client reported stands as a rejected result.
+fn exchange(
+    id: &str,
+    m: proto::Measurement,
+    answer: &Result<proto::StepResult, ClientError>,
+) -> Exchange {
+    let result = match answer {
+        Ok(r) => Some(r.clone()),
+        Err(ClientError::Timeout(_) | ClientError::Unreachable(_)) => None,
+        Err(e) => Some(proto::StepResult::rejected(
+            id,
+            Some(m.seq),
+            proto::ErrorDetail::new(proto::ErrorCode::Unknown, e.to_string()),
+        )),
+    };
+    Exchange {
+        measurement: m,
+        result,
+    }
+}
+
 pub async fn run(
     client: &Client,
     id: &str,
@@ -151,32 +331,16 @@ pub async fn run(
     timeout: Duration,
 ) -> anyhow::Result<Outcome> {
     let config = scenario.session_config(id)?;
-    let tolerance = config.convergence_tolerance;
     let known_depth = matches!(config.law, proto::LawConfig::KnownDepth);
     let setpoint = config.setpoint.clone().unwrap_or_default();
     if setup == Setup::Configure {
         client.configure(id, &config).await?;
     }
-    let object = scenario.object_in_world();
-    let mut noise = Gaussian::new(scenario.noise.seed, scenario.noise.pixels);
-    let mut arm = Arm {
-        q: scenario.robot.start,
-        hand_eye: scenario.hand_eye.transform(),
-        damping_threshold: scenario.robot.damping_threshold,
-        damping: scenario.robot.damping,
-        position_limit_hits: 0,
-    };
-    let delay_steps = ((scenario.robot.actuation_delay * 1000.0).round() as usize).min(INNER);
+    let mut robot = Robot::new(scenario);
     let frames = (scenario.duration / PERIOD).round() as u64;
     let mut records = Vec::with_capacity(frames as usize);
     let mut exchanges = Vec::with_capacity(frames as usize);
     let started_ns = unix_ns();
-    let (mut timeouts, mut rejected, mut velocity_limit_hits) = (0u64, 0u64, 0u64);
-    let mut peak = [0.0f64; 6];
-    let mut applied = proto::Twist::ZERO;
-    // The arm is at rest before the first frame.
-    let mut measured = proto::Twist::ZERO;
-    let mut stopped = false;
     let mut ticker = tokio::time::interval(Duration::from_secs_f64(PERIOD));
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
     let mut frame_times = Vec::new();
@@ -186,116 +350,27 @@ pub async fn run(
             // When the frame really started, not when it was scheduled: that is the jitter.
             frame_times.push(tokio::time::Instant::now());
         }
-        let pose = arm.camera_pose();
-        let (points, true_depths) = scenario.camera.observe(&pose, &object, &mut noise);
-        let (true_points, _) = scenario
-            .camera
-            .observe(&pose, &object, &mut Gaussian::new(0, 0.0));
-        let measured_velocity = scenario.robot.measured_velocity.then_some(measured);
-        let m = proto::Measurement {
-            seq,
-            points: points.clone(),
-            // The truth, where the point is seen: the known-depth law uses it, the others
-            // never read it, and the service's dashboard plots it beside the estimates.
-            depths: (known_depth || scenario.robot.send_true_depths).then(|| {
-                points
-                    .iter()
-                    .zip(&true_depths)
-                    .map(|(p, z)| p.and(Some(*z)))
-                    .collect()
-            }),
-            velocity: measured_velocity,
-            stamp_ns: None,
-        };
+        let (m, true_points, true_depths) = robot.observe(seq, known_depth);
+        let measured_velocity = m.velocity;
+        let points = m.points.clone();
         let answer = client.step(id, &m, timeout).await;
-        exchanges.push(Exchange {
-            measurement: m,
-            result: match &answer {
-                Ok(r) => Some(r.clone()),
-                Err(ClientError::Timeout(_) | ClientError::Unreachable(_)) => None,
-                Err(e) => Some(proto::StepResult::rejected(
-                    id,
-                    Some(seq),
-                    proto::ErrorDetail::new(proto::ErrorCode::Unknown, e.to_string()),
-                )),
-            },
-        });
-        let (next, status, estimated) = match answer {
-            Ok(r) => {
-                if stopped {
-                    tracing::info!(seq, "twists are back: moving again");
-                    stopped = false;
-                }
-                (r.twist, format!("{:?}", r.status).to_lowercase(), r.depths)
-            }
-            Err(e @ (ClientError::Timeout(_) | ClientError::Unreachable(_))) => {
-                timeouts += 1;
-                if !stopped {
-                    tracing::warn!(seq, error = %e, "no twist: the arm stops");
-                    stopped = true;
-                }
-                (
-                    proto::Twist::ZERO,
-                    "no_twist".to_string(),
-                    vec![None; object.len()],
-                )
-            }
-            Err(e) => {
-                rejected += 1;
-                tracing::warn!(seq, error = %e, "measurement refused: the arm stops");
-                (
-                    proto::Twist::ZERO,
-                    "rejected".to_string(),
-                    vec![None; object.len()],
-                )
-            }
-        };
-        let mut limited = false;
-        let mut last_qd = [0.0; 6];
-        let (mut linear, mut angular) = (Vector3::zeros(), Vector3::zeros());
-        for step in 0..INNER {
-            // The new twist takes over `actuation_delay` after the frame; a missing twist
-            // stops the arm at once.
-            let twist = if stopped {
-                proto::Twist::ZERO
-            } else if step < delay_steps {
-                applied
-            } else {
-                next
-            };
-            let c = arm.command(Vector3::from(twist.linear), Vector3::from(twist.angular));
-            let (v, w) = arm.camera_twist(&c.qd);
-            linear += v / INNER as f64;
-            angular += w / INNER as f64;
-            arm.integrate(&c.qd, 1e-3);
-            limited |= c.velocity_limited;
-            for i in 0..6 {
-                peak[i] = peak[i].max(c.qd[i].abs());
-                last_qd[i] = c.qd[i];
-            }
-        }
-        applied = next;
-        measured = proto::Twist {
-            linear: linear.into(),
-            angular: angular.into(),
-        };
-        velocity_limit_hits += u64::from(limited);
+        exchanges.push(exchange(id, m, &answer));
+        let answer = robot.answer(seq, answer);
+        let (limited, qd) = robot.actuate(answer.twist);
         let errors = image_errors(&points, &setpoint);
-        let rms_px = rms(&errors);
-        let true_rms_px = rms(&image_errors(&true_points, &setpoint));
         records.push(StepRecord {
             t: seq as f64 * PERIOD,
             seq,
+            rms_px: rms(&errors),
+            true_rms_px: rms(&image_errors(&true_points, &setpoint)),
             points,
             errors,
-            rms_px,
-            true_rms_px,
-            estimated_depths: estimated,
+            estimated_depths: answer.depths,
             true_depths,
-            twist: next,
-            status,
-            q: arm.q,
-            qd: last_qd,
+            twist: answer.twist,
+            status: answer.status,
+            q: robot.arm.q,
+            qd,
             velocity_limited: limited,
             measured_velocity,
         });
@@ -303,12 +378,8 @@ pub async fn run(
     let summary = summarise(
         scenario,
         &records,
-        tolerance,
-        peak,
-        velocity_limit_hits,
-        arm.position_limit_hits,
-        timeouts,
-        rejected,
+        config.convergence_tolerance,
+        &robot,
         &frame_times,
     );
     Ok(Outcome {
@@ -342,16 +413,11 @@ fn rms(errors: &[Option<[f64; 2]>]) -> f64 {
         .sqrt()
 }
 
-#[allow(clippy::too_many_arguments)]
 fn summarise(
     scenario: &Scenario,
     records: &[StepRecord],
     tolerance: f64,
-    peak_joint_speed: [f64; 6],
-    velocity_limit_hits: u64,
-    position_limit_hits: u64,
-    timeouts: u64,
-    rejected: u64,
+    robot: &Robot<'_>,
     frame_times: &[tokio::time::Instant],
 ) -> Summary {
     let settled_from = records
@@ -390,11 +456,11 @@ fn summarise(
         final_true_rms_px: last.map_or(f64::NAN, |r| r.true_rms_px),
         final_rms_px: last.map_or(f64::NAN, |r| r.rms_px),
         final_depth_error_percent,
-        peak_joint_speed,
-        velocity_limit_hits,
-        position_limit_hits,
-        timeouts,
-        rejected,
+        peak_joint_speed: robot.peak,
+        velocity_limit_hits: robot.velocity_limit_hits,
+        position_limit_hits: robot.arm.position_limit_hits,
+        timeouts: robot.timeouts,
+        rejected: robot.rejected,
         period_jitter,
     }
 }

@@ -50,7 +50,9 @@ async fn the_cli_over_both_doors() {
             .collect::<Vec<_>>()
     };
     let h = ["--http", http.as_str()];
-    let z = ["--zenoh", zenoh.as_str()];
+    let z = ["--zenoh-connect", zenoh.as_str()];
+    // `--zenoh`, the old name of the flag, still works.
+    let old_z = ["--zenoh", zenoh.as_str()];
 
     let out = servo(with(&h, &["create", "--file", toml.to_str().unwrap()])).await;
     assert!(out.status.success(), "{out:?}");
@@ -70,7 +72,7 @@ async fn the_cli_over_both_doors() {
         "{table}"
     );
 
-    let out = servo(with(&z, &["--json", "show", "cam1"])).await;
+    let out = servo(with(&old_z, &["--json", "show", "cam1"])).await;
     let info: proto::SessionInfo =
         serde_json::from_slice(&out.stdout).expect("show --json is a SessionInfo");
     assert_eq!(info.setpoint.unwrap()[1], [360.0, 205.0]);
@@ -172,15 +174,7 @@ async fn servo_record_then_replay_gives_back_the_twists_and_survives_a_cut_file(
     let dir = std::env::temp_dir().join(format!("servo-cli-rec-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let client = servo_client::Client::http(&http, None).unwrap();
-    let mut config = proto::SessionConfig::new(
-        proto::Camera {
-            fx: 800.0,
-            fy: 800.0,
-            cx: 320.0,
-            cy: 240.0,
-        },
-        4,
-    );
+    let mut config = proto::SessionConfig::new(servo_testkit::camera(), 4);
     config.id = Some("rec".into());
     config.setpoint = Some(box_points(0.0).into_iter().flatten().collect());
     client.create(&config).await.unwrap();
@@ -202,7 +196,9 @@ async fn servo_record_then_replay_gives_back_the_twists_and_survives_a_cut_file(
     };
     let watched = async {
         for _ in 0..250 {
-            if client.state("rec").await.is_ok() && metric(&http, "servo_viewers").await >= 1.0 {
+            if client.state("rec").await.is_ok()
+                && servo_testkit::metric(&http, "servo_viewers").await >= Some(1.0)
+            {
                 return true;
             }
             tokio::time::sleep(Duration::from_millis(20)).await;
@@ -306,22 +302,4 @@ async fn servo_record_then_replay_gives_back_the_twists_and_survives_a_cut_file(
     )));
     service.shutdown().await.unwrap();
     let _ = std::fs::remove_dir_all(&dir);
-}
-
-/// The value of a Prometheus sample in `GET /metrics`, or -1.
-async fn metric(http: &str, name: &str) -> f64 {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    let addr = http.trim_start_matches("http://");
-    let Ok(mut s) = tokio::net::TcpStream::connect(addr).await else {
-        return -1.0;
-    };
-    let req = format!("GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
-    if s.write_all(req.as_bytes()).await.is_err() {
-        return -1.0;
-    }
-    let mut body = String::new();
-    let _ = s.read_to_string(&mut body).await;
-    body.lines()
-        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
-        .unwrap_or(-1.0)
 }

@@ -18,15 +18,7 @@ async fn service(http_port: u16, zenoh_port: u16, store: Option<std::path::PathB
 }
 
 fn config(id: &str) -> proto::SessionConfig {
-    let mut c = proto::SessionConfig::new(
-        proto::Camera {
-            fx: 800.0,
-            fy: 800.0,
-            cx: 320.0,
-            cy: 240.0,
-        },
-        4,
-    );
+    let mut c = proto::SessionConfig::new(servo_testkit::camera(), 4);
     c.id = Some(id.into());
     c.setpoint = Some(square(0.0));
     c
@@ -66,10 +58,7 @@ async fn exercise(client: &Client, id: &str) {
             .iter()
             .any(|s| s.id == id)
     );
-    let mut stream = client
-        .subscribe(id, Duration::from_millis(20))
-        .await
-        .unwrap();
+    let mut stream = client.subscribe(id).await.unwrap();
     let first = client.step(id, &m(0, 6.0), T).await.unwrap();
     assert_eq!(first.status, StepStatus::Tracking);
     assert!(first.twist.linear.iter().any(|v| *v != 0.0));
@@ -192,10 +181,7 @@ async fn a_service_restart_in_the_middle_of_a_stream() {
         .unwrap();
     let http = Client::http(&format!("http://127.0.0.1:{hp}"), None).unwrap();
     zenoh.create(&config("r")).await.unwrap();
-    let mut stream = zenoh
-        .subscribe("r", Duration::from_millis(20))
-        .await
-        .unwrap();
+    let mut stream = zenoh.subscribe("r").await.unwrap();
     zenoh.step("r", &m(0, 6.0), T).await.unwrap();
     assert_eq!(
         tokio::time::timeout(T, stream.next())
@@ -270,12 +256,7 @@ async fn the_documented_examples_run_as_written() {
         [340.0, 280.0],
         [300.0, 280.0],
     ];
-    let camera = proto::Camera {
-        fx: 800.0,
-        fy: 800.0,
-        cx: 320.0,
-        cy: 240.0,
-    };
+    let camera = servo_testkit::camera();
 
     let client = Client::zenoh(&ZenohOptions::connect(format!("tcp/127.0.0.1:{zp}")))
         .await

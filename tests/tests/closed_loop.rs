@@ -51,10 +51,11 @@ fn noisy(name: &str, dir: &std::path::Path) -> String {
 fn every_law_converges_through_the_real_service_over_zenoh_and_http() {
     let server = server(free_port(), free_port(), None);
     let dir = temp_dir("closed-loop");
+    // `--connect`, the old name of the flag, still works.
     let zenoh = ["--connect", server.zenoh.as_str()];
     let http = ["--http", server.http.as_str()];
     // Compact measurements carry the known depths and the measured velocity too.
-    let compact = ["--connect", server.zenoh.as_str(), "--compact"];
+    let compact = ["--zenoh-connect", server.zenoh.as_str(), "--compact"];
     let paper_noisy = noisy("paper-fig2", &dir);
     let known_noisy = noisy("known-depth", &dir);
     let runs: Vec<(&str, &[&str], &str)> = vec![

@@ -192,7 +192,7 @@ async fn sessions_have_one_owner_and_are_taken_over_when_it_is_killed() {
                 &[
                     "--scenario",
                     "paper-fig2",
-                    "--connect",
+                    "--zenoh-connect",
                     &connect,
                     "--session",
                     id,
@@ -294,6 +294,8 @@ async fn sessions_have_one_owner_and_are_taken_over_when_it_is_killed() {
         .await,
         "the sessions were taken over"
     );
+    // Half a second more of twists (six steps of each robot) for the checks below, which
+    // are of what was sent in that window: a fixed one is the claim.
     tokio::time::sleep(Duration::from_millis(500)).await;
     let log_now = seen(&log);
     let survivor_http: BTreeMap<&str, String> = [
@@ -352,6 +354,8 @@ async fn sessions_have_one_owner_and_are_taken_over_when_it_is_killed() {
     let back_at = Instant::now();
     let back = nodes[0].start("pc-1", &others(0));
     servers[0] = Some(back);
+    // Two seconds with it back (its start, its store read, a replication round, 25 steps of
+    // each robot): what it would take back, it would have by then. The window is the claim.
     tokio::time::sleep(Duration::from_secs(2)).await;
     let log_now = seen(&log);
     for id in &ids {

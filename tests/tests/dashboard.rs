@@ -55,7 +55,7 @@ fn the_dashboard_shows_a_servo_loop_live_and_its_buttons_act() {
     let args = [
         "--scenario",
         "observer",
-        "--connect",
+        "--zenoh-connect",
         &server.zenoh,
         "--session",
         "arm1",
@@ -238,15 +238,7 @@ fn with_a_token_the_dashboard_shows_nothing_until_it_is_given_and_a_viewer_only_
     );
     let rt = runtime();
     let rest = servo_client::Client::http(&server.http, Some("s3cret".into())).unwrap();
-    let mut config = proto::SessionConfig::new(
-        proto::Camera {
-            fx: 800.0,
-            fy: 800.0,
-            cx: 320.0,
-            cy: 240.0,
-        },
-        4,
-    );
+    let mut config = proto::SessionConfig::new(servo_testkit::camera(), 4);
     config.id = Some("hidden-arm".into());
     rt.block_on(rest.create(&config)).unwrap();
 

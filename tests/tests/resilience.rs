@@ -35,7 +35,7 @@ async fn a_restart_and_a_burst_of_garbage_during_servoing_are_survived() {
         &[
             "--scenario",
             "paper-fig2",
-            "--connect",
+            "--zenoh-connect",
             &zenoh_endpoint,
             "--session",
             "arm",
@@ -149,7 +149,7 @@ async fn a_robot_that_disappears_leaves_a_stale_session_that_resumes() {
         &[
             "--scenario",
             "paper-fig2",
-            "--connect",
+            "--zenoh-connect",
             &server.zenoh,
             "--session",
             "arm2",
@@ -158,9 +158,10 @@ async fn a_robot_that_disappears_leaves_a_stale_session_that_resumes() {
         ],
         &dir.join("a"),
     );
+    // Long enough for the estimates to have moved away from their initial values.
     assert!(
         eventually(Duration::from_secs(30), async || steps(&http, "arm2").await
-            >= 5)
+            >= 25)
         .await
     );
     assert_eq!(http.state("arm2").await.unwrap().liveness, Liveness::Active);
@@ -176,15 +177,18 @@ async fn a_robot_that_disappears_leaves_a_stale_session_that_resumes() {
         .await,
         "the session went stale"
     );
-    // A new robot takes the session over and converges.
+    let stale = http.state("arm2").await.unwrap();
+    // A new robot attaches to the session as it is, and servos it to the goal: the same
+    // session (its steps go on counting), with the estimates the first robot left.
     let again = servo_e2e::robot(
         &[
             "--scenario",
             "paper-fig2",
-            "--connect",
+            "--zenoh-connect",
             &server.zenoh,
             "--session",
             "arm2",
+            "--attach",
             "--fast",
         ],
         &dir.join("b"),
@@ -196,6 +200,40 @@ async fn a_robot_that_disappears_leaves_a_stale_session_that_resumes() {
             .success()
     );
     assert_eq!(summary(&dir.join("b"), "paper-fig2")["converged"], true);
+    let after = http.state("arm2").await.unwrap();
+    let log = records(&dir.join("b"), "paper-fig2");
+    let stepped = log
+        .iter()
+        .filter(|r| r["status"] != "rejected" && r["status"] != "no_twist")
+        .count() as u64;
+    assert_eq!(
+        after.steps,
+        stale.steps + stepped,
+        "the session went on, it was not made anew"
+    );
+    assert_eq!(after.config, stale.config);
+    // Its first step started from the estimates the first robot left, not from the
+    // configuration's initial depths.
+    let first: Vec<f64> = log[0]["estimated_depths"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d.as_f64().unwrap())
+        .collect();
+    let left: Vec<f64> = stale.depths.iter().map(|d| d.unwrap()).collect();
+    let initial = match &stale.config.law {
+        proto::LawConfig::Adaptive(a) => a
+            .initial_depths
+            .clone()
+            .unwrap_or_else(|| vec![a.initial_depth; left.len()]),
+        other => panic!("paper-fig2 runs the paper's law: {other:?}"),
+    };
+    let distance =
+        |a: &[f64], b: &[f64]| -> f64 { a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum::<f64>() };
+    assert!(
+        distance(&first, &left) < 0.25 * distance(&left, &initial),
+        "resumed from the estimates left: {first:?} against {left:?} (initial {initial:?})"
+    );
     drop(server);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -21,15 +21,6 @@ const VIEWER_TOKEN: &str = "view-token-1";
 /// A twist nobody but an intruder sends: its `seq`.
 const FORGED_SEQ: u64 = 999_999;
 
-fn camera() -> proto::Camera {
-    proto::Camera {
-        fx: 800.0,
-        fy: 800.0,
-        cx: 320.0,
-        cy: 240.0,
-    }
-}
-
 /// Four points of a square seen from 0.5 m, shifted by `shift` m.
 fn scene(shift: f64) -> Vec<[f64; 2]> {
     [(-0.05, -0.05), (0.05, -0.05), (0.05, 0.05), (-0.05, 0.05)]
@@ -275,10 +266,7 @@ async fn over_zenoh_nobody_without_a_role_gets_anything_through_and_a_robot_only
         .unwrap()
         .declare_robot("a")
         .unwrap();
-    let mut twists_a = robot_a
-        .subscribe("a", Duration::from_millis(50))
-        .await
-        .unwrap();
+    let mut twists_a = robot_a.subscribe("a").await.unwrap();
     let first = robot_a
         .step("a", &measurement(1), Duration::from_secs(5))
         .await
@@ -331,10 +319,7 @@ async fn over_zenoh_nobody_without_a_role_gets_anything_through_and_a_robot_only
     let robot_b = Client::zenoh(&options(&endpoint, Some(("arm-b", "b-pw")), "client"))
         .await
         .unwrap();
-    let mut twists_b = robot_b
-        .subscribe("b", Duration::from_millis(50))
-        .await
-        .unwrap();
+    let mut twists_b = robot_b.subscribe("b").await.unwrap();
     robot_b
         .step("b", &measurement(1), Duration::from_secs(5))
         .await
@@ -683,10 +668,7 @@ async fn without_access_control_the_client_still_refuses_twists_no_trusted_servi
     trusting.services = vec![SERVICE.into()];
     let robot = Client::zenoh(&trusting).await.unwrap();
     robot.create(&config("a")).await.unwrap();
-    let mut twists = robot
-        .subscribe("a", Duration::from_millis(50))
-        .await
-        .unwrap();
+    let mut twists = robot.subscribe("a").await.unwrap();
     let intruder = Client::zenoh(&options(&server.zenoh, None, "client"))
         .await
         .unwrap();

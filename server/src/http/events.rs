@@ -40,14 +40,14 @@ struct Open(Arc<Engine>);
 
 impl Open {
     fn new(engine: &Arc<Engine>) -> Self {
-        engine.metrics.viewer_opened();
+        engine.metrics().viewer_opened();
         Self(engine.clone())
     }
 }
 
 impl Drop for Open {
     fn drop(&mut self) {
-        self.0.metrics.viewer_closed();
+        self.0.metrics().viewer_closed();
     }
 }
 
@@ -143,7 +143,7 @@ async fn next_event(mut v: Viewer) -> Option<(Result<Event, Infallible>, Viewer)
             }
         },
         Next::Lagged { skipped } => {
-            v.open.0.metrics.count_viewer_skipped(skipped);
+            v.open.0.metrics().count_viewer_skipped(skipped);
             event("lagged", &proto::Lagged { skipped })
         }
         Next::Closed => return None,

@@ -1,5 +1,7 @@
 //! The HTTP door (axum): JSON routes under `/v1`, `/healthz`, `/metrics`, and the OpenAPI
-//! document generated from the types. A thin adapter: every route is one engine call.
+//! document generated from the types. A thin adapter: every route is one engine call, and
+//! answers its own request and nothing more (a step's twist reaches the other doors and
+//! watchers through the engine's outbox).
 //! `events` has the live streams, `dashboard` the page at `/` that shows them.
 //!
 //! Errors are `{"error": {"code", "message"}}` with the same [`ErrorCode`] the zenoh door
@@ -13,7 +15,7 @@
 use std::sync::Arc;
 
 use axum::body::Bytes;
-use axum::extract::rejection::QueryRejection;
+use axum::extract::rejection::{BytesRejection, QueryRejection};
 use axum::extract::{DefaultBodyLimit, FromRequest, FromRequestParts, Path, Request, State};
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::middleware::{self, Next};
@@ -26,10 +28,15 @@ use proto::{
 };
 use utoipa::OpenApi;
 
+use crate::cluster::OtherServices;
 use crate::engine::Engine;
 use crate::error::ServiceError;
+use crate::log_gate::LogGate;
+use crate::metrics::Gauges;
 use crate::payload::{self, Payload};
-use crate::security::Secret;
+use crate::security::audit::REFUSED;
+use crate::settings::secret::Secret;
+use proto::compact::Reply;
 
 mod dashboard;
 mod events;
@@ -41,7 +48,7 @@ pub struct HttpState {
     /// Who may use the `/v1` routes.
     pub tokens: Arc<Tokens>,
     /// The other services on the zenoh network, whose sessions the list includes.
-    pub remote: Option<Arc<crate::zenoh_transport::Remote>>,
+    pub others: Option<Arc<dyn OtherServices>>,
 }
 
 /// The bearer tokens and the role each gives. With no operator token every request is the
@@ -118,26 +125,35 @@ impl<T: Payload, S: Send + Sync> FromRequest<S> for ApiJson<T> {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
-        let is_json = req
-            .headers()
-            .get(header::CONTENT_TYPE)
-            .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.split(';').next())
-            .is_some_and(|mime| mime.trim().eq_ignore_ascii_case("application/json"));
-        if !is_json {
-            let mut e = ApiError::new(ErrorCode::BadJson, "the body must be application/json");
-            e.0 = StatusCode::UNSUPPORTED_MEDIA_TYPE;
-            return Err(e);
-        }
-        let bytes = Bytes::from_request(req, state).await.map_err(|r| {
-            if r.status() == StatusCode::PAYLOAD_TOO_LARGE {
-                ApiError::new(ErrorCode::TooLarge, r.body_text())
-            } else {
-                ApiError::new(ErrorCode::BadJson, r.body_text())
-            }
-        })?;
-        Ok(Self(payload::decode(&bytes)?))
+        let headers = req.headers().clone();
+        let bytes = Bytes::from_request(req, state).await;
+        json_body(&headers, bytes).map(Self)
     }
+}
+
+/// A body that says it is JSON (415 otherwise), read by [`payload::decode`].
+fn json_body<T: Payload>(
+    headers: &HeaderMap,
+    bytes: Result<Bytes, BytesRejection>,
+) -> Result<T, ApiError> {
+    let is_json = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.split(';').next())
+        .is_some_and(|mime| mime.trim().eq_ignore_ascii_case("application/json"));
+    if !is_json {
+        let mut e = ApiError::new(ErrorCode::BadJson, "the body must be application/json");
+        e.0 = StatusCode::UNSUPPORTED_MEDIA_TYPE;
+        return Err(e);
+    }
+    let bytes = bytes.map_err(|r| {
+        if r.status() == StatusCode::PAYLOAD_TOO_LARGE {
+            ApiError::new(ErrorCode::TooLarge, r.body_text())
+        } else {
+            ApiError::new(ErrorCode::BadJson, r.body_text())
+        }
+    })?;
+    Ok(payload::decode(&bytes)?)
 }
 
 /// `axum::extract::Query` with errors in our shape.
@@ -241,10 +257,10 @@ async fn require_token(
     let given = headers
         .get(header::AUTHORIZATION)
         .and_then(|v| v.as_bytes().strip_prefix(b"Bearer "));
-    let metrics = &state.engine.metrics;
+    let metrics = state.engine.metrics();
     let Some(role) = state.tokens.role(given) else {
         metrics.count_unauthorized();
-        if crate::security::once_a_second(&UNAUTHORIZED_LOGGED) {
+        if UNAUTHORIZED_LOGGED.admit() {
             tracing::warn!(method = %request.method(), path = %request.uri().path(), token = given.is_some(), "HTTP request refused: no valid token");
         }
         return ApiError::new(ErrorCode::Unauthorized, "a valid bearer token is required")
@@ -252,7 +268,7 @@ async fn require_token(
     };
     if role == Role::Viewer && request.method() != axum::http::Method::GET {
         metrics.count_forbidden();
-        if crate::security::once_a_second(&FORBIDDEN_LOGGED) {
+        if FORBIDDEN_LOGGED.admit() {
             tracing::warn!(method = %request.method(), path = %request.uri().path(), "HTTP request refused: a viewer's token");
         }
         return ApiError::new(
@@ -265,8 +281,8 @@ async fn require_token(
     next.run(request).await
 }
 
-static UNAUTHORIZED_LOGGED: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-static FORBIDDEN_LOGGED: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+static UNAUTHORIZED_LOGGED: LogGate = LogGate::per_second();
+static FORBIDDEN_LOGGED: LogGate = LogGate::per_second();
 
 /// What the request's token may do: the dashboard asks, to offer only what works.
 #[utoipa::path(get, path = "/v1/access", responses((status = 200, body = Access)))]
@@ -288,8 +304,8 @@ async fn create_session(
 #[utoipa::path(get, path = "/v1/sessions", responses((status = 200, body = SessionList)))]
 async fn list_sessions(State(s): State<HttpState>) -> Json<SessionList> {
     let mut sessions = s.engine.list();
-    if let Some(remote) = &s.remote {
-        match remote.sessions(REMOTE_LIST_TIMEOUT).await {
+    if let Some(others) = &s.others {
+        match others.sessions(REMOTE_LIST_TIMEOUT).await {
             Ok(others) => sessions.extend(others),
             Err(e) => tracing::warn!(error = %e, "the other services' sessions not listed"),
         }
@@ -310,18 +326,24 @@ async fn get_session(
     Ok(Json(s.engine.info(&id)?))
 }
 
-/// Creates the session or replaces its configuration (and state).
+/// Replaces the session's configuration (and state), 200; or creates it, 201.
 #[utoipa::path(put, path = "/v1/sessions/{id}", params(("id" = String, Path)), request_body = SessionConfig,
-    responses((status = 200, body = SessionInfo), (status = 422, body = ErrorBody)))]
+    responses((status = 200, body = SessionInfo), (status = 201, body = SessionInfo), (status = 422, body = ErrorBody)))]
 async fn configure_session(
     State(s): State<HttpState>,
     Path(id): Path<String>,
     ApiJson(config): ApiJson<SessionConfig>,
-) -> Result<Json<SessionInfo>, ApiError> {
+) -> Result<(StatusCode, Json<SessionInfo>), ApiError> {
     if !proto::keys::valid_session_id(&id) {
         return Err(ServiceError::InvalidId(id).into());
     }
-    Ok(Json(s.engine.configure(&id, config)?))
+    let (info, created) = s.engine.configure(&id, config)?;
+    let status = if created {
+        StatusCode::CREATED
+    } else {
+        StatusCode::OK
+    };
+    Ok((status, Json(info)))
 }
 
 #[utoipa::path(delete, path = "/v1/sessions/{id}", params(("id" = String, Path)),
@@ -345,17 +367,22 @@ async fn put_setpoint(
     Ok(StatusCode::NO_CONTENT)
 }
 
-/// One measurement in, the step's result out.
+/// One measurement in, the step's result out. A body that cannot be read is refused here
+/// and, for a session this service has, on its twist key too (a zero twist), as any refusal.
 #[utoipa::path(post, path = "/v1/sessions/{id}/measurements", params(("id" = String, Path)), request_body = Measurement,
     responses((status = 200, body = StepResult), (status = 404, body = ErrorBody), (status = 422, body = ErrorBody)))]
 async fn post_measurement(
     State(s): State<HttpState>,
     Path(id): Path<String>,
-    ApiJson(m): ApiJson<Measurement>,
+    headers: HeaderMap,
+    body: Result<Bytes, BytesRejection>,
 ) -> Result<Json<StepResult>, ApiError> {
-    let result = s.engine.step(&id, &m)?;
-    s.engine.announce(&id, &result, m.stamp_ns);
-    Ok(Json(result))
+    let seq = body.as_ref().ok().and_then(|b| payload::seq_of(b));
+    let m = json_body::<Measurement>(&headers, body).inspect_err(|e| {
+        s.engine
+            .refuse_unread(&id, seq, e.1.error.clone(), Reply::Json);
+    })?;
+    Ok(Json(s.engine.step(&id, &m)?))
 }
 
 /// Back to the initial depth estimates; the set-point is kept.
@@ -394,7 +421,11 @@ async fn healthz(State(s): State<HttpState>) -> Json<proto::Health> {
 async fn metrics(State(s): State<HttpState>) -> impl IntoResponse {
     (
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
-        s.engine.render_metrics(),
+        s.engine.metrics().render(&Gauges {
+            zenoh_refused_logins: REFUSED.logins(),
+            zenoh_denied: REFUSED.denied(),
+            ..s.engine.gauges()
+        }),
     )
 }
 

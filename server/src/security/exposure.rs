@@ -96,7 +96,6 @@ fn on_this_host(endpoint: &str) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::settings::ZenohSettings;
 
     #[test]
     fn loopback_and_unix_sockets_stay_on_the_host() {
@@ -118,78 +117,5 @@ mod tests {
         ] {
             assert!(!on_this_host(e), "{e}");
         }
-    }
-
-    #[test]
-    fn a_door_beyond_loopback_needs_authentication_or_an_explicit_yes() {
-        let defaults = Settings::default();
-        let config = defaults.zenoh.to_config().unwrap();
-        check(&defaults, Some(&config)).expect("the defaults are loopback only");
-
-        let mut wide_http = Settings::default();
-        wide_http.http.listen = "0.0.0.0:8700".parse().unwrap();
-        let why = check(&wide_http, None).unwrap_err().to_string();
-        assert!(
-            why.contains("0.0.0.0:8700") && why.contains("--token"),
-            "{why}"
-        );
-        wide_http.http.token = Some("t".into());
-        check(&wide_http, None).expect("a token guards it");
-
-        let wide = ZenohSettings {
-            listen: vec!["tcp/0.0.0.0:7447".into()],
-            ..ZenohSettings::default()
-        };
-        let config = wide.to_config().unwrap();
-        let why = check(&defaults, Some(&config)).unwrap_err().to_string();
-        assert!(
-            why.contains("tcp/0.0.0.0:7447") && why.contains("users_file"),
-            "{why}"
-        );
-        let outward = ZenohSettings {
-            connect: vec!["tcp/10.0.0.2:7447".into()],
-            ..ZenohSettings::default()
-        };
-        let why = check(&defaults, Some(&outward.to_config().unwrap())).unwrap_err();
-        assert!(why.to_string().contains("connect to"), "{why}");
-
-        let mut allowed = Settings::default();
-        allowed.security.allow_unauthenticated = true;
-        allowed.http.listen = "0.0.0.0:8700".parse().unwrap();
-        check(&allowed, Some(&config)).expect("told explicitly");
-
-        let mut viewer_only = Settings::default();
-        viewer_only.http.viewer_token = Some("v".into());
-        assert!(check(&viewer_only, None).is_err());
-    }
-
-    #[test]
-    fn a_users_file_is_authentication() {
-        let file = std::env::temp_dir().join(format!("servo-users-{}.txt", std::process::id()));
-        std::fs::write(&file, "arm1:pw\n").unwrap();
-        let mut zenoh = ZenohSettings {
-            listen: vec!["tcp/0.0.0.0:7447".into()],
-            ..ZenohSettings::default()
-        };
-        zenoh.auth.users_file = Some(file.clone());
-        let config = zenoh.to_config().unwrap();
-        // A peer it connects to could not be told apart without a certificate.
-        let mut outward = zenoh.clone();
-        outward.connect = vec!["tcp/10.0.0.6:7447".into()];
-        let why = outward.to_config().unwrap_err().to_string();
-        assert!(
-            why.contains("tcp/10.0.0.6:7447") && why.contains("tls/"),
-            "{why}"
-        );
-        outward.connect = vec!["tls/10.0.0.6:7447".into()];
-        outward.to_config().expect("over TLS it can");
-        let _ = std::fs::remove_file(&file);
-        check(&Settings::default(), Some(&config)).expect("peers must log in");
-        assert_eq!(
-            config
-                .get_json("access_control/default_permission")
-                .unwrap(),
-            "\"deny\""
-        );
     }
 }

@@ -23,7 +23,9 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::ConsolidationMode;
 use zenoh::sample::{Locality, Sample, SampleKind};
 
-use crate::cluster::Cluster;
+use futures_util::future::BoxFuture;
+
+use crate::cluster::{Cluster, OtherServices};
 use crate::engine::Engine;
 use crate::settings::{ClusterSettings, ZenohSettings};
 
@@ -370,7 +372,7 @@ async fn send(
         .congestion_control(congestion)
         .await;
     match sent {
-        Ok(()) => engine.metrics.count_replicas_sent(count),
+        Ok(()) => engine.metrics().count_replicas_sent(count),
         Err(e) => tracing::warn!(error = %e, replicas = count, "replication not sent"),
     }
 }
@@ -492,32 +494,33 @@ pub(super) async fn answer_replicas(
 
 /// The other services' session lists, for a list from this service's HTTP door that
 /// covers them all.
-pub struct Remote {
+pub(super) struct Remote {
     pub(super) session: zenoh::Session,
     pub(super) prefix: String,
 }
 
-impl Remote {
-    /// The sessions the other live services serve (each at most `timeout` away).
-    pub async fn sessions(&self, timeout: Duration) -> anyhow::Result<Vec<SessionSummary>> {
-        let replies = self
-            .session
-            .get(keys::sessions(&self.prefix))
-            .consolidation(ConsolidationMode::None)
-            .allowed_destination(Locality::Remote)
-            .timeout(timeout)
-            .await
-            .map_err(z)?;
-        let mut all = Vec::new();
-        while let Ok(reply) = replies.recv_async().await {
-            let Ok(sample) = reply.result() else {
-                continue;
-            };
-            match serde_json::from_slice::<proto::SessionList>(&sample.payload().to_bytes()) {
-                Ok(list) => all.extend(list.sessions),
-                Err(e) => tracing::warn!(error = %e, "an unreadable session list: skipped"),
+impl OtherServices for Remote {
+    fn sessions(&self, timeout: Duration) -> BoxFuture<'_, anyhow::Result<Vec<SessionSummary>>> {
+        Box::pin(async move {
+            let replies = self
+                .session
+                .get(keys::sessions(&self.prefix))
+                .consolidation(ConsolidationMode::None)
+                .allowed_destination(Locality::Remote)
+                .timeout(timeout)
+                .await
+                .map_err(z)?;
+            let mut all = Vec::new();
+            while let Ok(reply) = replies.recv_async().await {
+                let Ok(sample) = reply.result() else {
+                    continue;
+                };
+                match serde_json::from_slice::<proto::SessionList>(&sample.payload().to_bytes()) {
+                    Ok(list) => all.extend(list.sessions),
+                    Err(e) => tracing::warn!(error = %e, "an unreadable session list: skipped"),
+                }
             }
-        }
-        Ok(all)
+            Ok(all)
+        })
     }
 }

@@ -1,9 +1,10 @@
 //! The zenoh door: a thin adapter between the key space of `proto::keys` and the engine.
 //!
-//! - `publisher`: step results out on `<prefix>/sessions/<id>/twist`: its own steps at
-//!   once, and those the engine's events announce (steps through HTTP), so that `servo
-//!   watch` over zenoh sees a robot that uses HTTP; and the per-session key declarations.
+//! - [`config`]: how the service joins zenoh (its settings as a zenoh configuration).
 //! - `subscribers`: measurements, set-points and robots' liveliness tokens in.
+//! - `twists`: results out on `<prefix>/sessions/<id>/twist`; the door as the follower of
+//!   the engine's outbox, so that every step goes out there, whichever door it came in by.
+//! - `session_keys`: the keys declared per session, and their lifecycle.
 //! - `queryables`: `get` on the session list and on each session's state, config,
 //!   set-point, history, delete and reset.
 //! - `ros2`: sessions that are ROS 2 nodes on rmw_zenoh's keys: twists out as
@@ -11,16 +12,17 @@
 //! - `cluster`: the other services on the prefix: who serves which session, replicas,
 //!   takeover ([`crate::cluster`] has the decisions).
 //!
-//! A liveliness token `<prefix>/service` announces the service. How the door joins zenoh
-//! is [`crate::settings::ZenohSettings`]. The door speaks only for the sessions this service
-//! serves, and for a session nobody serves only when placement gives it here: a service
-//! never answers for another's session.
+//! A liveliness token `<prefix>/service` announces the service. The door speaks only for
+//! the sessions this service serves, and for a session nobody serves only when placement
+//! gives it here: a service never answers for another's session.
 
 mod cluster;
-mod publisher;
+pub mod config;
 mod queryables;
 mod ros2;
+mod session_keys;
 mod subscribers;
+mod twists;
 
 use std::sync::Arc;
 
@@ -28,8 +30,10 @@ use proto::keys;
 
 use crate::engine::Engine;
 use crate::settings::ZenohSettings;
-pub use cluster::{Joined, Remote, join};
-use publisher::Twists;
+pub use cluster::{Joined, join};
+use ros2::Ros2Nodes;
+use session_keys::SessionKeys;
+use twists::{DoorFollower, Twists};
 
 /// Whether the door speaks for session `id`: this service has it, or nobody serves it and
 /// placement gives it here (or there is no other service to ask).
@@ -49,7 +53,7 @@ pub struct ZenohDoor {
 
 impl ZenohDoor {
     /// Declares everything the door serves on the zenoh session `joined` opened, for
-    /// `engine`, which joins the cluster `joined` learnt.
+    /// `engine` (made in the cluster `joined` learnt), and follows the engine's outbox.
     pub async fn start(
         engine: Arc<Engine>,
         settings: &ZenohSettings,
@@ -62,21 +66,31 @@ impl ZenohDoor {
             heard,
             replicate_interval,
         } = joined;
-        engine.join(cluster.clone());
         let prefix = settings.prefix.as_str();
         let z = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
+        let metrics = engine.metrics().clone();
         let ownership = cluster::Ownership::new(engine.clone(), session.clone(), prefix.into());
         let (claims, claimed) = tokio::sync::mpsc::unbounded_channel();
-        let (twists, key_changes) = Twists::new(
-            engine.clone(),
+        let (session_keys, key_changes) = SessionKeys::new(
             session.clone(),
             prefix.into(),
             settings.express,
-            cluster.me(),
-            claims.clone(),
+            metrics.clone(),
         );
+        let nodes = Arc::new(Ros2Nodes::new(session.clone(), settings.express, metrics));
+        let twists = Arc::new(Twists::new(
+            session.clone(),
+            prefix.into(),
+            settings.express,
+            session_keys.clone(),
+            cluster.me(),
+        ));
         let mut tasks = vec![
-            tokio::spawn(twists.clone().maintain_keys(key_changes)),
+            tokio::spawn(
+                session_keys
+                    .clone()
+                    .maintain(key_changes, nodes.clone(), engine.clone()),
+            ),
             tokio::spawn(ownership.maintain(claimed)),
             tokio::spawn(cluster::follow(engine.clone(), heard)),
             tokio::spawn(cluster::replicate(
@@ -87,28 +101,25 @@ impl ZenohDoor {
             )),
         ];
         tasks.push(tokio::spawn({
-            let twists = twists.clone();
+            let (keys, engine) = (session_keys.clone(), engine.clone());
             async move {
                 let mut tick = tokio::time::interval(std::time::Duration::from_secs(1));
                 loop {
                     tick.tick().await;
-                    twists.forget_unheard();
+                    keys.forget_unheard(&engine);
                 }
             }
         }));
-        // The sessions restored before the door opened are served from here on.
-        for summary in engine.list() {
-            let _ = claims.send(cluster::Claim::Serve(summary.id));
-        }
-        if let Some(events) = engine.events() {
-            tasks.push(tokio::spawn(twists.clone().follow(events)));
-        }
-        // Sessions restored before the door opened; one created meanwhile is also in the
-        // events, and following a session twice changes nothing.
-        for id in engine.ros2_nodes() {
-            twists.follow_node(id);
-        }
-        let mut declared = subscribers::declare(&session, &engine, &twists, prefix)
+        // Before anything is heard: every outcome from here on goes out. The sessions
+        // restored before the door opened are told to it as configured: served from here,
+        // and ROS 2 nodes where they are.
+        engine.follow(Arc::new(DoorFollower {
+            twists: twists.clone(),
+            nodes,
+            keys: session_keys.clone(),
+            claims,
+        }));
+        let mut declared = subscribers::declare(&session, &engine, &twists, &session_keys, prefix)
             .await
             .map_err(z)?;
         declared.extend(joined_declared);
@@ -143,11 +154,11 @@ impl ZenohDoor {
     }
 
     /// What the HTTP door asks the other services (their session lists).
-    pub fn remote(&self, prefix: &str) -> Remote {
-        Remote {
+    pub fn others(&self) -> Arc<dyn crate::cluster::OtherServices> {
+        Arc::new(cluster::Remote {
             session: self.session.clone(),
-            prefix: prefix.into(),
-        }
+            prefix: self.prefix.clone(),
+        })
     }
 
     /// Closes the zenoh session (bounded in time).

@@ -42,7 +42,10 @@ fn payload_of(query: &Query) -> Result<Option<Vec<u8>>, ServiceError> {
         return Ok(None);
     };
     if p.len() > payload::MAX_ZENOH_PAYLOAD {
-        return Err(ServiceError::TooLarge(p.len()));
+        return Err(ServiceError::TooLarge {
+            size: p.len(),
+            max: payload::MAX_ZENOH_PAYLOAD,
+        });
     }
     Ok(Some(p.to_bytes().into_owned()).filter(|p| !p.is_empty()))
 }
@@ -58,7 +61,9 @@ async fn answer(engine: &Engine, id: &str, what: SessionQuery, query: &Query) {
         SessionQuery::Config => match payload {
             None => reply(query, engine.info(id)).await,
             Some(bytes) => {
-                let outcome = payload::decode(&bytes).and_then(|c| engine.configure(id, c));
+                let outcome = payload::decode(&bytes)
+                    .and_then(|c| engine.configure(id, c))
+                    .map(|(info, _created)| info);
                 reply(query, outcome).await
             }
         },

@@ -14,23 +14,24 @@
 //! sample that is not one is refused like any measurement (a zero twist out), counted, and
 //! logged at most once a second.
 
+use std::sync::Arc;
 use std::sync::atomic::{AtomicI64, AtomicU64, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex, Weak};
-use std::time::{Duration, Instant, SystemTime};
+use std::time::SystemTime;
 
 use dashmap::DashMap;
 use proto::compact::Reply;
 use proto::ros2::graph::{self, Endpoint, NodeId, Qos, Reliability};
 use proto::ros2::{Attachment, PolygonStamped, Time, cdr};
-use proto::{ErrorCode, ErrorDetail, Measurement, Ros2Config, StepResult, Twist};
+use proto::{ErrorCode, ErrorDetail, Measurement, Ros2Config, Twist};
 use zenoh::Wait;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Sample;
 
-use super::publisher::Twists;
 use crate::engine::Engine;
+use crate::log_gate::LogGate;
+use crate::metrics::Metrics;
 
 /// A twist is a command: only the latest matters.
 const TWIST_QOS: Qos = Qos {
@@ -44,9 +45,6 @@ const FEATURES_QOS: Qos = Qos {
     depth: 1,
 };
 
-/// Refusals closer together than this are one burst, logged once.
-const BURST: Duration = Duration::from_secs(1);
-
 /// The ROS 2 nodes of the door's sessions.
 pub(super) struct Ros2Nodes {
     session: zenoh::Session,
@@ -59,25 +57,24 @@ pub(super) struct Ros2Nodes {
     /// `nodes.len()`, read without a lock: most services have no node, and a step of theirs
     /// should not look for one.
     count: AtomicUsize,
-    refusal_log: BurstGate,
+    refusals: Arc<Refusals>,
 }
 
-/// Lets one event through per burst: the first, then none until [`BURST`] has passed since
-/// the last one let through.
-#[derive(Default)]
-struct BurstGate(Mutex<Option<Instant>>);
+/// Refusals on features topics: counted, and logged at most once a second.
+struct Refusals {
+    metrics: Arc<Metrics>,
+    gate: LogGate,
+}
 
-impl BurstGate {
-    fn admit(&self, now: Instant) -> bool {
-        let mut last = self
-            .0
-            .lock()
-            .unwrap_or_else(|poisoned| poisoned.into_inner());
-        let admitted = last.is_none_or(|t| now.saturating_duration_since(t) >= BURST);
-        if admitted {
-            *last = Some(now);
+impl Refusals {
+    fn refused(&self, id: &str, error: &ErrorDetail) {
+        let count = self.metrics.count_ros2_refused();
+        if self.gate.admit() {
+            tracing::warn!(
+                session = %id, refused_so_far = count, error = %error.message,
+                "ROS 2 features sample refused (further refusals within 1 s are only counted)"
+            );
         }
-        admitted
     }
 }
 
@@ -98,7 +95,7 @@ fn now_nanos() -> i64 {
 }
 
 impl Ros2Nodes {
-    pub(super) fn new(session: zenoh::Session, express: bool) -> Self {
+    pub(super) fn new(session: zenoh::Session, express: bool, metrics: Arc<Metrics>) -> Self {
         Self {
             zid: session.zid().to_string(),
             session,
@@ -106,7 +103,10 @@ impl Ros2Nodes {
             next_id: AtomicU64::new(0),
             nodes: DashMap::new(),
             count: AtomicUsize::new(0),
-            refusal_log: BurstGate::default(),
+            refusals: Arc::new(Refusals {
+                metrics,
+                gate: LogGate::per_second(),
+            }),
         }
     }
 
@@ -115,7 +115,7 @@ impl Ros2Nodes {
     }
 
     /// Publishes `twist` on the session's twist topic, if the session is a node.
-    pub(super) fn publish(&self, engine: &Engine, id: &str, twist: &Twist, stamp: Option<Time>) {
+    pub(super) fn publish(&self, id: &str, twist: &Twist, stamp: Option<Time>) {
         if self.len() == 0 {
             return;
         }
@@ -138,7 +138,7 @@ impl Ros2Nodes {
             .attachment(attachment.encode().to_vec())
             .wait()
         {
-            Ok(()) => engine.metrics.count_ros2_twist(),
+            Ok(()) => self.refusals.metrics.count_ros2_twist(),
             Err(e) => tracing::warn!(session = %id, error = %e, "ROS 2 twist not sent"),
         }
     }
@@ -146,8 +146,8 @@ impl Ros2Nodes {
     /// Makes the session's node what the engine's configuration of it says now (none for a
     /// deleted session): asked in any order and any number of times, the nodes end up as the
     /// sessions are.
-    pub(super) async fn follow(&self, id: &str, engine: &Arc<Engine>, twists: Weak<Twists>) {
-        let wanted = engine.ros2_of(id);
+    pub(super) async fn follow(&self, id: &str, engine: &Arc<Engine>) {
+        let wanted = engine.config_of(id, |c| c.ros2.clone()).flatten();
         let current = self.nodes.get(id).map(|n| n.config.clone());
         if current == wanted {
             return;
@@ -156,7 +156,7 @@ impl Ros2Nodes {
             self.remove(id).await;
         }
         if let Some(config) = wanted {
-            match self.declare(id, config, engine, twists).await {
+            match self.declare(id, config, engine).await {
                 Ok(node) => {
                     tracing::info!(session = %id, node = %node.config.node, "ROS 2 node declared");
                     self.nodes.insert(id.to_string(), Arc::new(node));
@@ -167,7 +167,7 @@ impl Ros2Nodes {
                 }
             }
         }
-        engine.metrics.set_ros2_nodes(self.len());
+        self.refusals.metrics.set_ros2_nodes(self.len());
     }
 
     async fn declare(
@@ -175,7 +175,6 @@ impl Ros2Nodes {
         id: &str,
         config: Ros2Config,
         engine: &Arc<Engine>,
-        twists: Weak<Twists>,
     ) -> zenoh::Result<Node> {
         let first = self.next_id.fetch_add(3, Ordering::Relaxed);
         let who = NodeId {
@@ -214,11 +213,12 @@ impl Ros2Nodes {
                     FEATURES_QOS,
                 ));
                 let key = graph::data_key(domain, distro, topic, graph::POLYGON_STAMPED);
-                let (engine, session) = (engine.clone(), id.to_string());
+                let (engine, refusals, session) =
+                    (engine.clone(), self.refusals.clone(), id.to_string());
                 let subscriber = self
                     .session
                     .declare_subscriber(key)
-                    .callback(move |sample| on_features(&engine, &twists, &session, &sample))
+                    .callback(move |sample| on_features(&engine, &refusals, &session, &sample))
                     .await?;
                 Some(subscriber)
             }
@@ -259,16 +259,6 @@ impl Ros2Nodes {
         }
         let _ = node.publisher.undeclare().await;
         tracing::info!(session = %id, "ROS 2 node undeclared");
-    }
-
-    /// Logs a refusal unless one was logged within the last [`BURST`].
-    fn log_refusal(&self, id: &str, count: u64, error: &ErrorDetail) {
-        if self.refusal_log.admit(Instant::now()) {
-            tracing::warn!(
-                session = %id, refused_so_far = count, error = %error.message,
-                "ROS 2 features sample refused (further refusals within 1 s are only counted)"
-            );
-        }
     }
 }
 
@@ -311,46 +301,18 @@ fn measurement(sample: &Sample) -> Result<Measurement, (Option<u64>, ErrorDetail
     })
 }
 
-/// Steps the session with a `PolygonStamped` sample; its result goes out on both twist keys.
-fn on_features(engine: &Engine, twists: &Weak<Twists>, id: &str, sample: &Sample) {
-    let Some(twists) = twists.upgrade() else {
-        return;
-    };
-    let (seq, stamp, error) = match measurement(sample) {
-        Ok(m) => {
-            let stamp = m.stamp_ns.map(Time::from_nanos);
-            match engine.step(id, &m) {
-                Ok(result) => return twists.send_stamped(id, &result, Reply::Json, true, stamp),
-                Err(e) => (Some(m.seq), stamp, e.detail()),
-            }
-        }
+/// Steps the session with a `PolygonStamped` sample; its outcome goes out through the
+/// engine's outbox, on both twist keys.
+fn on_features(engine: &Engine, refusals: &Refusals, id: &str, sample: &Sample) {
+    let error = match measurement(sample) {
+        Ok(m) => match engine.step(id, &m) {
+            Ok(_) => return,
+            Err(e) => e.detail(),
+        },
         Err((seq, error)) => {
-            engine.metrics.count_error();
-            (seq, None, error)
+            engine.refuse_unread(id, seq, error.clone(), Reply::Json);
+            error
         }
     };
-    let count = engine.metrics.count_ros2_refused();
-    twists.ros2.log_refusal(id, count, &error);
-    let refusal = StepResult::rejected(id, seq, error);
-    twists.send_stamped(id, &refusal, Reply::Json, false, stamp);
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_burst_of_refusals_is_logged_once() {
-        let gate = BurstGate::default();
-        let t0 = Instant::now();
-        let at = |ms: u64| t0 + Duration::from_millis(ms);
-        // A burst: the first is logged, the rest within a second of it are not.
-        assert!(gate.admit(at(0)));
-        assert!(!gate.admit(at(10)));
-        assert!(!gate.admit(at(999)));
-        // A second later, the next burst is logged again, and counted from its own first.
-        assert!(gate.admit(at(1000)));
-        assert!(!gate.admit(at(1500)));
-        assert!(gate.admit(at(2000)));
-    }
+    refusals.refused(id, &error);
 }

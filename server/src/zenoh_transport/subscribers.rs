@@ -3,38 +3,31 @@
 //!
 //! A measurement is JSON or, when the sample's encoding says so, the compact binary form
 //! (`proto::compact`), and is stepped in the subscriber callback itself: a step is
-//! microseconds, and a hop through a task would cost more than the work. Its result goes out
-//! at once, in the encoding the robot asked for. A measurement that cannot be read or is
-//! refused gets a `rejected` result with a zero twist on the twist key: a robot never waits
-//! on silence. A measurement for a session another service serves is left to it, without a
-//! word ([`super::speaks_for`]).
+//! microseconds, and a hop through a task would cost more than the work. Its outcome leaves
+//! through the engine's outbox at once, its result in the encoding the robot asked for. A
+//! measurement that cannot be read or is refused gets a `rejected` result with a zero twist
+//! on the twist key: a robot never waits on silence. A measurement for a session another
+//! service serves is left to it, without a word ([`super::speaks_for`]).
 
 use std::sync::Arc;
 
 use proto::compact::{self, Reply};
-use proto::ros2::Time;
 use proto::{StepResult, keys};
 use zenoh::bytes::Encoding;
 use zenoh::sample::{Sample, SampleKind};
 
-use super::publisher::Twists;
+use super::session_keys::SessionKeys;
+use super::twists::Twists;
 use crate::engine::Engine;
 use crate::error::ServiceError;
 use crate::payload;
 
-/// The `seq` of a payload that is JSON but not a valid measurement, so the refusal can say
-/// which sample it refuses.
-fn seq_of(bytes: &[u8]) -> Option<u64> {
-    serde_json::from_slice::<serde_json::Value>(bytes)
-        .ok()?
-        .get("seq")?
-        .as_u64()
-}
-
-/// Steps the measurement in `sample` and publishes its result.
+/// Steps the measurement in `sample`: its outcome leaves through the engine's outbox. The
+/// door itself answers only for a session that is not here (on its twist key).
 pub(super) fn on_measurement(
     engine: &Engine,
     twists: &Twists,
+    keys: &SessionKeys,
     prefix: &str,
     compact_encoding: &Encoding,
     sample: &Sample,
@@ -49,7 +42,7 @@ pub(super) fn on_measurement(
         && let Some(cluster) = engine.cluster()
     {
         if cluster.served_elsewhere(id) {
-            twists.hear(id);
+            keys.hear(id);
             return;
         }
         if !cluster.places_here(id) {
@@ -65,35 +58,32 @@ pub(super) fn on_measurement(
     } else {
         payload::decode::<proto::Measurement>(&bytes)
             .map(|m| (m, Reply::Json))
-            .map_err(|e| (seq_of(&bytes), e))
+            .map_err(|e| (payload::seq_of(&bytes), e))
     };
-    match measurement {
-        Ok((m, reply)) => {
-            let stamp = m.stamp_ns.map(Time::from_nanos);
-            let outcome = match &session {
-                Some(session) => engine.step_on(session, &m),
-                None => {
-                    engine.metrics.count_error();
-                    Err(ServiceError::UnknownSession(id.to_string()))
-                }
-            };
-            match outcome {
-                Ok(result) => twists.send_stamped(id, &result, reply, true, stamp),
-                Err(e) => {
-                    let refusal = StepResult::rejected(id, Some(m.seq), e.detail());
-                    twists.send_stamped(id, &refusal, reply, false, stamp)
-                }
-            }
+    match (measurement, session) {
+        (Ok((m, reply)), Some(session)) => {
+            // Stepped or refused, the outcome is out already.
+            let _ = engine.step_on(id, &session, &m, reply);
         }
-        Err((seq, e)) => {
-            engine.metrics.count_error();
-            let refusal = StepResult::rejected(id, seq, e.detail());
-            twists.send(id, &refusal, Reply::Json, false);
+        (Ok((m, reply)), None) => {
+            engine.metrics().count_error();
+            let unknown = ServiceError::UnknownSession(id.to_string());
+            twists.answer(
+                id,
+                &StepResult::rejected(id, Some(m.seq), unknown.detail()),
+                reply,
+            );
+        }
+        (Err((seq, e)), _) => {
+            if !engine.refuse_unread(id, seq, e.detail(), Reply::Json) {
+                twists.answer(id, &StepResult::rejected(id, seq, e.detail()), Reply::Json);
+            }
         }
     }
 }
 
-/// Sets the set-point in `sample`; a refusal goes out on the twist key, as for a measurement.
+/// Sets the set-point in `sample`; a refusal is the door's answer, on the twist key, as for
+/// a measurement.
 pub(super) fn on_setpoint(engine: &Engine, twists: &Twists, prefix: &str, sample: &Sample) {
     let Some(id) = keys::session_of(prefix, sample.key_expr().as_str()) else {
         return;
@@ -106,12 +96,7 @@ pub(super) fn on_setpoint(engine: &Engine, twists: &Twists, prefix: &str, sample
         && super::speaks_for(engine, id)
     {
         tracing::info!(session = %id, error = %e, "set-point refused");
-        twists.send(
-            id,
-            &StepResult::rejected(id, None, e.detail()),
-            Reply::Json,
-            false,
-        );
+        twists.answer(id, &StepResult::rejected(id, None, e.detail()), Reply::Json);
     }
 }
 
@@ -130,13 +115,19 @@ pub(super) async fn declare(
     session: &zenoh::Session,
     engine: &Arc<Engine>,
     twists: &Arc<Twists>,
+    session_keys: &Arc<SessionKeys>,
     prefix: &str,
 ) -> zenoh::Result<Vec<Box<dyn Send + Sync>>> {
-    let (eng, tw, pre) = (engine.clone(), twists.clone(), prefix.to_string());
+    let (eng, tw, ks, pre) = (
+        engine.clone(),
+        twists.clone(),
+        session_keys.clone(),
+        prefix.to_string(),
+    );
     let compact_encoding = Encoding::from(compact::MEASUREMENT_ENCODING);
     let features = session
         .declare_subscriber(keys::any_session(prefix, "features"))
-        .callback(move |sample| on_measurement(&eng, &tw, &pre, &compact_encoding, &sample))
+        .callback(move |sample| on_measurement(&eng, &tw, &ks, &pre, &compact_encoding, &sample))
         .await?;
     let (eng, tw, pre) = (engine.clone(), twists.clone(), prefix.to_string());
     let setpoints = session

@@ -10,7 +10,7 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use servo_client::{Client, ZenohOptions};
 use servo_server::service::Service;
 use servo_server::settings::Settings;
-pub use servo_testkit::free_port;
+pub use servo_testkit::{eventually, free_port, metric};
 
 pub struct Running {
     pub service: Service,
@@ -40,14 +40,7 @@ pub async fn zenoh_client(endpoint: &str) -> Client {
         .expect("zenoh client")
 }
 
-pub fn camera() -> proto::Camera {
-    proto::Camera {
-        fx: 800.0,
-        fy: 800.0,
-        cx: 320.0,
-        cy: 240.0,
-    }
-}
+pub use servo_testkit::camera;
 
 /// Eight points of a box seen from 0.4 m, and the same box displaced.
 pub fn scene(shift: f64) -> Vec<[f64; 2]> {
@@ -83,18 +76,6 @@ pub fn measurement(seq: u64, shift: f64) -> proto::Measurement {
 
 pub const STEP_TIMEOUT: Duration = Duration::from_secs(5);
 
-/// Polls `f` every 20 ms until it is true or `limit` passes.
-pub async fn eventually(limit: Duration, mut f: impl AsyncFnMut() -> bool) -> bool {
-    let end = tokio::time::Instant::now() + limit;
-    while tokio::time::Instant::now() < end {
-        if f().await {
-            return true;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    false
-}
-
 /// One raw HTTP/1.1 exchange: (status, body).
 pub async fn raw(base: &str, method: &str, path: &str, headers: &str, body: &str) -> (u16, String) {
     let addr = base.trim_start_matches("http://");
@@ -116,14 +97,6 @@ pub async fn raw(base: &str, method: &str, path: &str, headers: &str, body: &str
         .map(|(_, b)| b.to_string())
         .unwrap_or_default();
     (status, body)
-}
-
-/// The value of one Prometheus sample in `GET /metrics`.
-pub async fn metric(base: &str, name: &str) -> Option<f64> {
-    let (status, body) = raw(base, "GET", "/metrics", "", "").await;
-    assert_eq!(status, 200);
-    body.lines()
-        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
 }
 
 /// Waits (at most 5 s) for a metric to have the value.

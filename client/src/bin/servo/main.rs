@@ -7,7 +7,6 @@
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::time::Duration;
 
 mod record;
 
@@ -27,13 +26,19 @@ struct Cli {
         long,
         env = "SERVO_HTTP",
         default_value = "http://127.0.0.1:8700",
-        conflicts_with = "zenoh"
+        conflicts_with = "zenoh_connect"
     )]
     http: String,
     /// Use zenoh instead, connecting to this endpoint (e.g. tcp/127.0.0.1:7447); several,
-    /// comma separated, to reach every service of a cluster.
-    #[arg(long, env = "SERVO_ZENOH", value_delimiter = ',')]
-    zenoh: Vec<String>,
+    /// comma separated, to reach every service of a cluster. (`--zenoh` is the old name,
+    /// kept for now.)
+    #[arg(
+        long,
+        env = "SERVO_ZENOH_CONNECT",
+        alias = "zenoh",
+        value_delimiter = ','
+    )]
+    zenoh_connect: Vec<String>,
     /// zenoh key prefix.
     #[arg(long, env = "SERVO_PREFIX", default_value = proto::keys::DEFAULT_PREFIX)]
     prefix: String,
@@ -90,9 +95,6 @@ enum Command {
         /// Stop after this many steps.
         #[arg(long)]
         count: Option<u64>,
-        /// Over HTTP, how often to look, ms.
-        #[arg(long, default_value_t = 80)]
-        poll_ms: u64,
     },
     /// Record a running session to an MCAP file until Ctrl-C (over HTTP).
     Record {
@@ -254,67 +256,49 @@ async fn run(cli: Cli) -> Result<(), Failure> {
     } = &cli.command
     {
         // In process: no service needed.
-        let recording = record::read(file, *partial)?;
-        let replay = record::replay(&recording, law.as_deref(), sets)?;
-        if cli.json {
-            for s in &replay.steps {
-                let line = serde_json::json!({
-                    "seq": s.seq, "recorded": s.recorded, "replayed": s.replayed,
-                    "same_twist": s.same_twist(),
-                });
-                println!("{line}");
-            }
-        } else {
-            record::print(&replay, *every);
-        }
-        if let Some(out) = plot {
-            record::plot(&replay, out)?;
-        }
-        return Ok(());
+        return replay(
+            &cli,
+            file,
+            law.as_deref(),
+            sets,
+            plot.as_deref(),
+            *partial,
+            *every,
+        );
     }
-    let client = match cli.zenoh.first() {
+    let client = connect(&cli).await?;
+    let outcome = command(&cli, &client).await;
+    client.close().await;
+    outcome
+}
+
+/// The client the door flags ask for: zenoh when given an endpoint, else HTTP(S).
+async fn connect(cli: &Cli) -> Result<Client, Failure> {
+    Ok(match cli.zenoh_connect.first() {
         Some(endpoint) => {
             let mut options = ZenohOptions::connect(endpoint.clone());
-            options.connect.clone_from(&cli.zenoh);
+            options.connect.clone_from(&cli.zenoh_connect);
             options.prefix = cli.prefix.clone();
             options.credentials =
                 servo_client::Credentials::of(cli.zenoh_user.clone(), cli.zenoh_password.clone());
             Client::zenoh(&options).await?
         }
         None => Client::https(&cli.http, cli.token.clone(), cli.ca.as_deref())?,
-    };
-    let outcome = command(&cli, &client).await;
-    client.close().await;
-    outcome
+    })
+}
+
+/// `value` as JSON with `--json`, else the line `text` makes.
+fn report<T: serde::Serialize>(cli: &Cli, value: &T, text: impl FnOnce(&T) -> String) {
+    if cli.json {
+        print_json(value)
+    } else {
+        println!("{}", text(value))
+    }
 }
 
 async fn command(cli: &Cli, client: &Client) -> Result<(), Failure> {
     match &cli.command {
-        Command::Sessions => {
-            let list = client.list().await?;
-            if cli.json {
-                print_json(&list);
-            } else {
-                println!(
-                    "{:<24} {:<12} {:>6} {:<8} {:>8} {:<14} {:>10}  SERVICE",
-                    "ID", "LAW", "POINTS", "LIVENESS", "STEPS", "STATUS", "RMS_PX"
-                );
-                for s in &list.sessions {
-                    println!(
-                        "{:<24} {:<12} {:>6} {:<8} {:>8} {:<14} {:>10}  {}",
-                        s.id,
-                        s.law,
-                        s.points,
-                        format!("{:?}", s.liveness).to_lowercase(),
-                        s.steps,
-                        s.last_status
-                            .map_or("-".into(), |st| format!("{st:?}").to_lowercase()),
-                        s.last_rms_px.map_or("-".into(), |r| format!("{r:.3}")),
-                        s.service.as_deref().unwrap_or("-")
-                    );
-                }
-            }
-        }
+        Command::Sessions => sessions(cli, &client.list().await?),
         Command::Show { id } => {
             let info = client.state(id).await?;
             if cli.json {
@@ -325,112 +309,155 @@ async fn command(cli: &Cli, client: &Client) -> Result<(), Failure> {
         }
         Command::Create { file } => {
             let info = client.create(&parse_config(file)?).await?;
-            if cli.json {
-                print_json(&info)
-            } else {
-                println!("created {}", info.id)
-            }
+            report(cli, &info, |i| format!("created {}", i.id));
         }
         Command::Setpoint { id, file } => {
             client.set_setpoint(id, &parse_setpoint(file)?).await?;
-            if cli.json {
-                print_json(&proto::SetpointAccepted {
-                    setpoint: id.clone(),
-                })
-            } else {
-                println!("set-point of {id} set")
-            }
+            let done = proto::SetpointAccepted {
+                setpoint: id.clone(),
+            };
+            report(cli, &done, |d| format!("set-point of {} set", d.setpoint));
         }
         Command::Delete { id } => {
             client.delete(id).await?;
-            if cli.json {
-                print_json(&proto::Deleted {
-                    deleted: id.clone(),
-                })
-            } else {
-                println!("deleted {id}")
-            }
+            let done = proto::Deleted {
+                deleted: id.clone(),
+            };
+            report(cli, &done, |d| format!("deleted {}", d.deleted));
         }
         Command::Reset { id } => {
             client.reset(id).await?;
-            if cli.json {
-                print_json(&proto::Reset { reset: id.clone() })
-            } else {
-                println!("reset {id}")
-            }
+            report(cli, &proto::Reset { reset: id.clone() }, |d| {
+                format!("reset {}", d.reset)
+            });
         }
-        Command::History { id, last } => {
-            let history = client.history(id, *last).await?;
-            if cli.json {
-                print_json(&history);
-            } else {
-                println!(
-                    "{:>8} {:<14} {:>10} {:>12}  depths (m)",
-                    "SEQ", "STATUS", "RMS_PX", "V"
-                );
-                for s in &history.steps {
-                    println!(
-                        "{:>8} {:<14} {:>10.3} {:>12.3}  {}",
-                        s.seq,
-                        format!("{:?}", s.status).to_lowercase(),
-                        s.rms_px,
-                        s.lyapunov,
-                        depths(&s.depths)
-                    );
-                }
-            }
-        }
+        Command::History { id, last } => history(cli, &client.history(id, *last).await?),
         Command::Record { id, out, steps } => {
             let done = record::record(client, id, out, *steps).await?;
-            let summary = format!(
-                "recorded {} steps of {id} to {} ({} messages, {} lost), until {}",
-                done.steps,
-                out.display(),
-                done.messages,
-                done.dropped,
-                done.why
-            );
-            if cli.json {
-                print_json(&serde_json::json!({
-                    "session": id, "out": out, "steps": done.steps,
-                    "messages": done.messages, "dropped": done.dropped,
-                }));
-            } else {
-                println!("{summary}");
-            }
+            let summary = serde_json::json!({
+                "session": id, "out": out, "steps": done.steps,
+                "messages": done.messages, "dropped": done.dropped,
+            });
+            report(cli, &summary, |_| {
+                format!(
+                    "recorded {} steps of {id} to {} ({} messages, {} lost), until {}",
+                    done.steps,
+                    out.display(),
+                    done.messages,
+                    done.dropped,
+                    done.why
+                )
+            });
         }
         Command::Replay { .. } => unreachable!("replayed without a client"),
-        Command::Watch { id, count, poll_ms } => {
-            client.state(id).await?;
-            let mut stream = client
-                .subscribe(id, Duration::from_millis(*poll_ms))
-                .await?;
-            let redraw = !cli.json && std::io::stdout().is_terminal();
-            let mut seen = 0u64;
-            loop {
-                let next = tokio::select! {
-                    r = stream.next() => r,
-                    _ = tokio::signal::ctrl_c() => None,
-                };
-                let Some(result) = next else { break };
-                if cli.json {
-                    println!("{}", serde_json::to_string(&result).unwrap_or_default());
-                } else {
-                    if redraw {
-                        print!("\x1b[H\x1b[2J");
-                        println!("watching {id} (Ctrl-C to stop)\n");
-                    }
-                    view(&result);
-                    if !redraw {
-                        println!();
-                    }
-                }
-                seen += 1;
-                if count.is_some_and(|c| seen >= c) {
-                    break;
-                }
+        Command::Watch { id, count } => watch(cli, client, id, *count).await?,
+    }
+    Ok(())
+}
+
+/// `servo sessions`: a line per session.
+fn sessions(cli: &Cli, list: &proto::SessionList) {
+    if cli.json {
+        return print_json(list);
+    }
+    println!(
+        "{:<24} {:<12} {:>6} {:<8} {:>8} {:<14} {:>10}  SERVICE",
+        "ID", "LAW", "POINTS", "LIVENESS", "STEPS", "STATUS", "RMS_PX"
+    );
+    for s in &list.sessions {
+        println!(
+            "{:<24} {:<12} {:>6} {:<8} {:>8} {:<14} {:>10}  {}",
+            s.id,
+            s.law,
+            s.points,
+            format!("{:?}", s.liveness).to_lowercase(),
+            s.steps,
+            s.last_status
+                .map_or("-".into(), |st| format!("{st:?}").to_lowercase()),
+            s.last_rms_px.map_or("-".into(), |r| format!("{r:.3}")),
+            s.service.as_deref().unwrap_or("-")
+        );
+    }
+}
+
+/// `servo history`: a line per step.
+fn history(cli: &Cli, history: &proto::History) {
+    if cli.json {
+        return print_json(history);
+    }
+    println!(
+        "{:>8} {:<14} {:>10} {:>12}  depths (m)",
+        "SEQ", "STATUS", "RMS_PX", "V"
+    );
+    for s in &history.steps {
+        println!(
+            "{:>8} {:<14} {:>10.3} {:>12.3}  {}",
+            s.seq,
+            format!("{:?}", s.status).to_lowercase(),
+            s.rms_px,
+            s.lyapunov,
+            depths(&s.depths)
+        );
+    }
+}
+
+/// `servo watch`: every result as it comes, until Ctrl-C or `count` of them.
+async fn watch(cli: &Cli, client: &Client, id: &str, count: Option<u64>) -> Result<(), Failure> {
+    client.state(id).await?;
+    let mut stream = client.subscribe(id).await?;
+    let redraw = !cli.json && std::io::stdout().is_terminal();
+    let mut seen = 0u64;
+    loop {
+        let next = tokio::select! {
+            r = stream.next() => r,
+            _ = tokio::signal::ctrl_c() => None,
+        };
+        let Some(result) = next else { break };
+        if cli.json {
+            println!("{}", serde_json::to_string(&result).unwrap_or_default());
+        } else {
+            if redraw {
+                print!("\x1b[H\x1b[2J");
+                println!("watching {id} (Ctrl-C to stop)\n");
+            }
+            view(&result);
+            if !redraw {
+                println!();
             }
         }
+        seen += 1;
+        if count.is_some_and(|c| seen >= c) {
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// `servo replay`: a recording through its law or another, in process.
+fn replay(
+    cli: &Cli,
+    file: &Path,
+    law: Option<&str>,
+    sets: &[String],
+    plot: Option<&Path>,
+    partial: bool,
+    every: usize,
+) -> Result<(), Failure> {
+    let recording = record::read(file, partial)?;
+    let replay = record::replay(&recording, law, sets)?;
+    if cli.json {
+        for s in &replay.steps {
+            let line = serde_json::json!({
+                "seq": s.seq, "recorded": s.recorded, "replayed": s.replayed,
+                "same_twist": s.same_twist(),
+            });
+            println!("{line}");
+        }
+    } else {
+        record::print(&replay, every);
+    }
+    if let Some(out) = plot {
+        record::plot(&replay, out)?;
     }
     Ok(())
 }

@@ -1,0 +1,472 @@
+//! The session engine: every session of the service, behind the one API every door calls,
+//! so that the same measurement gives the same twist whichever way it came. Its jobs, a
+//! file each:
+//!
+//! - here: what the doors ask of sessions (create, configure, step, set-points, state);
+//! - [`registry`]: the sessions by id, with no global lock on the per-measurement path;
+//! - [`replication`]: what the other services need (replicas, epochs, takeovers, yielding);
+//! - [`upkeep`]: what the background work does to every session (the watchdog, the store's
+//!   flush, the end of recordings).
+//!
+//! Everything a session does leaves through the [`Outbox`], once; the engine never calls
+//! a door.
+
+mod registry;
+mod replication;
+mod upkeep;
+
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use proto::compact::Reply;
+use proto::{HistoryEntry, SessionConfig, SessionInfo, SessionSummary, StepResult};
+
+use crate::cluster::Cluster;
+use crate::error::ServiceError;
+use crate::metrics::{Gauges, Metrics};
+use crate::outbox::{Change, Follower, Outbox, Outcome};
+use crate::recorder::Recordings;
+use crate::session::Session;
+use crate::settings::LimitSettings;
+use crate::store::{PersistedSession, StoreWriter};
+use crate::viewers;
+use registry::{Refused, Registry, lock};
+
+/// Limits that protect the service.
+#[derive(Debug, Clone, Copy)]
+pub struct EngineLimits {
+    pub max_sessions: usize,
+    pub max_points: usize,
+}
+
+impl Default for EngineLimits {
+    /// The settings' defaults (`[limits]`).
+    fn default() -> Self {
+        Self::from(&LimitSettings::default())
+    }
+}
+
+impl From<&LimitSettings> for EngineLimits {
+    /// At most the law's points, whatever the settings say.
+    fn from(l: &LimitSettings) -> Self {
+        Self {
+            max_sessions: l.max_sessions,
+            max_points: l.max_points.min(servo_law::MAX_POINTS),
+        }
+    }
+}
+
+/// A session of the engine, looked up ([`Engine::handle`]).
+pub struct Handle(Arc<Mutex<Session>>);
+
+pub struct Engine {
+    sessions: Registry,
+    outbox: Outbox,
+    limits: EngineLimits,
+    store: Option<StoreWriter>,
+    recordings: Recordings,
+    /// The other services on the zenoh network, when the service joined them.
+    cluster: Option<Arc<Cluster>>,
+    metrics: Arc<Metrics>,
+}
+
+impl Engine {
+    /// An engine with the `saved` sessions, writing changes through `store` if there is one
+    /// and recordings into `recordings`.
+    pub fn new(
+        limits: EngineLimits,
+        saved: Vec<PersistedSession>,
+        store: Option<StoreWriter>,
+        recordings: Option<PathBuf>,
+    ) -> Result<Self, ServiceError> {
+        let engine = Self {
+            sessions: Registry::default(),
+            outbox: Outbox::default(),
+            limits,
+            store,
+            recordings: Recordings::new(recordings),
+            cluster: None,
+            metrics: Arc::default(),
+        };
+        let restoring = !saved.is_empty();
+        for saved in saved {
+            engine.restore(saved)?;
+        }
+        if restoring {
+            tracing::info!(sessions = engine.len(), "sessions restored");
+        }
+        Ok(engine)
+    }
+
+    /// The engine of a service that has joined `cluster`, the other services on its zenoh
+    /// network.
+    pub fn in_cluster(mut self, cluster: Arc<Cluster>) -> Self {
+        self.cluster = Some(cluster);
+        self
+    }
+
+    fn restore(&self, saved: PersistedSession) -> Result<(), ServiceError> {
+        let id = saved.config.id.clone().unwrap_or_default();
+        let mut session = match Session::new(id.clone(), saved.config) {
+            Ok(session) => session,
+            Err(e) => {
+                tracing::warn!(session = %id, error = %e, "stored session not restored");
+                return Ok(());
+            }
+        };
+        if let Some(estimates) = &saved.inverse_depths {
+            session.restore_estimates(estimates)?;
+        }
+        session.continue_from(saved.epoch, 0);
+        match self.recordings.prepare(&id, session.config()) {
+            Ok(Some(prepared)) => session.start_recording(prepared),
+            Ok(None) => {}
+            Err(e) => tracing::warn!(session = %id, error = %e, "restored session not recorded"),
+        }
+        self.sessions.insert(id, session);
+        Ok(())
+    }
+
+    /// The counters every door adds to, for `/metrics`.
+    pub fn metrics(&self) -> &Arc<Metrics> {
+        &self.metrics
+    }
+
+    /// What `/metrics` shows of the engine beside the counters.
+    pub fn gauges(&self) -> Gauges {
+        Gauges {
+            sessions: self.len(),
+            store: self.store.as_ref().map(|s| s.stats.gauges()),
+            replicas_held: self.cluster.as_ref().map(|c| c.replicas_held()),
+            services_live: self.cluster.as_ref().map(|c| c.live().len()),
+            ..Gauges::default()
+        }
+    }
+
+    /// Gives the outbox its follower (the zenoh door), and tells it of every session there
+    /// is already; `false` if it had one.
+    pub fn follow(&self, follower: Arc<dyn Follower>) -> bool {
+        if !self.outbox.follow(follower) {
+            return false;
+        }
+        // A session made meanwhile is told twice: a follower takes that as once.
+        for session in self.sessions.all() {
+            let id = lock(&session).id().to_string();
+            self.outbox.change(Change::Configured(id));
+        }
+        true
+    }
+
+    /// Why there is no session `id` here: another service serves it, or nobody does.
+    fn absent(&self, id: &str) -> ServiceError {
+        match self.cluster.as_ref().and_then(|c| c.owner(id)) {
+            Some(owner) => ServiceError::Elsewhere {
+                id: id.to_string(),
+                service: owner.service,
+                http: owner.http,
+            },
+            None => ServiceError::UnknownSession(id.to_string()),
+        }
+    }
+
+    fn get(&self, id: &str) -> Result<Arc<Mutex<Session>>, ServiceError> {
+        self.sessions.get(id).ok_or_else(|| self.absent(id))
+    }
+
+    /// A session's lock, or `UnknownSession` if it was deleted after it was looked up.
+    fn live<'a>(
+        &self,
+        id: &str,
+        session: &'a Mutex<Session>,
+    ) -> Result<std::sync::MutexGuard<'a, Session>, ServiceError> {
+        let guard = lock(session);
+        if guard.is_deleted() {
+            return Err(ServiceError::UnknownSession(id.to_string()));
+        }
+        Ok(guard)
+    }
+
+    /// Whether this service has the session `id`.
+    pub fn has(&self, id: &str) -> bool {
+        self.sessions.has(id)
+    }
+
+    pub fn len(&self) -> usize {
+        self.sessions.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    fn checked_id(&self, config: &SessionConfig) -> Result<String, ServiceError> {
+        match &config.id {
+            Some(id) if !proto::keys::valid_session_id(id) => {
+                Err(ServiceError::InvalidId(id.clone()))
+            }
+            Some(id) => Ok(id.clone()),
+            None => Ok(self.sessions.new_id()),
+        }
+    }
+
+    fn check_points(&self, config: &SessionConfig) -> Result<(), ServiceError> {
+        if config.points > self.limits.max_points {
+            return Err(ServiceError::LimitReached(format!(
+                "{} points; this service takes at most {} per session",
+                config.points, self.limits.max_points
+            )));
+        }
+        Ok(())
+    }
+
+    /// Queues the session's record for the store; called under the session's lock (or, for
+    /// a new session, its shard's), so that one session's records reach the disk in order.
+    fn persist(&self, session: &Session) {
+        if let Some(store) = &self.store {
+            store.send(crate::store::Change::Save(Box::new(session.persisted())));
+        }
+    }
+
+    /// Creates a session; 409 if the id is taken.
+    pub fn create(&self, config: SessionConfig) -> Result<SessionInfo, ServiceError> {
+        let id = self.checked_id(&config)?;
+        self.check_points(&config)?;
+        if let e @ ServiceError::Elsewhere { .. } = self.absent(&id) {
+            return Err(e);
+        }
+        let mut session = Session::new(id.clone(), config)?;
+        let recording = self.recordings.prepare(&id, session.config())?;
+        let mut info = None;
+        let inserted = self
+            .sessions
+            .insert_vacant(&id, Some(self.limits.max_sessions), || {
+                // Before any step can reach it, so that the recording misses none.
+                if let Some(prepared) = recording {
+                    session.start_recording(prepared);
+                }
+                self.persist(&session);
+                info = Some(session.info());
+                session
+            });
+        match inserted {
+            Err(Refused::Taken) => return Err(ServiceError::DuplicateSession(id)),
+            Err(Refused::Full) => {
+                return Err(ServiceError::LimitReached(format!(
+                    "this service holds at most {} sessions",
+                    self.limits.max_sessions
+                )));
+            }
+            Ok(()) => {}
+        }
+        self.outbox.change(Change::Configured(id.clone()));
+        tracing::info!(session = %id, "session created");
+        info.ok_or(ServiceError::UnknownSession(id))
+    }
+
+    /// Creates the session `id`, or replaces its configuration (and state). A configuration
+    /// without a set-point keeps the old one. `Ok((info, created))`.
+    pub fn configure(
+        &self,
+        id: &str,
+        mut config: SessionConfig,
+    ) -> Result<(SessionInfo, bool), ServiceError> {
+        if let Some(given) = &config.id
+            && given != id
+        {
+            return Err(ServiceError::InvalidConfig(format!(
+                "the configuration names session {given:?}, not {id:?}"
+            )));
+        }
+        config.id = Some(id.to_string());
+        let existing = match self.get(id) {
+            Ok(existing) => existing,
+            Err(ServiceError::UnknownSession(_)) => return Ok((self.create(config)?, true)),
+            Err(e) => return Err(e),
+        };
+        self.check_points(&config)?;
+        let mut session = self.live(id, &existing)?;
+        if config.setpoint.is_none() && config.points == session.config().points {
+            config.setpoint = session.config().setpoint.clone();
+        }
+        let mut replacement = Session::new(id.to_string(), config)?;
+        let recording = self.recordings.prepare(id, replacement.config())?;
+        replacement.replace_viewers_of(&mut session);
+        if let Some(prepared) = recording {
+            replacement.start_recording(prepared);
+        }
+        self.persist(&replacement);
+        *session = replacement;
+        self.outbox.change(Change::Configured(id.to_string()));
+        tracing::info!(session = %id, "session reconfigured");
+        Ok((session.info(), false))
+    }
+
+    pub fn delete(&self, id: &str) -> Result<(), ServiceError> {
+        self.remove(id, Change::Deleted(id.to_string()))?;
+        tracing::info!(session = %id, "session deleted");
+        Ok(())
+    }
+
+    fn remove(&self, id: &str, change: Change) -> Result<(), ServiceError> {
+        let Some(session) = self.sessions.remove(id) else {
+            return Err(self.absent(id));
+        };
+        self.outbox.change(change);
+        // Under the session's lock: no record of it can be queued after its removal.
+        let mut session = lock(&session);
+        session.mark_deleted();
+        if let Some(store) = &self.store {
+            store.send(crate::store::Change::Remove(id.to_string()));
+        }
+        Ok(())
+    }
+
+    /// One measurement through the session's law; its outcome, stepped or refused, also
+    /// leaves through the outbox (the twist key has it in JSON).
+    pub fn step(&self, id: &str, m: &proto::Measurement) -> Result<StepResult, ServiceError> {
+        self.step_at(id, m, Instant::now())
+    }
+
+    /// [`Engine::step`] as if the measurement came at `now`, which drives the session's
+    /// watchdog: for a program that feeds recorded measurements at their own times.
+    pub fn step_at(
+        &self,
+        id: &str,
+        m: &proto::Measurement,
+        now: Instant,
+    ) -> Result<StepResult, ServiceError> {
+        let session = self.get(id).inspect_err(|_| self.metrics.count_error())?;
+        self.run_step(id, &session, m, Reply::Json, now)
+    }
+
+    /// The session `id`, looked up once, for [`Engine::step_on`].
+    pub fn handle(&self, id: &str) -> Option<Handle> {
+        self.sessions.get(id).map(Handle)
+    }
+
+    /// [`Engine::step`] on session `id`, already looked up (for a door that finds out whose
+    /// a measurement is before it reads it), its result out in the encoding `reply`.
+    pub fn step_on(
+        &self,
+        id: &str,
+        session: &Handle,
+        m: &proto::Measurement,
+        reply: Reply,
+    ) -> Result<StepResult, ServiceError> {
+        self.run_step(id, &session.0, m, reply, Instant::now())
+    }
+
+    fn run_step(
+        &self,
+        id: &str,
+        session: &Mutex<Session>,
+        m: &proto::Measurement,
+        reply: Reply,
+        now: Instant,
+    ) -> Result<StepResult, ServiceError> {
+        let started = Instant::now();
+        let result = match self.live(id, session) {
+            Ok(mut session) => session.step(m, now, reply, &self.outbox),
+            Err(e) => Err(e),
+        };
+        match &result {
+            Ok(_) => self.metrics.count_step(started.elapsed()),
+            Err(_) => self.metrics.count_error(),
+        }
+        result
+    }
+
+    /// A payload for session `id` that its door could not read as a measurement: counted,
+    /// and its refusal (`seq` when the door could tell it) out through the outbox if the
+    /// session is here. `false` if it is not: the door answers its sender itself.
+    pub fn refuse_unread(
+        &self,
+        id: &str,
+        seq: Option<u64>,
+        error: proto::ErrorDetail,
+        reply: Reply,
+    ) -> bool {
+        self.metrics.count_error();
+        let Some(session) = self.sessions.get(id) else {
+            return false;
+        };
+        let session = lock(&session);
+        if session.is_deleted() {
+            return false;
+        }
+        let refusal = StepResult::rejected(id, seq, error);
+        self.outbox.post_unread(&Outcome {
+            session: id,
+            result: &refusal,
+            reply,
+            stamp_ns: None,
+        });
+        true
+    }
+
+    pub fn set_setpoint(&self, id: &str, points: &[[f64; 2]]) -> Result<(), ServiceError> {
+        let session = self.get(id)?;
+        let mut session = self.live(id, &session)?;
+        session.set_setpoint(points)?;
+        self.persist(&session);
+        Ok(())
+    }
+
+    pub fn reset(&self, id: &str) -> Result<(), ServiceError> {
+        let session = self.get(id)?;
+        let mut session = self.live(id, &session)?;
+        session.reset();
+        self.persist(&session);
+        Ok(())
+    }
+
+    pub fn mark_stale(&self, id: &str) -> Result<(), ServiceError> {
+        lock(&*self.get(id)?).mark_stale();
+        Ok(())
+    }
+
+    /// The session now and a live viewer of its events from here on.
+    pub fn watch(&self, id: &str) -> Result<(SessionInfo, viewers::Receiver), ServiceError> {
+        let session = self.get(id)?;
+        Ok(self.live(id, &session)?.watch())
+    }
+
+    fn service(&self) -> Option<String> {
+        self.cluster.as_ref().map(|c| c.me().to_string())
+    }
+
+    pub fn info(&self, id: &str) -> Result<SessionInfo, ServiceError> {
+        let mut info = lock(&*self.get(id)?).info();
+        info.service = self.service();
+        Ok(info)
+    }
+
+    pub fn history(&self, id: &str, last: usize) -> Result<Vec<HistoryEntry>, ServiceError> {
+        Ok(lock(&*self.get(id)?).history(last))
+    }
+
+    /// What `read` takes of the configuration of session `id`, if it is here.
+    pub fn config_of<T>(&self, id: &str, read: impl FnOnce(&SessionConfig) -> T) -> Option<T> {
+        let session = self.sessions.get(id)?;
+        let session = lock(&session);
+        (!session.is_deleted()).then(|| read(session.config()))
+    }
+
+    /// Every session, sorted by id.
+    pub fn list(&self) -> Vec<SessionSummary> {
+        let service = self.service();
+        let mut list: Vec<SessionSummary> = self
+            .sessions
+            .all()
+            .iter()
+            .map(|s| {
+                let mut summary = lock(s).summary();
+                summary.service.clone_from(&service);
+                summary
+            })
+            .collect();
+        list.sort_by(|a, b| a.id.cmp(&b.id));
+        list
+    }
+}
