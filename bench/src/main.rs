@@ -717,8 +717,8 @@ struct Baseline {
 }
 
 /// This build's service and `baseline`'s side by side: the same robot's compact, JSON and
-/// HTTP round trips, in blocks of 100 that alternate between the two, so that the
-/// machine's drift falls on both alike.
+/// HTTP round trips, in blocks of 100 that alternate between the two (and which goes first),
+/// so that the machine's drift falls on both alike.
 async fn baseline_round_trips(
     baseline: &std::path::Path,
     samples: usize,
@@ -745,10 +745,14 @@ async fn baseline_round_trips(
     let mut h: Vec<[Histogram<u64>; 3]> = (0..2).map(|_| [(); 3].map(|()| histogram())).collect();
     let warm = (samples / 10).max(10) as u64;
     let mut seq = 0u64;
+    let mut round = 0usize;
     while h[1][2].len() < samples as u64 {
         for way in 0..3 {
-            for (build, clients) in clients.iter().enumerate() {
-                let (client, id) = &clients[way];
+            // Each build goes first every other round: what follows a switch of service
+            // (colder caches) falls on both alike.
+            for turn in 0..2 {
+                let build = (turn + round) % 2;
+                let (client, id) = &clients[build][way];
                 for i in 0..100u64 {
                     let m = measurement(seq + i);
                     let t = Instant::now();
@@ -760,6 +764,7 @@ async fn baseline_round_trips(
             }
         }
         seq += 100;
+        round += 1;
     }
     for [(compact, _), (json, _), _] in clients {
         compact.close().await;

@@ -125,23 +125,38 @@ impl<T: Payload, S: Send + Sync> FromRequest<S> for ApiJson<T> {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
-        let headers = req.headers().clone();
+        let json = says_json(req.headers());
         let bytes = Bytes::from_request(req, state).await;
-        json_body(&headers, bytes).map(Self)
+        json_body(json, bytes).map(Self)
+    }
+}
+
+/// Whether a request's `Content-Type` is JSON.
+fn says_json(headers: &HeaderMap) -> bool {
+    headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.split(';').next())
+        .is_some_and(|mime| mime.trim().eq_ignore_ascii_case("application/json"))
+}
+
+/// Whether the request says its body is JSON, read without copying its headers.
+struct SaysJson(bool);
+
+impl<S: Send + Sync> FromRequestParts<S> for SaysJson {
+    type Rejection = std::convert::Infallible;
+
+    async fn from_request_parts(
+        parts: &mut axum::http::request::Parts,
+        _: &S,
+    ) -> Result<Self, Self::Rejection> {
+        Ok(Self(says_json(&parts.headers)))
     }
 }
 
 /// A body that says it is JSON (415 otherwise), read by [`payload::decode`].
-fn json_body<T: Payload>(
-    headers: &HeaderMap,
-    bytes: Result<Bytes, BytesRejection>,
-) -> Result<T, ApiError> {
-    let is_json = headers
-        .get(header::CONTENT_TYPE)
-        .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.split(';').next())
-        .is_some_and(|mime| mime.trim().eq_ignore_ascii_case("application/json"));
-    if !is_json {
+fn json_body<T: Payload>(json: bool, bytes: Result<Bytes, BytesRejection>) -> Result<T, ApiError> {
+    if !json {
         let mut e = ApiError::new(ErrorCode::BadJson, "the body must be application/json");
         e.0 = StatusCode::UNSUPPORTED_MEDIA_TYPE;
         return Err(e);
@@ -374,11 +389,13 @@ async fn put_setpoint(
 async fn post_measurement(
     State(s): State<HttpState>,
     Path(id): Path<String>,
-    headers: HeaderMap,
+    SaysJson(json): SaysJson,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Json<StepResult>, ApiError> {
-    let seq = body.as_ref().ok().and_then(|b| payload::seq_of(b));
-    let m = json_body::<Measurement>(&headers, body).inspect_err(|e| {
+    // Kept (a reference count) only for a refusal, which names the `seq` it can read.
+    let kept = body.as_ref().ok().cloned();
+    let m = json_body::<Measurement>(json, body).inspect_err(|e| {
+        let seq = kept.as_deref().and_then(payload::seq_of);
         s.engine
             .refuse_unread(&id, seq, e.1.error.clone(), Reply::Json);
     })?;
