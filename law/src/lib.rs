@@ -49,7 +49,7 @@ pub const MIN_POINTS: usize = 4;
 /// Most points a session may have.
 pub const MAX_POINTS: usize = 256;
 
-pub use camera::{ImagePoint, Intrinsics, PixelPoint};
+pub use camera::{Distortion, ImagePoint, Intrinsics, PixelPoint};
 pub use depth_adaptation::{AdaptationConfig, NonlinearDepthAdaptation};
 pub use depth_estimator::{DepthEstimator, EstimatorOutcome, Transition};
 pub use depth_observer::{DepthObserver, ObserverConfig};
