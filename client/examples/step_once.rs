@@ -13,12 +13,7 @@ async fn main() -> Result<(), servo_client::ClientError> {
         .nth(1)
         .unwrap_or_else(|| "tcp/127.0.0.1:7447".into());
     let client = Client::zenoh(&ZenohOptions::connect(endpoint)).await?;
-    let camera = proto::Camera {
-        fx: 800.0,
-        fy: 800.0,
-        cx: 320.0,
-        cy: 240.0,
-    };
+    let camera = proto::Camera::pinhole(800.0, 800.0, 320.0, 240.0);
     let mut config = proto::SessionConfig::new(camera, 4);
     config.id = Some("example".into());
     config.setpoint = Some(vec![

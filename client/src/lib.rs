@@ -8,7 +8,7 @@
 //! use servo_client::{Client, ZenohOptions};
 //! # async fn run() -> Result<(), servo_client::ClientError> {
 //! let client = Client::zenoh(&ZenohOptions::connect("tcp/127.0.0.1:7447")).await?;
-//! let camera = proto::Camera { fx: 800.0, fy: 800.0, cx: 320.0, cy: 240.0 };
+//! let camera = proto::Camera::pinhole(800.0, 800.0, 320.0, 240.0);
 //! let mut config = proto::SessionConfig::new(camera, 4);
 //! config.id = Some("arm1".into());
 //! config.setpoint = Some(vec![[300.0, 200.0], [340.0, 200.0], [340.0, 280.0], [300.0, 280.0]]);
@@ -32,7 +32,7 @@
 //! use servo_client::Client;
 //! # async fn run() -> Result<(), servo_client::ClientError> {
 //! let client = Client::http("http://127.0.0.1:8700", None)?;
-//! let camera = proto::Camera { fx: 800.0, fy: 800.0, cx: 320.0, cy: 240.0 };
+//! let camera = proto::Camera::pinhole(800.0, 800.0, 320.0, 240.0);
 //! let mut config = proto::SessionConfig::new(camera, 4);
 //! config.id = Some("cam1".into());
 //! config.law = proto::LawConfig::FixedDepth { depth: 0.4, at: proto::InteractionAt::Current };

@@ -25,6 +25,9 @@ pub enum ConfigError {
     PointCount(usize),
     #[error("initial_depths has {given} entries for {points} points")]
     InitialDepths { given: usize, points: usize },
+    /// Features (tags) that do not agree with the point count.
+    #[error("{0}")]
+    Features(String),
     /// A change to a configuration (`servo replay --set`) that does not make one.
     #[error("{0}")]
     Override(String),
@@ -37,6 +40,10 @@ pub enum InputError {
     PointCount { expected: usize, got: usize },
     #[error("point {index} is not finite")]
     NonFinitePoint { index: usize },
+    #[error(
+        "the lens's distortion cannot be undone at set-point point {index} (it is far outside the image)"
+    )]
+    CannotUndistort { index: usize },
     #[error("the set-point must have every point (point {index} is missing)")]
     MissingSetpointPoint { index: usize },
     #[error("the known-depth law needs a depth for every visible point")]

@@ -22,13 +22,23 @@ use crate::{
 pub fn law_and_state(
     config: &SessionConfig,
 ) -> Result<(ServoLaw, ServoState<Estimator>), LawError> {
-    let n = config.points;
+    let n = config.derived_points().map_err(ConfigError::Features)?;
     if !(law::MIN_POINTS..=law::MAX_POINTS).contains(&n) {
         return Err(ConfigError::PointCount(n).into());
     }
     let c = config.camera;
     let intrinsics = Intrinsics::new(c.fx, c.fy, c.cx, c.cy)?;
-    let (law, estimator) = law_of(config)?;
+    let distortion = c
+        .distortion
+        .map(|d| crate::Distortion {
+            k1: d.k1,
+            k2: d.k2,
+            p1: d.p1,
+            p2: d.p2,
+            k3: d.k3,
+        })
+        .filter(|d| !d.is_none());
+    let (law, estimator) = law_of(config, n)?;
     let filter = if config.filter_alpha == 0.0 {
         None
     } else {
@@ -36,6 +46,7 @@ pub fn law_and_state(
     };
     let law = ServoLaw::new(ServoConfig {
         intrinsics,
+        distortion,
         period: config.period,
         sigma: config.sigma,
         law,
@@ -72,8 +83,7 @@ fn initial_depths(n: usize, one: f64, each: &Option<Vec<f64>>) -> Result<Vec<f64
 }
 
 /// The law a configuration names, with its estimator for the laws that estimate depth.
-fn law_of(config: &SessionConfig) -> Result<(Law, Option<Estimator>), ConfigError> {
-    let n = config.points;
+fn law_of(config: &SessionConfig, n: usize) -> Result<(Law, Option<Estimator>), ConfigError> {
     Ok(match &config.law {
         LawConfig::KnownDepth => (Law::KnownDepth, None),
         LawConfig::FixedDepth { depth, at } => (
@@ -255,5 +265,6 @@ pub fn step_result(
         depths,
         depth_std,
         error: None,
+        detections: None,
     }
 }

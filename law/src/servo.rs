@@ -18,7 +18,7 @@
 //! 6. adaptive law, lagged form: update `theta(k+1)` with `p(k) - p(k-1)` and `u(k)`;
 //! 7. keep the estimates only if the step produced a twist.
 
-use crate::camera::{ImagePoint, Intrinsics, PixelPoint};
+use crate::camera::{Distortion, ImagePoint, Intrinsics, PixelPoint};
 use crate::depth_estimator::{DepthEstimator, EstimatorOutcome, Transition};
 use crate::error::{ConfigError, InputError};
 use crate::filter::LowPass;
@@ -91,6 +91,10 @@ impl SingularityThresholds {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ServoConfig {
     pub intrinsics: Intrinsics,
+    /// The lens's distortion, undone on every point (measured and desired) before anything
+    /// else; `None` for none. A measured point it cannot be undone on (far outside the
+    /// image, where the model folds back) counts as out of view.
+    pub distortion: Option<Distortion>,
     /// Sample period `T` (s).
     pub period: f64,
     /// Control gain `sigma`; Proposition 1 needs `0 < sigma < 2`.
@@ -129,18 +133,15 @@ impl ServoConfig {
     /// assert!(ServoLaw::new(config).is_ok());
     /// ```
     pub fn new(intrinsics: Intrinsics, law: Law) -> Self {
-        let camera = proto::Camera {
-            fx: intrinsics.fx,
-            fy: intrinsics.fy,
-            cx: intrinsics.cx,
-            cy: intrinsics.cy,
-        };
+        let camera =
+            proto::Camera::pinhole(intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy);
         let d = proto::SessionConfig::new(camera, MIN_POINTS);
         let filter = LowPass::new(d.filter_alpha)
             .ok()
             .filter(|f| f.alpha() > 0.0);
         Self {
             intrinsics,
+            distortion: None,
             period: d.period,
             sigma: d.sigma,
             law,
@@ -239,6 +240,9 @@ const NO_CONDITIONING: Conditioning = Conditioning {
 impl ServoLaw {
     pub fn new(config: ServoConfig) -> Result<Self, ConfigError> {
         config.intrinsics.validate()?;
+        if let Some(d) = &config.distortion {
+            d.validate()?;
+        }
         if !(config.period.is_finite() && config.period > 0.0) {
             return Err(ConfigError::Period(config.period));
         }
@@ -289,6 +293,15 @@ impl ServoLaw {
 
     pub fn config(&self) -> &ServoConfig {
         &self.config
+    }
+
+    /// A pixel as the ideal pinhole camera sees it: the lens's distortion undone.
+    #[inline]
+    fn undistort(&self, pixel: PixelPoint) -> Option<PixelPoint> {
+        match &self.config.distortion {
+            None => Some(pixel),
+            Some(d) => self.config.intrinsics.undistort_pixel(d, pixel),
+        }
     }
 
     /// The period of one computed twist: `T` times the hold count.
@@ -381,9 +394,14 @@ impl ServoLaw {
         {
             return Err(InputError::NonFinitePoint { index });
         }
-        for (dst, src) in state.desired.iter_mut().zip(desired) {
-            *dst = self.config.intrinsics.to_image_plane(*src);
+        let mut converted = [[0.0; 2]; MAX_POINTS];
+        for (index, (dst, src)) in converted.iter_mut().zip(desired).enumerate() {
+            let ideal = self
+                .undistort(*src)
+                .ok_or(InputError::CannotUndistort { index })?;
+            *dst = self.config.intrinsics.to_image_plane(ideal);
         }
+        state.desired.copy_from_slice(&converted[..desired.len()]);
         state.has_desired = true;
         state.interrupt();
         Ok(())
@@ -461,7 +479,9 @@ impl ServoLaw {
         let mut lyapunov = 0.0;
         let mut error_px_sq = 0.0;
         for i in 0..state.len() {
-            let now = m.points[i].map(|px| [px[0] - k.cx, (px[1] - k.cy) * self.y_scale]);
+            let now = m.points[i]
+                .and_then(|px| self.undistort(px))
+                .map(|px| [px[0] - k.cx, (px[1] - k.cy) * self.y_scale]);
             same_visible_set &= state.visible[i] == now.is_some();
             if let Some(p) = now {
                 state.current[i] = match self.config.filter {
@@ -868,7 +888,8 @@ impl<E: DepthEstimator> ServoState<E> {
         self.estimator.as_mut()
     }
 
-    /// The desired points in pixels, once set.
+    /// The desired points in pixels of the ideal pinhole camera (the lens's distortion
+    /// undone), once set.
     pub fn desired_pixels(
         &self,
         intrinsics: &Intrinsics,

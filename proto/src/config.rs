@@ -4,7 +4,9 @@
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-/// Pinhole intrinsics, pixels.
+/// The camera: pinhole intrinsics, pixels, and the lens's distortion. Pixel coordinates
+/// put pixel centres at integers (OpenCV's and ROS `CameraInfo`'s convention: the top-left
+/// pixel is centred at `(0, 0)`), and so do `cx` and `cy`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Camera {
@@ -16,6 +18,95 @@ pub struct Camera {
     pub cx: f64,
     /// Principal point, `v`, px.
     pub cy: f64,
+    /// The lens's distortion, when it has any worth undoing: every point, measured or
+    /// set, is undistorted before the law sees it. None by default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub distortion: Option<Distortion>,
+}
+
+impl Camera {
+    /// A camera without lens distortion.
+    pub const fn pinhole(fx: f64, fy: f64, cx: f64, cy: f64) -> Self {
+        Self {
+            fx,
+            fy,
+            cx,
+            cy,
+            distortion: None,
+        }
+    }
+}
+
+/// Lens distortion in OpenCV's radial-tangential model (ROS's `plumb_bob`), its
+/// coefficients in OpenCV's order `k1, k2, p1, p2, k3`, as a calibration gives them; each
+/// 0 by default.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(default, deny_unknown_fields)]
+pub struct Distortion {
+    /// Radial, `r^2`.
+    pub k1: f64,
+    /// Radial, `r^4`.
+    pub k2: f64,
+    /// Tangential.
+    pub p1: f64,
+    /// Tangential.
+    pub p2: f64,
+    /// Radial, `r^6`.
+    pub k3: f64,
+}
+
+/// Where a session's points come from, when the service finds them itself.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Features {
+    /// AprilTags in camera frames sent to the session (`POST .../images`, the zenoh key
+    /// `.../image`, a ROS 2 camera): each tag gives its four corners, top-left,
+    /// top-right, bottom-right and bottom-left as printed, then its centre with `centres`,
+    /// tag after tag in the order given.
+    Apriltag(AprilTagFeatures),
+}
+
+/// The tags a session servoes on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct AprilTagFeatures {
+    /// The tag family. Default `36h11`, the only one read so far.
+    #[serde(default = "default_family")]
+    pub family: String,
+    /// The tags, in the order their points take.
+    pub tags: Vec<TagConfig>,
+    /// A fifth point per tag: its centre. Default false.
+    #[serde(default)]
+    pub centres: bool,
+    /// Refine each tag's corners by fitting the whole tag (`true`, the default: about a
+    /// millisecond a tag), or by fitting its outer edges alone.
+    #[serde(default = "default_fit_pattern")]
+    pub fit_pattern: bool,
+}
+
+impl AprilTagFeatures {
+    /// The points these tags give a session.
+    pub fn points(&self) -> usize {
+        self.tags.len() * if self.centres { 5 } else { 4 }
+    }
+}
+
+/// One tag of a session.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TagConfig {
+    /// Its id in the family.
+    pub id: u32,
+    /// The side of its black square, m (what its pose and its depths are measured by).
+    pub size: f64,
+}
+
+fn default_family() -> String {
+    "36h11".into()
+}
+
+fn default_fit_pattern() -> bool {
+    true
 }
 
 /// Where the fixed-depth law evaluates the interaction matrix.
@@ -213,7 +304,9 @@ pub struct SessionConfig {
     pub id: Option<String>,
     /// The camera's intrinsics.
     pub camera: Camera,
-    /// Number of image points, 4 to 256.
+    /// Number of image points, 4 to 256. May be left out when `features` gives them (it
+    /// is then filled in); given with `features`, it must be theirs.
+    #[serde(default)]
     pub points: usize,
     /// Sample period `T`, s. Default 0.08 (12.5 Hz).
     #[serde(default = "default_period")]
@@ -260,6 +353,10 @@ pub struct SessionConfig {
     /// (docs/recording.md). Default false.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub record: bool,
+    /// Points found by the service in camera frames (AprilTags); without it, robots send
+    /// the points themselves.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub features: Option<Features>,
 }
 
 /// Which rmw_zenoh a ROS 2 peer runs: Humble's has no type hashes in its keys.
@@ -347,6 +444,27 @@ impl SessionConfig {
             setpoint: None,
             ros2: None,
             record: false,
+            features: None,
+        }
+    }
+
+    /// The point count: `points`, or what `features` give when it is left out (0). `Err`
+    /// with why when the two disagree.
+    pub fn derived_points(&self) -> Result<usize, String> {
+        match &self.features {
+            None => Ok(self.points),
+            Some(Features::Apriltag(tags)) => {
+                let n = tags.points();
+                if self.points != 0 && self.points != n {
+                    return Err(format!(
+                        "points is {} but the features give {n} ({} tags, {} points each)",
+                        self.points,
+                        tags.tags.len(),
+                        if tags.centres { 5 } else { 4 }
+                    ));
+                }
+                Ok(n)
+            }
         }
     }
 }
@@ -361,16 +479,46 @@ mod tests {
             r#"{"camera": {"fx": 800, "fy": 800, "cx": 320, "cy": 240}, "points": 12}"#,
         )
         .unwrap();
-        let camera = Camera {
-            fx: 800.0,
-            fy: 800.0,
-            cx: 320.0,
-            cy: 240.0,
-        };
+        let camera = Camera::pinhole(800.0, 800.0, 320.0, 240.0);
         assert_eq!(c, SessionConfig::new(camera, 12));
         let round: SessionConfig =
             serde_json::from_str(&serde_json::to_string(&c).unwrap()).unwrap();
         assert_eq!(round, c);
+    }
+
+    #[test]
+    fn tags_give_the_point_count_and_a_given_count_must_be_theirs() {
+        let c: SessionConfig = serde_json::from_str(
+            r#"{"camera": {"fx": 600, "fy": 600, "cx": 319.5, "cy": 239.5,
+                           "distortion": {"k1": -0.2, "p2": 1e-3}},
+                "features": {"kind": "apriltag", "tags": [{"id": 7, "size": 0.05}, {"id": 3, "size": 0.05}]}}"#,
+        )
+        .unwrap();
+        assert_eq!(c.points, 0);
+        assert_eq!(c.derived_points(), Ok(8));
+        let d = c.camera.distortion.unwrap();
+        assert_eq!((d.k1, d.k2, d.p2), (-0.2, 0.0, 1e-3));
+        let Some(Features::Apriltag(t)) = &c.features else {
+            panic!("{:?}", c.features);
+        };
+        assert_eq!(
+            (t.family.as_str(), t.centres, t.fit_pattern),
+            ("36h11", false, true)
+        );
+        let with_centres: SessionConfig = serde_json::from_str(
+            r#"{"camera": {"fx": 600, "fy": 600, "cx": 319.5, "cy": 239.5}, "points": 8,
+                "features": {"kind": "apriltag", "centres": true, "tags": [{"id": 7, "size": 0.05}]}}"#,
+        )
+        .unwrap();
+        let refused = with_centres.derived_points().unwrap_err();
+        assert!(
+            refused.contains("points is 8") && refused.contains("give 5"),
+            "{refused}"
+        );
+        assert!(
+            serde_json::from_str::<Features>(r#"{"kind": "apriltag", "tags": [], "size": 1}"#)
+                .is_err()
+        );
     }
 
     #[test]

@@ -3,6 +3,7 @@
 //! | key | who puts / answers | payload |
 //! | --- | --- | --- |
 //! | `<prefix>/sessions/<id>/features` | robot puts | [`crate::Measurement`] |
+//! | `<prefix>/sessions/<id>/image` | robot puts | a camera frame ([`crate::frame`]) |
 //! | `<prefix>/sessions/<id>/twist` | service puts | [`crate::StepResult`] |
 //! | `<prefix>/sessions/<id>/setpoint` | robot puts | [`crate::Setpoint`] |
 //! | `<prefix>/sessions/<id>/state` | service answers `get` | [`crate::SessionInfo`] |
@@ -61,6 +62,12 @@ pub fn valid_prefix(prefix: &str) -> bool {
 /// The key a robot puts its measurements on.
 pub fn features(prefix: &str, id: &str) -> String {
     format!("{prefix}/sessions/{id}/features")
+}
+
+/// The key a robot puts camera frames on ([`crate::frame`]), for a session whose points the
+/// service finds itself (`features` in its configuration).
+pub fn image(prefix: &str, id: &str) -> String {
+    format!("{prefix}/sessions/{id}/image")
 }
 
 /// The key the service puts a session's step results on.

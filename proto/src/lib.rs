@@ -1,6 +1,7 @@
 //! The wire protocol of the visual-servoing service: every type that crosses HTTP or zenoh,
 //! as JSON, the compact binary forms of a measurement and a step result, the zenoh key
-//! space, and rmw_zenoh's wire for the ROS 2 messages the service speaks. Nothing else in
+//! space, rmw_zenoh's wire for the ROS 2 messages the service speaks, and camera frames
+//! ([`frame`]). Nothing else in
 //! the workspace defines a wire type. With the cargo feature `zenoh`, [`zenoh_config`]: how
 //! every program of ours joins zenoh.
 //!
@@ -11,6 +12,7 @@
 
 pub mod compact;
 pub mod config;
+pub mod frame;
 pub mod keys;
 pub mod messages;
 pub mod placement;

@@ -167,6 +167,12 @@ pub enum ErrorCode {
     /// Another service on the zenoh network serves this session; the message says which
     /// (HTTP 421).
     ServedElsewhere,
+    /// An image that cannot be read: truncated or corrupt JPEG or PNG, raw pixels that do
+    /// not fill its dimensions, an unknown encoding (HTTP 400).
+    BadImage,
+    /// A frame the session's newer frame took the place of before it was looked at: a
+    /// session keeps one frame waiting, the newest (HTTP 409).
+    Superseded,
     /// A code this version does not know (from a newer service).
     #[serde(other)]
     Unknown,
@@ -174,7 +180,7 @@ pub enum ErrorCode {
 
 impl ErrorCode {
     /// Every code but [`ErrorCode::Unknown`].
-    pub const ALL: [ErrorCode; 14] = [
+    pub const ALL: [ErrorCode; 16] = [
         ErrorCode::BadJson,
         ErrorCode::BadCompact,
         ErrorCode::BadQuery,
@@ -189,6 +195,8 @@ impl ErrorCode {
         ErrorCode::NotFound,
         ErrorCode::Internal,
         ErrorCode::ServedElsewhere,
+        ErrorCode::BadImage,
+        ErrorCode::Superseded,
     ];
 
     /// The code as it is written on the wire, e.g. `"bad_json"`.
@@ -208,6 +216,8 @@ impl ErrorCode {
             ErrorCode::NotFound => "not_found",
             ErrorCode::Internal => "internal",
             ErrorCode::ServedElsewhere => "served_elsewhere",
+            ErrorCode::BadImage => "bad_image",
+            ErrorCode::Superseded => "superseded",
             ErrorCode::Unknown => "unknown",
         }
     }
@@ -321,6 +331,29 @@ pub struct StepResult {
     /// Why the measurement was refused, with `status: rejected`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<ErrorDetail>,
+    /// For a step from a camera frame: the tags found in it (the configured ones and any
+    /// other of the family), in the frame's own pixels.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detections: Option<Vec<TagDetection>>,
+}
+
+/// A tag found in a frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TagDetection {
+    /// The tag's id in its family.
+    pub id: u32,
+    /// Its black square's corners, top-left, top-right, bottom-right, bottom-left as
+    /// printed (clockwise on the image), px, in the frame as the camera took it (lens
+    /// distortion and all), pixel centres at integers.
+    pub corners: [[f64; 2]; 4],
+    /// Where its diagonals cross, px.
+    pub centre: [f64; 2],
+    /// How clearly its bits were read: their mean distance from the threshold, grey
+    /// levels (the worse of the white and the black bits').
+    pub decision_margin: f64,
+    /// Bits that differed from its code.
+    pub hamming: u32,
 }
 
 impl StepResult {
@@ -343,6 +376,7 @@ impl StepResult {
             depths: Vec::new(),
             depth_std: None,
             error: Some(error),
+            detections: None,
         }
     }
 }
@@ -409,6 +443,24 @@ pub struct SessionInfo {
     /// that has stayed where it was created.
     #[serde(default)]
     pub epoch: u64,
+    /// What became of the camera frames sent to it, for a session whose points the service
+    /// finds (`features`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frames: Option<FrameCounts>,
+}
+
+/// What became of a session's camera frames.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct FrameCounts {
+    /// Frames received, by every door.
+    pub received: u64,
+    /// Stepped: their tags found and their points through the law.
+    pub stepped: u64,
+    /// Dropped unread because a newer frame of the session came first (a session keeps
+    /// one frame waiting: the newest).
+    pub dropped: u64,
+    /// Refused: unreadable, or with a configured tag seen twice (which is ambiguous).
+    pub refused: u64,
 }
 
 /// How a session's recording goes.

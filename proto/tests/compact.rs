@@ -103,6 +103,7 @@ fn step_result() -> impl Strategy<Value = StepResult> {
                 estimator: EstimatorStatus::ALL[estimator],
                 depths,
                 error: error.map(|(code, message)| ErrorDetail { code, message }),
+                detections: None,
             },
         )
 }

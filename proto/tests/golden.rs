@@ -130,6 +130,7 @@ fn a_result_is_laid_out_as_the_protocol_says() {
         depths: vec![Some(0.3), None, Some(0.4), Some(0.45)],
         depth_std: None,
         error: None,
+        detections: None,
     };
     let mut expected = Vec::new();
     expected.extend_from_slice(&0x0a0b_0c0du64.to_le_bytes()); // 0: seq

@@ -224,7 +224,7 @@ impl Reader {
                 let entry = decode(topic, &data).map_err(|e| format!("{topic}: {e}"))?;
                 match entry {
                     Decoded::Config(config) if self.config.is_none() => {
-                        self.config = Some((config, header.log_time))
+                        self.config = Some((*config, header.log_time))
                     }
                     Decoded::Config(_) => return Err(format!("a second {}", layout::CONFIG)),
                     Decoded::Entry(_) if self.config.is_none() => {
@@ -232,7 +232,7 @@ impl Reader {
                     }
                     Decoded::Entry(entry) => self.entries.push(Logged {
                         log_time: header.log_time,
-                        entry,
+                        entry: *entry,
                     }),
                 }
             }
@@ -249,9 +249,10 @@ impl Reader {
     }
 }
 
+/// A message read: boxed, so that the two are the size of a pointer whatever each holds.
 enum Decoded {
-    Config(SessionConfig),
-    Entry(Entry),
+    Config(Box<SessionConfig>),
+    Entry(Box<Entry>),
 }
 
 fn json<T: DeserializeOwned>(data: &[u8]) -> Result<T, String> {
@@ -260,7 +261,7 @@ fn json<T: DeserializeOwned>(data: &[u8]) -> Result<T, String> {
 
 fn decode(topic: &str, data: &[u8]) -> Result<Decoded, String> {
     let entry = match topic {
-        layout::CONFIG => return Ok(Decoded::Config(json(data)?)),
+        layout::CONFIG => return Ok(Decoded::Config(Box::new(json(data)?))),
         layout::ESTIMATES => {
             let e: Estimates = json(data)?;
             Entry::Estimates {
@@ -278,7 +279,7 @@ fn decode(topic: &str, data: &[u8]) -> Result<Decoded, String> {
         layout::TRUTH => Entry::Truth(json(data)?),
         other => Entry::Other(other.to_string()),
     };
-    Ok(Decoded::Entry(entry))
+    Ok(Decoded::Entry(Box::new(entry)))
 }
 
 #[cfg(test)]

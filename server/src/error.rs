@@ -45,6 +45,12 @@ pub enum ServiceError {
     /// A session's recording could not be started (its folder or file).
     #[error("recording: {0}")]
     Recording(String),
+    /// A camera frame that cannot be read.
+    #[error("unreadable image: {0}")]
+    BadImage(String),
+    /// A frame that a newer frame of its session took the place of before it was read.
+    #[error("a newer frame of session {0:?} came before this one was read: it was dropped")]
+    Superseded(String),
 }
 
 impl From<ConfigError> for ServiceError {
@@ -79,6 +85,8 @@ impl ServiceError {
             }
             ServiceError::LimitReached(_) => ErrorCode::LimitReached,
             ServiceError::Storage(_) | ServiceError::Recording(_) => ErrorCode::Internal,
+            ServiceError::BadImage(_) => ErrorCode::BadImage,
+            ServiceError::Superseded(_) => ErrorCode::Superseded,
         }
     }
 

@@ -26,6 +26,7 @@ pub mod store;
 
 mod clock;
 mod cluster;
+mod frames;
 mod http;
 mod log_gate;
 mod metrics;

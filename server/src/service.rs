@@ -11,6 +11,7 @@ use tokio::sync::watch;
 
 use crate::cluster::OtherServices;
 use crate::engine::{Engine, EngineLimits};
+use crate::frames::Frames;
 use crate::http::{HttpState, router};
 use crate::settings::Settings;
 use crate::store::{Change, RedbDisk, StoreWriter};
@@ -22,6 +23,7 @@ pub struct Service {
     /// Where HTTP listens (the real port when 0 was asked for).
     pub http_addr: Option<SocketAddr>,
     stop: watch::Sender<bool>,
+    frames: Arc<Frames>,
     http: Option<tokio::task::JoinHandle<()>>,
     background: Vec<tokio::task::JoinHandle<()>>,
     zenoh: Option<ZenohDoor>,
@@ -83,15 +85,27 @@ impl Service {
             None => engine,
         });
         let (stop, stopped) = watch::channel(false);
+        let frames = Frames::start(engine.clone(), settings.vision.threads())
+            .context("starting the threads that read camera frames")?;
         let zenoh = match joined {
-            Some(joined) => Some(ZenohDoor::start(engine.clone(), &settings.zenoh, joined).await?),
+            Some(joined) => Some(
+                ZenohDoor::start(engine.clone(), frames.clone(), &settings.zenoh, joined).await?,
+            ),
             None => None,
         };
         let others = zenoh.as_ref().map(ZenohDoor::others);
         let http = match listener {
-            Some(listener) => {
-                Some(serve_http(&engine, settings, listener, others, stopped.clone()).await?)
-            }
+            Some(listener) => Some(
+                serve_http(
+                    &engine,
+                    &frames,
+                    settings,
+                    listener,
+                    others,
+                    stopped.clone(),
+                )
+                .await?,
+            ),
             None => None,
         };
         let watchdog = every(Duration::from_millis(100), stopped.clone(), {
@@ -119,6 +133,7 @@ impl Service {
             engine,
             http_addr,
             stop,
+            frames,
             http,
             background: vec![watchdog, flush, audit],
             zenoh,
@@ -138,6 +153,8 @@ impl Service {
         if let Some(zenoh) = self.zenoh.take() {
             zenoh.close().await;
         }
+        let frames = self.frames.clone();
+        tokio::task::spawn_blocking(move || frames.stop()).await?;
         let engine = self.engine.clone();
         let written = tokio::task::spawn_blocking(move || {
             let written = engine.flush(true);
@@ -169,6 +186,7 @@ async fn open_store(
 /// Serves the HTTP door on `listener` until `stopped`.
 async fn serve_http(
     engine: &Arc<Engine>,
+    frames: &Arc<Frames>,
     settings: &Settings,
     listener: tokio::net::TcpListener,
     others: Option<Arc<dyn OtherServices>>,
@@ -182,6 +200,7 @@ async fn serve_http(
             viewer: settings.http.viewer_token.clone(),
         }),
         others,
+        frames: frames.clone(),
     };
     let app = router(state, settings.http.body_limit);
     if let Some(files) = &settings.http.tls {

@@ -31,12 +31,7 @@ impl Default for CameraModel {
 
 impl CameraModel {
     pub fn intrinsics(&self) -> proto::Camera {
-        proto::Camera {
-            fx: self.fx,
-            fy: self.fy,
-            cx: self.cx,
-            cy: self.cy,
-        }
+        proto::Camera::pinhole(self.fx, self.fy, self.cx, self.cy)
     }
 
     /// The pixel of a point given in the camera frame, if it is in front and inside the image.

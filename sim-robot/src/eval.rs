@@ -207,12 +207,7 @@ pub fn run(law: &str, start: &Start, condition: Condition, seed: u64) -> RunResu
         .collect();
     let setpoint: Vec<[f64; 2]> = start.target.iter().map(pixel).collect();
     let mut config = SessionConfig::new(
-        proto::Camera {
-            fx: F,
-            fy: F,
-            cx: WIDTH / 2.0,
-            cy: HEIGHT / 2.0,
-        },
+        proto::Camera::pinhole(F, F, WIDTH / 2.0, HEIGHT / 2.0),
         POINTS,
     );
     config.law = law_config(law, &initial);

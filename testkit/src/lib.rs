@@ -111,12 +111,7 @@ pub fn http_of_ready_line(rest: &str) -> Option<String> {
 /// The camera of most tests: 800 px focal length, principal point at the centre of a
 /// 640 x 480 image.
 pub fn camera() -> proto::Camera {
-    proto::Camera {
-        fx: 800.0,
-        fy: 800.0,
-        cx: 320.0,
-        cy: 240.0,
-    }
+    proto::Camera::pinhole(800.0, 800.0, 320.0, 240.0)
 }
 
 /// Polls `f` every 20 ms until it is true or `limit` passes; whether it became true.

@@ -56,6 +56,10 @@ pub enum CompactError {
         /// The length received.
         got: usize,
     },
+    /// A result with what the compact form does not carry (its detections: a result of a
+    /// camera frame goes out in JSON).
+    #[error("a result with {0} has no compact form")]
+    NoCompactForm(&'static str),
     /// A result that ends before its fields do.
     #[error("a compact result ends after {got} bytes; its fields need at least {needed}")]
     Truncated {

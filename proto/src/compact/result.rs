@@ -115,6 +115,9 @@ fn bit(on: bool, flag: u8) -> u8 {
 impl StepResult {
     /// This result in the compact encoding, appended to `out`.
     pub fn encode_compact(&self, out: &mut Vec<u8>) -> Result<(), CompactError> {
+        if self.detections.is_some() {
+            return Err(CompactError::NoCompactForm("detections"));
+        }
         let id: u8 = count("session id bytes", self.session.len())?;
         let depths: u16 = count("depths", self.depths.len())?;
         let visible: u16 = count("visible points", self.visible_points)?;
@@ -237,6 +240,7 @@ impl StepResult {
             depths,
             depth_std,
             error,
+            detections: None,
         })
     }
 }
@@ -289,6 +293,7 @@ mod tests {
             depths: vec![Some(0.4), None, Some(1.0 / 3.0), Some(-0.0)],
             depth_std: None,
             error: None,
+            detections: None,
         }
     }
 

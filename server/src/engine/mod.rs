@@ -210,11 +210,16 @@ impl Engine {
         }
     }
 
+    /// Checks the point count (what the features give, when they give it) against the
+    /// service's limit.
     fn check_points(&self, config: &SessionConfig) -> Result<(), ServiceError> {
-        if config.points > self.limits.max_points {
+        let points = config
+            .derived_points()
+            .map_err(ServiceError::InvalidConfig)?;
+        if points > self.limits.max_points {
             return Err(ServiceError::LimitReached(format!(
-                "{} points; this service takes at most {} per session",
-                config.points, self.limits.max_points
+                "{points} points; this service takes at most {} per session",
+                self.limits.max_points
             )));
         }
         Ok(())
@@ -286,7 +291,8 @@ impl Engine {
         };
         self.check_points(&config)?;
         let mut session = self.live(id, &existing)?;
-        if config.setpoint.is_none() && config.points == session.config().points {
+        let points = config.derived_points().unwrap_or(config.points);
+        if config.setpoint.is_none() && points == session.config().points {
             config.setpoint = session.config().setpoint.clone();
         }
         let mut replacement = Session::new(id.to_string(), config)?;
@@ -337,7 +343,33 @@ impl Engine {
         now: Instant,
     ) -> Result<StepResult, ServiceError> {
         let session = self.get(id).inspect_err(|_| self.metrics.count_error())?;
-        self.run_step(id, &session, m, Reply::Json, now)
+        self.run_step(id, &session, m, Reply::Json, now, None)
+    }
+
+    /// [`Engine::step`] of a measurement made from a camera frame, its result carrying the
+    /// frame's `detections`.
+    pub fn step_frame(
+        &self,
+        id: &str,
+        m: &proto::Measurement,
+        detections: Vec<proto::TagDetection>,
+    ) -> Result<StepResult, ServiceError> {
+        let session = self.get(id).inspect_err(|_| self.metrics.count_error())?;
+        self.run_step(
+            id,
+            &session,
+            m,
+            Reply::Json,
+            Instant::now(),
+            Some(detections),
+        )
+    }
+
+    /// The detector and tags of session `id`, if its points come from camera frames.
+    pub fn vision(&self, id: &str) -> Option<Arc<crate::session::vision::TagVision>> {
+        let session = self.sessions.get(id)?;
+        let session = lock(&session);
+        (!session.is_deleted()).then(|| session.vision()).flatten()
     }
 
     /// The session `id`, looked up once, for [`Engine::step_on`].
@@ -354,7 +386,7 @@ impl Engine {
         m: &proto::Measurement,
         reply: Reply,
     ) -> Result<StepResult, ServiceError> {
-        self.run_step(id, &session.0, m, reply, Instant::now())
+        self.run_step(id, &session.0, m, reply, Instant::now(), None)
     }
 
     fn run_step(
@@ -364,10 +396,11 @@ impl Engine {
         m: &proto::Measurement,
         reply: Reply,
         now: Instant,
+        detections: Option<Vec<proto::TagDetection>>,
     ) -> Result<StepResult, ServiceError> {
         let started = Instant::now();
         let result = match self.live(id, session) {
-            Ok(mut session) => session.step(m, now, reply, &self.outbox),
+            Ok(mut session) => session.step(m, now, reply, &self.outbox, detections),
             Err(e) => Err(e),
         };
         match &result {

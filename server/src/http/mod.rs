@@ -31,6 +31,7 @@ use utoipa::OpenApi;
 use crate::cluster::OtherServices;
 use crate::engine::Engine;
 use crate::error::ServiceError;
+use crate::frames::{Frames, MAX_FRAME_BYTES};
 use crate::log_gate::LogGate;
 use crate::metrics::Gauges;
 use crate::payload::{self, Payload};
@@ -40,6 +41,7 @@ use proto::compact::Reply;
 
 mod dashboard;
 mod events;
+mod images;
 
 /// What the routes share.
 #[derive(Clone)]
@@ -49,6 +51,8 @@ pub struct HttpState {
     pub tokens: Arc<Tokens>,
     /// The other services on the zenoh network, whose sessions the list includes.
     pub others: Option<Arc<dyn OtherServices>>,
+    /// Where camera frames are read.
+    pub frames: Arc<Frames>,
 }
 
 /// The bearer tokens and the role each gives. With no operator token every request is the
@@ -91,7 +95,10 @@ impl ApiError {
 /// The HTTP status of each error code.
 fn status_of(code: ErrorCode) -> StatusCode {
     match code {
-        ErrorCode::BadJson | ErrorCode::BadCompact | ErrorCode::BadQuery => StatusCode::BAD_REQUEST,
+        ErrorCode::BadJson | ErrorCode::BadCompact | ErrorCode::BadQuery | ErrorCode::BadImage => {
+            StatusCode::BAD_REQUEST
+        }
+        ErrorCode::Superseded => StatusCode::CONFLICT,
         ErrorCode::InvalidInput | ErrorCode::InvalidConfig => StatusCode::UNPROCESSABLE_ENTITY,
         ErrorCode::UnknownSession | ErrorCode::NotFound => StatusCode::NOT_FOUND,
         ErrorCode::DuplicateSession => StatusCode::CONFLICT,
@@ -206,6 +213,7 @@ where
         delete_session,
         put_setpoint,
         post_measurement,
+        images::post_image,
         reset_session,
         get_history,
         events::session_events,
@@ -227,7 +235,11 @@ where
         StepResult,
         History,
         proto::StepEvent,
-        proto::Lagged
+        proto::Lagged,
+        proto::TagDetection,
+        proto::FrameCounts,
+        proto::Features,
+        proto::Distortion
     ))
 )]
 pub struct ApiDoc;
@@ -244,6 +256,10 @@ pub fn router(state: HttpState, body_limit: usize) -> Router {
         )
         .route("/v1/sessions/{id}/setpoint", put(put_setpoint))
         .route("/v1/sessions/{id}/measurements", post(post_measurement))
+        .route(
+            "/v1/sessions/{id}/images",
+            post(images::post_image).layer(DefaultBodyLimit::max(MAX_FRAME_BYTES)),
+        )
         .route("/v1/sessions/{id}/reset", post(reset_session))
         .route("/v1/sessions/{id}/history", get(get_history))
         .route("/v1/sessions/{id}/events", get(events::session_events))

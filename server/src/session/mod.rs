@@ -3,6 +3,7 @@
 //! - [`law_state`]: the law, its state, what its steps left, the history ([`history`]);
 //! - [`activity`]: when its robot was last heard (liveness, rate, the watchdog);
 //! - [`copies`]: what the store and the other services have not seen of it yet;
+//! - [`vision`]: for a session whose points come from camera frames, its detector;
 //! - its watchers: the viewers' ring ([`crate::viewers`]) and its recording.
 //!
 //! A `Session` knows nothing of transports or of other sessions; the engine owns the map of
@@ -13,6 +14,7 @@ mod activity;
 mod copies;
 mod history;
 mod law_state;
+pub mod vision;
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -29,6 +31,7 @@ use crate::viewers::{Receiver, SessionEvent, Viewers};
 use activity::Activity;
 use copies::Copies;
 use law_state::LawState;
+use vision::TagVision;
 
 /// Depths (m) from inverse depths, `None` where unknown.
 fn depths_of(inverse_depths: &[f64]) -> Vec<Option<f64>> {
@@ -48,14 +51,23 @@ pub struct Session {
     copies: Copies,
     viewers: Viewers,
     recording: Option<Arc<Recording>>,
+    vision: Option<Arc<TagVision>>,
     /// Deleted: nothing may be written to the store for it any more.
     deleted: bool,
 }
 
 impl Session {
-    /// A new session; `config.id` is set to `id`, which must be valid.
+    /// A new session; `config.id` is set to `id`, which must be valid, and its point count
+    /// to what its features give.
     pub fn new(id: String, mut config: SessionConfig) -> Result<Self, ServiceError> {
+        config.points = config
+            .derived_points()
+            .map_err(ServiceError::InvalidConfig)?;
         check_service_fields(&config)?;
+        let vision = match &config.features {
+            Some(proto::Features::Apriltag(tags)) => Some(Arc::new(TagVision::new(tags)?)),
+            None => None,
+        };
         let law = LawState::new(&config)?;
         config.id = Some(id.clone());
         Ok(Self {
@@ -66,6 +78,7 @@ impl Session {
             copies: Copies::default(),
             viewers: Viewers::default(),
             recording: None,
+            vision,
             deleted: false,
         })
     }
@@ -78,18 +91,20 @@ impl Session {
         &self.config
     }
 
-    /// One measurement, whose outcome (its result, or its refusal) goes to `outbox`.
-    /// `now` drives the watchdog: after a silence longer than the watchdog time the step
-    /// does not trust the displacement since the last one.
+    /// One measurement, whose outcome (its result, or its refusal) goes to `outbox`, with
+    /// the `detections` it was made from when it came from a camera frame. `now` drives the
+    /// watchdog: after a silence longer than the watchdog time the step does not trust the
+    /// displacement since the last one.
     pub fn step(
         &mut self,
         m: &proto::Measurement,
         now: Instant,
         reply: Reply,
         outbox: &Outbox,
+        detections: Option<Vec<proto::TagDetection>>,
     ) -> Result<StepResult, ServiceError> {
         let interrupted = self.activity.interrupted(now, self.config.watchdog);
-        let (result, refused) = match self.law.step(&self.id, m, interrupted) {
+        let (mut result, refused) = match self.law.step(&self.id, m, interrupted) {
             Ok((result, estimates)) => {
                 self.activity.heard(now);
                 self.copies.stepped(estimates);
@@ -101,6 +116,13 @@ impl Session {
                 (refusal, Some(e))
             }
         };
+        if let (Some(vision), Some(_)) = (&self.vision, &detections) {
+            vision.count(match refused {
+                None => vision::Fate::Stepped,
+                Some(_) => vision::Fate::Refused,
+            });
+        }
+        result.detections = detections;
         outbox.post(
             &mut self.viewers,
             || proto::StepEvent {
@@ -152,6 +174,11 @@ impl Session {
             self.mark_stale();
         }
         silent
+    }
+
+    /// Its camera frames' detector and tags, when its points come from frames.
+    pub fn vision(&self) -> Option<Arc<TagVision>> {
+        self.vision.clone()
     }
 
     /// What the store keeps of it.
@@ -265,6 +292,7 @@ impl Session {
             recording: self.recording.as_ref().map(|r| r.state()),
             service: None,
             epoch: self.copies.epoch,
+            frames: self.vision.as_ref().map(|v| v.counts()),
         }
     }
 

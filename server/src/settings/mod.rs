@@ -210,6 +210,24 @@ impl Default for LimitSettings {
     }
 }
 
+/// How the service reads camera frames (sessions with `features`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct VisionSettings {
+    /// Threads that read frames and find their tags; 0 (the default) for one per core.
+    pub threads: usize,
+}
+
+impl VisionSettings {
+    /// The threads to start.
+    pub fn threads(&self) -> usize {
+        match self.threads {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            n => n,
+        }
+    }
+}
+
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Settings {
@@ -219,6 +237,7 @@ pub struct Settings {
     pub cluster: ClusterSettings,
     pub limits: LimitSettings,
     pub security: SecuritySettings,
+    pub vision: VisionSettings,
 }
 
 impl Settings {
@@ -258,6 +277,7 @@ mod tests {
         assert_eq!(documented.cluster, defaults.cluster);
         assert_eq!(documented.security, defaults.security);
         assert_eq!(documented.http, defaults.http);
+        assert_eq!(documented.vision, defaults.vision);
         assert!(defaults.zenoh.express);
         let args = args::Args::parse_from(["servo-server", "--zenoh-express", "false"]);
         assert!(!args.settings().unwrap().zenoh.express);

@@ -1,7 +1,8 @@
 //! The zenoh door: a thin adapter between the key space of `proto::keys` and the engine.
 //!
 //! - [`config`]: how the service joins zenoh (its settings as a zenoh configuration).
-//! - `subscribers`: measurements, set-points and robots' liveliness tokens in.
+//! - `subscribers`: measurements, camera frames, set-points and robots' liveliness tokens
+//!   in.
 //! - `twists`: results out on `<prefix>/sessions/<id>/twist`; the door as the follower of
 //!   the engine's outbox, so that every step goes out there, whichever door it came in by.
 //! - `session_keys`: the keys declared per session, and their lifecycle.
@@ -29,6 +30,7 @@ use std::sync::Arc;
 use proto::keys;
 
 use crate::engine::Engine;
+use crate::frames::Frames;
 use crate::settings::ZenohSettings;
 pub use cluster::{Joined, join};
 use ros2::Ros2Nodes;
@@ -56,6 +58,7 @@ impl ZenohDoor {
     /// `engine` (made in the cluster `joined` learnt), and follows the engine's outbox.
     pub async fn start(
         engine: Arc<Engine>,
+        frames: Arc<Frames>,
         settings: &ZenohSettings,
         joined: Joined,
     ) -> anyhow::Result<Self> {
@@ -119,7 +122,14 @@ impl ZenohDoor {
             keys: session_keys.clone(),
             claims,
         }));
-        let mut declared = subscribers::declare(&session, &engine, &twists, &session_keys, prefix)
+        let doors = subscribers::Doors {
+            engine: engine.clone(),
+            frames,
+            twists: twists.clone(),
+            keys: session_keys.clone(),
+            prefix: prefix.to_string(),
+        };
+        let mut declared = subscribers::declare(&session, Arc::new(doors))
             .await
             .map_err(z)?;
         declared.extend(joined_declared);

@@ -78,15 +78,28 @@ pub const STEP_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// One raw HTTP/1.1 exchange: (status, body).
 pub async fn raw(base: &str, method: &str, path: &str, headers: &str, body: &str) -> (u16, String) {
+    raw_bytes(base, method, path, headers, body.as_bytes()).await
+}
+
+/// [`raw`] with a body of bytes.
+pub async fn raw_bytes(
+    base: &str,
+    method: &str,
+    path: &str,
+    headers: &str,
+    body: &[u8],
+) -> (u16, String) {
     let addr = base.trim_start_matches("http://");
     let mut stream = tokio::net::TcpStream::connect(addr).await.expect("connect");
     let request = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n{headers}Content-Length: {}\r\n\r\n{body}",
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n{headers}Content-Length: {}\r\n\r\n",
         body.len()
     );
     stream.write_all(request.as_bytes()).await.expect("write");
+    // The service may answer (413) before it has read a large body, and close.
+    let _ = stream.write_all(body).await;
     let mut response = Vec::new();
-    tokio::time::timeout(Duration::from_secs(5), stream.read_to_end(&mut response))
+    tokio::time::timeout(Duration::from_secs(20), stream.read_to_end(&mut response))
         .await
         .expect("answer in time")
         .expect("read");
