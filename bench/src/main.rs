@@ -14,7 +14,8 @@
 //!    5 ms with nothing lost or late;
 //! 4. what dashboards cost ([`viewers`]): one robot's round trip with ten dashboards on its
 //!    session beside none, and a fleet's service CPU with a dashboard on the list, or on
-//!    every session's steps, beside none;
+//!    every session's steps, beside none; and what cameras cost ([`cameras`]): the same
+//!    round trip while four cameras send their sessions frames at 12.5 Hz, beside none;
 //! 5. what recording costs (every session recorded to MCAP, beside none), and what a fleet
 //!    spread over two services costs (`--spread-fleet`: one service, two replicating, two
 //!    not replicating).
@@ -22,6 +23,7 @@
 //! `cargo run --release -p servo-bench -- --robots 100,1000,5000`
 //! (`--quick` is the small case the test suite runs).
 
+mod cameras;
 mod fleet;
 mod viewers;
 
@@ -460,7 +462,8 @@ async fn main() -> anyhow::Result<()> {
     let spread = spread_fleets(&args).await?;
     if let Some(path) = &args.json {
         let out = serde_json::json!({
-            "watched_round_trips": singles.watched, "access_control_round_trips": singles.guarded,
+            "watched_round_trips": singles.watched, "filmed_round_trips": singles.filmed,
+            "access_control_round_trips": singles.guarded,
             "dashboard_fleets": dashboards, "recorded_fleets": recorded, "spread_fleets": spread,
             "zenoh_floor": floors.zenoh_json, "zenoh_service": singles.json,
             "zenoh_compact_floor": floors.zenoh_compact, "zenoh_compact_service": singles.compact,
@@ -530,6 +533,7 @@ struct Singles {
     ros2: Percentiles,
     ros2_twists: u64,
     watched: Watched,
+    filmed: Filmed,
     guarded: Guarded,
 }
 
@@ -540,7 +544,7 @@ async fn single_robot(samples: usize) -> anyhow::Result<Singles> {
     let zc = Client::zenoh(&service_zenoh).await?;
     let zcc = Client::zenoh(&ZenohOptions {
         compact: true,
-        ..service_zenoh
+        ..service_zenoh.clone()
     })
     .await?;
     let hc = Client::http(&format!("http://127.0.0.1:{hp}"), None)?;
@@ -549,6 +553,7 @@ async fn single_robot(samples: usize) -> anyhow::Result<Singles> {
     let http = percentiles(&service_round_trips(&hc, "bench-http", samples).await?);
     let (ros2, ros2_twists) = ros2_round_trips(&zcc, samples).await?;
     let watched = watched_round_trips(&zcc, hp, samples).await?;
+    let filmed = filmed_round_trips(&zcc, &service_zenoh, samples).await?;
     zc.close().await;
     zcc.close().await;
     drop(server);
@@ -560,6 +565,7 @@ async fn single_robot(samples: usize) -> anyhow::Result<Singles> {
         ros2,
         ros2_twists,
         watched,
+        filmed,
         guarded,
     })
 }
@@ -572,6 +578,34 @@ fn row(name: &str, p: Percentiles, floor: Option<Percentiles>) {
     println!(
         "| {name} | {} | {} | {} | {} | {r} |",
         p.p50_us, p.p99_us, p.p999_us, p.max_us
+    );
+}
+
+/// Two interleaved rows of compact round trips over zenoh, without and with something,
+/// and how the second's percentiles differ from the first's.
+fn paired(
+    without: (&str, Percentiles),
+    with: (&str, Percentiles),
+    floor: Option<Percentiles>,
+    what: &str,
+    note: &str,
+) {
+    let name = |s: &str| format!("service over zenoh, compact, {s}");
+    row(
+        &name(&format!("{} (interleaved with the next row)", without.0)),
+        without.1,
+        floor,
+    );
+    row(&name(with.0), with.1, floor);
+    let note = if note.is_empty() {
+        String::new()
+    } else {
+        format!("; {note}")
+    };
+    println!(
+        "({what} against none: p50 {:+.1} %, p99 {:+.1} %{note})",
+        change(with.1.p50_us, without.1.p50_us),
+        change(with.1.p99_us, without.1.p99_us),
     );
 }
 
@@ -602,37 +636,37 @@ fn print_round_trips(samples: usize, floors: &Floors, singles: &Singles) {
         singles.ros2_twists
     );
     let watched = &singles.watched;
-    row(
-        "service over zenoh, compact, no dashboard (interleaved with the next row)",
-        watched.none,
+    paired(
+        ("no dashboard", watched.none),
+        ("ten dashboards on the session", watched.ten),
         zcf,
+        "ten dashboards",
+        &format!("they read {} step events", watched.events),
     );
-    row(
-        "service over zenoh, compact, ten dashboards on the session",
-        watched.ten,
+    let filmed = &singles.filmed;
+    paired(
+        ("no camera", filmed.none),
+        (
+            &format!(
+                "{} cameras sending frames at 12.5 Hz to sessions of their own",
+                filmed.camera_count
+            ),
+            filmed.cameras,
+        ),
         zcf,
-    );
-    println!(
-        "(ten dashboards against none: p50 {:+.1} %, p99 {:+.1} %; they read {} step events)",
-        change(watched.ten.p50_us, watched.none.p50_us),
-        change(watched.ten.p99_us, watched.none.p99_us),
-        watched.events
+        "cameras",
+        &format!(
+            "{} frames stepped, {} refused or unanswered",
+            filmed.frames_stepped, filmed.frames_failed
+        ),
     );
     let guarded = &singles.guarded;
-    row(
-        "service over zenoh, compact, no login or access control (interleaved with the next row)",
-        guarded.open,
+    paired(
+        ("no login or access control", guarded.open),
+        ("a robot logged in, under access control", guarded.guarded),
         zcf,
-    );
-    row(
-        "service over zenoh, compact, a robot logged in, under access control",
-        guarded.guarded,
-        zcf,
-    );
-    println!(
-        "(logins and access control against none: p50 {:+.1} %, p99 {:+.1} %)",
-        change(guarded.guarded.p50_us, guarded.open.p50_us),
-        change(guarded.guarded.p99_us, guarded.open.p99_us),
+        "logins and access control",
+        "",
     );
     row("HTTP echo (floor)", floors.http, None);
     row("service over HTTP", singles.http, Some(floors.http));
@@ -898,9 +932,75 @@ async fn watched_round_trips(
     let id = "bench-watched";
     client.configure(id, &session_config(id)).await?;
     let streams = vec![format!("/v1/sessions/{id}/events"); 10];
-    let block = (samples / 10).max(20);
-    let (mut none, mut ten) = (histogram(), histogram());
     let mut events = 0;
+    let (none, ten) = interleaved(
+        client,
+        id,
+        samples,
+        async || viewers::Viewers::open(http_port, &streams).await,
+        |dashboards| events += dashboards.events(),
+    )
+    .await?;
+    Ok(Watched {
+        none: percentiles(&none),
+        ten: percentiles(&ten),
+        events,
+    })
+}
+
+#[derive(serde::Serialize)]
+struct Filmed {
+    none: Percentiles,
+    cameras: Percentiles,
+    /// How many cameras sent frames, and what became of the frames.
+    camera_count: usize,
+    frames_stepped: u64,
+    frames_failed: u64,
+}
+
+/// The same, with cameras on sessions of their own (over a zenoh session of their own, as
+/// robots of their own) sending frames through the blocks with load.
+async fn filmed_round_trips(
+    client: &Client,
+    service: &ZenohOptions,
+    samples: usize,
+) -> anyhow::Result<Filmed> {
+    let id = "bench-filmed";
+    client.configure(id, &session_config(id)).await?;
+    let cameras = cameras::Cameras::configure(Client::zenoh(service).await?, 4).await?;
+    let mut seq = 0u64;
+    let (none, with) = interleaved(
+        client,
+        id,
+        samples,
+        async || {
+            seq += 1000;
+            Ok(cameras.stream(seq))
+        },
+        drop,
+    )
+    .await?;
+    Ok(Filmed {
+        none: percentiles(&none),
+        cameras: percentiles(&with),
+        camera_count: cameras.count(),
+        frames_stepped: cameras.stepped(),
+        frames_failed: cameras.failed(),
+    })
+}
+
+/// One session's round trips in blocks without and with a load (`start` makes it, `end`
+/// is handed it after its block and a pause), alternately, ten of each after a block of
+/// warm-up. The robot sends every 10 ms.
+async fn interleaved<L>(
+    client: &Client,
+    id: &str,
+    samples: usize,
+    mut start: impl AsyncFnMut() -> anyhow::Result<L>,
+    mut end: impl FnMut(L),
+) -> anyhow::Result<(Histogram<u64>, Histogram<u64>)> {
+    let block = (samples / 10).max(20);
+    let (mut without, mut with) = (histogram(), histogram());
     let mut seq = 0u64;
     let mut frames = tokio::time::interval(Duration::from_millis(10));
     frames.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -920,21 +1020,17 @@ async fn watched_round_trips(
     }
     for _ in 0..10 {
         for _ in 0..block {
-            step(Some(&mut none)).await?;
+            step(Some(&mut without)).await?;
         }
-        let dashboards = viewers::Viewers::open(http_port, &streams).await?;
+        let load = start().await?;
         for _ in 0..block {
-            step(Some(&mut ten)).await?;
+            step(Some(&mut with)).await?;
         }
         // Longer than a viewer's wait between two looks at its session's events.
         tokio::time::sleep(Duration::from_millis(100)).await;
-        events += dashboards.events();
+        end(load);
     }
-    Ok(Watched {
-        none: percentiles(&none),
-        ten: percentiles(&ten),
-        events,
-    })
+    Ok((without, with))
 }
 
 /// The fleet rows' link settings, compact both ways.

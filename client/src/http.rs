@@ -72,13 +72,13 @@ impl HttpTransport {
         &self,
         method: &Method,
         path: &str,
-        body: &Bytes,
+        (content_type, body): (&str, &Bytes),
         timeout: Duration,
     ) -> Result<(StatusCode, Bytes), ClientError> {
         let mut request = Request::builder()
             .method(method.clone())
             .uri(format!("{}{}", self.base, path))
-            .header(header::CONTENT_TYPE, "application/json");
+            .header(header::CONTENT_TYPE, content_type);
         if let Some(token) = &self.token {
             request = request.header(header::AUTHORIZATION, format!("Bearer {token}"));
         }
@@ -141,10 +141,26 @@ impl HttpTransport {
             ),
             None => Bytes::new(),
         };
+        self.call_with(method, path, ("application/json", bytes), session, timeout)
+            .await
+    }
+
+    /// [`HttpTransport::call`] with a body of `content_type` as it is.
+    pub async fn call_with<T: DeserializeOwned>(
+        &self,
+        method: Method,
+        path: &str,
+        (content_type, bytes): (&str, Bytes),
+        session: Option<&str>,
+        timeout: Duration,
+    ) -> Result<Option<T>, ClientError> {
         let idempotent = method != Method::POST;
         let mut attempt = 0;
         let (status, reply) = loop {
-            match self.send_once(&method, path, &bytes, timeout).await {
+            match self
+                .send_once(&method, path, (content_type, &bytes), timeout)
+                .await
+            {
                 Err(ClientError::Unreachable(e)) if idempotent && attempt < BACKOFF_MS.len() => {
                     tracing::debug!(error = %e, attempt, "retrying");
                     tokio::time::sleep(Duration::from_millis(BACKOFF_MS[attempt])).await;

@@ -102,6 +102,48 @@ fn expect<T>(value: Option<T>) -> Result<T, ClientError> {
     value.ok_or_else(|| ClientError::Protocol("empty answer".into()))
 }
 
+/// The route and content type of a frame over HTTP: what its header says, in the query.
+fn frame_request(id: &str, h: &proto::frame::FrameHeader) -> (String, &'static str) {
+    use proto::frame::ImageEncoding;
+    let mut path = format!("/v1/sessions/{id}/images?seq={}", h.seq);
+    let content_type = match h.encoding {
+        ImageEncoding::Jpeg => "image/jpeg",
+        ImageEncoding::Png => "image/png",
+        raw => {
+            path += &format!(
+                "&encoding={}&width={}&height={}",
+                raw.name(),
+                h.width,
+                h.height
+            );
+            if h.stride != 0 {
+                path += &format!("&stride={}", h.stride);
+            }
+            "application/octet-stream"
+        }
+    };
+    if let Some(stamp) = h.stamp_ns {
+        path += &format!("&stamp_ns={stamp}");
+    }
+    if let Some(v) = h.velocity {
+        let c: Vec<String> = v
+            .linear
+            .iter()
+            .chain(&v.angular)
+            .map(f64::to_string)
+            .collect();
+        path += &format!("&velocity={}", c.join(","));
+    }
+    if let Some(depths) = &h.depths {
+        let d: Vec<String> = depths
+            .iter()
+            .map(|z| z.map_or("nan".to_string(), |z| z.to_string()))
+            .collect();
+        path += &format!("&depths={}", d.join(","));
+    }
+    (path, content_type)
+}
+
 /// How long a subscription over HTTP waits before it opens its stream again.
 const REOPEN_AFTER: Duration = Duration::from_millis(250);
 
@@ -343,6 +385,31 @@ impl Client {
                 .await?,
             ),
             Transport::Zenoh(z) => z.step(id, m, timeout).await,
+        }
+    }
+
+    /// Sends a camera frame of a session whose points the service finds (`features`), and
+    /// waits up to `timeout` for its step; the result carries the tags found. `header`
+    /// says what `image` is (raw pixels and their size, or a JPEG or PNG file) and holds the
+    /// measurement's `seq`, stamp, velocity and depths.
+    pub async fn step_frame(
+        &self,
+        id: &str,
+        header: &proto::frame::FrameHeader,
+        image: &[u8],
+        timeout: Duration,
+    ) -> Result<StepResult, ClientError> {
+        let id = checked(id)?;
+        match &self.transport {
+            Transport::Zenoh(z) => z.step_frame(id, header, image, timeout).await,
+            Transport::Http(h) => {
+                let (path, content_type) = frame_request(id, header);
+                let body = bytes::Bytes::copy_from_slice(image);
+                expect(
+                    h.call_with(Method::POST, &path, (content_type, body), Some(id), timeout)
+                        .await?,
+                )
+            }
         }
     }
 

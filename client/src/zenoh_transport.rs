@@ -316,8 +316,46 @@ impl ZenohTransport {
                 "putting the measurement: {e}"
             )));
         }
+        self.answer(id, m.seq, &twists, rx, timeout).await
+    }
+
+    /// Puts a camera frame (`header`, then `image`) and waits for the result with its
+    /// `seq`.
+    pub async fn step_frame(
+        &self,
+        id: &str,
+        header: &proto::frame::FrameHeader,
+        image: &[u8],
+        timeout: Duration,
+    ) -> Result<StepResult, ClientError> {
+        let twists = self.twists(id).await?;
+        let (tx, rx) = oneshot::channel();
+        locked(&twists.waiters).by_seq.insert(header.seq, tx);
+        let sent = self
+            .session
+            .put(keys::image(&self.prefix, id), header.encode(image))
+            .priority(Priority::RealTime)
+            .express(self.express)
+            .congestion_control(CongestionControl::Drop)
+            .await;
+        if let Err(e) = sent {
+            locked(&twists.waiters).by_seq.remove(&header.seq);
+            return Err(ClientError::Unreachable(format!("putting the frame: {e}")));
+        }
+        self.answer(id, header.seq, &twists, rx, timeout).await
+    }
+
+    /// The result a step waits for, or why none came.
+    async fn answer(
+        &self,
+        id: &str,
+        seq: u64,
+        twists: &SessionTwists,
+        rx: oneshot::Receiver<StepResult>,
+        timeout: Duration,
+    ) -> Result<StepResult, ClientError> {
         let outcome = tokio::time::timeout(timeout, rx).await;
-        locked(&twists.waiters).by_seq.remove(&m.seq);
+        locked(&twists.waiters).by_seq.remove(&seq);
         match outcome {
             Ok(Ok(result)) => match (&result.error, result.status) {
                 (Some(detail), proto::StepStatus::Rejected) => {

@@ -153,10 +153,16 @@ impl Distortion {
     /// millionth of a pixel at any focal length; `None` where it does not converge (far
     /// outside the image, where the model folds back on itself).
     pub fn undistort(&self, d: [f64; 2]) -> Option<[f64; 2]> {
+        self.undistort_near(d, d)
+    }
+
+    /// [`Self::undistort`], the search starting at `start`: a neighbour's answer makes it
+    /// a step or two, where a whole image is undone pixel by pixel.
+    pub fn undistort_near(&self, d: [f64; 2], start: [f64; 2]) -> Option<[f64; 2]> {
         if self.is_none() {
             return Some(d);
         }
-        let mut p = d;
+        let mut p = start;
         for _ in 0..20 {
             let (q, j) = self.map(p);
             let (ex, ey) = (q[0] - d[0], q[1] - d[1]);

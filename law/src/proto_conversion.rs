@@ -17,16 +17,11 @@ use crate::{
     ServoState, SingularityThresholds, Status, StepOutput, VelocityLimits,
 };
 
-/// Checks what the law reads of a configuration and builds the law and state it describes.
-/// What only a service reads (the watchdog, the history, ROS 2) is the service's to check.
-pub fn law_and_state(
-    config: &SessionConfig,
-) -> Result<(ServoLaw, ServoState<Estimator>), LawError> {
-    let n = config.derived_points().map_err(ConfigError::Features)?;
-    if !(law::MIN_POINTS..=law::MAX_POINTS).contains(&n) {
-        return Err(ConfigError::PointCount(n).into());
-    }
-    let c = config.camera;
+/// A configuration's camera: its intrinsics, checked, and its lens's distortion (none when
+/// it does not distort).
+pub fn camera_of(
+    c: &proto::Camera,
+) -> Result<(Intrinsics, Option<crate::Distortion>), ConfigError> {
     let intrinsics = Intrinsics::new(c.fx, c.fy, c.cx, c.cy)?;
     let distortion = c
         .distortion
@@ -38,6 +33,22 @@ pub fn law_and_state(
             k3: d.k3,
         })
         .filter(|d| !d.is_none());
+    if let Some(d) = &distortion {
+        d.validate()?;
+    }
+    Ok((intrinsics, distortion))
+}
+
+/// Checks what the law reads of a configuration and builds the law and state it describes.
+/// What only a service reads (the watchdog, the history, ROS 2) is the service's to check.
+pub fn law_and_state(
+    config: &SessionConfig,
+) -> Result<(ServoLaw, ServoState<Estimator>), LawError> {
+    let n = config.derived_points().map_err(ConfigError::Features)?;
+    if !(law::MIN_POINTS..=law::MAX_POINTS).contains(&n) {
+        return Err(ConfigError::PointCount(n).into());
+    }
+    let (intrinsics, distortion) = camera_of(&config.camera)?;
     let (law, estimator) = law_of(config, n)?;
     let filter = if config.filter_alpha == 0.0 {
         None

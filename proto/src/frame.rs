@@ -6,13 +6,14 @@
 //! | 0 | 4 | `SVFR` |
 //! | 4 | 1 | version, 1 |
 //! | 5 | 1 | encoding: 0 `mono8`, 1 `rgb8`, 2 `bgr8`, 3 `jpeg`, 4 `png` |
-//! | 6 | 2 | flags: bit 0 `stamp_ns` follows, bit 1 `velocity` follows; the others 0 |
+//! | 6 | 2 | flags: bit 0 `stamp_ns` follows, bit 1 `velocity` follows, bit 2 `depths` follow; the others 0 |
 //! | 8 | 8 | `seq`, u64: as a measurement's |
 //! | 16 | 4 | width, u32, px (raw pixels; 0 for JPEG and PNG, whose files say it) |
 //! | 20 | 4 | height, u32, px (likewise) |
 //! | 24 | 4 | stride, u32: bytes a row of raw pixels takes (0: no padding) |
 //! | 28 | 8 | with flag bit 0: `stamp_ns`, i64 |
 //! | then | 48 | with flag bit 1: `velocity`, six f64 (`linear` then `angular`) |
+//! | then | 2 + 8 n | with flag bit 2: `depths`: u16 `n`, then `n` f64, m (NaN: unknown), one per point of the session, for the known-depth law |
 //! | then | the rest | the pixels, row after row (raw), or the JPEG or PNG file |
 //!
 //! Over HTTP a frame is the body of `POST /v1/sessions/{id}/images`, its header the query
@@ -27,6 +28,7 @@ const MAGIC: &[u8; 4] = b"SVFR";
 const VERSION: u8 = 1;
 const STAMP: u16 = 1;
 const VELOCITY: u16 = 2;
+const DEPTHS: u16 = 4;
 /// The header's fixed part.
 pub const HEADER_BYTES: usize = 28;
 
@@ -81,7 +83,7 @@ impl ImageEncoding {
 }
 
 /// What a frame's header says.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct FrameHeader {
     /// The measurement's `seq`.
     pub seq: u64,
@@ -97,6 +99,9 @@ pub struct FrameHeader {
     pub stamp_ns: Option<i64>,
     /// The camera twist the robot measured over the period that ended with this frame.
     pub velocity: Option<Twist>,
+    /// Each point's depth, m (`None` where unknown), for the known-depth law: what a depth
+    /// camera beside the image would say.
+    pub depths: Option<Vec<Option<f64>>>,
 }
 
 /// A frame's header that cannot be read.
@@ -137,7 +142,8 @@ impl FrameHeader {
             .unwrap_or(0) as u8;
         out.push(encoding);
         let flags = if self.stamp_ns.is_some() { STAMP } else { 0 }
-            | if self.velocity.is_some() { VELOCITY } else { 0 };
+            | if self.velocity.is_some() { VELOCITY } else { 0 }
+            | if self.depths.is_some() { DEPTHS } else { 0 };
         out.extend_from_slice(&flags.to_le_bytes());
         out.extend_from_slice(&self.seq.to_le_bytes());
         out.extend_from_slice(&self.width.to_le_bytes());
@@ -149,6 +155,13 @@ impl FrameHeader {
         if let Some(v) = self.velocity {
             for c in v.linear.iter().chain(&v.angular) {
                 out.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+        if let Some(depths) = &self.depths {
+            let n = depths.len().min(usize::from(u16::MAX));
+            out.extend_from_slice(&(n as u16).to_le_bytes());
+            for z in &depths[..n] {
+                out.extend_from_slice(&z.unwrap_or(f64::NAN).to_le_bytes());
             }
         }
         out.extend_from_slice(image);
@@ -180,7 +193,7 @@ impl FrameHeader {
             .get(usize::from(payload[5]))
             .ok_or(FrameError::Encoding(payload[5]))?;
         let flags = u16::from_le_bytes([payload[6], payload[7]]);
-        if flags & !(STAMP | VELOCITY) != 0 {
+        if flags & !(STAMP | VELOCITY | DEPTHS) != 0 {
             return Err(FrameError::Flags(flags));
         }
         let mut at = HEADER_BYTES;
@@ -208,6 +221,23 @@ impl FrameHeader {
         } else {
             None
         };
+        let depths = if flags & DEPTHS != 0 {
+            if payload.len() < at + 2 {
+                return Err(FrameError::TooShort(payload.len()));
+            }
+            let n = usize::from(u16::from_le_bytes([payload[at], payload[at + 1]]));
+            at += 2;
+            if payload.len() < at + 8 * n {
+                return Err(FrameError::TooShort(payload.len()));
+            }
+            let depths = (0..n)
+                .map(|k| Some(f64::from_bits(u64_at(at + 8 * k))).filter(|z| !z.is_nan()))
+                .collect();
+            at += 8 * n;
+            Some(depths)
+        } else {
+            None
+        };
         let header = FrameHeader {
             seq: u64_at(8),
             encoding,
@@ -216,6 +246,7 @@ impl FrameHeader {
             stride: u32_at(24),
             stamp_ns,
             velocity,
+            depths,
         };
         if encoding.is_raw() && (header.width == 0 || header.height == 0) {
             return Err(FrameError::NoSize);
@@ -244,6 +275,8 @@ pub struct ImageQuery {
     pub stamp_ns: Option<i64>,
     /// The camera twist the robot measured, `vx,vy,vz,wx,wy,wz` (m/s, rad/s).
     pub velocity: Option<String>,
+    /// Each point's depth, m, comma separated, `nan` where unknown (the known-depth law).
+    pub depths: Option<String>,
 }
 
 #[cfg(test)]
@@ -263,10 +296,20 @@ mod tests {
                 linear: [0.1, -0.0, 3e-300],
                 angular: [f64::MIN_POSITIVE, 2.5, -1.0],
             }),
+            depths: Some(vec![Some(0.25), None, Some(1e-3)]),
         };
         let bytes = h.encode(&[1, 2, 3]);
-        assert_eq!(bytes.len(), HEADER_BYTES + 8 + 48 + 3);
-        assert_eq!(FrameHeader::decode(&bytes), Ok((h, &[1u8, 2, 3][..])));
+        assert_eq!(bytes.len(), HEADER_BYTES + 8 + 48 + 2 + 24 + 3);
+        assert_eq!(
+            FrameHeader::decode(&bytes),
+            Ok((h.clone(), &[1u8, 2, 3][..]))
+        );
+        // Cut inside the depths: refused, not read short.
+        let cut = bytes.len() - 4;
+        assert_eq!(
+            FrameHeader::decode(&bytes[..cut]),
+            Err(FrameError::TooShort(cut))
+        );
         let plain = FrameHeader {
             encoding: ImageEncoding::Jpeg,
             width: 0,
@@ -274,6 +317,7 @@ mod tests {
             stride: 0,
             stamp_ns: None,
             velocity: None,
+            depths: None,
             ..h
         };
         let bytes = plain.encode(b"jpeg");
@@ -290,6 +334,7 @@ mod tests {
             stride: 0,
             stamp_ns: Some(5),
             velocity: None,
+            depths: None,
         }
         .encode(&[0; 4]);
         let with = |i: usize, v: u8| {

@@ -29,10 +29,11 @@ use crate::session::vision::Fate;
 /// make the service hold.
 pub const MAX_FRAME_BYTES: usize = 32 << 20;
 
-/// A frame as a door received it.
+/// A frame as a door received it: its header, and the image's bytes, shared with the
+/// door's buffer rather than copied out of it.
 pub struct Frame {
     pub header: FrameHeader,
-    pub bytes: Vec<u8>,
+    pub image: bytes::Bytes,
 }
 
 /// What the sender of a frame is told.
@@ -178,7 +179,7 @@ impl Frames {
                 .refuse_unread(id, Some(h.seq), e.detail(), Reply::Json);
             e
         };
-        let image = decode(h, &frame.bytes).map_err(refuse)?;
+        let image = decode(h, &frame.image).map_err(refuse)?;
         let detections = vision.detector.detect(&image);
         let points = vision
             .tags
@@ -187,7 +188,7 @@ impl Frames {
         let m = Measurement {
             seq: h.seq,
             points,
-            depths: None,
+            depths: h.depths.clone(),
             velocity: h.velocity,
             stamp_ns: h.stamp_ns,
         };

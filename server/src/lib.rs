@@ -26,7 +26,7 @@ pub mod store;
 
 mod clock;
 mod cluster;
-mod frames;
+pub mod frames;
 mod http;
 mod log_gate;
 mod metrics;

@@ -1,7 +1,8 @@
 //! Every decoder of bytes from the network, fed arbitrary and damaged bytes all the way into
 //! the engine, as the doors do: JSON configurations, measurements, set-points and history
 //! queries (`payload::decode`), compact measurements, CDR `PolygonStamped` and rmw_zenoh
-//! attachments, and replicas (made whole with arbitrary values, and damaged as bytes). None panics; what is refused changes nothing; the session
+//! attachments, replicas (made whole with arbitrary values, and damaged as bytes), and
+//! camera frames (the header, then PNG or raw pixels). None panics; what is refused changes nothing; the session
 //! still steps a good measurement afterwards. (The coverage-guided runs of the same decoders
 //! are `fuzz/`, docs/security.md.)
 
@@ -9,9 +10,11 @@ use std::sync::Arc;
 
 use proptest::prelude::*;
 use proto::compact::Reply;
+use proto::frame::{FrameHeader, ImageEncoding};
 use proto::ros2::{Attachment, PolygonStamped};
 use proto::{HistoryQuery, Measurement, Replica, Replication, SessionConfig, Setpoint};
 use servo_server::engine::{Engine, EngineLimits};
+use servo_server::frames::{Frame, Frames};
 use servo_server::payload;
 
 mod support;
@@ -259,6 +262,137 @@ proptest! {
             prop_assert_eq!(Attachment::decode(&a.encode()).unwrap().encode(), a.encode());
         }
     }
+
+    /// A camera frame as zenoh carries it (header, then PNG or raw pixels), damaged,
+    /// through the frame pipeline: a header that decodes encodes back to the same bytes; a
+    /// refused frame leaves the session as it was; points still step it after.
+    #[test]
+    fn camera_frames(
+        bytes in prop_oneof![
+            prop::collection::vec(any::<u8>(), 0..512),
+            damaged(frame_payload(ImageEncoding::Png)),
+            damaged(frame_payload(ImageEncoding::Mono8)),
+        ],
+    ) {
+        let (engine, frames) = camera_engine();
+        let before = fingerprint(&engine);
+        match FrameHeader::decode(&bytes) {
+            Ok((header, image)) => {
+                let again = header.encode(image);
+                prop_assert_eq!(FrameHeader::decode(&again).unwrap(), (header.clone(), image));
+                let (tx, rx) = tokio::sync::oneshot::channel();
+                let frame = Frame { header, image: image.to_vec().into() };
+                frames.submit("s", frame, Some(tx)).unwrap();
+                let outcome = rx.blocking_recv().expect("every frame is answered");
+                if let Err(e) = outcome {
+                    prop_assert!(!e.to_string().is_empty());
+                    prop_assert_eq!(fingerprint(&engine).0, before.0);
+                }
+            }
+            Err(e) => {
+                prop_assert!(!e.to_string().is_empty());
+                prop_assert_eq!(fingerprint(&engine), before);
+            }
+        }
+        frames.stop();
+        still_steps(&engine, u64::MAX);
+    }
+}
+
+/// What the frame property damages is a frame the session steps on: its tag found, its
+/// corners in order.
+#[test]
+fn the_frame_the_property_damages_steps_its_session() {
+    for encoding in [ImageEncoding::Png, ImageEncoding::Mono8] {
+        let (engine, frames) = camera_engine();
+        let payload = frame_payload(encoding);
+        let (header, image) = FrameHeader::decode(&payload).unwrap();
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let frame = Frame {
+            header,
+            image: image.to_vec().into(),
+        };
+        frames.submit("s", frame, Some(tx)).unwrap();
+        let r = rx.blocking_recv().unwrap().unwrap();
+        let found = r.detections.expect("the detections come with the result");
+        assert_eq!(found.len(), 1, "{found:?}");
+        // Tag 0 drawn upright from (12, 4), 4 px a module: its black square's top-left
+        // corner is at (15.5, 7.5) in pixel-centre coordinates.
+        let [x, y] = found[0].corners[0];
+        assert!((x - 15.5).abs() < 0.3 && (y - 7.5).abs() < 0.3, "{found:?}");
+        assert_eq!(engine.info("s").unwrap().steps, 1);
+        frames.stop();
+    }
+}
+
+/// A session `s` that takes frames (tags 0 and 1: the eight points of `config`), and the
+/// pipeline that reads them.
+fn camera_engine() -> (Arc<Engine>, Arc<Frames>) {
+    let engine = Engine::new(EngineLimits::default(), Vec::new(), None, None).unwrap();
+    let mut c = config("s");
+    c.points = 0;
+    c.features = Some(proto::Features::Apriltag(proto::AprilTagFeatures {
+        family: "36h11".into(),
+        // Tag 1 is never in the frames: its points are out of view.
+        tags: vec![
+            proto::TagConfig { id: 0, size: 0.05 },
+            proto::TagConfig { id: 1, size: 0.05 },
+        ],
+        centres: false,
+        fit_pattern: true,
+    }));
+    engine.create(c).unwrap();
+    let engine = Arc::new(engine);
+    let frames = Frames::start(engine.clone(), 1).unwrap();
+    (engine, frames)
+}
+
+/// A small frame of tag 0 as zenoh carries it.
+fn frame_payload(encoding: ImageEncoding) -> Vec<u8> {
+    let (w, h) = (64usize, 48usize);
+    // Tag 0's code drawn as 8 x 8 modules of 4 pixels, in a white ring, on grey.
+    let family = servo_vision::apriltag::Family::new(servo_vision::FamilyKind::Tag36h11);
+    let mut pixels = vec![120u8; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let (i, j) = ((x as i32 - 12) / 4 - 1, (y as i32 - 4) / 4 - 1);
+            if (-1..=8).contains(&i) && (-1..=8).contains(&j) && x >= 12 && y >= 4 {
+                pixels[y * w + x] = if family.is_white(0, i, j) { 225 } else { 25 };
+            }
+        }
+    }
+    let image = match encoding {
+        ImageEncoding::Png => {
+            use image::ImageEncoder;
+            let mut out = Vec::new();
+            image::codecs::png::PngEncoder::new(&mut out)
+                .write_image(&pixels, w as u32, h as u32, image::ColorType::L8)
+                .unwrap();
+            out
+        }
+        _ => pixels,
+    };
+    let raw = encoding == ImageEncoding::Mono8;
+    FrameHeader {
+        seq: 3,
+        encoding,
+        width: if raw { w as u32 } else { 0 },
+        height: if raw { h as u32 } else { 0 },
+        stride: 0,
+        stamp_ns: Some(12),
+        velocity: Some(proto::Twist::ZERO),
+        depths: Some(vec![
+            Some(0.4),
+            None,
+            Some(0.5),
+            Some(0.45),
+            None,
+            None,
+            None,
+            None,
+        ]),
+    }
+    .encode(&image)
 }
 
 /// What the property above varies from: a replica a service sends is taken over, with its

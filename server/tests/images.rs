@@ -1,7 +1,7 @@
 //! Sessions that take camera frames, through both doors: a frame in (PNG, JPEG, raw
 //! pixels), the tags found, the step out with the detections; every bad image refused with
 //! its code, a zero twist on the twist key, and nothing changed; frames that wait dropped
-//! for the newest, and counted.
+//! for the newest, and counted; a slow frame delays no other step.
 
 mod support;
 
@@ -188,6 +188,7 @@ async fn a_frame_through_either_door_steps_the_session_with_its_detections() {
         stride: 0,
         stamp_ns: Some(5),
         velocity: None,
+        depths: None,
     };
     z.put("servo/sessions/cam/image", header.encode(&png(&seen)))
         .await
@@ -355,6 +356,7 @@ async fn every_bad_image_is_refused_with_its_code_and_a_zero_twist() {
         stride: 0,
         stamp_ns: None,
         velocity: None,
+        depths: None,
     };
     for (what, payload) in [
         ("no header", b"not a frame".to_vec()),
@@ -384,29 +386,24 @@ async fn every_bad_image_is_refused_with_its_code_and_a_zero_twist() {
     running.service.shutdown().await.unwrap();
 }
 
-#[tokio::test(flavor = "multi_thread")]
-async fn a_session_keeps_one_frame_waiting_the_newest() {
-    let running = start(|s| s.vision.threads = 1).await;
-    let base = running.http.clone();
-    let client = zenoh_client(&running.zenoh).await;
-    client.configure("cam", &config("cam")).await.unwrap();
-    // A large frame of noise, which takes a while to read, then three more while it is.
-    let mut rng = servo_vision::render::Rng::new(9);
+/// Posts to session `cam` a 4000 x 4000 frame of noise as `seq`, which takes its frame
+/// thread a while to read; returns once the service holds it, with the post's answer to
+/// come.
+async fn slow_frame(
+    base: &str,
+    client: &servo_client::Client,
+    seq: u64,
+) -> tokio::task::JoinHandle<(u16, String)> {
+    let mut rng = servo_vision::render::Rng::new(9 + seq);
     let big: Vec<u8> = (0..4000 * 4000)
         .map(|_| (rng.next_u64() >> 56) as u8)
         .collect();
-    let slow = {
-        let base = base.clone();
-        tokio::spawn(async move {
-            post(
-                &base,
-                "/v1/sessions/cam/images?seq=1&encoding=mono8&width=4000&height=4000",
-                "application/octet-stream",
-                big,
-            )
-            .await
-        })
-    };
+    let base = base.to_string();
+    let slow = tokio::spawn(async move {
+        let path =
+            format!("/v1/sessions/cam/images?seq={seq}&encoding=mono8&width=4000&height=4000");
+        post(&base, &path, "application/octet-stream", big).await
+    });
     assert!(
         eventually(Duration::from_secs(10), async || client
             .state("cam")
@@ -418,6 +415,17 @@ async fn a_session_keeps_one_frame_waiting_the_newest() {
             == 1)
         .await
     );
+    slow
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_session_keeps_one_frame_waiting_the_newest() {
+    let running = start(|s| s.vision.threads = 1).await;
+    let base = running.http.clone();
+    let client = zenoh_client(&running.zenoh).await;
+    client.configure("cam", &config("cam")).await.unwrap();
+    // A large frame of noise, which takes a while to read, then three more while it is.
+    let slow = slow_frame(&base, &client, 1).await;
     let good = png(&frame(vec![tag(7, 0.0, 0.1, 0.5)]));
     let waiting: Vec<_> = (2..5)
         .map(|seq| {
@@ -450,5 +458,47 @@ async fn a_session_keeps_one_frame_waiting_the_newest() {
     assert_eq!(frames.received, 4);
     assert_eq!(frames.dropped, superseded as u64);
     assert_eq!(frames.stepped, 1 + stepped.len() as u64);
+    running.service.shutdown().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_slow_frame_delays_no_other_sessions_step() {
+    let running = start(|s| s.vision.threads = 1).await;
+    let client = zenoh_client(&running.zenoh).await;
+    let http = servo_client::Client::http(&running.http, None).unwrap();
+    client.configure("cam", &config("cam")).await.unwrap();
+    client
+        .configure("points", &support::config("points"))
+        .await
+        .unwrap();
+    // A frame of noise large enough to keep the only frame thread busy for a while.
+    let slow = slow_frame(&running.http, &client, 10).await;
+    // While it is read, the session of points steps through both doors, and so does the
+    // camera's own session on a measurement of points (an earlier `seq` than the frame's,
+    // which steps after it): none of them waits for the frame.
+    for seq in 1..=5 {
+        let z = client
+            .step("points", &measurement(seq, 0.01), STEP_TIMEOUT)
+            .await
+            .unwrap();
+        assert_eq!(z.seq, Some(seq));
+        let h = http
+            .step("points", &measurement(seq + 100, 0.01), STEP_TIMEOUT)
+            .await
+            .unwrap();
+        assert_eq!(h.seq, Some(seq + 100));
+    }
+    let mut corners = measurement(1, 0.0);
+    corners.points.truncate(4);
+    let own = client.step("cam", &corners, STEP_TIMEOUT).await.unwrap();
+    assert_eq!(own.seq, Some(1));
+    assert!(
+        !slow.is_finished(),
+        "the frame was read before the steps; make it larger"
+    );
+    let (status, body) = slow.await.unwrap();
+    assert_eq!(status, 200, "{body}");
+    let frames = client.state("cam").await.unwrap().frames.unwrap();
+    assert_eq!((frames.received, frames.stepped), (1, 1));
     running.service.shutdown().await.unwrap();
 }

@@ -1,5 +1,6 @@
-//! The eye-in-hand pinhole camera: what it sees of the object from a given pose. Points
-//! behind the camera or outside the image are reported missing, never clamped.
+//! The eye-in-hand camera: what it sees of the object from a given pose, through its lens
+//! (a pinhole and, optionally, OpenCV's radial-tangential distortion). Points behind the
+//! camera or outside the image are reported missing, never clamped.
 
 use nalgebra::{Isometry3, Point3};
 
@@ -14,6 +15,9 @@ pub struct CameraModel {
     pub cy: f64,
     pub width: u32,
     pub height: u32,
+    /// The lens's distortion; none when left out.
+    #[serde(default)]
+    pub distortion: Option<proto::Distortion>,
 }
 
 impl Default for CameraModel {
@@ -25,13 +29,40 @@ impl Default for CameraModel {
             cy: 240.0,
             width: 640,
             height: 480,
+            distortion: None,
         }
     }
 }
 
 impl CameraModel {
+    /// The camera as a session's configuration gives it.
     pub fn intrinsics(&self) -> proto::Camera {
-        proto::Camera::pinhole(self.fx, self.fy, self.cx, self.cy)
+        proto::Camera {
+            distortion: self.distortion,
+            ..proto::Camera::pinhole(self.fx, self.fy, self.cx, self.cy)
+        }
+    }
+
+    /// The lens as the law's camera model has it.
+    pub fn lens(&self) -> servo_law::Distortion {
+        self.distortion
+            .map_or_else(Default::default, |d| servo_law::Distortion {
+                k1: d.k1,
+                k2: d.k2,
+                p1: d.p1,
+                p2: d.p2,
+                k3: d.k3,
+            })
+    }
+
+    /// The camera as the renderer takes it.
+    pub fn renderer_camera(&self) -> anyhow::Result<servo_vision::render::Camera> {
+        Ok(servo_vision::render::Camera {
+            intrinsics: servo_law::Intrinsics::new(self.fx, self.fy, self.cx, self.cy)?,
+            distortion: self.lens(),
+            width: self.width as usize,
+            height: self.height as usize,
+        })
     }
 
     /// The pixel of a point given in the camera frame, if it is in front and inside the image.
@@ -39,8 +70,13 @@ impl CameraModel {
         if p.z <= 1e-6 {
             return None;
         }
-        let u = self.fx * p.x / p.z + self.cx;
-        let v = self.fy * p.y / p.z + self.cy;
+        let (x, y) = (p.x / p.z, p.y / p.z);
+        let [x, y] = match &self.distortion {
+            None => [x, y],
+            Some(_) => self.lens().distort([x, y]),
+        };
+        let u = self.fx * x + self.cx;
+        let v = self.fy * y + self.cy;
         let inside =
             (0.0..self.width as f64).contains(&u) && (0.0..self.height as f64).contains(&v);
         inside.then_some([u, v])

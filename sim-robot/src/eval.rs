@@ -168,7 +168,8 @@ impl Start {
     }
 }
 
-fn law_config(law: &str, initial: &[f64]) -> LawConfig {
+/// The session's law for `law` (a name of [`LAWS`]) from `initial` depths.
+pub(crate) fn law_config(law: &str, initial: &[f64]) -> LawConfig {
     let mean = initial.iter().sum::<f64>() / initial.len() as f64;
     let fixed = |at| LawConfig::FixedDepth { depth: mean, at };
     match law {

@@ -3,13 +3,16 @@
 //! through the `servo-client` library.
 //!
 //! - [`puma560`]: kinematics and limits; [`arm`]: the arm's own joint-velocity loop.
-//! - [`camera`], [`noise`]: what the camera sees.
+//! - [`camera`], [`noise`]: what the camera sees; [`frames`]: the frames it takes, when it
+//!   sends images (`--camera images`).
 //! - [`scenario`]: the experiment files; [`run`]: the loop; [`plot`]: the Fig. 2 picture.
 //! - [`eval`]: every law on the same random starts, in process (`sim-robot eval`).
 
 pub mod arm;
 pub mod camera;
 pub mod eval;
+pub mod eval_frames;
+pub mod frames;
 pub mod noise;
 pub mod plot;
 pub mod puma560;

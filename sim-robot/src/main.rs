@@ -22,9 +22,14 @@ use sim_robot::scenario::{BUILT_IN, Scenario};
     about = "A simulated PUMA 560 with an eye-in-hand camera, servoing through servo-server."
 )]
 struct Args {
-    /// A built-in scenario (paper-fig2, observer, known-depth, fixed-depth) or a scenario file.
+    /// A built-in scenario (paper-fig2, observer, known-depth, fixed-depth, tag) or a
+    /// scenario file.
     #[arg(long, default_value = "paper-fig2")]
     scenario: String,
+    /// What the camera sends: `points` (the tags' corners, exactly) or `images` (frames the
+    /// service finds the tags in). Default: the scenario's `render.images`.
+    #[arg(long, value_parser = ["points", "images"])]
+    camera: Option<String>,
     /// Lock step: the next frame as soon as the twist is back (for tests and batch runs).
     #[arg(long)]
     fast: bool,
@@ -122,12 +127,17 @@ enum Command {
 
 #[derive(Debug, clap::Args)]
 struct EvalArgs {
-    /// Random starts; each runs under 8 conditions for every law.
-    #[arg(long, default_value_t = 1000)]
-    starts: usize,
-    /// A small run (12 starts), the size the tests run.
+    /// Random starts; each runs under 8 conditions for every law (default 1000), or, with
+    /// `--camera images`, under 4 for the observer and known depth (default 50).
+    #[arg(long)]
+    starts: Option<usize>,
+    /// A small run (12 starts, 3 with images), the size the tests run.
     #[arg(long, conflicts_with = "starts")]
     quick: bool,
+    /// `points`: every law on exact points. `images`: the observer and known depth through
+    /// rendered frames and the detector, against the same starts on exact points.
+    #[arg(long, default_value = "points", value_parser = ["points", "images"])]
+    camera: String,
     #[arg(long, default_value_t = 2026)]
     seed: u64,
     /// Where the table (eval.md), the figures (eval.json) and the picture (eval.png) go.
@@ -135,24 +145,28 @@ struct EvalArgs {
     out: PathBuf,
 }
 
+/// A progress bar on stderr.
+fn progress(done: f64) {
+    let width = 40;
+    let filled = (done * width as f64).round() as usize;
+    eprint!(
+        "\r[{}{}] {:>3.0} %",
+        "#".repeat(filled),
+        " ".repeat(width - filled.min(width)),
+        100.0 * done
+    );
+}
+
 fn eval(args: &EvalArgs) -> anyhow::Result<()> {
-    let starts = if args.quick {
-        sim_robot::eval::QUICK_STARTS
-    } else {
-        args.starts
+    if args.camera == "images" {
+        return eval_frames(args);
+    }
+    let starts = match (args.quick, args.starts) {
+        (true, _) => sim_robot::eval::QUICK_STARTS,
+        (false, starts) => starts.unwrap_or(1000),
     };
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     let began = std::time::Instant::now();
-    let progress = |done: f64| {
-        let width = 40;
-        let filled = (done * width as f64).round() as usize;
-        eprint!(
-            "\r[{}{}] {:>3.0} %",
-            "#".repeat(filled),
-            " ".repeat(width - filled.min(width)),
-            100.0 * done
-        );
-    };
     let evaluation = sim_robot::eval::evaluate(starts, args.seed, threads, &progress);
     eprintln!();
     std::fs::create_dir_all(&args.out)
@@ -190,6 +204,38 @@ fn eval(args: &EvalArgs) -> anyhow::Result<()> {
         sim_robot::eval::LAWS.len(),
         began.elapsed().as_secs_f64(),
         picture.display()
+    );
+    Ok(())
+}
+
+/// `eval --camera images`: the observer and known depth through frames and on points.
+fn eval_frames(args: &EvalArgs) -> anyhow::Result<()> {
+    use sim_robot::eval_frames as frames;
+    let starts = match (args.quick, args.starts) {
+        (true, _) => frames::QUICK_STARTS,
+        (false, starts) => starts.unwrap_or(50),
+    };
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let began = std::time::Instant::now();
+    let pairs = frames::evaluate(starts, args.seed, threads, &progress);
+    eprintln!();
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let summaries = frames::summaries(&pairs);
+    let table = frames::table(&summaries);
+    std::fs::write(args.out.join("eval-images.md"), &table)?;
+    std::fs::write(
+        args.out.join("eval-images.json"),
+        serde_json::to_vec_pretty(&serde_json::json!({
+            "starts": starts, "seed": args.seed, "laws": summaries,
+        }))?,
+    )?;
+    print!("{table}");
+    println!(
+        "{starts} starts x {} conditions x {} laws, on points and through frames, in {:.1} s",
+        frames::conditions().len(),
+        frames::LAWS.len(),
+        began.elapsed().as_secs_f64(),
     );
     Ok(())
 }
@@ -267,6 +313,9 @@ fn scenario_of(args: &Args) -> anyhow::Result<Scenario> {
     if args.no_true_depths {
         scenario.robot.send_true_depths = false;
     }
+    if let Some(camera) = &args.camera {
+        scenario.render.images = camera == "images";
+    }
     Ok(scenario)
 }
 
@@ -342,6 +391,12 @@ fn write_outputs(
     )?;
     let mcap_path = out.join(format!("{}.mcap", scenario.name));
     run::write_recording(&mcap_path, &scenario.session_config(id)?, outcome)?;
+    if let Some((image, found)) = &outcome.first_frame {
+        let setpoint = scenario.session_config(id)?.setpoint.unwrap_or_default();
+        let path = out.join(format!("{}-frame.png", scenario.name));
+        std::fs::write(&path, sim_robot::frames::picture(image, found, &setpoint)?)?;
+        println!("first frame: {}", path.display());
+    }
     let stem = format!("{}-fig2", scenario.name);
     sim_robot::plot::write(out, &stem, &scenario.description, &outcome.records)?;
     println!("{}", outcome.summary.line());

@@ -14,8 +14,10 @@ use serde::Serialize;
 use servo_client::{Client, ClientError};
 
 use crate::arm::Arm;
+use crate::frames::FrameCamera;
 use crate::noise::Gaussian;
 use crate::scenario::Scenario;
+use servo_vision::GrayImage;
 
 pub const PERIOD: f64 = 0.08;
 /// Inner loop steps per camera frame (1 kHz).
@@ -32,7 +34,10 @@ pub enum Pace {
 pub struct StepRecord {
     pub t: f64,
     pub seq: u64,
+    /// The points measured: seen by the camera, or found by the service in its frame.
     pub points: Vec<Option<[f64; 2]>>,
+    /// Where they really were, px (`null` out of view).
+    pub true_points: Vec<Option<[f64; 2]>>,
     /// Per point `p - p_d`, px (`null` when not visible).
     pub errors: Vec<Option<[f64; 2]>>,
     pub rms_px: f64,
@@ -116,6 +121,9 @@ pub struct Outcome {
     /// When the run began, ns since the Unix epoch.
     pub started_ns: u64,
     pub summary: Summary,
+    /// With a camera that sends frames, its first: what it saw, and the points the service
+    /// found in it.
+    pub first_frame: Option<(GrayImage, Vec<Option<[f64; 2]>>)>,
 }
 
 /// One measurement as sent and its answer (`None` when none came in time).
@@ -160,6 +168,8 @@ struct Robot<'a> {
     timeouts: u64,
     rejected: u64,
     velocity_limit_hits: u64,
+    /// The camera that takes frames, when the robot sends images.
+    frames: Option<FrameCamera>,
 }
 
 /// What came back for one frame, as the arm and the log take it.
@@ -170,8 +180,10 @@ struct Answer {
 }
 
 impl<'a> Robot<'a> {
-    fn new(scenario: &'a Scenario) -> Self {
-        Self {
+    fn new(scenario: &'a Scenario) -> anyhow::Result<Self> {
+        let images = scenario.render.images;
+        let frames = images.then(|| FrameCamera::new(scenario)).transpose()?;
+        Ok(Self {
             scenario,
             object: scenario.object_in_world(),
             noise: Gaussian::new(scenario.noise.seed, scenario.noise.pixels),
@@ -190,7 +202,27 @@ impl<'a> Robot<'a> {
             timeouts: 0,
             rejected: 0,
             velocity_limit_hits: 0,
-        }
+            frames,
+        })
+    }
+
+    /// The measurement to the service, and its answer: the points themselves, or the frame
+    /// the camera takes of them.
+    /// The frame is returned too, when there is one.
+    async fn ask(
+        &self,
+        client: &Client,
+        id: &str,
+        m: &proto::Measurement,
+        timeout: Duration,
+    ) -> anyhow::Result<(Result<proto::StepResult, ClientError>, Option<GrayImage>)> {
+        let Some(camera) = &self.frames else {
+            return Ok((client.step(id, m, timeout).await, None));
+        };
+        let image = camera.take(&self.arm.camera_pose(), m.seq);
+        let (header, bytes) = camera.encode(&image, m.seq, m.velocity, m.depths.clone())?;
+        let reply = client.step_frame(id, &header, &bytes, timeout).await;
+        Ok((reply, Some(image)))
     }
 
     /// What the camera sees at frame `seq`, as the measurement sent; the true points and
@@ -221,6 +253,17 @@ impl<'a> Robot<'a> {
             stamp_ns: None,
         };
         (m, true_points, true_depths)
+    }
+
+    /// The points the service found in the frame it was sent, in the session's order; none
+    /// when the robot sends points, or when no result came back.
+    fn found(
+        &self,
+        reply: &Result<proto::StepResult, ClientError>,
+    ) -> Option<Vec<Option<[f64; 2]>>> {
+        let camera = self.frames.as_ref()?;
+        let detections = reply.as_ref().ok()?.detections.as_ref()?;
+        Some(camera.points_of(detections))
     }
 
     /// The service's answer to `m`, as the arm takes it: a missing twist stops the arm, a
@@ -284,6 +327,9 @@ impl<'a> Robot<'a> {
             linear += v / INNER as f64;
             angular += w / INNER as f64;
             arm.integrate(&c.qd, 1e-3);
+            if let Some(camera) = &mut self.frames {
+                camera.moved(arm.camera_pose());
+            }
             limited |= c.velocity_limited;
             for (peak, qd) in self.peak.iter_mut().zip(&c.qd) {
                 *peak = peak.max(qd.abs());
@@ -322,6 +368,8 @@ fn exchange(
     }
 }
 
+/// Runs `scenario` as session `id` through `client`; when its camera renders images, it
+/// sends frames and the service finds the points.
 pub async fn run(
     client: &Client,
     id: &str,
@@ -336,7 +384,7 @@ pub async fn run(
     if setup == Setup::Configure {
         client.configure(id, &config).await?;
     }
-    let mut robot = Robot::new(scenario);
+    let mut robot = Robot::new(scenario)?;
     let frames = (scenario.duration / PERIOD).round() as u64;
     let mut records = Vec::with_capacity(frames as usize);
     let mut exchanges = Vec::with_capacity(frames as usize);
@@ -344,18 +392,26 @@ pub async fn run(
     let mut ticker = tokio::time::interval(Duration::from_secs_f64(PERIOD));
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
     let mut frame_times = Vec::new();
+    let mut first_frame = None;
     for seq in 0..frames {
         if pace == Pace::RealTime {
             ticker.tick().await;
             // When the frame really started, not when it was scheduled: that is the jitter.
             frame_times.push(tokio::time::Instant::now());
         }
-        let (m, true_points, true_depths) = robot.observe(seq, known_depth);
+        let (mut m, true_points, true_depths) = robot.observe(seq, known_depth);
         let measured_velocity = m.velocity;
+        let (reply, image) = robot.ask(client, id, &m, timeout).await?;
+        // With frames, what was measured is what the service found in them.
+        if let Some(found) = robot.found(&reply) {
+            m.points = found;
+        }
+        if let (Some(image), None) = (image, &first_frame) {
+            first_frame = Some((image, m.points.clone()));
+        }
         let points = m.points.clone();
-        let answer = client.step(id, &m, timeout).await;
-        exchanges.push(exchange(id, m, &answer));
-        let answer = robot.answer(seq, answer);
+        exchanges.push(exchange(id, m, &reply));
+        let answer = robot.answer(seq, reply);
         let (limited, qd) = robot.actuate(answer.twist);
         let errors = image_errors(&points, &setpoint);
         records.push(StepRecord {
@@ -363,6 +419,7 @@ pub async fn run(
             seq,
             rms_px: rms(&errors),
             true_rms_px: rms(&image_errors(&true_points, &setpoint)),
+            true_points,
             points,
             errors,
             estimated_depths: answer.depths,
@@ -387,6 +444,7 @@ pub async fn run(
         exchanges,
         started_ns,
         summary,
+        first_frame,
     })
 }
 

@@ -1,5 +1,5 @@
-//! Scenarios: TOML files describing one experiment (robot start and goal, object, camera,
-//! noise, law and gains, duration, seed). Three ship inside the binary.
+//! Scenarios: TOML files describing one experiment (robot start and goal, object or tags,
+//! camera, noise, law and gains, duration, seed). Five ship inside the binary.
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
 use serde::Deserialize;
@@ -8,11 +8,12 @@ use crate::camera::CameraModel;
 use crate::puma560::{self, Joints};
 
 /// The scenarios built into `sim-robot`, by name.
-pub const BUILT_IN: [(&str, &str); 4] = [
+pub const BUILT_IN: [(&str, &str); 5] = [
     ("paper-fig2", include_str!("../scenarios/paper-fig2.toml")),
     ("observer", include_str!("../scenarios/observer.toml")),
     ("known-depth", include_str!("../scenarios/known-depth.toml")),
     ("fixed-depth", include_str!("../scenarios/fixed-depth.toml")),
+    ("tag", include_str!("../scenarios/tag.toml")),
 ];
 
 #[derive(Debug, Clone, Deserialize)]
@@ -30,9 +31,81 @@ pub struct Scenario {
     pub camera: CameraModel,
     #[serde(default)]
     pub noise: Noise,
+    /// Points of a rigid object; or, with `tags`, none (the tags' corners are the points).
+    #[serde(default)]
     pub object: Object,
+    /// AprilTags (36h11) on the object: each gives its four corners as points, in the
+    /// detector's order, tag after tag.
+    #[serde(default)]
+    pub tags: Vec<TagSetting>,
+    /// How frames are rendered when the camera sends images.
+    #[serde(default)]
+    pub render: Render,
     #[serde(default)]
     pub session: SessionSettings,
+}
+
+/// A tag on the object, placed in the camera frame at the goal.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TagSetting {
+    pub id: u32,
+    /// The side of its black square, m.
+    pub size: f64,
+    /// Its centre, m.
+    pub at: [f64; 3],
+    /// Roll, pitch, yaw of its frame, rad; none faces the camera square on, upright.
+    #[serde(default)]
+    pub rpy: [f64; 3],
+}
+
+impl TagSetting {
+    /// The tag's frame in the camera frame at the goal.
+    pub fn pose(&self) -> Isometry3<f64> {
+        let [x, y, z] = self.at;
+        let [r, p, yaw] = self.rpy;
+        Isometry3::from_parts(
+            Translation3::new(x, y, z),
+            UnitQuaternion::from_euler_angles(r, p, yaw),
+        )
+    }
+}
+
+/// The rendered camera (`--camera images`): what it adds to the light, and how its frames
+/// are sent.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Render {
+    /// Send frames (the service finds the tags) rather than points. `--camera` overrides.
+    pub images: bool,
+    /// Grey-level noise, standard deviation. Default 1.
+    pub noise: f64,
+    /// Sub-samples per pixel along each axis where an edge crosses it. Default 4.
+    pub supersampling: usize,
+    /// How long the shutter is open, s: the frame is the mean of the scene over the
+    /// motion in that time (motion blur). Default 0 (none).
+    pub exposure: f64,
+    /// How frames are sent: `mono8` (the default), `png` or `jpeg`.
+    pub encoding: String,
+    /// Grey levels of the background, the tags' white and their black.
+    pub background: f64,
+    pub white: f64,
+    pub black: f64,
+}
+
+impl Default for Render {
+    fn default() -> Self {
+        Self {
+            images: false,
+            noise: 1.0,
+            supersampling: 4,
+            exposure: 0.0,
+            encoding: "mono8".into(),
+            background: 120.0,
+            white: 225.0,
+            black: 25.0,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -123,7 +196,7 @@ fn default_seed() -> u64 {
 
 /// The rigid object, given in the camera frame at the goal (so the set-point is designed
 /// where it is seen); placed in the world from there.
-#[derive(Debug, Clone, Deserialize)]
+#[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Object {
     pub points: Vec<[f64; 3]>,
@@ -205,8 +278,20 @@ impl Scenario {
             "goal configuration outside the joint limits"
         );
         anyhow::ensure!(
-            self.object.points.len() >= 4,
+            self.object.points.is_empty() != self.tags.is_empty(),
+            "give the object's points or its tags, one or the other"
+        );
+        anyhow::ensure!(
+            self.points_at_goal().len() >= 4,
             "the object needs at least 4 points"
+        );
+        anyhow::ensure!(
+            self.tags.iter().all(|t| t.size > 0.0 && t.id < 587),
+            "a tag's size must be positive and its id one of 36h11's (0 to 586)"
+        );
+        anyhow::ensure!(
+            ["mono8", "png", "jpeg"].contains(&self.render.encoding.as_str()),
+            "render.encoding is mono8, png or jpeg"
         );
         anyhow::ensure!(
             self.robot.actuation_delay >= 0.0,
@@ -220,18 +305,48 @@ impl Scenario {
         puma560::fkine(q) * self.hand_eye.transform()
     }
 
-    /// The object in the world frame.
-    pub fn object_in_world(&self) -> Vec<Point3<f64>> {
-        let goal = self.camera_pose(&self.robot.goal);
-        self.object
-            .points
+    /// The object's points in the camera frame at the goal: its points, or its tags'
+    /// corners in the detector's order (top-left, top-right, bottom-right, bottom-left as
+    /// printed).
+    pub fn points_at_goal(&self) -> Vec<Point3<f64>> {
+        if self.tags.is_empty() {
+            return self
+                .object
+                .points
+                .iter()
+                .map(|p| Point3::from(*p))
+                .collect();
+        }
+        self.tags
             .iter()
-            .map(|p| goal * Point3::from(*p))
+            .flat_map(|t| {
+                let (pose, h) = (t.pose(), 0.5 * t.size);
+                [[-h, -h], [h, -h], [h, h], [-h, h]].map(|[x, y]| pose * Point3::new(x, y, 0.0))
+            })
             .collect()
     }
 
-    /// The session configuration for this scenario, with the set-point seen at the goal.
+    /// The object in the world frame.
+    pub fn object_in_world(&self) -> Vec<Point3<f64>> {
+        let goal = self.camera_pose(&self.robot.goal);
+        self.points_at_goal().iter().map(|p| goal * p).collect()
+    }
+
+    /// Each tag's frame in the world frame.
+    pub fn tags_in_world(&self) -> Vec<Isometry3<f64>> {
+        let goal = self.camera_pose(&self.robot.goal);
+        self.tags.iter().map(|t| goal * t.pose()).collect()
+    }
+
+    /// The session configuration for this scenario, with the set-point seen at the goal;
+    /// when the camera sends images, the service finds the points itself (the tags as its
+    /// features).
     pub fn session_config(&self, id: &str) -> anyhow::Result<proto::SessionConfig> {
+        let images = self.render.images;
+        anyhow::ensure!(
+            !images || !self.tags.is_empty(),
+            "a camera that sends images needs tags in the scenario"
+        );
         let goal = self.camera_pose(&self.robot.goal);
         let setpoint: Option<Vec<[f64; 2]>> = self
             .object_in_world()
@@ -241,7 +356,23 @@ impl Scenario {
         let setpoint = setpoint
             .ok_or_else(|| anyhow::anyhow!("the camera does not see every point at the goal"))?;
         let s = &self.session;
-        let mut c = proto::SessionConfig::new(self.camera.intrinsics(), self.object.points.len());
+        let mut c = proto::SessionConfig::new(self.camera.intrinsics(), setpoint.len());
+        if images {
+            c.points = 0;
+            c.features = Some(proto::Features::Apriltag(proto::AprilTagFeatures {
+                family: "36h11".into(),
+                tags: self
+                    .tags
+                    .iter()
+                    .map(|t| proto::TagConfig {
+                        id: t.id,
+                        size: t.size,
+                    })
+                    .collect(),
+                centres: false,
+                fit_pattern: true,
+            }));
+        }
         c.id = Some(id.to_string());
         c.period = 0.08;
         c.sigma = s.sigma;

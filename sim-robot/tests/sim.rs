@@ -241,3 +241,92 @@ fn the_evaluation_ranks_the_observer_with_known_depth() {
         assert!(table.contains(&format!("| {law} |")), "{table}");
     }
 }
+
+/// `sim-robot eval --camera images --quick`'s size: through rendered frames and the
+/// detector, each law converges as often as on exact points, within 1.1x their steps, and
+/// the corners it is given are found to a tenth of a pixel.
+#[test]
+fn through_frames_the_loop_converges_as_on_exact_points() {
+    use sim_robot::eval_frames as frames;
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let pairs = frames::evaluate(frames::QUICK_STARTS, 7, threads, &|_| {});
+    assert_eq!(
+        pairs.len(),
+        frames::QUICK_STARTS * frames::conditions().len() * frames::LAWS.len()
+    );
+    for p in &pairs {
+        assert_eq!(p.frames.converged, p.points.converged, "{p:?}");
+        if let (Some(f), Some(e)) = (p.frames.steps, p.points.steps) {
+            assert!(f as f64 <= 1.1 * e as f64 + 1.0, "{p:?}");
+        }
+        assert!(p.points.converged, "{p:?}");
+        assert!(p.frames.median_corner_error < 0.1, "{p:?}");
+        assert_eq!(p.points.median_corner_error, 0.0, "{p:?}");
+    }
+    let summaries = frames::summaries(&pairs);
+    let table = frames::table(&summaries);
+    for law in frames::LAWS {
+        assert!(table.contains(&format!("| {law} | frames |")), "{table}");
+    }
+}
+
+/// The `tag` scenario through the in-process service: the camera's frames, through its
+/// lens, are what the service servoes on; the points it reports are where the tags'
+/// corners really are, and the run converges as on the exact corners.
+#[tokio::test(flavor = "multi_thread")]
+async fn the_tag_scenario_servoes_on_frames_as_on_exact_corners() {
+    let (service, client) = service().await;
+    let mut s = Scenario::load("tag").unwrap();
+    s.duration = 8.0;
+    s.camera.distortion = Some(proto::Distortion {
+        k1: -0.2,
+        k2: 0.05,
+        p1: 5e-4,
+        p2: -2e-4,
+        k3: 0.0,
+    });
+    let frames = servo_fast(&client, "frames", &s).await;
+    let mut exact = s.clone();
+    exact.render.images = false;
+    let points = servo_fast(&client, "points", &exact).await;
+    assert!(frames.summary.converged && points.summary.converged);
+    let (tf, tp) = (
+        frames.summary.time_to_converge.unwrap(),
+        points.summary.time_to_converge.unwrap(),
+    );
+    assert!(tf <= 1.1 * tp, "frames {tf} s, points {tp} s");
+    assert!(
+        frames.summary.final_true_rms_px < 0.1,
+        "{:?}",
+        frames.summary
+    );
+    // What the service found is where the corners are, frame after frame.
+    let mut off: Vec<f64> = frames
+        .records
+        .iter()
+        .flat_map(|r| r.points.iter().zip(&r.true_points))
+        .map(|(p, t)| match (p, t) {
+            (Some(p), Some(t)) => (p[0] - t[0]).hypot(p[1] - t[1]),
+            _ => f64::INFINITY,
+        })
+        .collect();
+    off.sort_by(f64::total_cmp);
+    let (median, p99) = (off[off.len() / 2], off[off.len() * 99 / 100]);
+    assert!(
+        median < 0.05 && p99 < 0.3,
+        "median {median} px, p99 {p99} px"
+    );
+    let (image, found) = frames
+        .first_frame
+        .as_ref()
+        .expect("the first frame is kept");
+    assert_eq!((image.width(), image.height()), (640, 480));
+    assert!(found.iter().all(Option::is_some), "{found:?}");
+    let info = client.state("frames").await.unwrap();
+    let counts = info.frames.expect("frame counts");
+    assert_eq!(counts.received, frames.records.len() as u64);
+    assert_eq!(counts.stepped, counts.received);
+    assert_eq!(counts.dropped + counts.refused, 0);
+    client.close().await;
+    service.shutdown().await.unwrap();
+}

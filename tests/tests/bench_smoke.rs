@@ -73,6 +73,18 @@ fn servo_bench_quick_runs_and_reports() {
     let watched = &report["watched_round_trips"];
     assert!(watched["ten"]["p50_us"].as_u64().unwrap() > 0, "{watched}");
     assert!(watched["events"].as_u64().unwrap() >= 10 * 200, "{watched}");
+    // Four cameras sent frames through the blocks with load, and their frames were stepped:
+    // each camera starts on its first tick, so at least one frame a block each.
+    let filmed = &report["filmed_round_trips"];
+    assert!(
+        filmed["cameras"]["p50_us"].as_u64().unwrap() > 0,
+        "{filmed}"
+    );
+    assert_eq!(filmed["camera_count"], 4, "{filmed}");
+    assert!(
+        filmed["frames_stepped"].as_u64().unwrap() >= 4 * 10,
+        "{filmed}"
+    );
     let dashboards = report["dashboard_fleets"].as_array().unwrap();
     let viewing: Vec<&str> = dashboards
         .iter()

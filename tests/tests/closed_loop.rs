@@ -129,3 +129,94 @@ fn every_law_converges_through_the_real_service_over_zenoh_and_http() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The `tag` scenario's file with `[render]` settings changed, named `name`.
+fn tag_variant(name: &str, dir: &std::path::Path, render: &str) -> String {
+    let text = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../sim-robot/scenarios/tag.toml"),
+    )
+    .expect("the built-in scenario file");
+    let path = dir.join(format!("{name}.toml"));
+    let text = text
+        .replace("name = \"tag\"", &format!("name = \"{name}\""))
+        .replace("[render]\n", &format!("[render]\n{render}\n"));
+    std::fs::write(&path, text).unwrap();
+    path.to_string_lossy().into_owned()
+}
+
+/// A robot with only a camera, through the real processes: raw frames over zenoh, PNG
+/// frames with motion blur over HTTP. The service finds the tags, servoes as on the exact
+/// corners, and counts every frame it stepped on.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_camera_servoes_through_the_real_service_over_zenoh_and_http() {
+    let server = server(free_port(), free_port(), None);
+    let dir = temp_dir("frames");
+    let png = tag_variant("tag-png", &dir, "encoding = \"png\"\nexposure = 0.02");
+    let runs = [
+        (
+            "tag".to_string(),
+            "tag",
+            vec!["--zenoh-connect", server.zenoh.as_str()],
+        ),
+        (png, "tag-png", vec!["--http", server.http.as_str()]),
+    ];
+    let handles: Vec<_> = runs
+        .iter()
+        .map(|(scenario, name, door)| {
+            let out = dir.join(name);
+            let mut args: Vec<String> = door.iter().map(|s| s.to_string()).collect();
+            args.extend([
+                "--session".into(),
+                name.to_string(),
+                "--duration".into(),
+                "6".into(),
+            ]);
+            let (scenario, name) = (scenario.clone(), name.to_string());
+            std::thread::spawn(move || {
+                let args: Vec<&str> = args.iter().map(String::as_str).collect();
+                (run(&scenario, &args, &out, &name), out, name)
+            })
+        })
+        .collect();
+    let http = servo_client::Client::http(&server.http, None).unwrap();
+    let mut times = Vec::new();
+    for h in handles {
+        let (s, out, name) = h.join().expect("run thread");
+        assert_converged(&s);
+        times.push(s["time_to_converge"].as_f64().unwrap());
+        let e = s["final_depth_error_percent"].as_f64().unwrap();
+        assert!(e < 2.0, "{name}: depth error {e} %");
+        // The frame the README shows: a PNG the run wrote.
+        let picture = std::fs::read(out.join(format!("{name}-frame.png"))).unwrap();
+        assert_eq!(&picture[1..4], b"PNG");
+        let info = http.state(&name).await.unwrap();
+        let counts = info
+            .frames
+            .expect("a session that takes frames counts them");
+        let steps = std::fs::read_to_string(out.join(format!("{name}.jsonl")))
+            .unwrap()
+            .lines()
+            .count() as u64;
+        assert_eq!(counts.received, steps, "{name}: {counts:?}");
+        assert_eq!(counts.stepped, steps, "{name}: {counts:?}");
+        assert_eq!(counts.dropped + counts.refused, 0, "{name}: {counts:?}");
+    }
+    // The same run on the exact corners: through frames it is as fast, to 10 %.
+    let out = dir.join("tag-points");
+    let door = ["--camera", "points", "--http", &server.http];
+    let points = run(
+        "tag",
+        &[&door[..], &["--session", "tag-points", "--duration", "6"]].concat(),
+        &out,
+        "tag",
+    );
+    assert_converged(&points);
+    let exact = points["time_to_converge"].as_f64().unwrap();
+    for t in times {
+        assert!(
+            t <= 1.1 * exact,
+            "through frames {t} s, on the corners {exact} s"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

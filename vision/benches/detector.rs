@@ -1,8 +1,9 @@
 //! The detector measured: how close its corners are to the truth, how many tags it finds,
 //! and how long a frame takes, on frames the synthetic camera renders at random poses
 //! (tags from 30 to 200 px across, tilted up to 50 degrees, turned any way, 1 grey level of
-//! noise), at 640 x 480 and 1280 x 720; with `--features compare-c`, the C AprilTag 3
-//! library on the same frames beside it.
+//! noise), at 640 x 480 and 1280 x 720, and at 640 x 480 through a strongly distorting lens
+//! (ours told of the lens, and not); with `--features compare-c` and `compare-kornia`, the
+//! C AprilTag 3 library and kornia-apriltag on the same frames beside it.
 //!
 //! `cargo bench -p servo-vision --bench detector [-- --frames 400]`
 
@@ -11,7 +12,7 @@ use std::time::Instant;
 use nalgebra::{Rotation3, Vector3};
 use servo_law::{Distortion, Intrinsics};
 use servo_vision::render::{Camera, PlacedTag, Renderer, Rng, Scene};
-use servo_vision::{Detector, DetectorConfig, FamilyKind, GrayImage};
+use servo_vision::{Detector, DetectorConfig, FamilyKind, GrayImage, Lens};
 
 /// One frame and the truth of the tag in it.
 struct Frame {
@@ -22,9 +23,19 @@ struct Frame {
     side: f64,
 }
 
-fn frames(width: usize, height: usize, n: usize, seed: u64) -> Vec<Frame> {
+/// The lens of the distorted frames: barrel distortion as a wide-angle webcam has it (the
+/// image's corners 40 px in from where a pinhole would put them).
+const LENS: Distortion = Distortion {
+    k1: -0.3,
+    k2: 0.1,
+    p1: 5e-4,
+    p2: -3e-4,
+    k3: 0.0,
+};
+
+fn camera(width: usize, height: usize, distortion: Distortion) -> Camera {
     let focal = 600.0 * width as f64 / 640.0;
-    let camera = Camera {
+    Camera {
         intrinsics: Intrinsics::new(
             focal,
             focal,
@@ -32,10 +43,15 @@ fn frames(width: usize, height: usize, n: usize, seed: u64) -> Vec<Frame> {
             (height as f64 - 1.0) / 2.0,
         )
         .expect("valid intrinsics"),
-        distortion: Distortion::default(),
+        distortion,
         width,
         height,
-    };
+    }
+}
+
+fn frames(camera: Camera, n: usize, seed: u64) -> Vec<Frame> {
+    let (width, height) = (camera.width, camera.height);
+    let focal = camera.intrinsics.fx;
     let renderer = Renderer::new(camera, FamilyKind::Tag36h11);
     let mut rng = Rng::new(seed);
     let mut out = Vec::with_capacity(n);
@@ -136,7 +152,12 @@ impl Tally {
         let mut ms = self.millis.clone();
         ms.sort_by(f64::total_cmp);
         format!(
-            "| {name} | {from:.0}-{to:.0} px | {:.3} | {:.3} | {:.3} | {:.3} | {}/{} | {} | {:.2} | {:.2} |",
+            "| {name} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {}/{} | {} | {:.2} | {:.2} |",
+            if to > 1e6 {
+                format!("{from:.0} px or more")
+            } else {
+                format!("{from:.0}-{to:.0} px")
+            },
             Self::percentile(&e, 0.5),
             Self::percentile(&e, 0.9),
             Self::percentile(&e, 0.99),
@@ -150,9 +171,9 @@ impl Tally {
     }
 }
 
-/// Ours, as a session runs it (or with edge fitting alone).
-fn ours(frames: &[Frame], config: DetectorConfig) -> Tally {
-    let detector = Detector::new(FamilyKind::Tag36h11, config);
+/// Ours, as a session runs it (or with edge fitting alone), looking through `lens`.
+fn ours(frames: &[Frame], config: DetectorConfig, lens: Option<Lens>) -> Tally {
+    let detector = Detector::new(FamilyKind::Tag36h11, config).with_lens(lens);
     let mut tally = Tally::default();
     for f in frames {
         let t = Instant::now();
@@ -193,9 +214,13 @@ fn c_library(frames: &[Frame], offset: f64) -> Tally {
     tally
 }
 
+/// One frame's look for its tag: the tag's corners if found, other tags found, ms.
+#[cfg(feature = "compare-kornia")]
+type Look = (Option<[[f64; 2]; 4]>, usize, f64);
+
 /// kornia-apriltag's detections of each frame's tag, its corners as it gives them.
 #[cfg(feature = "compare-kornia")]
-fn kornia_raw(frames: &[Frame]) -> Vec<(Option<[[f64; 2]; 4]>, usize, f64)> {
+fn kornia_raw(frames: &[Frame]) -> Vec<Look> {
     use kornia_apriltag::family::TagFamilyKind;
     use kornia_apriltag::{AprilTagDecoder, DecodeTagsConfig};
     use kornia_image::{Image, ImageSize};
@@ -251,8 +276,6 @@ fn kornia(frames: &[Frame]) -> Tally {
 /// The C library's mean offset from the truth, pixels: its pixel convention against ours.
 #[cfg(feature = "compare-c")]
 fn c_offset(frames: &[Frame]) -> [f64; 2] {
-    let t = c_library(frames, 0.0);
-    let _ = t;
     let mut detector = apriltag::DetectorBuilder::new()
         .add_family_bits(apriltag::Family::tag_36h11(), 2)
         .build()
@@ -288,20 +311,31 @@ fn main() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(200);
     println!(
-        "| detector | tag side | median px | p90 px | p99 px | max px | tags found | others | ms median | ms p99 |"
+        "| detector | tag side | median px | p90 px | p99 px | max px | tags found (all sizes) | others | ms median | ms p99 |"
     );
     println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
-    for (w, h, seed) in [(640, 480, 1), (1280, 720, 2)] {
-        let frames = frames(w, h, n, seed);
-        let label = |name: &str| format!("{name}, {w}x{h}");
-        let pattern = ours(&frames, DetectorConfig::default());
+    let cases = [
+        (camera(640, 480, Distortion::default()), 1, ""),
+        (camera(1280, 720, Distortion::default()), 2, ""),
+        (camera(640, 480, LENS), 3, ", lens"),
+    ];
+    for (camera, seed, lensed) in cases {
+        let (w, h) = (camera.width, camera.height);
+        let lens = Lens::new(camera.intrinsics, camera.distortion);
+        let frames = frames(camera, n, seed);
+        let label = |name: &str| format!("{name}, {w}x{h}{lensed}");
+        let pattern = ours(&frames, DetectorConfig::default(), lens);
         let edges = ours(
             &frames,
             DetectorConfig {
                 fit_pattern: false,
                 ..DetectorConfig::default()
             },
+            lens,
         );
+        // Through the lens, ours not told of it: what a point list detected without the
+        // camera model is worth.
+        let blind = lens.map(|_| ours(&frames, DetectorConfig::default(), None));
         #[cfg(feature = "compare-c")]
         let c = {
             let offset = c_offset(&frames[..frames.len().min(50)]);
@@ -313,6 +347,12 @@ fn main() {
         for (from, to) in [(30.0, 60.0), (60.0, 1e9)] {
             println!("{}", pattern.row(&label("ours"), from, to));
             println!("{}", edges.row(&label("ours, edges only"), from, to));
+            if let Some(blind) = &blind {
+                println!(
+                    "{}",
+                    blind.row(&label("ours, not told of the lens"), from, to)
+                );
+            }
             #[cfg(feature = "compare-c")]
             println!("{}", c.row(&label("C AprilTag 3, less 0.5 px"), from, to));
             #[cfg(feature = "compare-kornia")]

@@ -42,7 +42,11 @@ pub fn decode_jpeg(bytes: &[u8]) -> Result<GrayImage, ImageError> {
     let info = decoder.info().ok_or_else(|| bad(&"no frame header"))?;
     let (width, height) = (usize::from(info.width), usize::from(info.height));
     if width == 0 || height == 0 || width * height > MAX_PIXELS {
-        return Err(ImageError::Dimensions { width, height });
+        return Err(ImageError::Dimensions {
+            width,
+            height,
+            max: MAX_PIXELS,
+        });
     }
     let pixels = decoder.decode().map_err(|e| bad(&e))?;
     let format = match info.pixel_format {
@@ -70,7 +74,11 @@ pub fn decode_png(bytes: &[u8]) -> Result<GrayImage, ImageError> {
         (info.width as usize, info.height as usize)
     };
     if width == 0 || height == 0 || width.saturating_mul(height) > MAX_PIXELS {
-        return Err(ImageError::Dimensions { width, height });
+        return Err(ImageError::Dimensions {
+            width,
+            height,
+            max: MAX_PIXELS,
+        });
     }
     let mut buffer = vec![0; reader.output_buffer_size()];
     let frame = reader.next_frame(&mut buffer).map_err(|e| bad(&e))?;

@@ -6,8 +6,15 @@ use thiserror::Error;
 /// An image that cannot be read.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
 pub enum ImageError {
-    #[error("an image of {width} x {height} pixels: each side must be at least 1, and the whole at most {max} pixels", max = crate::image::MAX_PIXELS)]
-    Dimensions { width: usize, height: usize },
+    #[error(
+        "an image of {width} x {height} pixels: each side must be at least 1, and the whole at most {max} pixels"
+    )]
+    Dimensions {
+        width: usize,
+        height: usize,
+        /// The most pixels an image may have.
+        max: usize,
+    },
     #[error("{got} bytes of pixels where the image's dimensions need {expected}")]
     Size { expected: usize, got: usize },
     #[error("a row stride of {stride} bytes is shorter than a row ({row} bytes)")]

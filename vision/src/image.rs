@@ -204,7 +204,11 @@ impl GrayImage {
 
 fn check_size(width: usize, height: usize) -> Result<(), ImageError> {
     if width == 0 || height == 0 || width.saturating_mul(height) > MAX_PIXELS {
-        return Err(ImageError::Dimensions { width, height });
+        return Err(ImageError::Dimensions {
+            width,
+            height,
+            max: MAX_PIXELS,
+        });
     }
     Ok(())
 }

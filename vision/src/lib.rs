@@ -4,7 +4,8 @@
 //!
 //! - [`image`]: grey images, and the pixel convention (pixel centres at integers);
 //!   [`codec`]: frames as cameras send them, into grey images.
-//! - [`apriltag`]: the detector (36h11), stage by stage.
+//! - [`apriltag`]: the detector (36h11), stage by stage; [`lens`]: the camera's lens it
+//!   looks through.
 //! - [`tags`]: a session's configured tags, and the points a frame's detections make.
 //! - [`homography`]: plane-to-plane maps.
 //! - [`render`]: a synthetic camera, for the simulator, the tests and the benchmarks.
@@ -17,9 +18,11 @@ pub mod codec;
 pub mod error;
 pub mod homography;
 pub mod image;
+pub mod lens;
 pub mod render;
 pub mod tags;
 
 pub use apriltag::{Detection, Detector, DetectorConfig, FamilyKind};
 pub use error::{ImageError, TagsError};
 pub use image::{GrayImage, PixelFormat};
+pub use lens::Lens;

@@ -216,10 +216,14 @@ impl Renderer {
                     continue;
                 }
                 let mut sum = 0.0;
+                let sf = s as f64;
                 for j in 0..s {
                     for i in 0..s {
-                        let u = x as f64 - 0.5 + (i as f64 + 0.5) / s as f64;
-                        let v = y as f64 - 0.5 + (j as f64 + 0.5) / s as f64;
+                        // A sheared grid: the s^2 sub-samples fall in s^2 different columns
+                        // and rows, so that an edge along a row or a column (a tag square on)
+                        // is placed to 1/s^2 of a pixel, not 1/s.
+                        let u = x as f64 - 0.5 + (i as f64 + (j as f64 + 0.5) / sf) / sf;
+                        let v = y as f64 - 0.5 + (j as f64 + (i as f64 + 0.5) / sf) / sf;
                         sum += Self::level(scene, self.hit(scene, u, v));
                     }
                 }

@@ -4,7 +4,7 @@
 use nalgebra::{Rotation3, Vector3};
 use servo_law::{Distortion, Intrinsics};
 use servo_vision::render::{Camera, PlacedTag, Renderer, Rng, Scene};
-use servo_vision::{Detector, DetectorConfig, FamilyKind};
+use servo_vision::{Detector, DetectorConfig, FamilyKind, Lens};
 
 fn camera(width: usize, height: usize, distortion: Distortion) -> Camera {
     Camera {
@@ -88,17 +88,21 @@ fn a_turned_tag_keeps_its_corner_order() {
     }
 }
 
-#[test]
-fn random_poses_through_a_distorting_lens() {
+/// Corner errors (the worst of each tag's four, sorted) over random poses across the whole
+/// of a strongly distorted image, detected with and without the lens; and tags missed.
+fn through_a_lens(lens_known: bool) -> (Vec<f64>, usize) {
     let lens = Distortion {
-        k1: -0.12,
-        k2: 0.03,
+        k1: -0.3,
+        k2: 0.1,
         p1: 5e-4,
         p2: -3e-4,
         k3: 0.0,
     };
     let r = Renderer::new(camera(640, 480, lens), FamilyKind::Tag36h11);
-    let detector = Detector::new(FamilyKind::Tag36h11, DetectorConfig::default());
+    let mut detector = Detector::new(FamilyKind::Tag36h11, DetectorConfig::default());
+    if lens_known {
+        detector = detector.with_lens(Lens::new(r.camera().intrinsics, lens));
+    }
     let mut rng = Rng::new(11);
     let (mut errors, mut missed) = (Vec::new(), 0);
     for k in 0..40 {
@@ -109,9 +113,10 @@ fn random_poses_through_a_distorting_lens() {
             0.6 * (rng.uniform() - 0.5),
             0.6 * (rng.uniform() - 0.5),
             std::f64::consts::TAU * rng.uniform(),
+            // Out to where the lens bends most: the edges of the image.
             [
-                0.15 * (rng.uniform() - 0.5) * z,
-                0.1 * (rng.uniform() - 0.5) * z,
+                0.7 * (rng.uniform() - 0.5) * z,
+                0.5 * (rng.uniform() - 0.5) * z,
                 z,
             ],
         );
@@ -127,11 +132,25 @@ fn random_poses_through_a_distorting_lens() {
         );
     }
     errors.sort_by(f64::total_cmp);
+    (errors, missed)
+}
+
+#[test]
+fn through_a_distorting_lens_the_corners_are_found_where_the_camera_saw_them() {
+    let (errors, missed) = through_a_lens(true);
     assert_eq!(missed, 0);
     let median = errors[errors.len() / 2];
     let max = errors[errors.len() - 1];
     assert!(
-        median < 0.15 && max < 0.6,
+        median < 0.05 && max < 0.2,
         "median {median}, max {max}: {errors:?}"
+    );
+    // Without the lens the tag's bowed edges pull the corners off: the lens is what makes
+    // the difference, not the poses.
+    let (blind, _) = through_a_lens(false);
+    let blind_median = blind[blind.len() / 2];
+    assert!(
+        blind_median > 4.0 * median,
+        "with the lens {median}, without {blind_median}"
     );
 }

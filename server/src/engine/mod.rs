@@ -3,12 +3,12 @@
 //! file each:
 //!
 //! - here: what the doors ask of sessions (create, configure, step, set-points, state);
-//! - [`registry`]: the sessions by id, with no global lock on the per-measurement path;
-//! - [`replication`]: what the other services need (replicas, epochs, takeovers, yielding);
-//! - [`upkeep`]: what the background work does to every session (the watchdog, the store's
+//! - `registry`: the sessions by id, with no global lock on the per-measurement path;
+//! - `replication`: what the other services need (replicas, epochs, takeovers, yielding);
+//! - `upkeep`: what the background work does to every session (the watchdog, the store's
 //!   flush, the end of recordings).
 //!
-//! Everything a session does leaves through the [`Outbox`], once; the engine never calls
+//! Everything a session does leaves through the outbox (`Outbox`), once; the engine never calls
 //! a door.
 
 mod registry;

@@ -109,7 +109,7 @@ impl Engine {
         Ok(true)
     }
 
-    /// Gives the session up to the other service that serves it too ([`Cluster::yields`]):
+    /// Gives the session up to the other service that serves it too (`Cluster::yields`):
     /// gone from here and from this service's store, its robot served by the other.
     pub fn yield_session(&self, id: &str) -> Result<(), ServiceError> {
         self.remove(id, Change::Yielded(id.to_string()))?;

@@ -70,6 +70,10 @@ fn header_of(headers: &HeaderMap, q: &ImageQuery) -> Result<FrameHeader, ApiErro
         None => None,
         Some(text) => Some(velocity_of(text)?),
     };
+    let depths = match &q.depths {
+        None => None,
+        Some(text) => Some(depths_of(text)?),
+    };
     Ok(FrameHeader {
         seq: q.seq,
         encoding,
@@ -78,7 +82,21 @@ fn header_of(headers: &HeaderMap, q: &ImageQuery) -> Result<FrameHeader, ApiErro
         stride: q.stride.unwrap_or(0),
         stamp_ns: q.stamp_ns,
         velocity,
+        depths,
     })
+}
+
+/// `z1,z2,...`, `nan` (or nothing) where a depth is unknown.
+fn depths_of(text: &str) -> Result<Vec<Option<f64>>, ApiError> {
+    text.split(',')
+        .map(|v| match v.trim() {
+            "" | "nan" | "NaN" => Ok(None),
+            v => v
+                .parse::<f64>()
+                .map(Some)
+                .map_err(|e| ApiError::new(ErrorCode::BadQuery, format!("depths {text:?}: {e}"))),
+        })
+        .collect()
 }
 
 /// `vx,vy,vz,wx,wy,wz`.
@@ -132,7 +150,7 @@ pub(super) async fn post_image(
     let (tx, rx) = tokio::sync::oneshot::channel();
     let frame = Frame {
         header,
-        bytes: bytes.to_vec(),
+        image: bytes,
     };
     s.frames.submit(&id, frame, Some(tx))?;
     let outcome = rx

@@ -65,7 +65,9 @@ impl Session {
             .map_err(ServiceError::InvalidConfig)?;
         check_service_fields(&config)?;
         let vision = match &config.features {
-            Some(proto::Features::Apriltag(tags)) => Some(Arc::new(TagVision::new(tags)?)),
+            Some(proto::Features::Apriltag(tags)) => {
+                Some(Arc::new(TagVision::new(tags, &config.camera)?))
+            }
             None => None,
         };
         let law = LawState::new(&config)?;

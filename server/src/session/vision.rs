@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use proto::{AprilTagFeatures, FrameCounts};
 use servo_vision::tags::{TagSet, TagSpec};
-use servo_vision::{Detector, DetectorConfig, FamilyKind};
+use servo_vision::{Detector, DetectorConfig, FamilyKind, Lens};
 
 use crate::error::ServiceError;
 
@@ -38,7 +38,7 @@ pub enum Fate {
 
 impl TagVision {
     /// The vision `features` describe, checked.
-    pub fn new(features: &AprilTagFeatures) -> Result<Self, ServiceError> {
+    pub fn new(features: &AprilTagFeatures, camera: &proto::Camera) -> Result<Self, ServiceError> {
         let invalid = |m: String| ServiceError::InvalidConfig(format!("features: {m}"));
         let family = FamilyKind::from_name(&features.family)
             .ok_or_else(|| invalid(format!("unknown tag family {:?}: 36h11", features.family)))?;
@@ -48,7 +48,8 @@ impl TagVision {
                 fit_pattern: features.fit_pattern,
                 ..DetectorConfig::default()
             },
-        );
+        )
+        .with_lens(lens_of(camera)?);
         if features.tags.is_empty() {
             return Err(invalid("at least one tag".into()));
         }
@@ -106,4 +107,10 @@ impl TagVision {
             refused: c.refused.load(Ordering::Relaxed),
         }
     }
+}
+
+/// The lens the detector looks through: the camera's, when it distorts.
+fn lens_of(camera: &proto::Camera) -> Result<Option<Lens>, ServiceError> {
+    let (intrinsics, distortion) = servo_law::proto_conversion::camera_of(camera)?;
+    Ok(distortion.and_then(|d| Lens::new(intrinsics, d)))
 }

@@ -113,9 +113,11 @@ impl Doors {
             };
             return self.refuse(id, None, e.detail());
         }
-        let bytes = payload.to_bytes();
-        let (header, image) = match FrameHeader::decode(&bytes) {
-            Ok(read) => read,
+        // One copy, out of zenoh's buffers (a frame comes in fragments); the image stays
+        // in it, handed to the frame threads as it is.
+        let bytes = bytes::Bytes::from(payload.to_bytes().into_owned());
+        let (header, image_len) = match FrameHeader::decode(&bytes) {
+            Ok((header, image)) => (header, image.len()),
             Err(e) => {
                 let seq = (bytes.len() >= 16)
                     .then(|| u64::from_le_bytes(bytes[8..16].try_into().unwrap_or([0; 8])));
@@ -123,12 +125,13 @@ impl Doors {
                 return self.refuse(id, seq.filter(|_| bytes.starts_with(b"SVFR")), e.detail());
             }
         };
+        let seq = header.seq;
         let frame = Frame {
             header,
-            bytes: image.to_vec(),
+            image: bytes.slice(bytes.len() - image_len..),
         };
         if let Err(e) = self.frames.submit(id, frame, None) {
-            self.refuse(id, Some(header.seq), e.detail());
+            self.refuse(id, Some(seq), e.detail());
         }
     }
 

@@ -4,8 +4,8 @@
 //! the two models where it lies.
 
 use super::family::{Family, Match};
+use super::view::View;
 use crate::homography::Homography;
-use crate::image::GrayImage;
 
 /// Tag coordinates of the black square's corners, in our order: top-left, top-right,
 /// bottom-right, bottom-left of the tag as printed (clockwise on the image).
@@ -65,7 +65,7 @@ fn module_centre(m: f64, grid: f64) -> f64 {
 
 /// Reads the code of the quad whose homography from tag coordinates is `h`.
 pub(super) fn read(
-    image: &GrayImage,
+    view: &View<'_>,
     family: &Family,
     h: &Homography,
     max_hamming: u32,
@@ -83,7 +83,7 @@ pub(super) fn read(
                 (bi, along, false),
                 (wo, along, true),
             ] {
-                if let Some(v) = h.apply(x, y).and_then(|p| image.sample(p[0], p[1])) {
+                if let Some(v) = h.apply(x, y).and_then(|p| view.sample(p[0], p[1])) {
                     let model = if is_white { &mut white } else { &mut black };
                     model.add(x, y, v);
                 }
@@ -99,7 +99,7 @@ pub(super) fn read(
             module_centre(f64::from(by), grid),
         );
         let p = h.apply(x, y)?;
-        let v = image.sample(p[0], p[1])?;
+        let v = view.sample(p[0], p[1])?;
         let threshold = 0.5 * (w[0] * x + w[1] * y + w[2] + b[0] * x + b[1] * y + b[2]);
         code <<= 1;
         if v > threshold {

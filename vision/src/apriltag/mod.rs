@@ -2,15 +2,18 @@
 //! a fraction of a pixel.
 //!
 //! The pipeline, a module a stage:
-//! 1. [`threshold`]: black, white and unknown by the local light (on the image halved, by
+//! 1. `threshold`: black, white and unknown by the local light (on the image halved, by
 //!    default, which is four times less work and loses no tag of 20 px or more);
-//! 2. [`components`]: connected regions, and the outline between each black region and
+//! 2. `components`: connected regions, and the outline between each black region and
 //!    each white one it touches;
-//! 3. [`quads`]: four-sided outlines whose inside is dark, with proper corners;
-//! 4. [`decode`]: each quad's bits against the family's codes ([`family`]), in any
+//! 3. `quads`: four-sided outlines whose inside is dark, with proper corners;
+//! 4. `decode`: each quad's bits against the family's codes ([`family`]), in any
 //!    rotation, within a few bits;
-//! 5. [`refine`] and [`pattern`]: the corners on the full image, first to its edges, then
+//! 5. `refine` and `pattern`: the corners on the full image, first to its edges, then
 //!    by fitting the whole decoded tag.
+//!
+//! Stages 4 and 5 look through the camera's lens when it distorts (`view`): where a tag's
+//! edges are straight again.
 //!
 //! Corners come in one order whatever the tag's rotation in the image: its top-left,
 //! top-right, bottom-right and bottom-left corner as printed (the outer corners of its black
@@ -25,11 +28,14 @@ mod quads;
 mod refine;
 mod tag36h11;
 mod threshold;
+mod view;
 
 use std::borrow::Cow;
 
 use crate::image::GrayImage;
+use crate::lens::Lens;
 pub use family::{Family, FamilyKind};
+use view::View;
 
 /// How the detector looks.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -46,7 +52,7 @@ pub struct DetectorConfig {
     /// Fewest grey levels between the bits and their threshold, on average (a code read
     /// this unclearly is not taken).
     pub min_margin: f64,
-    /// Refine the corners by fitting the whole decoded tag ([`pattern`]); edge fitting
+    /// Refine the corners by fitting the whole decoded tag (`pattern`); edge fitting
     /// alone otherwise.
     pub fit_pattern: bool,
 }
@@ -83,6 +89,7 @@ pub struct Detection {
 pub struct Detector {
     family: Family,
     config: DetectorConfig,
+    lens: Option<Lens>,
 }
 
 impl Detector {
@@ -90,7 +97,15 @@ impl Detector {
         Self {
             family: Family::new(kind),
             config,
+            lens: None,
         }
+    }
+
+    /// The detector looking through `lens`: corners refined where the tag's edges are
+    /// straight, reported where the camera saw them.
+    pub fn with_lens(mut self, lens: Option<Lens>) -> Self {
+        self.lens = lens;
+        self
     }
 
     pub fn family(&self) -> &Family {
@@ -140,9 +155,17 @@ impl Detector {
     /// The tag in the quad with these corners (clockwise on the image), if it is one.
     fn decode(&self, image: &GrayImage, quad: [[f64; 2]; 4]) -> Option<Detection> {
         let cfg = &self.config;
-        let on_edges = refine::edges(image, &quad).unwrap_or(quad);
+        let view = View {
+            image,
+            lens: self.lens.as_ref(),
+        };
+        let mut ideal = [[0.0; 2]; 4];
+        for (i, q) in ideal.iter_mut().zip(&quad) {
+            *i = view.ideal_of(*q)?;
+        }
+        let on_edges = refine::edges(&view, &ideal).unwrap_or(ideal);
         let h = refine::homography(&on_edges)?;
-        let read = decode::read(image, &self.family, &h, cfg.max_hamming)?;
+        let read = decode::read(&view, &self.family, &h, cfg.max_hamming)?;
         if read.margin < cfg.min_margin {
             return None;
         }
@@ -151,7 +174,7 @@ impl Detector {
         let corners: [[f64; 2]; 4] = std::array::from_fn(|k| on_edges[(k + 4 - r) % 4]);
         let corners = if cfg.fit_pattern {
             pattern::fit(
-                image,
+                &view,
                 &self.family,
                 read.found.id,
                 &corners,
@@ -162,10 +185,10 @@ impl Detector {
         } else {
             corners
         };
-        let centre = refine::homography(&corners)?.apply(0.0, 0.0)?;
+        let centre = view.real_of(refine::homography(&corners)?.apply(0.0, 0.0)?);
         Some(Detection {
             id: read.found.id,
-            corners,
+            corners: corners.map(|c| view.real_of(c)),
             centre,
             decision_margin: read.margin,
             hamming: read.found.hamming,

@@ -14,6 +14,7 @@ use nalgebra::{SMatrix, SVector};
 
 use super::decode::CORNERS;
 use super::family::Family;
+use super::view::View;
 use crate::homography::Homography;
 use crate::image::GrayImage;
 
@@ -96,6 +97,8 @@ struct Problem<'a> {
     /// The pixels looked at: a box around the tag, every `stride` pixels.
     box_: [usize; 4],
     stride: usize,
+    /// Through a distorting lens, each of those pixels' ideal place, row by row.
+    ideal: Option<Vec<[f64; 2]>>,
 }
 
 impl Problem<'_> {
@@ -120,11 +123,17 @@ impl Problem<'_> {
         let width = self.image.width();
         let mut row = [0.0; P];
         let mut y = y0;
+        let mut k = 0;
         while y <= y1 {
             let mut x = x0;
             while x <= x1 {
-                let n0 = (x as f64 - self.centre[0]) / self.scale;
-                let n1 = (y as f64 - self.centre[1]) / self.scale;
+                let u = match &self.ideal {
+                    None => [x as f64, y as f64],
+                    Some(ideal) => ideal[k],
+                };
+                k += 1;
+                let n0 = (u[0] - self.centre[0]) / self.scale;
+                let n1 = (u[1] - self.centre[1]) / self.scale;
                 let w = g[6] * n0 + g[7] * n1 + 1.0;
                 if w.abs() < 1e-9 {
                     x += self.stride;
@@ -205,11 +214,11 @@ impl Problem<'_> {
     }
 }
 
-/// The corners of tag `id` after the fit, starting from `corners` (already on the edges),
-/// with its black and white grey levels `dark` and `light`; `None` when the fit does not
-/// explain the pixels better than the start, or wanders off it.
+/// The corners of tag `id` after the fit (ideal pixels), starting from `corners` (already
+/// on the edges), with its black and white grey levels `dark` and `light`; `None` when the
+/// fit does not explain the pixels better than the start, or wanders off it.
 pub(super) fn fit(
-    image: &GrayImage,
+    view: &View<'_>,
     family: &Family,
     id: u32,
     corners: &[[f64; 2]; 4],
@@ -240,31 +249,21 @@ pub(super) fn fit(
             *v = f64::from(u8::from(family.is_white(id, i as i32 - 1, j as i32 - 1)));
         }
     }
-    // The white ring's outer edge, in the image: the box to look in.
-    let ring = 1.25;
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for [tx, ty] in [[-ring, -ring], [ring, -ring], [ring, ring], [-ring, ring]] {
-        let p = h.apply(tx, ty)?;
-        x0 = x0.min(p[0]);
-        x1 = x1.max(p[0]);
-        y0 = y0.min(p[1]);
-        y1 = y1.max(p[1]);
-    }
-    let (w, hgt) = (image.width() as f64, image.height() as f64);
-    let clip = |v: f64, max: f64| v.clamp(0.0, max - 1.0) as usize;
+    let image = view.image;
+    let box_ = ring_box(view, &h)?;
     let across = 2.0 * scale / std::f64::consts::SQRT_2;
+    let stride = if across > DENSE_UP_TO { 2 } else { 1 };
     let problem = Problem {
         image,
         reflectance,
         centre,
         scale,
-        box_: [
-            clip(x0.floor(), w),
-            clip(x1.ceil(), w),
-            clip(y0.floor(), hgt),
-            clip(y1.ceil(), hgt),
-        ],
-        stride: if across > DENSE_UP_TO { 2 } else { 1 },
+        ideal: match view.lens {
+            None => None,
+            Some(_) => Some(ideal_places(view, box_, stride)?),
+        },
+        box_,
+        stride,
     };
     let mut params = Params {
         g: [
@@ -335,6 +334,58 @@ pub(super) fn fit(
         .map(|(a, b)| (a[0] - b[0]).hypot(a[1] - b[1]))
         .fold(0.0, f64::max);
     (moved < 1.5).then_some(out)
+}
+
+/// The box of real pixels the white ring's outer edge encloses: `[x0, x1, y0, y1]`. Through
+/// a lens the ring's sides bow, so their middles count too, and a pixel more all round.
+fn ring_box(view: &View<'_>, h: &Homography) -> Option<[usize; 4]> {
+    let ring = 1.25;
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    let round = [
+        [-ring, -ring],
+        [0.0, -ring],
+        [ring, -ring],
+        [ring, 0.0],
+        [ring, ring],
+        [0.0, ring],
+        [-ring, ring],
+        [-ring, 0.0],
+    ];
+    for [tx, ty] in round {
+        let p = view.real_of(h.apply(tx, ty)?);
+        x0 = x0.min(p[0]);
+        x1 = x1.max(p[0]);
+        y0 = y0.min(p[1]);
+        y1 = y1.max(p[1]);
+    }
+    let margin = if view.lens.is_some() { 1.0 } else { 0.0 };
+    let (w, hgt) = (view.image.width() as f64, view.image.height() as f64);
+    let clip = |v: f64, max: f64| v.clamp(0.0, max - 1.0) as usize;
+    Some([
+        clip((x0 - margin).floor(), w),
+        clip((x1 + margin).ceil(), w),
+        clip((y0 - margin).floor(), hgt),
+        clip((y1 + margin).ceil(), hgt),
+    ])
+}
+
+/// The ideal place of every `stride`-th pixel of `box_`, row by row, in the order
+/// [`Problem::pass`] visits them; each search starts from its neighbour's answer.
+fn ideal_places(view: &View<'_>, box_: [usize; 4], stride: usize) -> Option<Vec<[f64; 2]>> {
+    let [x0, x1, y0, y1] = box_;
+    let mut out = Vec::with_capacity(((x1 - x0) / stride + 1) * ((y1 - y0) / stride + 1));
+    let lens = view.lens?;
+    let mut row_start = lens.ideal_of([x0 as f64, y0 as f64])?;
+    for y in (y0..=y1).step_by(stride) {
+        let p = [x0 as f64, y as f64];
+        row_start = lens.ideal_near(p, row_start)?;
+        let mut near = row_start;
+        for x in (x0..=x1).step_by(stride) {
+            near = lens.ideal_near([x as f64, y as f64], near)?;
+            out.push(near);
+        }
+    }
+    Some(out)
 }
 
 #[cfg(test)]

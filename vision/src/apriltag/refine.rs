@@ -8,15 +8,15 @@
 //!    fitted at once.
 
 use super::decode::CORNERS;
+use super::view::View;
 use crate::homography::Homography;
-use crate::image::GrayImage;
 
 /// How far across a side the edge is looked for, pixels, each way.
 const SEARCH: f64 = 2.5;
 const STEP: f64 = 0.25;
 
-/// The corners moved onto the image's edges; `None` if a side shows no edge.
-pub(super) fn edges(image: &GrayImage, corners: &[[f64; 2]; 4]) -> Option<[[f64; 2]; 4]> {
+/// The corners (ideal pixels) moved onto the image's edges; `None` if a side shows no edge.
+pub(super) fn edges(view: &View<'_>, corners: &[[f64; 2]; 4]) -> Option<[[f64; 2]; 4]> {
     let mut lines = [([0.0; 2], [0.0; 2]); 4];
     for s in 0..4 {
         let (a, b) = (corners[s], corners[(s + 1) % 4]);
@@ -39,7 +39,7 @@ pub(super) fn edges(image: &GrayImage, corners: &[[f64; 2]; 4]) -> Option<[[f64;
             let mut n = -SEARCH;
             while n <= SEARCH {
                 let at =
-                    |o: f64| image.sample(p[0] + normal[0] * (n + o), p[1] + normal[1] * (n + o));
+                    |o: f64| view.sample(p[0] + normal[0] * (n + o), p[1] + normal[1] * (n + o));
                 if let (Some(inside), Some(outside)) = (at(-0.5), at(0.5)) {
                     let g = outside - inside;
                     if g > 0.0 {
