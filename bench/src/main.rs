@@ -396,6 +396,8 @@ async fn ros2_round_trips(client: &Client, samples: usize) -> anyhow::Result<(Pe
         twist_topic: "/bench/delta_twist_cmds".into(),
         frame_id: "camera_optical_frame".into(),
         features_topic: None,
+        image_topic: None,
+        compressed: false,
     };
     let key = proto::ros2::graph::data_key(
         0,

@@ -372,7 +372,8 @@ pub enum Ros2Distro {
 
 /// A session as a ROS 2 node on rmw_zenoh: its twists published as
 /// `geometry_msgs/msg/TwistStamped` on `twist_topic`, and, with `features_topic`, its
-/// measurements taken from `geometry_msgs/msg/PolygonStamped`. Names follow ROS 2's rules;
+/// measurements taken from `geometry_msgs/msg/PolygonStamped`, with `image_topic` its camera
+/// frames from `sensor_msgs/msg/Image` or `CompressedImage`. Names follow ROS 2's rules;
 /// topics are absolute.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -395,6 +396,14 @@ pub struct Ros2Config {
     /// Where image points come from, if anywhere.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub features_topic: Option<String>,
+    /// Where camera frames come from, if anywhere (the session finds its points in them,
+    /// so it needs `features`): `sensor_msgs/msg/Image` (mono8, rgb8, bgr8), or with
+    /// `compressed`, `sensor_msgs/msg/CompressedImage` (JPEG, PNG).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image_topic: Option<String>,
+    /// `image_topic` carries `sensor_msgs/msg/CompressedImage`. Default false.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub compressed: bool,
 }
 
 fn root_namespace() -> String {

@@ -5,6 +5,7 @@ use servo_proto::Twist;
 use servo_proto::config::{Ros2Config, Ros2Distro};
 use servo_proto::ros2::cdr::{self, TwistStamped};
 use servo_proto::ros2::graph::{self, Endpoint, NodeId, Qos, Reliability};
+use servo_proto::ros2::image::{CompressedImage, Image};
 use servo_proto::ros2::{Attachment, AttachmentError, CdrError, PolygonStamped, Time};
 
 fn hex(s: &str) -> Vec<u8> {
@@ -24,6 +25,8 @@ fn config(distro: Ros2Distro) -> Ros2Config {
         twist_topic: "/servo_node/delta_twist_cmds".into(),
         frame_id: "camera_optical_frame".into(),
         features_topic: Some("/camera/features".into()),
+        image_topic: None,
+        compressed: false,
     }
 }
 
@@ -159,6 +162,111 @@ fn data_keys_for_humble_and_for_jazzy_and_later() {
         "0/camera/features/geometry_msgs::msg::dds_::PolygonStamped_/\
          RIHS01_b7cf07932f1523d4b4088075945c1a0141f7cd21da87cc940fc61652e9138b46"
     );
+    // The camera's messages, with the hashes ROS 2 Jazzy publishes for them.
+    assert_eq!(
+        graph::data_key(0, Ros2Distro::Jazzy, "/camera/image_raw", graph::IMAGE),
+        "0/camera/image_raw/sensor_msgs::msg::dds_::Image_/\
+         RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47"
+    );
+    assert_eq!(
+        graph::data_key(
+            0,
+            Ros2Distro::Jazzy,
+            "/camera/image_raw/compressed",
+            graph::COMPRESSED_IMAGE
+        ),
+        "0/camera/image_raw/compressed/sensor_msgs::msg::dds_::CompressedImage_/\
+         RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a"
+    );
+    assert_eq!(
+        graph::data_key(3, Ros2Distro::Humble, "/cam/image", graph::IMAGE),
+        "3/cam/image/sensor_msgs::msg::dds_::Image_/TypeHashNotSupported"
+    );
+}
+
+/// stamp 5 s 250 ns, frame "cam", 2 rows of 3 mono8 pixels, each row padded to 4 bytes:
+/// `is_bigendian` (one byte) is followed by a byte of padding before `step`.
+const IMAGE_CAM: &str = "00010000 05000000 fa000000 04000000 63616d00 02000000 03000000
+    06000000 6d6f6e6f 3800 00 00 04000000 08000000 01020300 04050600";
+
+/// stamp 5 s 250 ns, frame "cam", format "png", three bytes of a file.
+const COMPRESSED_CAM: &str = "00010000 05000000 fa000000 04000000 63616d00 04000000 706e6700
+    03000000 89504e";
+
+#[test]
+fn an_image_is_header_size_encoding_step_then_its_pixels() {
+    let bytes = hex(IMAGE_CAM);
+    let data = [1, 2, 3, 0, 4, 5, 6, 0];
+    let message = Image {
+        stamp: Time {
+            sec: 5,
+            nanosec: 250,
+        },
+        frame_id: "cam",
+        height: 2,
+        width: 3,
+        encoding: "mono8",
+        is_bigendian: 0,
+        step: 4,
+        data: &data,
+    };
+    assert_eq!(Image::decode(&bytes).unwrap(), message);
+    let mut out = Vec::new();
+    message.encode(&mut out);
+    assert_eq!(out, bytes);
+    // The pixels are read where they are, not copied.
+    let read = Image::decode(&bytes).unwrap();
+    assert_eq!(read.data.as_ptr(), bytes[48..].as_ptr());
+
+    let bytes = hex(COMPRESSED_CAM);
+    let message = CompressedImage {
+        stamp: Time {
+            sec: 5,
+            nanosec: 250,
+        },
+        frame_id: "cam",
+        format: "png",
+        data: &[0x89, 0x50, 0x4e],
+    };
+    assert_eq!(CompressedImage::decode(&bytes).unwrap(), message);
+    let mut out = Vec::new();
+    message.encode(&mut out);
+    assert_eq!(out, bytes);
+}
+
+#[test]
+fn a_broken_image_says_where_it_broke() {
+    let bytes = hex(IMAGE_CAM);
+    for cut in 0..bytes.len() {
+        assert!(
+            matches!(
+                Image::decode(&bytes[..cut]),
+                Err(CdrError::Truncated { .. })
+            ),
+            "cut at {cut}"
+        );
+    }
+    // More pixels counted than there are bytes: refused, nothing read past the end.
+    let mut short = bytes.clone();
+    short[44..48].copy_from_slice(&9u32.to_le_bytes());
+    assert!(matches!(
+        Image::decode(&short),
+        Err(CdrError::Truncated { field: "data", .. })
+    ));
+    let mut huge = bytes.clone();
+    huge[44..48].copy_from_slice(&u32::MAX.to_le_bytes());
+    assert!(Image::decode(&huge).is_err());
+    // An encoding without its NUL.
+    let mut no_nul = bytes.clone();
+    no_nul[37] = b'x';
+    assert_eq!(Image::decode(&no_nul), Err(CdrError::BadString("encoding")));
+    let compressed = hex(COMPRESSED_CAM);
+    for cut in 0..compressed.len() {
+        assert!(
+            CompressedImage::decode(&compressed[..cut]).is_err(),
+            "cut at {cut}"
+        );
+    }
 }
 
 #[test]
@@ -245,7 +353,7 @@ fn an_attachment_is_sequence_timestamp_and_the_gid_of_the_token() {
 fn names_follow_ros2_rules() {
     assert!(graph::check(&config(Ros2Distro::Jazzy)).is_ok());
     type Spoil = fn(&mut Ros2Config);
-    let bad: [(&str, Spoil); 9] = [
+    let bad: [(&str, Spoil); 12] = [
         ("domain_id", |c| c.domain_id = 233),
         ("node", |c| c.node = "9lives".into()),
         ("node", |c| c.node = "a/b".into()),
@@ -254,6 +362,13 @@ fn names_follow_ros2_rules() {
         ("twist_topic", |c| c.twist_topic = "delta_twist_cmds".into()),
         ("twist_topic", |c| c.twist_topic = "/a//b".into()),
         ("features_topic", |c| c.features_topic = Some("/x*".into())),
+        ("image_topic", |c| {
+            c.image_topic = Some("camera/image".into())
+        }),
+        ("image_topic", |c| {
+            c.image_topic = Some(c.twist_topic.clone())
+        }),
+        ("compressed", |c| c.compressed = true),
         ("frame_id", |c| c.frame_id = String::new()),
     ];
     for (field, spoil) in bad {

@@ -7,75 +7,11 @@ mod support;
 
 use std::time::Duration;
 
-use nalgebra::{Rotation3, Vector3};
 use proto::frame::{FrameHeader, ImageEncoding};
 use proto::{ErrorCode, StepResult, StepStatus};
-use servo_law::{Distortion, Intrinsics};
-use servo_vision::render::{Camera, PlacedTag, Renderer, Scene};
-use servo_vision::{FamilyKind, GrayImage};
+use servo_vision::GrayImage;
+use support::camera::*;
 use support::*;
-
-const W: usize = 640;
-const H: usize = 480;
-
-fn renderer() -> Renderer {
-    Renderer::new(
-        Camera {
-            intrinsics: Intrinsics::new(600.0, 600.0, 319.5, 239.5).unwrap(),
-            distortion: Distortion::default(),
-            width: W,
-            height: H,
-        },
-        FamilyKind::Tag36h11,
-    )
-}
-
-fn tag(id: u32, x: f64, yaw: f64, z: f64) -> PlacedTag {
-    PlacedTag {
-        id,
-        size: 0.1,
-        rotation: *Rotation3::from_euler_angles(0.1, -0.05, yaw).matrix(),
-        translation: Vector3::new(x, 0.01, z),
-    }
-}
-
-fn frame(tags: Vec<PlacedTag>) -> GrayImage {
-    let scene = Scene {
-        family: FamilyKind::Tag36h11,
-        tags,
-        background: 120.0,
-        white: 225.0,
-        black: 25.0,
-    };
-    renderer().render(&scene, 1.0, 3)
-}
-
-/// A session on tag 7, its set-point the tag's corners at the goal pose.
-fn config(id: &str) -> proto::SessionConfig {
-    let r = renderer();
-    let goal = tag(7, 0.0, 0.0, 0.45);
-    let mut c: proto::SessionConfig = serde_json::from_value(serde_json::json!({
-        "id": id,
-        "camera": {"fx": 600.0, "fy": 600.0, "cx": 319.5, "cy": 239.5},
-        "features": {"kind": "apriltag", "tags": [{"id": 7, "size": 0.1}]},
-    }))
-    .unwrap();
-    c.setpoint = Some(
-        goal.corners()
-            .iter()
-            .map(|p| r.project(p).unwrap())
-            .collect(),
-    );
-    c
-}
-
-fn png(image: &GrayImage) -> Vec<u8> {
-    let mut out = Vec::new();
-    image::codecs::png::PngEncoder::new(&mut out)
-        .write_image(image.pixels(), W as u32, H as u32, image::ColorType::L8)
-        .unwrap();
-    out
-}
 
 fn jpeg(image: &GrayImage) -> Vec<u8> {
     let mut out = Vec::new();
@@ -84,8 +20,6 @@ fn jpeg(image: &GrayImage) -> Vec<u8> {
         .unwrap();
     out
 }
-
-use image::ImageEncoder;
 
 async fn post(base: &str, path: &str, content: &str, body: Vec<u8>) -> (u16, String) {
     raw_bytes(
@@ -112,7 +46,7 @@ async fn a_frame_through_either_door_steps_the_session_with_its_detections() {
     let running = start(|_| {}).await;
     let base = &running.http;
     let client = zenoh_client(&running.zenoh).await;
-    client.configure("cam", &config("cam")).await.unwrap();
+    client.configure("cam", &tag_session("cam")).await.unwrap();
     let info = client.state("cam").await.unwrap();
     assert_eq!(info.config.points, 4, "the points come from the tags");
     let mut twists = client.subscribe("cam").await.unwrap();
@@ -209,7 +143,7 @@ async fn every_bad_image_is_refused_with_its_code_and_a_zero_twist() {
     let running = start(|_| {}).await;
     let base = &running.http;
     let client = zenoh_client(&running.zenoh).await;
-    client.configure("cam", &config("cam")).await.unwrap();
+    client.configure("cam", &tag_session("cam")).await.unwrap();
     client
         .configure("points", &support::config("points"))
         .await
@@ -423,7 +357,7 @@ async fn a_session_keeps_one_frame_waiting_the_newest() {
     let running = start(|s| s.vision.threads = 1).await;
     let base = running.http.clone();
     let client = zenoh_client(&running.zenoh).await;
-    client.configure("cam", &config("cam")).await.unwrap();
+    client.configure("cam", &tag_session("cam")).await.unwrap();
     // A large frame of noise, which takes a while to read, then three more while it is.
     let slow = slow_frame(&base, &client, 1).await;
     let good = png(&frame(vec![tag(7, 0.0, 0.1, 0.5)]));
@@ -466,7 +400,7 @@ async fn a_slow_frame_delays_no_other_sessions_step() {
     let running = start(|s| s.vision.threads = 1).await;
     let client = zenoh_client(&running.zenoh).await;
     let http = servo_client::Client::http(&running.http, None).unwrap();
-    client.configure("cam", &config("cam")).await.unwrap();
+    client.configure("cam", &tag_session("cam")).await.unwrap();
     client
         .configure("points", &support::config("points"))
         .await

@@ -1,7 +1,9 @@
 //! A session as a ROS 2 node, end to end over real zenoh on loopback: a plain zenoh
 //! subscriber on rmw_zenoh's key of the twist topic gets every twist as a `TwistStamped`,
 //! the graph's liveliness tokens come and go with the session, and `PolygonStamped` samples
-//! on the features topic step it; bad samples there are refused and change nothing.
+//! on the features topic step it; so do a camera driver's `Image` and `CompressedImage`
+//! samples on an image topic, the twist stamped with the image's stamp; bad samples there
+//! are refused and change nothing.
 //!
 //! The keys are written out here by hand, as a ROS 2 node would ask for them, rather than
 //! built by the code under test.
@@ -12,6 +14,7 @@ use std::time::{Duration, SystemTime};
 
 use proto::ros2::cdr::TwistStamped;
 use proto::ros2::graph;
+use proto::ros2::image::{CompressedImage, Image};
 use proto::ros2::{Attachment, PolygonStamped, Time};
 use proto::{ErrorCode, Ros2Config, Ros2Distro, StepResult, StepStatus, Twist};
 use servo_client::Client;
@@ -38,6 +41,8 @@ fn ros2(distro: Ros2Distro) -> Ros2Config {
             twist_topic: "/servo_node/delta_twist_cmds".into(),
             frame_id: "camera_optical_frame".into(),
             features_topic: Some("/camera/features".into()),
+            image_topic: None,
+            compressed: false,
         },
         Ros2Distro::Humble => Ros2Config {
             domain_id: 5,
@@ -47,6 +52,8 @@ fn ros2(distro: Ros2Distro) -> Ros2Config {
             twist_topic: "/arm/cmd".into(),
             frame_id: "tool0".into(),
             features_topic: None,
+            image_topic: None,
+            compressed: false,
         },
     }
 }
@@ -386,4 +393,290 @@ async fn a_restored_session_is_a_ros2_node_again() {
     client.close().await;
     running.service.shutdown().await.unwrap();
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+const IMAGE_KEY: &str = "0/camera/image_raw/sensor_msgs::msg::dds_::Image_/\
+    RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47";
+const COMPRESSED_KEY: &str = "0/camera/image_raw/compressed/sensor_msgs::msg::dds_::CompressedImage_/\
+    RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a";
+const SECOND_TWIST_KEY: &str = "0/arm2/cmd/geometry_msgs::msg::dds_::TwistStamped_/\
+    RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64";
+
+fn camera_node(node: &str, twist_topic: &str, image_topic: &str, compressed: bool) -> Ros2Config {
+    Ros2Config {
+        domain_id: 0,
+        distro: Ros2Distro::Jazzy,
+        node: node.into(),
+        namespace: "/".into(),
+        twist_topic: twist_topic.into(),
+        frame_id: "camera_optical_frame".into(),
+        features_topic: None,
+        image_topic: Some(image_topic.into()),
+        compressed,
+    }
+}
+
+/// An `Image` sample's CDR, as a camera driver publishes it.
+fn image_sample(
+    stamp: Time,
+    encoding: &str,
+    width: u32,
+    step: u32,
+    rows: u32,
+    data: &[u8],
+) -> Vec<u8> {
+    let mut out = Vec::new();
+    Image {
+        stamp,
+        frame_id: "camera_optical_frame",
+        height: rows,
+        width,
+        encoding,
+        is_bigendian: 0,
+        step,
+        data,
+    }
+    .encode(&mut out);
+    out
+}
+
+fn compressed_sample(stamp: Time, format: &str, data: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    CompressedImage {
+        stamp,
+        frame_id: "camera_optical_frame",
+        format,
+        data,
+    }
+    .encode(&mut out);
+    out
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn a_camera_driver_publishes_images_and_the_session_servoes_on_them() {
+    let running = start(|_| {}).await;
+    let http = Client::http(&running.http, None).unwrap();
+    let client = zenoh_client(&running.zenoh).await;
+    let z = client.zenoh_transport().unwrap().session().clone();
+    let ros_twists = z.declare_subscriber(TWIST_KEY).await.unwrap();
+    let second_twists = z.declare_subscriber(SECOND_TWIST_KEY).await.unwrap();
+
+    // A camera topic for a session that finds no tags is refused.
+    let mut blind = config("blind");
+    blind.ros2 = Some(camera_node(
+        "blind_servo",
+        "/servo_node/delta_twist_cmds",
+        "/camera/image_raw",
+        false,
+    ));
+    let err = http.create(&blind).await.unwrap_err().to_string();
+    assert!(err.contains("features"), "{err}");
+
+    let mut c = camera::tag_session("cam");
+    c.ros2 = Some(camera_node(
+        "camera_servo",
+        "/servo_node/delta_twist_cmds",
+        "/camera/image_raw",
+        false,
+    ));
+    http.create(&c).await.unwrap();
+    let mut c2 = camera::tag_session("cam2");
+    c2.ros2 = Some(camera_node(
+        "compressed_servo",
+        "/arm2/cmd",
+        "/camera/image_raw/compressed",
+        true,
+    ));
+    http.create(&c2).await.unwrap();
+    // Two nodes, each with its publisher and its subscription, best effort as camera
+    // drivers publish (declared after the subscriber, so a sample put now is heard).
+    let graph = tokens_once_there_are(&z, 0, 6).await;
+    let subscriptions: Vec<&String> = graph.iter().filter(|t| t.contains("/MS/")).collect();
+    assert!(
+        subscriptions.iter().any(|t| t.ends_with(
+            "/MS/%/%/camera_servo/%camera%image_raw/sensor_msgs::msg::dds_::Image_/\
+             RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47/2::,1:,:,:,,"
+        )),
+        "{graph:?}"
+    );
+    assert!(
+        subscriptions.iter().any(|t| t.ends_with(
+            "/MS/%/%/compressed_servo/%camera%image_raw%compressed/sensor_msgs::msg::dds_::CompressedImage_/\
+             RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a/2::,1:,:,:,,"
+        )),
+        "{graph:?}"
+    );
+    let mut json_twists = client.subscribe("cam").await.unwrap();
+    let mut next_json = async || -> StepResult {
+        tokio::time::timeout(STEP_TIMEOUT, json_twists.next())
+            .await
+            .expect("a step result in time")
+            .unwrap()
+    };
+
+    // mono8, and rgb8 with its rows padded: each steps the session, the twist stamped with
+    // the image's own stamp, the tag found.
+    let seen = camera::frame(vec![camera::tag(7, 0.03, 0.2, 0.5)]);
+    let (w, h) = (camera::W as u32, camera::H as u32);
+    let step = 3 * w + 4;
+    let mut rgb = Vec::with_capacity((step * h) as usize);
+    for row in seen.pixels().chunks(camera::W) {
+        rgb.extend(row.iter().flat_map(|&g| [g, g, g]));
+        rgb.extend([0; 4]);
+    }
+    let samples = [
+        (
+            "mono8",
+            w,
+            image_sample(
+                Time {
+                    sec: 10,
+                    nanosec: 1,
+                },
+                "mono8",
+                w,
+                w,
+                h,
+                seen.pixels(),
+            ),
+        ),
+        (
+            "rgb8",
+            step,
+            image_sample(
+                Time {
+                    sec: 10,
+                    nanosec: 2,
+                },
+                "rgb8",
+                w,
+                step,
+                h,
+                &rgb,
+            ),
+        ),
+    ];
+    let mut sequence = 0;
+    for (k, (what, _, payload)) in samples.into_iter().enumerate() {
+        let seq = k as u64 + 1;
+        z.put(IMAGE_KEY, payload)
+            .attachment(attachment(seq as i64))
+            .await
+            .unwrap();
+        let json = next_json().await;
+        assert_eq!(json.seq, Some(seq), "{what}");
+        assert_ne!(
+            json.status,
+            StepStatus::Rejected,
+            "{what}: {:?}",
+            json.error
+        );
+        let found = json.detections.expect("the detections");
+        assert!(found.iter().any(|d| d.id == 7), "{what}: {found:?}");
+        let (twist, att) = read(&next(&ros_twists).await);
+        assert_eq!(
+            twist.stamp,
+            Time {
+                sec: 10,
+                nanosec: 1 + k as u32
+            },
+            "{what}"
+        );
+        assert_eq!(bits(&twist.twist), bits(&json.twist), "{what}");
+        assert_ne!(twist.twist, Twist::ZERO, "{what}");
+        sequence = att.sequence_number;
+    }
+    let good = http.state("cam").await.unwrap();
+    assert_eq!(good.steps, 2);
+
+    // CompressedImage, PNG and (as image_transport names it) JPEG.
+    let png = camera::png(&seen);
+    let mut jpeg = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 95)
+        .encode(seen.pixels(), w, h, image::ColorType::L8)
+        .unwrap();
+    for (k, (format, data)) in [("png", &png), ("bgr8; jpeg compressed bgr8", &jpeg)]
+        .into_iter()
+        .enumerate()
+    {
+        let stamp = Time {
+            sec: 20,
+            nanosec: k as u32,
+        };
+        z.put(COMPRESSED_KEY, compressed_sample(stamp, format, data))
+            .attachment(attachment(k as i64 + 1))
+            .await
+            .unwrap();
+        let (twist, _) = read(&next(&second_twists).await);
+        assert_eq!(twist.stamp, stamp, "{format}");
+        assert_ne!(twist.twist, Twist::ZERO, "{format}");
+    }
+    assert_eq!(http.state("cam2").await.unwrap().steps, 2);
+
+    // Bad samples: refused with a zero twist on both keys, the session unchanged. The
+    // first four are refused at the door (counted as ROS 2 refusals), the last by the frame
+    // threads once its pixels fall short of its size.
+    let stamp = Time {
+        sec: 30,
+        nanosec: 0,
+    };
+    let mut truncated = image_sample(stamp, "mono8", w, w, h, seen.pixels());
+    truncated.truncate(100);
+    let sixteen = vec![0u8; (2 * w * h) as usize];
+    let bad_samples = [
+        (
+            "16-bit",
+            image_sample(stamp, "mono16", w, 2 * w, h, &sixteen),
+            Some(attachment(11)),
+            ErrorCode::BadImage,
+        ),
+        (
+            "Bayer",
+            image_sample(stamp, "bayer_rggb8", w, w, h, seen.pixels()),
+            Some(attachment(12)),
+            ErrorCode::BadImage,
+        ),
+        (
+            "truncated",
+            truncated,
+            Some(attachment(13)),
+            ErrorCode::BadImage,
+        ),
+        (
+            "no attachment",
+            image_sample(stamp, "mono8", w, w, h, seen.pixels()),
+            None,
+            ErrorCode::InvalidInput,
+        ),
+        (
+            "rows short",
+            image_sample(stamp, "mono8", w, w, h, &seen.pixels()[..1000]),
+            Some(attachment(15)),
+            ErrorCode::BadImage,
+        ),
+    ];
+    for (n, (what, payload, att, code)) in bad_samples.into_iter().enumerate() {
+        let put = z.put(IMAGE_KEY, payload);
+        match att {
+            Some(att) => put.attachment(att).await.unwrap(),
+            None => put.await.unwrap(),
+        }
+        let json = next_json().await;
+        assert_eq!(json.status, StepStatus::Rejected, "{what}");
+        let error = json.error.unwrap();
+        assert_eq!(error.code, code, "{what}: {}", error.message);
+        let (twist, att) = read(&next(&ros_twists).await);
+        assert_eq!(twist.twist, Twist::ZERO, "{what}");
+        assert_eq!(att.sequence_number, sequence + 1, "{what}");
+        sequence += 1;
+        if n < 4 {
+            await_metric(&running.http, "servo_ros2_refused_total", (n + 1) as f64).await;
+        }
+    }
+    let after = http.state("cam").await.unwrap();
+    assert_eq!(after.steps, good.steps);
+    assert_eq!(after.depths, good.depths);
+    assert_eq!(after.frames.unwrap().refused, 1);
+    client.close().await;
+    running.service.shutdown().await.unwrap();
 }

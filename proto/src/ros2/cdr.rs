@@ -66,7 +66,7 @@ pub enum CdrError {
     #[error("the CDR encapsulation header is {0:02x?}; only little-endian CDR (00 01) is read")]
     Encapsulation([u8; 2]),
     /// A string without its NUL, or not UTF-8, or too long.
-    #[error("`{0}` is not a valid CDR string (NUL-terminated UTF-8 of at most 1024 bytes)")]
+    #[error("`{0}` is not a valid CDR string (NUL-terminated UTF-8, and not too long)")]
     BadString(&'static str),
     /// A field outside its range.
     #[error("`{field}` is {value}, out of its range")]
@@ -104,10 +104,10 @@ pub struct TwistStamped {
 }
 
 /// Appends CDR to a buffer that starts with the encapsulation header.
-struct Writer<'a>(&'a mut Vec<u8>, usize);
+pub(super) struct Writer<'a>(&'a mut Vec<u8>, usize);
 
 impl<'a> Writer<'a> {
-    fn new(out: &'a mut Vec<u8>) -> Self {
+    pub(super) fn new(out: &'a mut Vec<u8>) -> Self {
         out.extend_from_slice(&ENCAPSULATION);
         let origin = out.len();
         Writer(out, origin)
@@ -119,28 +119,38 @@ impl<'a> Writer<'a> {
         }
     }
 
-    fn bytes(&mut self, align: usize, b: &[u8]) {
+    pub(super) fn bytes(&mut self, align: usize, b: &[u8]) {
         self.align(align);
         self.0.extend_from_slice(b);
     }
 
-    fn header(&mut self, stamp: Time, frame_id: &str) {
+    pub(super) fn string(&mut self, s: &str) {
+        self.bytes(4, &(s.len() as u32 + 1).to_le_bytes());
+        self.0.extend_from_slice(s.as_bytes());
+        self.0.push(0);
+    }
+
+    /// A `sequence<uint8>`: its length, then its bytes.
+    pub(super) fn octets(&mut self, b: &[u8]) {
+        self.bytes(4, &(b.len() as u32).to_le_bytes());
+        self.0.extend_from_slice(b);
+    }
+
+    pub(super) fn header(&mut self, stamp: Time, frame_id: &str) {
         self.bytes(4, &stamp.sec.to_le_bytes());
         self.bytes(4, &stamp.nanosec.to_le_bytes());
-        self.bytes(4, &(frame_id.len() as u32 + 1).to_le_bytes());
-        self.0.extend_from_slice(frame_id.as_bytes());
-        self.0.push(0);
+        self.string(frame_id);
     }
 }
 
 /// Reads CDR after the encapsulation header.
-struct Reader<'a> {
+pub(super) struct Reader<'a> {
     bytes: &'a [u8],
     at: usize,
 }
 
 impl<'a> Reader<'a> {
-    fn new(bytes: &'a [u8]) -> Result<Self, CdrError> {
+    pub(super) fn new(bytes: &'a [u8]) -> Result<Self, CdrError> {
         let mut r = Reader { bytes, at: 0 };
         let header = r.take("encapsulation header", 4)?;
         if header[..2] != ENCAPSULATION[..2] {
@@ -176,11 +186,35 @@ impl<'a> Reader<'a> {
         Ok(b)
     }
 
-    fn u32(&mut self, field: &'static str) -> Result<u32, CdrError> {
+    pub(super) fn u32(&mut self, field: &'static str) -> Result<u32, CdrError> {
         self.aligned::<4>(field).map(u32::from_le_bytes)
     }
 
-    fn header(&mut self) -> Result<(Time, String), CdrError> {
+    pub(super) fn u8(&mut self, field: &'static str) -> Result<u8, CdrError> {
+        Ok(self.take(field, 1)?[0])
+    }
+
+    /// A string of at most `max` bytes (its NUL not counted).
+    pub(super) fn string(&mut self, field: &'static str, max: usize) -> Result<&'a str, CdrError> {
+        let len = self.u32(field)? as usize;
+        if len == 0 || len > max + 1 {
+            return Err(CdrError::BadString(field));
+        }
+        let raw = self.take(field, len)?;
+        match raw.split_last() {
+            Some((0, text)) => std::str::from_utf8(text).map_err(|_| CdrError::BadString(field)),
+            _ => Err(CdrError::BadString(field)),
+        }
+    }
+
+    /// A `sequence<uint8>`, borrowed: its length is checked against the bytes left before
+    /// anything is taken.
+    pub(super) fn octets(&mut self, field: &'static str) -> Result<&'a [u8], CdrError> {
+        let n = self.u32(field)? as usize;
+        self.take(field, n)
+    }
+
+    pub(super) fn header(&mut self) -> Result<(Time, &'a str), CdrError> {
         let sec = i32::from_le_bytes(self.aligned::<4>("header.stamp.sec")?);
         let nanosec = self.u32("header.stamp.nanosec")?;
         if nanosec >= 1_000_000_000 {
@@ -189,21 +223,11 @@ impl<'a> Reader<'a> {
                 value: nanosec as u64,
             });
         }
-        let len = self.u32("header.frame_id")? as usize;
-        if len == 0 || len > MAX_FRAME_ID + 1 {
-            return Err(CdrError::BadString("header.frame_id"));
-        }
-        let raw = self.take("header.frame_id", len)?;
-        let frame_id = match raw.split_last() {
-            Some((0, text)) => std::str::from_utf8(text)
-                .map_err(|_| CdrError::BadString("header.frame_id"))?
-                .to_string(),
-            _ => return Err(CdrError::BadString("header.frame_id")),
-        };
+        let frame_id = self.string("header.frame_id", MAX_FRAME_ID)?;
         Ok((Time { sec, nanosec }, frame_id))
     }
 
-    fn finish(&self) -> Result<(), CdrError> {
+    pub(super) fn finish(&self) -> Result<(), CdrError> {
         match self.bytes.len() - self.at {
             n if n > MAX_TRAILING => Err(CdrError::Trailing(n)),
             _ => Ok(()),
@@ -221,6 +245,7 @@ impl TwistStamped {
     pub fn decode(bytes: &[u8]) -> Result<Self, CdrError> {
         let mut r = Reader::new(bytes)?;
         let (stamp, frame_id) = r.header()?;
+        let frame_id = frame_id.to_string();
         let mut x = [0.0; 6];
         let fields = [
             "twist.linear.x",
@@ -270,6 +295,7 @@ impl PolygonStamped {
     pub fn decode(bytes: &[u8]) -> Result<Self, CdrError> {
         let mut r = Reader::new(bytes)?;
         let (stamp, frame_id) = r.header()?;
+        let frame_id = frame_id.to_string();
         let n = r.u32("polygon.points")? as usize;
         let room = (bytes.len() - r.at) / 12;
         if n > room {

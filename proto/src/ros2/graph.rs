@@ -33,6 +33,18 @@ pub const POLYGON_STAMPED: MessageType = MessageType {
     rihs01: "RIHS01_b7cf07932f1523d4b4088075945c1a0141f7cd21da87cc940fc61652e9138b46",
 };
 
+/// `sensor_msgs/msg/Image`.
+pub const IMAGE: MessageType = MessageType {
+    dds_name: "sensor_msgs::msg::dds_::Image_",
+    rihs01: "RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47",
+};
+
+/// `sensor_msgs/msg/CompressedImage`.
+pub const COMPRESSED_IMAGE: MessageType = MessageType {
+    dds_name: "sensor_msgs::msg::dds_::CompressedImage_",
+    rihs01: "RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a",
+};
+
 /// What Humble's rmw_zenoh writes where later ones write a type hash.
 pub const NO_TYPE_HASH: &str = "TypeHashNotSupported";
 
@@ -215,6 +227,7 @@ pub fn check(config: &Ros2Config) -> Result<(), NameError> {
     let topics = [
         ("twist_topic", Some(&config.twist_topic)),
         ("features_topic", config.features_topic.as_ref()),
+        ("image_topic", config.image_topic.as_ref()),
     ];
     for (field, topic) in topics {
         if let Some(topic) = topic
@@ -232,6 +245,20 @@ pub fn check(config: &Ros2Config) -> Result<(), NameError> {
             "features_topic",
             &config.twist_topic,
             "the features topic cannot be the twist topic",
+        ));
+    }
+    if config.image_topic.as_ref() == Some(&config.twist_topic) {
+        return Err(invalid(
+            "image_topic",
+            &config.twist_topic,
+            "the image topic cannot be the twist topic",
+        ));
+    }
+    if config.compressed && config.image_topic.is_none() {
+        return Err(invalid(
+            "compressed",
+            "true",
+            "`compressed` says what `image_topic` carries; give the topic",
         ));
     }
     if config.frame_id.is_empty()

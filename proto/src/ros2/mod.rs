@@ -5,7 +5,9 @@
 //!   the QoS written in them, the GID of an endpoint, and the rules names follow;
 //! - [`attachment`]: the 33 bytes rmw_zenoh attaches to every sample;
 //! - [`cdr`]: `geometry_msgs/msg/TwistStamped` and `geometry_msgs/msg/PolygonStamped` in CDR,
-//!   little endian.
+//!   little endian;
+//! - [`image`]: `sensor_msgs/msg/Image` and `sensor_msgs/msg/CompressedImage`, as camera
+//!   drivers publish them.
 //!
 //! The layouts were read from rmw_zenoh_cpp's source (Humble 0.1.2 and later, Jazzy 0.2.4 and
 //! later, Rolling); the tests check them against bytes worked out by hand.
@@ -13,6 +15,7 @@
 pub mod attachment;
 pub mod cdr;
 pub mod graph;
+pub mod image;
 
 pub use attachment::{Attachment, AttachmentError};
 pub use cdr::{CdrError, PolygonStamped, Time};

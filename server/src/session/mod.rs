@@ -334,6 +334,11 @@ fn check_service_fields(config: &SessionConfig) -> Result<(), ServiceError> {
     }
     if let Some(ros2) = &config.ros2 {
         proto::ros2::graph::check(ros2).map_err(|e| ServiceError::InvalidConfig(e.to_string()))?;
+        if ros2.image_topic.is_some() && config.features.is_none() {
+            return Err(ServiceError::InvalidConfig(
+                "ros2.image_topic needs `features`: the tags to find in the frames".into(),
+            ));
+        }
     }
     Ok(())
 }

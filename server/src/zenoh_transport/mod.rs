@@ -80,7 +80,12 @@ impl ZenohDoor {
             settings.express,
             metrics.clone(),
         );
-        let nodes = Arc::new(Ros2Nodes::new(session.clone(), settings.express, metrics));
+        let nodes = Arc::new(Ros2Nodes::new(
+            session.clone(),
+            settings.express,
+            metrics,
+            &frames,
+        ));
         let twists = Arc::new(Twists::new(
             session.clone(),
             prefix.into(),

@@ -8,19 +8,27 @@
 //! topic, a refusal as a zero twist, stamped with the measurement's `stamp_ns` when it carried
 //! one (a `PolygonStamped` always does) and the service's clock otherwise.
 //!
+//! With an image topic, a subscription to `sensor_msgs/msg/Image` (or `CompressedImage`)
+//! and its token too: each sample is a camera frame, handed to the frame threads as a frame
+//! from the image key is, numbered by its attachment and stamped with its header's stamp
+//! (which the twist it brings carries). A sample that is not one, or whose pixels are not
+//! mono8, rgb8 or bgr8 (16-bit encodings, Bayer, YUV), is refused as a bad image.
+//!
 //! A `PolygonStamped` sample is a measurement: its points' `x, y` in pixels (both NaN for a
 //! point out of view), `z` the depth or 0 when unknown, its seq the sequence number of
 //! rmw_zenoh's attachment (so that a lost sample is a gap) and its stamp the header's. A
 //! sample that is not one is refused like any measurement (a zero twist out), counted, and
 //! logged at most once a second.
 
-use std::sync::Arc;
 use std::sync::atomic::{AtomicI64, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Weak};
 use std::time::SystemTime;
 
 use dashmap::DashMap;
 use proto::compact::Reply;
+use proto::frame::{FrameHeader, ImageEncoding};
 use proto::ros2::graph::{self, Endpoint, NodeId, Qos, Reliability};
+use proto::ros2::image::{CompressedImage, Image};
 use proto::ros2::{Attachment, PolygonStamped, Time, cdr};
 use proto::{ErrorCode, ErrorDetail, Measurement, Ros2Config, Twist};
 use zenoh::Wait;
@@ -30,6 +38,8 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Sample;
 
 use crate::engine::Engine;
+use crate::error::ServiceError;
+use crate::frames::{Frame, Frames, MAX_FRAME_BYTES};
 use crate::log_gate::LogGate;
 use crate::metrics::Metrics;
 
@@ -58,9 +68,12 @@ pub(super) struct Ros2Nodes {
     /// should not look for one.
     count: AtomicUsize,
     refusals: Arc<Refusals>,
+    /// Weak: the frame threads hold the engine, whose outbox the door follows with these
+    /// nodes; only the image subscriptions' callbacks hold the threads.
+    frames: Weak<Frames>,
 }
 
-/// Refusals on features topics: counted, and logged at most once a second.
+/// Refusals on features and image topics: counted, and logged at most once a second.
 struct Refusals {
     metrics: Arc<Metrics>,
     gate: LogGate,
@@ -72,7 +85,7 @@ impl Refusals {
         if self.gate.admit() {
             tracing::warn!(
                 session = %id, refused_so_far = count, error = %error.message,
-                "ROS 2 features sample refused (further refusals within 1 s are only counted)"
+                "ROS 2 sample refused (further refusals within 1 s are only counted)"
             );
         }
     }
@@ -86,6 +99,7 @@ struct Node {
     sequence: AtomicI64,
     tokens: Vec<LivelinessToken>,
     features: Option<Subscriber<()>>,
+    images: Option<Subscriber<()>>,
 }
 
 fn now_nanos() -> i64 {
@@ -95,8 +109,14 @@ fn now_nanos() -> i64 {
 }
 
 impl Ros2Nodes {
-    pub(super) fn new(session: zenoh::Session, express: bool, metrics: Arc<Metrics>) -> Self {
+    pub(super) fn new(
+        session: zenoh::Session,
+        express: bool,
+        metrics: Arc<Metrics>,
+        frames: &Arc<Frames>,
+    ) -> Self {
         Self {
+            frames: Arc::downgrade(frames),
             zid: session.zid().to_string(),
             session,
             express,
@@ -176,7 +196,7 @@ impl Ros2Nodes {
         config: Ros2Config,
         engine: &Arc<Engine>,
     ) -> zenoh::Result<Node> {
-        let first = self.next_id.fetch_add(3, Ordering::Relaxed);
+        let first = self.next_id.fetch_add(4, Ordering::Relaxed);
         let who = NodeId {
             zid: &self.zid,
             node: first,
@@ -224,6 +244,38 @@ impl Ros2Nodes {
             }
             None => None,
         };
+        let images = match &config.image_topic {
+            Some(topic) => {
+                let ty = if config.compressed {
+                    graph::COMPRESSED_IMAGE
+                } else {
+                    graph::IMAGE
+                };
+                tokens.push(graph::endpoint_token(
+                    &config,
+                    who,
+                    first + 3,
+                    Endpoint::Subscription,
+                    topic,
+                    ty,
+                    FEATURES_QOS,
+                ));
+                let key = graph::data_key(domain, distro, topic, ty);
+                let frames = self.frames.upgrade().ok_or("the service is stopping")?;
+                let (engine, refusals, session) =
+                    (engine.clone(), self.refusals.clone(), id.to_string());
+                let compressed = config.compressed;
+                let subscriber = self
+                    .session
+                    .declare_subscriber(key)
+                    .callback(move |sample| {
+                        on_image(&engine, &frames, &refusals, &session, &sample, compressed)
+                    })
+                    .await?;
+                Some(subscriber)
+            }
+            None => None,
+        };
         let mut declared = Vec::with_capacity(tokens.len());
         for token in tokens {
             declared.push(self.session.liveliness().declare_token(token).await?);
@@ -235,6 +287,7 @@ impl Ros2Nodes {
             sequence: AtomicI64::new(0),
             tokens: declared,
             features,
+            images,
         })
     }
 
@@ -254,24 +307,33 @@ impl Ros2Nodes {
                 tracing::warn!(session = %id, error = %e, "cannot undeclare a ROS 2 token");
             }
         }
-        if let Some(features) = node.features {
-            let _ = features.undeclare().await;
+        for subscriber in [node.features, node.images].into_iter().flatten() {
+            let _ = subscriber.undeclare().await;
         }
         let _ = node.publisher.undeclare().await;
         tracing::info!(session = %id, "ROS 2 node undeclared");
     }
 }
 
-/// The measurement a `PolygonStamped` sample carries, numbered by its attachment.
-fn measurement(sample: &Sample) -> Result<Measurement, (Option<u64>, ErrorDetail)> {
-    let invalid = |seq, message: String| (seq, ErrorDetail::new(ErrorCode::InvalidInput, message));
+/// A refused sample: the sequence number it had, if it could be read, and why.
+type Refused = (Option<u64>, ErrorDetail);
+
+/// The sample's sequence number, from rmw_zenoh's attachment.
+fn sequence(sample: &Sample) -> Result<u64, Refused> {
+    let invalid = |message: String| (None, ErrorDetail::new(ErrorCode::InvalidInput, message));
     let attachment = sample
         .attachment()
         .ok_or_else(|| "no rmw_zenoh attachment on the sample".to_string())
         .and_then(|a| Attachment::decode(&a.to_bytes()).map_err(|e| e.to_string()))
-        .map_err(|e| invalid(None, e))?;
-    let seq = u64::try_from(attachment.sequence_number)
-        .map_err(|_| invalid(None, "a negative sequence number in the attachment".into()))?;
+        .map_err(invalid)?;
+    u64::try_from(attachment.sequence_number)
+        .map_err(|_| invalid("a negative sequence number in the attachment".into()))
+}
+
+/// The measurement a `PolygonStamped` sample carries, numbered by its attachment.
+fn measurement(sample: &Sample) -> Result<Measurement, Refused> {
+    let invalid = |seq, message: String| (seq, ErrorDetail::new(ErrorCode::InvalidInput, message));
+    let seq = sequence(sample)?;
     let bytes = sample.payload().to_bytes();
     crate::payload::bounded(&bytes).map_err(|e| (Some(seq), e.detail()))?;
     let polygon = PolygonStamped::decode(&bytes).map_err(|e| {
@@ -314,5 +376,88 @@ fn on_features(engine: &Engine, refusals: &Refusals, id: &str, sample: &Sample) 
             error
         }
     };
+    refusals.refused(id, &error);
+}
+
+/// The camera frame an `Image` (or, `compressed`, a `CompressedImage`) sample carries,
+/// numbered by its attachment; the pixels stay in the one copy out of zenoh's buffers.
+fn frame(sample: &Sample, compressed: bool) -> Result<Frame, Refused> {
+    let seq = sequence(sample)?;
+    let payload = sample.payload();
+    if payload.len() > MAX_FRAME_BYTES {
+        let e = ServiceError::TooLarge {
+            size: payload.len(),
+            max: MAX_FRAME_BYTES,
+        };
+        return Err((Some(seq), e.detail()));
+    }
+    let bad = |message: String| (Some(seq), ServiceError::BadImage(message).detail());
+    let bytes = bytes::Bytes::from(payload.to_bytes().into_owned());
+    let header = |encoding, width, height, stride, stamp: Time| FrameHeader {
+        seq,
+        encoding,
+        width,
+        height,
+        stride,
+        stamp_ns: Some(stamp.as_nanos()),
+        velocity: None,
+        depths: None,
+    };
+    let (header, data) = if compressed {
+        let m = CompressedImage::decode(&bytes)
+            .map_err(|e| bad(format!("not a sensor_msgs/msg/CompressedImage: {e}")))?;
+        // image_transport writes "<encoding>; <format> compressed <encoding>".
+        let encoding = if m.format.contains("jpeg") {
+            ImageEncoding::Jpeg
+        } else if m.format.contains("png") {
+            ImageEncoding::Png
+        } else {
+            return Err(bad(format!(
+                "a CompressedImage in format {:?}: jpeg and png are read",
+                m.format
+            )));
+        };
+        (header(encoding, 0, 0, 0, m.stamp), m.data)
+    } else {
+        let m =
+            Image::decode(&bytes).map_err(|e| bad(format!("not a sensor_msgs/msg/Image: {e}")))?;
+        let encoding = match m.encoding {
+            "mono8" => ImageEncoding::Mono8,
+            "rgb8" => ImageEncoding::Rgb8,
+            "bgr8" => ImageEncoding::Bgr8,
+            other => {
+                return Err(bad(format!(
+                    "an Image in encoding {other:?}: mono8, rgb8 and bgr8 are read \
+                     (not 16-bit, Bayer or YUV encodings)"
+                )));
+            }
+        };
+        (header(encoding, m.width, m.height, m.step, m.stamp), m.data)
+    };
+    let image = bytes.slice_ref(data);
+    Ok(Frame { header, image })
+}
+
+/// Hands a camera driver's sample to the frame threads; a sample that is not a frame is
+/// refused here, one whose image cannot be read there, each with a zero twist.
+fn on_image(
+    engine: &Engine,
+    frames: &Frames,
+    refusals: &Refusals,
+    id: &str,
+    sample: &Sample,
+    compressed: bool,
+) {
+    let (seq, error) = match frame(sample, compressed) {
+        Ok(f) => {
+            let seq = f.header.seq;
+            match frames.submit(id, f, None) {
+                Ok(()) => return,
+                Err(e) => (Some(seq), e.detail()),
+            }
+        }
+        Err(refused) => refused,
+    };
+    engine.refuse_unread(id, seq, error.clone(), Reply::Json);
     refusals.refused(id, &error);
 }

@@ -3,6 +3,8 @@
 
 #![allow(dead_code)]
 
+pub mod camera;
+
 use std::time::Duration;
 
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
