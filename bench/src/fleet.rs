@@ -505,15 +505,26 @@ pub async fn run(
     // phase ever sends, and could overflow a queue that the measured run never fills.
     let declaring = Instant::now();
     let first = Template::new(0, wire.encoding)?.with_seq(0);
-    for link in &fleet {
+    let mut up = 0;
+    for (l, link) in fleet.iter().enumerate() {
         for robot in &link.robots {
             robot.put(0, first.clone(), epoch)?;
         }
         let members = link.robots.len() as u64;
-        eventually(Duration::from_secs(30), "a link's first steps", || {
-            locked(&link.tally).warm >= members
-        })
-        .await?;
+        let warm = || locked(&link.tally).warm;
+        if eventually(Duration::from_secs(30), "", || warm() >= members)
+            .await
+            .is_err()
+        {
+            anyhow::bail!(
+                "{} of {robots} robots came up: link {} of {links} had {} of its {members} \
+                 first steps answered within 30 s",
+                up + warm(),
+                l + 1,
+                warm()
+            );
+        }
+        up += members;
     }
     let declared_sessions = wait_for_declared_keys(&services, robots).await?;
     let keys_ready = declaring.elapsed().as_secs_f64();

@@ -457,7 +457,7 @@ async fn main() -> anyhow::Result<()> {
         Some(path) => Some(baseline_round_trips(path, args.samples).await?),
         None => None,
     };
-    let fleets = fleet_rows(&args).await?;
+    let (fleets, failed_fleets) = fleet_rows(&args).await?;
     let holding = largest_holding(&args, &fleets);
     let dashboards = dashboard_fleets(&args).await?;
     let recorded = recorded_fleets(&args).await?;
@@ -471,7 +471,7 @@ async fn main() -> anyhow::Result<()> {
             "zenoh_compact_floor": floors.zenoh_compact, "zenoh_compact_service": singles.compact,
             "http_floor": floors.http, "http_service": singles.http,
             "baseline_round_trips": baseline,
-            "fleets": fleets, "largest_fleet_holding": holding,
+            "fleets": fleets, "failed_fleets": failed_fleets, "largest_fleet_holding": holding,
         });
         std::fs::write(path, serde_json::to_vec_pretty(&out)?)?;
     }
@@ -674,8 +674,16 @@ fn print_round_trips(samples: usize, floors: &Floors, singles: &Singles) {
     row("service over HTTP", singles.http, Some(floors.http));
 }
 
+/// A fleet that could not start or keep up: a row that says so, and the next still runs.
+#[derive(serde::Serialize)]
+struct FailedFleet {
+    robots: usize,
+    wire: fleet::Wire,
+    error: String,
+}
+
 /// Every fleet size in every encoding, a row each.
-async fn fleet_rows(args: &Args) -> anyhow::Result<Vec<fleet::FleetResult>> {
+async fn fleet_rows(args: &Args) -> anyhow::Result<(Vec<fleet::FleetResult>, Vec<FailedFleet>)> {
     println!(
         "\nrobots at 12.5 Hz over zenoh, {} s each, express {}, {} robots to a link:",
         args.duration, args.fleet_express, args.robots_per_link
@@ -686,7 +694,7 @@ async fn fleet_rows(args: &Args) -> anyhow::Result<Vec<fleet::FleetResult>> {
     println!(
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
     );
-    let mut fleets = Vec::new();
+    let (mut fleets, mut failed) = (Vec::new(), Vec::new());
     for &n in &args.robots {
         for &encoding in &args.fleet_encoding {
             let wire = fleet::Wire {
@@ -695,7 +703,20 @@ async fn fleet_rows(args: &Args) -> anyhow::Result<Vec<fleet::FleetResult>> {
                 robots_per_link: args.robots_per_link,
             };
             let none = viewers::Viewing::None;
-            let f = fleet::run(n, args.duration, wire, none, false, fleet::Spread::ONE).await?;
+            let f = match fleet::run(n, args.duration, wire, none, false, fleet::Spread::ONE).await
+            {
+                Ok(f) => f,
+                Err(e) => {
+                    let error = format!("{e:#}");
+                    println!("| {n} | {} | did not run: {error} |", encoding.name());
+                    failed.push(FailedFleet {
+                        robots: n,
+                        wire,
+                        error,
+                    });
+                    continue;
+                }
+            };
             println!(
                 "| {} | {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} s |",
                 f.robots,
@@ -718,7 +739,7 @@ async fn fleet_rows(args: &Args) -> anyhow::Result<Vec<fleet::FleetResult>> {
             fleets.push(f);
         }
     }
-    Ok(fleets)
+    Ok((fleets, failed))
 }
 
 /// For each encoding, the largest fleet run with p99 below 5 ms and nothing lost or late.

@@ -34,7 +34,8 @@ fn servo_bench_quick_runs_and_reports() {
             "{path}: {report}"
         );
     }
-    // The small fleet ran once in each encoding.
+    // The small fleet ran once in each encoding, and none failed to start.
+    assert_eq!(report["failed_fleets"], serde_json::json!([]), "{report}");
     let fleets = report["fleets"].as_array().unwrap();
     let encodings: Vec<&str> = fleets
         .iter()
