@@ -70,7 +70,12 @@ impl Cameras {
                     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
                     for seq in seq.. {
                         tick.tick().await;
-                        let header = header(seq);
+                        let header = FrameHeader::raw(
+                            seq,
+                            ImageEncoding::Mono8,
+                            WIDTH as u32,
+                            HEIGHT as u32,
+                        );
                         match client
                             .step_frame(&id, &header, &frame, Duration::from_secs(2))
                             .await
@@ -97,19 +102,6 @@ impl Cameras {
     /// Frames refused or not answered in time.
     pub fn failed(&self) -> u64 {
         self.failed.load(Ordering::Relaxed)
-    }
-}
-
-fn header(seq: u64) -> FrameHeader {
-    FrameHeader {
-        seq,
-        encoding: ImageEncoding::Mono8,
-        width: WIDTH as u32,
-        height: HEIGHT as u32,
-        stride: 0,
-        stamp_ns: None,
-        velocity: None,
-        depths: None,
     }
 }
 

@@ -131,6 +131,27 @@ pub enum FrameError {
 }
 
 impl FrameHeader {
+    /// The header of a JPEG or PNG file (which says its own size) as frame `seq`, with no
+    /// stamp, velocity or depths.
+    pub fn file(seq: u64, encoding: ImageEncoding) -> Self {
+        Self::raw(seq, encoding, 0, 0)
+    }
+
+    /// The header of `width` x `height` raw pixels, rows unpadded, as frame `seq`, with no
+    /// stamp, velocity or depths.
+    pub fn raw(seq: u64, encoding: ImageEncoding, width: u32, height: u32) -> Self {
+        Self {
+            seq,
+            encoding,
+            width,
+            height,
+            stride: 0,
+            stamp_ns: None,
+            velocity: None,
+            depths: None,
+        }
+    }
+
     /// The frame as zenoh carries it: this header, then `image`.
     pub fn encode(&self, image: &[u8]) -> Vec<u8> {
         let mut out = Vec::with_capacity(HEADER_BYTES + 56 + image.len());
@@ -310,16 +331,7 @@ mod tests {
             FrameHeader::decode(&bytes[..cut]),
             Err(FrameError::TooShort(cut))
         );
-        let plain = FrameHeader {
-            encoding: ImageEncoding::Jpeg,
-            width: 0,
-            height: 0,
-            stride: 0,
-            stamp_ns: None,
-            velocity: None,
-            depths: None,
-            ..h
-        };
+        let plain = FrameHeader::file(h.seq, ImageEncoding::Jpeg);
         let bytes = plain.encode(b"jpeg");
         assert_eq!(FrameHeader::decode(&bytes), Ok((plain, &b"jpeg"[..])));
     }
@@ -327,14 +339,8 @@ mod tests {
     #[test]
     fn every_bad_header_is_refused_with_what_is_wrong() {
         let good = FrameHeader {
-            seq: 1,
-            encoding: ImageEncoding::Mono8,
-            width: 2,
-            height: 2,
-            stride: 0,
             stamp_ns: Some(5),
-            velocity: None,
-            depths: None,
+            ..FrameHeader::raw(1, ImageEncoding::Mono8, 2, 2)
         }
         .encode(&[0; 4]);
         let with = |i: usize, v: u8| {

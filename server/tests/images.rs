@@ -115,14 +115,8 @@ async fn a_frame_through_either_door_steps_the_session_with_its_detections() {
     // Over zenoh: the header, then the file.
     let z = client.zenoh_transport().unwrap().session().clone();
     let header = FrameHeader {
-        seq: 10,
-        encoding: ImageEncoding::Png,
-        width: 0,
-        height: 0,
-        stride: 0,
         stamp_ns: Some(5),
-        velocity: None,
-        depths: None,
+        ..FrameHeader::file(10, ImageEncoding::Png)
     };
     z.put("servo/sessions/cam/image", header.encode(&png(&seen)))
         .await
@@ -282,16 +276,7 @@ async fn every_bad_image_is_refused_with_its_code_and_a_zero_twist() {
 
     // Over zenoh: a header that is not one, a file that is not an image.
     let z = client.zenoh_transport().unwrap().session().clone();
-    let header = FrameHeader {
-        seq: 20,
-        encoding: ImageEncoding::Jpeg,
-        width: 0,
-        height: 0,
-        stride: 0,
-        stamp_ns: None,
-        velocity: None,
-        depths: None,
-    };
+    let header = FrameHeader::file(20, ImageEncoding::Jpeg);
     for (what, payload) in [
         ("no header", b"not a frame".to_vec()),
         ("a header and no image", header.encode(b"not a jpeg")),

@@ -393,17 +393,7 @@ fn frame(sample: &Sample, compressed: bool) -> Result<Frame, Refused> {
     }
     let bad = |message: String| (Some(seq), ServiceError::BadImage(message).detail());
     let bytes = bytes::Bytes::from(payload.to_bytes().into_owned());
-    let header = |encoding, width, height, stride, stamp: Time| FrameHeader {
-        seq,
-        encoding,
-        width,
-        height,
-        stride,
-        stamp_ns: Some(stamp.as_nanos()),
-        velocity: None,
-        depths: None,
-    };
-    let (header, data) = if compressed {
+    let (mut header, stamp, data) = if compressed {
         let m = CompressedImage::decode(&bytes)
             .map_err(|e| bad(format!("not a sensor_msgs/msg/CompressedImage: {e}")))?;
         // image_transport writes "<encoding>; <format> compressed <encoding>".
@@ -417,7 +407,7 @@ fn frame(sample: &Sample, compressed: bool) -> Result<Frame, Refused> {
                 m.format
             )));
         };
-        (header(encoding, 0, 0, 0, m.stamp), m.data)
+        (FrameHeader::file(seq, encoding), m.stamp, m.data)
     } else {
         let m =
             Image::decode(&bytes).map_err(|e| bad(format!("not a sensor_msgs/msg/Image: {e}")))?;
@@ -432,8 +422,13 @@ fn frame(sample: &Sample, compressed: bool) -> Result<Frame, Refused> {
                 )));
             }
         };
-        (header(encoding, m.width, m.height, m.step, m.stamp), m.data)
+        let header = FrameHeader {
+            stride: m.step,
+            ..FrameHeader::raw(seq, encoding, m.width, m.height)
+        };
+        (header, m.stamp, m.data)
     };
+    header.stamp_ns = Some(stamp.as_nanos());
     let image = bytes.slice_ref(data);
     Ok(Frame { header, image })
 }
