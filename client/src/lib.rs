@@ -77,6 +77,8 @@ use crate::zenoh_transport::ZenohTransport;
 
 /// How long calls other than `step` wait for the service.
 pub const CALL_TIMEOUT: Duration = Duration::from_secs(5);
+/// How long a goal image may take: up to 32 MiB sent, read and searched for tags.
+pub const GOAL_IMAGE_TIMEOUT: Duration = Duration::from_secs(20);
 
 enum Transport {
     Http(HttpTransport),
@@ -100,6 +102,29 @@ fn checked(id: &str) -> Result<&str, ClientError> {
 
 fn expect<T>(value: Option<T>) -> Result<T, ClientError> {
     value.ok_or_else(|| ClientError::Protocol("empty answer".into()))
+}
+
+/// The route and content type of a goal image over HTTP.
+fn goal_image_request(id: &str, h: &proto::frame::FrameHeader) -> (String, &'static str) {
+    use proto::frame::ImageEncoding;
+    let mut path = format!("/v1/sessions/{id}/setpoint");
+    let content_type = match h.encoding {
+        ImageEncoding::Jpeg => "image/jpeg",
+        ImageEncoding::Png => "image/png",
+        raw => {
+            path += &format!(
+                "?encoding={}&width={}&height={}",
+                raw.name(),
+                h.width,
+                h.height
+            );
+            if h.stride != 0 {
+                path += &format!("&stride={}", h.stride);
+            }
+            "application/octet-stream"
+        }
+    };
+    (path, content_type)
 }
 
 /// The route and content type of a frame over HTTP: what its header says, in the query.
@@ -336,30 +361,76 @@ impl Client {
         Ok(())
     }
 
-    /// Sets the desired image points (pixels).
-    pub async fn set_setpoint(&self, id: &str, setpoint: &Setpoint) -> Result<(), ClientError> {
+    /// Sets the session's set-point: desired points in pixels (`Setpoint::points`), or the
+    /// poses its tags should have (`tags`). The answer has the desired points it now has.
+    pub async fn set_setpoint(
+        &self,
+        id: &str,
+        setpoint: &Setpoint,
+    ) -> Result<proto::SetpointAccepted, ClientError> {
         let id = checked(id)?;
-        match &self.transport {
+        let answer = match &self.transport {
             Transport::Http(h) => {
-                h.call::<_, serde_json::Value>(
+                h.call(
                     Method::PUT,
                     &format!("/v1/sessions/{id}/setpoint"),
                     Some(setpoint),
                     Some(id),
                     CALL_TIMEOUT,
                 )
-                .await?;
-                Ok(())
+                .await?
             }
-            Transport::Zenoh(z) => {
-                z.query::<_, proto::SetpointAccepted>(
+            Transport::Zenoh(z) => Some(
+                z.query(
                     keys::setpoint(z.prefix(), id),
                     Some(setpoint),
                     Some(id),
                     CALL_TIMEOUT,
                 )
-                .await?;
-                Ok(())
+                .await?,
+            ),
+        };
+        // An older service answers 204, without the points.
+        Ok(answer.unwrap_or_else(|| proto::SetpointAccepted {
+            setpoint: id.to_string(),
+            points: setpoint.points.clone(),
+        }))
+    }
+
+    /// Teaches the session its set-point from a goal image: the image the camera takes where
+    /// the robot should end up, in which the service finds every one of the session's tags.
+    /// `header` says what `image` is (its `seq` is not read). The answer has the desired
+    /// points the tags gave.
+    pub async fn teach(
+        &self,
+        id: &str,
+        header: &proto::frame::FrameHeader,
+        image: &[u8],
+    ) -> Result<proto::SetpointAccepted, ClientError> {
+        let id = checked(id)?;
+        match &self.transport {
+            Transport::Zenoh(z) => {
+                z.query_bytes(
+                    keys::setpoint(z.prefix(), id),
+                    Some(header.encode(image)),
+                    Some(id),
+                    GOAL_IMAGE_TIMEOUT,
+                )
+                .await
+            }
+            Transport::Http(h) => {
+                let (path, content_type) = goal_image_request(id, header);
+                let body = bytes::Bytes::copy_from_slice(image);
+                expect(
+                    h.call_with(
+                        Method::PUT,
+                        &path,
+                        (content_type, body),
+                        Some(id),
+                        GOAL_IMAGE_TIMEOUT,
+                    )
+                    .await?,
+                )
             }
         }
     }

@@ -384,11 +384,24 @@ impl ZenohTransport {
         session: Option<&str>,
         timeout: Duration,
     ) -> Result<T, ClientError> {
+        let payload = body
+            .map(serde_json::to_vec)
+            .transpose()
+            .map_err(|e| ClientError::InvalidArgument(e.to_string()))?;
+        self.query_bytes(key, payload, session, timeout).await
+    }
+
+    /// [`ZenohTransport::query`] with a payload as it is.
+    pub async fn query_bytes<T: DeserializeOwned>(
+        &self,
+        key: String,
+        payload: Option<Vec<u8>>,
+        session: Option<&str>,
+        timeout: Duration,
+    ) -> Result<T, ClientError> {
         let mut get = self.session.get(&key).timeout(timeout);
-        if let Some(b) = body {
-            get = get.payload(
-                serde_json::to_vec(b).map_err(|e| ClientError::InvalidArgument(e.to_string()))?,
-            );
+        if let Some(p) = payload {
+            get = get.payload(p);
         }
         let replies = get
             .await

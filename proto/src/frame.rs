@@ -300,6 +300,21 @@ pub struct ImageQuery {
     pub depths: Option<String>,
 }
 
+/// The query of a goal image (`PUT /v1/sessions/{id}/setpoint` with an image body): what a
+/// raw image needs to be read.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, IntoParams, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct GoalImageQuery {
+    /// Raw pixels' encoding: `mono8`, `rgb8` or `bgr8`.
+    pub encoding: Option<String>,
+    /// Raw pixels' width, px.
+    pub width: Option<u32>,
+    /// Raw pixels' height, px.
+    pub height: Option<u32>,
+    /// Bytes a row of raw pixels takes, when rows are padded.
+    pub stride: Option<u32>,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -29,13 +29,62 @@ pub struct Measurement {
     pub stamp_ns: Option<i64>,
 }
 
-/// The desired image points, pixels, every point present.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+/// The desired image points: given in pixels, every point present, or as the poses the
+/// session's tags should have, from which the service works the pixels out. (A goal image,
+/// the third way, is not JSON: see `PUT /v1/sessions/{id}/setpoint`.)
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Setpoint {
-    /// The desired points, px.
+    /// The desired points, px (the camera's, through its lens, as measured ones are).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     #[schema(value_type = Vec<Vec<f64>>)]
     pub points: Vec<[f64; 2]>,
+    /// Instead of `points`: where each of the session's tags should be, one goal per tag.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub tags: Vec<TagGoal>,
+}
+
+impl Setpoint {
+    /// A set-point of desired points, px.
+    pub fn points(points: Vec<[f64; 2]>) -> Self {
+        Self {
+            points,
+            tags: Vec::new(),
+        }
+    }
+}
+
+/// Where one tag should be seen: square on to the camera at a distance (`distance`, with
+/// `offset` and `roll_deg`), or at any pose (`pose`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TagGoal {
+    /// The tag, one of the session's.
+    pub id: u32,
+    /// Its centre's distance along the optical axis, m, the tag facing the camera.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub distance: Option<f64>,
+    /// With `distance`: its centre's offset across the axis, m, x right and y down. Default 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub offset: Option<[f64; 2]>,
+    /// With `distance`: its turn about the optical axis, degrees, from the camera's x toward
+    /// its y (clockwise on the image). Default 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub roll_deg: Option<f64>,
+    /// Instead of `distance`: the tag's frame in the camera frame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose: Option<Pose>,
+}
+
+/// A frame in another, as ROS's `geometry_msgs/Pose`: the tag's frame (origin at its centre,
+/// x right and y down as printed, z into it) in the camera's optical frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Pose {
+    /// Its origin, m.
+    pub position: [f64; 3],
+    /// Its rotation, a unit quaternion `[x, y, z, w]`.
+    pub orientation: [f64; 4],
 }
 
 /// A camera velocity twist in the camera frame.
@@ -615,12 +664,17 @@ pub struct Reset {
     pub reset: String,
 }
 
-/// The answer to a zenoh `setpoint` query: the set-point was taken.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+/// The answer to a set-point (`PUT .../setpoint`, the zenoh `setpoint` query): it was taken.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SetpointAccepted {
     /// The session whose set-point was set.
     pub setpoint: String,
+    /// The desired points it now has, px: those given, or those the tags' poses or the goal
+    /// image gave.
+    #[serde(default)]
+    #[schema(value_type = Vec<Vec<f64>>)]
+    pub points: Vec<[f64; 2]>,
 }
 
 /// A `step` event of `GET /v1/sessions/{id}/events`: what the camera saw and what the

@@ -204,9 +204,7 @@ impl<W: Write + Seek> Writer<W> {
     }
 
     pub fn setpoint(&mut self, log_time: u64, points: &[[f64; 2]]) -> Result<(), WriteError> {
-        let message = Setpoint {
-            points: points.to_vec(),
-        };
+        let message = Setpoint::points(points.to_vec());
         self.json(self.channels.setpoint, log_time, &message)
     }
 

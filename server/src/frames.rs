@@ -108,15 +108,7 @@ impl Frames {
         frame: Frame,
         answer: Option<Answer>,
     ) -> Result<(), ServiceError> {
-        let Some(vision) = self.engine.vision(id) else {
-            return Err(if self.engine.has(id) {
-                ServiceError::InvalidPayload(format!(
-                    "session {id:?} takes points, not images: its configuration has no `features`"
-                ))
-            } else {
-                ServiceError::UnknownSession(id.to_string())
-            });
-        };
+        let vision = self.engine.vision_of(id, "images")?;
         vision.count(Fate::Received);
         let slot = self
             .slots
@@ -199,7 +191,10 @@ impl Frames {
 }
 
 /// A frame's image, grey.
-fn decode(h: &FrameHeader, bytes: &[u8]) -> Result<servo_vision::GrayImage, ServiceError> {
+pub(crate) fn decode(
+    h: &FrameHeader,
+    bytes: &[u8],
+) -> Result<servo_vision::GrayImage, ServiceError> {
     let encoding = match h.encoding {
         ImageEncoding::Mono8 => Encoding::Raw(PixelFormat::Mono8),
         ImageEncoding::Rgb8 => Encoding::Raw(PixelFormat::Rgb8),

@@ -27,6 +27,7 @@ pub mod store;
 mod clock;
 mod cluster;
 pub mod frames;
+mod goal_image;
 mod http;
 mod log_gate;
 mod metrics;

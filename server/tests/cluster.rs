@@ -203,12 +203,7 @@ async fn a_takeover_carries_the_state_and_a_deleted_session_stays_deleted() {
     }
     let new_point = scene(0.001);
     http_a
-        .set_setpoint(
-            "keep",
-            &proto::Setpoint {
-                points: new_point.clone(),
-            },
-        )
+        .set_setpoint("keep", &proto::Setpoint::points(new_point.clone()))
         .await
         .unwrap();
     await_metric(&b.http, "servo_replicas_held", 2.0).await;

@@ -175,7 +175,7 @@ proptest! {
     #[test]
     fn configurations_and_set_points(
         config_bytes in bytes_or_damaged(json(&config("t"))),
-        setpoint_bytes in bytes_or_damaged(json(&Setpoint { points: scene(0.1) })),
+        setpoint_bytes in bytes_or_damaged(json(&Setpoint::points(scene(0.1)))),
     ) {
         let engine = engine();
         let before = fingerprint(&engine);
@@ -186,7 +186,7 @@ proptest! {
             }
         }
         if let Ok(s) = payload::decode::<Setpoint>(&setpoint_bytes)
-            && engine.set_setpoint("s", &s.points).is_err()
+            && engine.set_setpoint("s", &s).is_err()
         {
             prop_assert_eq!(fingerprint(&engine).1, before.1);
         }

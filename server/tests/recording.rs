@@ -52,7 +52,7 @@ async fn a_recorded_session_reads_back_as_the_doors_saw_it_and_replays_bit_for_b
         }
         if seq == 30 {
             let points = support::scene(0.002);
-            http.set_setpoint("rec", &proto::Setpoint { points })
+            http.set_setpoint("rec", &proto::Setpoint::points(points))
                 .await
                 .unwrap();
         }
@@ -192,7 +192,7 @@ async fn a_recorded_session_reads_back_as_the_doors_saw_it_and_replays_bit_for_b
                 Ok(r) => r.twist,
                 Err(_) => proto::Twist::ZERO,
             }),
-            Entry::Setpoint(p) => direct.set_setpoint("rec", p).unwrap(),
+            Entry::Setpoint(p) => direct.set_setpoint_points("rec", p).unwrap(),
             Entry::Reset => direct.reset("rec").unwrap(),
             _ => {}
         }

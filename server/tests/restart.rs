@@ -109,9 +109,7 @@ async fn sessions_survive_a_kill_and_a_graceful_restart() {
         ..Default::default()
     });
     client.create(&c).await.unwrap();
-    let goal = proto::Setpoint {
-        points: scene(0.005),
-    };
+    let goal = proto::Setpoint::points(scene(0.005));
     client.set_setpoint("kept", &goal).await.unwrap();
     for k in 0..6u64 {
         client

@@ -74,9 +74,7 @@ async fn create_step_query_delete_over_both_doors_with_identical_twists() {
     );
 
     // A new set-point over zenoh is confirmed and used.
-    let goal = proto::Setpoint {
-        points: scene(0.01),
-    };
+    let goal = proto::Setpoint::points(scene(0.01));
     zenoh.set_setpoint("over-zenoh", &goal).await.unwrap();
     assert_eq!(
         http.state("over-zenoh").await.unwrap().setpoint,
@@ -342,12 +340,7 @@ async fn invalid_zenoh_input_gets_a_rejection_with_a_zero_twist() {
     ));
     assert!(matches!(
         zenoh
-            .set_setpoint(
-                "z",
-                &proto::Setpoint {
-                    points: vec![[1.0, 1.0]]
-                }
-            )
+            .set_setpoint("z", &proto::Setpoint::points(vec![[1.0, 1.0]]))
             .await,
         Err(ClientError::Rejected { .. })
     ));
@@ -891,7 +884,7 @@ async fn each_fault_gets_the_same_code_through_both_doors() {
             "PUT",
             "/v1/sessions/ghost/setpoint",
             "servo/sessions/ghost/setpoint",
-            serde_json::to_string(&proto::Setpoint { points: scene(0.0) }).unwrap(),
+            serde_json::to_string(&proto::Setpoint::points(scene(0.0))).unwrap(),
             ErrorCode::UnknownSession,
         ),
         (
@@ -1061,9 +1054,7 @@ async fn reconfiguring_without_a_setpoint_keeps_the_setpoint() {
     let http = Client::http(&running.http, None).unwrap();
     let zenoh = zenoh_client(&running.zenoh).await;
     http.create(&config("keep")).await.unwrap();
-    let moved = proto::Setpoint {
-        points: scene(0.004),
-    };
+    let moved = proto::Setpoint::points(scene(0.004));
     http.set_setpoint("keep", &moved).await.unwrap();
     let mut no_setpoint = config("keep");
     no_setpoint.setpoint = None;

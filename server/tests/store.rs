@@ -60,7 +60,7 @@ fn a_disk_that_does_not_answer_delays_no_step() {
         let engine = engine.clone();
         std::thread::spawn(move || {
             engine.create(config("slow")).unwrap();
-            engine.set_setpoint("slow", &scene(0.001)).unwrap();
+            engine.set_setpoint_points("slow", &scene(0.001)).unwrap();
             for k in 0..50 {
                 let r = engine
                     .step("slow", &measurement(k, 0.01 - 0.0002 * k as f64))

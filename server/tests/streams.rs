@@ -117,14 +117,9 @@ async fn a_viewer_that_keeps_up_gets_every_event_in_order() {
     let mut bad = measurement(STEPS, 0.0);
     bad.points.truncate(3);
     assert!(http.step("arm", &bad, STEP_TIMEOUT).await.is_err());
-    http.set_setpoint(
-        "arm",
-        &proto::Setpoint {
-            points: support::scene(0.001),
-        },
-    )
-    .await
-    .unwrap();
+    http.set_setpoint("arm", &proto::Setpoint::points(support::scene(0.001)))
+        .await
+        .unwrap();
     http.reset("arm").await.unwrap();
     http.delete("arm").await.unwrap();
 

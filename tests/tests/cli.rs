@@ -159,6 +159,123 @@ async fn the_cli_over_both_doors() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A PNG of tag `id` (0.1 m) at `z` m facing a 640 x 480 camera of focal 600 px, and
+/// where its corners are.
+fn goal_png(id: u32, z: f64) -> (Vec<u8>, Vec<[f64; 2]>) {
+    use servo_vision::render::{Camera, PlacedTag, Renderer, Scene};
+    let renderer = Renderer::new(
+        Camera {
+            intrinsics: servo_law::Intrinsics::new(600.0, 600.0, 319.5, 239.5).unwrap(),
+            distortion: servo_law::Distortion::default(),
+            width: 640,
+            height: 480,
+        },
+        servo_vision::FamilyKind::Tag36h11,
+    );
+    let tag = PlacedTag {
+        id,
+        size: 0.1,
+        rotation: *nalgebra::Rotation3::from_euler_angles(0.1, -0.1, 0.2).matrix(),
+        translation: nalgebra::Vector3::new(0.01, -0.02, z),
+    };
+    let corners = tag
+        .corners()
+        .iter()
+        .map(|p| renderer.project(p).unwrap())
+        .collect();
+    let scene = Scene {
+        family: servo_vision::FamilyKind::Tag36h11,
+        tags: vec![tag],
+        background: 120.0,
+        white: 225.0,
+        black: 25.0,
+    };
+    let image = renderer.render(&scene, 1.0, 5);
+    let mut out = Vec::new();
+    let mut encoder = png::Encoder::new(&mut out, 640, 480);
+    encoder.set_color(png::ColorType::Grayscale);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder.write_header().unwrap();
+    writer.write_image_data(image.pixels()).unwrap();
+    writer.finish().unwrap();
+    (out, corners)
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn servo_teach_sets_the_set_point_from_a_goal_image_over_both_doors() {
+    let (hp, zp) = (free_port(), free_port());
+    let service = Service::start(&Settings::loopback(hp, zp)).await.unwrap();
+    let http = format!("http://127.0.0.1:{hp}");
+    let zenoh = format!("tcp/127.0.0.1:{zp}");
+    let dir = std::env::temp_dir().join(format!("servo-cli-teach-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let client = servo_client::Client::http(&http, None).unwrap();
+    let config: proto::SessionConfig = serde_json::from_value(serde_json::json!({
+        "id": "cam",
+        "camera": {"fx": 600.0, "fy": 600.0, "cx": 319.5, "cy": 239.5},
+        "features": {"kind": "apriltag", "tags": [{"id": 7, "size": 0.1}]},
+    }))
+    .unwrap();
+    client.create(&config).await.unwrap();
+
+    for (door, z) in [
+        (["--http", http.as_str()], 0.45),
+        (["--zenoh-connect", zenoh.as_str()], 0.5),
+    ] {
+        let (png, corners) = goal_png(7, z);
+        let file = dir.join(format!("goal-{z}.png"));
+        std::fs::write(&file, png).unwrap();
+        let mut args: Vec<String> = door.iter().map(|s| s.to_string()).collect();
+        args.extend(["--json", "teach", "cam", "--image"].map(String::from));
+        args.push(file.display().to_string());
+        let out = servo(args).await;
+        assert!(out.status.success(), "{out:?}");
+        let taught: proto::SetpointAccepted = serde_json::from_slice(&out.stdout).unwrap();
+        for (got, want) in taught.points.iter().zip(&corners) {
+            assert!(
+                (got[0] - want[0]).hypot(got[1] - want[1]) < 0.15,
+                "{taught:?} {corners:?}"
+            );
+        }
+        assert_eq!(
+            client.state("cam").await.unwrap().setpoint.unwrap(),
+            taught.points
+        );
+    }
+
+    // Without --json it says what it set; a goal image without the tag is refused (exit 5);
+    // a file that is no image is refused before anything is sent (exit 1).
+    let (png, _) = goal_png(7, 0.4);
+    let file = dir.join("goal.png");
+    std::fs::write(&file, png).unwrap();
+    let h = |rest: &[&str]| {
+        let mut args = vec!["--http".to_string(), http.clone()];
+        args.extend(rest.iter().map(|s| s.to_string()));
+        args
+    };
+    let out = servo(h(&["teach", "cam", "--image", file.to_str().unwrap()])).await;
+    assert!(text(&out).starts_with("set-point of cam set: ("), "{out:?}");
+    let (png, _) = goal_png(3, 0.4);
+    let wrong = dir.join("wrong.png");
+    std::fs::write(&wrong, png).unwrap();
+    let out = servo(h(&["teach", "cam", "--image", wrong.to_str().unwrap()])).await;
+    assert_eq!(out.status.code(), Some(5), "{out:?}");
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("tag 7"),
+        "{out:?}"
+    );
+    let not_image = dir.join("goal.txt");
+    std::fs::write(&not_image, "hello").unwrap();
+    let out = servo(h(&["teach", "cam", "--image", not_image.to_str().unwrap()])).await;
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("not a PNG or JPEG"),
+        "{out:?}"
+    );
+    service.shutdown().await.unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 fn box_points(shift: f64) -> Vec<Option<[f64; 2]>> {
     [[-0.05, -0.05], [0.05, -0.05], [0.05, 0.05], [-0.05, 0.05]]
         .iter()
@@ -179,6 +296,10 @@ async fn servo_record_then_replay_gives_back_the_twists_and_survives_a_cut_file(
     config.setpoint = Some(box_points(0.0).into_iter().flatten().collect());
     client.create(&config).await.unwrap();
 
+    // Built before the recorder is started, so that the wait below is for it alone.
+    tokio::task::spawn_blocking(|| servo_e2e::binary("servo"))
+        .await
+        .unwrap();
     // `servo record` joins before the first step and stops after 40.
     let file = dir.join("rec.mcap");
     let recorder = {

@@ -72,12 +72,7 @@ async fn exercise(client: &Client, id: &str) {
     assert_eq!(client.state(id).await.unwrap().steps, 2);
 
     client
-        .set_setpoint(
-            id,
-            &proto::Setpoint {
-                points: square(1.0),
-            },
-        )
+        .set_setpoint(id, &proto::Setpoint::points(square(1.0)))
         .await
         .unwrap();
     assert_eq!(client.state(id).await.unwrap().setpoint, Some(square(1.0)));

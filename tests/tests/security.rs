@@ -162,7 +162,7 @@ fn json<T: serde::Serialize>(v: &T) -> Vec<u8> {
 /// measurements, a set-point and a twist; a robot's token): how many queries were answered.
 async fn try_everything(z: &zenoh::Session, target: &str) -> usize {
     let p = keys::DEFAULT_PREFIX;
-    let setpoint = proto::Setpoint { points: scene(0.3) };
+    let setpoint = proto::Setpoint::points(scene(0.3));
     let mut queries = vec![
         (keys::config(p, "intruder"), Some(json(&config("intruder")))),
         (keys::config(p, target), Some(json(&config(target)))),
@@ -424,11 +424,7 @@ fn routes(seq: u64) -> Vec<(&'static str, String, String, bool)> {
         (
             "PUT",
             "/v1/sessions/a/setpoint".into(),
-            body(&|| {
-                json(&proto::Setpoint {
-                    points: scene(0.01),
-                })
-            }),
+            body(&|| json(&proto::Setpoint::points(scene(0.01)))),
             false,
         ),
         (

@@ -34,4 +34,12 @@ pub enum ImageError {
 pub enum TagsError {
     #[error("tag {id} is seen {count} times in one frame: which one is the session's is ambiguous")]
     Ambiguous { id: u32, count: usize },
+    #[error("tag {id} is not one of the session's tags")]
+    NotConfigured { id: u32 },
+    #[error("tag {id} has two goals")]
+    GoalTwice { id: u32 },
+    #[error("tag {id} has no goal: each of the session's tags needs one")]
+    NoGoal { id: u32 },
+    #[error("tag {id}'s goal puts a point of it behind the camera")]
+    Behind { id: u32 },
 }

@@ -7,7 +7,8 @@
 //! - [`apriltag`]: the detector (36h11), stage by stage; [`lens`]: the camera's lens it
 //!   looks through.
 //! - [`tags`]: a session's configured tags, and the points a frame's detections make.
-//! - [`homography`]: plane-to-plane maps.
+//! - [`homography`]: plane-to-plane maps; [`pose`]: a tag's pose from its corners, and its
+//!   corners from a pose.
 //! - [`render`]: a synthetic camera, for the simulator, the tests and the benchmarks.
 //!
 //! Pure: no I/O, no threads, no clock. docs/vision.md has the detector's accuracy and speed,
@@ -19,6 +20,7 @@ pub mod error;
 pub mod homography;
 pub mod image;
 pub mod lens;
+pub mod pose;
 pub mod render;
 pub mod tags;
 

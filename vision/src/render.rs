@@ -26,8 +26,7 @@ impl PlacedTag {
     /// The tag's corners in the camera frame, in the detector's order: top-left, top-right,
     /// bottom-right, bottom-left as printed.
     pub fn corners(&self) -> [Point3<f64>; 4] {
-        let h = 0.5 * self.size;
-        [[-h, -h], [h, -h], [h, h], [-h, h]]
+        crate::pose::corners_of(self.size)
             .map(|[x, y]| Point3::from(self.rotation * Vector3::new(x, y, 0.0) + self.translation))
     }
 

@@ -4,8 +4,11 @@
 //! in the configuration's order. A tag not seen leaves its points out of view; a tag seen
 //! twice in one frame makes the frame ambiguous, and it is refused.
 
+use servo_law::{Distortion, Intrinsics};
+
 use crate::apriltag::Detection;
 use crate::error::TagsError;
+use crate::pose::{self, TagPose};
 
 /// One configured tag.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -57,6 +60,69 @@ impl TagSet {
             }
         }
         Ok(points)
+    }
+
+    /// The session's points with each tag at its pose in `goals` (one per tag, any order),
+    /// pixels through the lens: a set-point from where the tags should be.
+    pub fn project(
+        &self,
+        goals: &[(u32, TagPose)],
+        intrinsics: &Intrinsics,
+        distortion: &Distortion,
+    ) -> Result<Vec<[f64; 2]>, TagsError> {
+        for (k, (id, _)) in goals.iter().enumerate() {
+            if !self.tags.iter().any(|t| t.id == *id) {
+                return Err(TagsError::NotConfigured { id: *id });
+            }
+            if goals[..k].iter().any(|(other, _)| other == id) {
+                return Err(TagsError::GoalTwice { id: *id });
+            }
+        }
+        let mut points = Vec::with_capacity(self.points());
+        for spec in &self.tags {
+            let (_, at) = goals
+                .iter()
+                .find(|(id, _)| *id == spec.id)
+                .ok_or(TagsError::NoGoal { id: spec.id })?;
+            let behind = TagsError::Behind { id: spec.id };
+            points.extend(
+                pose::project_corners(at, spec.size, intrinsics, distortion)
+                    .ok_or(behind.clone())?,
+            );
+            if self.centres {
+                points.push(
+                    intrinsics
+                        .project_distorted(distortion, at.translation.into())
+                        .ok_or(behind)?,
+                );
+            }
+        }
+        Ok(points)
+    }
+
+    /// The depth of each of the session's points (m) and its standard deviation, from the
+    /// pose of its tag in a frame with `detections`; `None` for the points of a tag not
+    /// seen, seen twice, or not a square of this camera and size ([`pose::estimate`]).
+    pub fn depths(
+        &self,
+        detections: &[Detection],
+        intrinsics: &Intrinsics,
+        distortion: &Distortion,
+        pixel_noise: f64,
+    ) -> Vec<Option<(f64, f64)>> {
+        let mut depths = Vec::with_capacity(self.points());
+        for spec in &self.tags {
+            let mut seen = detections.iter().filter(|d| d.id == spec.id);
+            let fit = match (seen.next(), seen.next()) {
+                (Some(d), None) => {
+                    pose::estimate(&d.corners, spec.size, intrinsics, distortion, pixel_noise)
+                }
+                _ => None,
+            };
+            let per_point = (0..5).map(|k| fit.map(|f| (f.depths[k], f.depth_std[k])));
+            depths.extend(per_point.take(self.per_tag()));
+        }
+        depths
     }
 }
 

@@ -372,6 +372,23 @@ impl Engine {
         (!session.is_deleted()).then(|| session.vision()).flatten()
     }
 
+    /// The session's vision, for `what` (frames, a goal image, tag goals) that needs one.
+    pub fn vision_of(
+        &self,
+        id: &str,
+        what: &str,
+    ) -> Result<Arc<crate::session::vision::TagVision>, ServiceError> {
+        self.vision(id).ok_or_else(|| {
+            if self.has(id) {
+                ServiceError::InvalidPayload(format!(
+                    "session {id:?} takes points, not {what}: its configuration has no `features`"
+                ))
+            } else {
+                ServiceError::UnknownSession(id.to_string())
+            }
+        })
+    }
+
     /// The session `id`, looked up once, for [`Engine::step_on`].
     pub fn handle(&self, id: &str) -> Option<Handle> {
         self.sessions.get(id).map(Handle)
@@ -438,7 +455,35 @@ impl Engine {
         true
     }
 
-    pub fn set_setpoint(&self, id: &str, points: &[[f64; 2]]) -> Result<(), ServiceError> {
+    /// Sets the session's set-point, given in pixels or as its tags' poses; the desired
+    /// points it now has.
+    pub fn set_setpoint(
+        &self,
+        id: &str,
+        setpoint: &proto::Setpoint,
+    ) -> Result<Vec<[f64; 2]>, ServiceError> {
+        let points = match (setpoint.points.is_empty(), setpoint.tags.is_empty()) {
+            (false, true) => setpoint.points.clone(),
+            (true, false) => self
+                .vision_of(id, "tag goals")?
+                .goal_points(&setpoint.tags)?,
+            (false, false) => {
+                return Err(ServiceError::InvalidPayload(
+                    "a set-point is `points` or `tags`, not both".into(),
+                ));
+            }
+            (true, true) => {
+                return Err(ServiceError::InvalidPayload(
+                    "a set-point needs `points` (px) or `tags` (their poses)".into(),
+                ));
+            }
+        };
+        self.set_setpoint_points(id, &points)?;
+        Ok(points)
+    }
+
+    /// Sets the session's desired points, px.
+    pub fn set_setpoint_points(&self, id: &str, points: &[[f64; 2]]) -> Result<(), ServiceError> {
         let session = self.get(id)?;
         let mut session = self.live(id, &session)?;
         session.set_setpoint(points)?;

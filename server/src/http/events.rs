@@ -75,9 +75,7 @@ fn shared_data(event: &SessionEvent, id: &str) -> String {
     let id = id.to_string();
     match event {
         SessionEvent::Step(step) => json(step),
-        SessionEvent::Setpoint(points) => json(&proto::Setpoint {
-            points: points.clone(),
-        }),
+        SessionEvent::Setpoint(points) => json(&proto::Setpoint::points(points.clone())),
         SessionEvent::Reset => json(&proto::Reset { reset: id }),
         SessionEvent::Configured | SessionEvent::Deleted => json(&proto::Deleted { deleted: id }),
     }

@@ -4,6 +4,9 @@
 //! query); the query also carries the measurement's `seq`, and optionally `stamp_ns` and
 //! the robot's measured `velocity`. A frame that cannot be read is refused here and, for a
 //! session this service has, on its twist key too (a zero twist).
+//!
+//! A goal image, the body of `PUT /v1/sessions/{id}/setpoint` in the same encodings, makes
+//! the session's set-point (`crate::goal_image`).
 
 use axum::Json;
 use axum::body::Bytes;
@@ -11,26 +14,45 @@ use axum::extract::rejection::BytesRejection;
 use axum::extract::{Path, State};
 use axum::http::{HeaderMap, StatusCode, header};
 use proto::compact::Reply;
-use proto::frame::{FrameHeader, ImageEncoding, ImageQuery};
-use proto::{ErrorCode, StepResult, Twist};
+use proto::frame::{FrameHeader, GoalImageQuery, ImageEncoding, ImageQuery};
+use proto::{ErrorCode, SetpointAccepted, StepResult, Twist};
 
 use super::{ApiError, ApiQuery, HttpState};
 use crate::error::ServiceError;
 use crate::frames::Frame;
+use crate::goal_image;
 
-/// A frame's header from the request's query and content type.
-fn header_of(headers: &HeaderMap, q: &ImageQuery) -> Result<FrameHeader, ApiError> {
-    let content = headers
+/// The request's media type, lower case, without its parameters.
+fn content_type(headers: &HeaderMap) -> String {
+    headers
         .get(header::CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
         .and_then(|v| v.split(';').next())
         .map(|v| v.trim().to_ascii_lowercase())
-        .unwrap_or_default();
-    let encoding = match content.as_str() {
+        .unwrap_or_default()
+}
+
+/// Whether the request's body says it is an image.
+pub(super) fn says_image(headers: &HeaderMap) -> bool {
+    matches!(
+        content_type(headers).as_str(),
+        "image/jpeg" | "image/png" | "application/octet-stream"
+    )
+}
+
+/// An image's encoding and size from the request's content type and query (`encoding`,
+/// `width`, `height`: raw pixels need them).
+fn encoding_of(
+    headers: &HeaderMap,
+    encoding: Option<&str>,
+    width: Option<u32>,
+    height: Option<u32>,
+) -> Result<(ImageEncoding, u32, u32), ApiError> {
+    let format = match content_type(headers).as_str() {
         "image/jpeg" => ImageEncoding::Jpeg,
         "image/png" => ImageEncoding::Png,
         "application/octet-stream" => {
-            let name = q.encoding.as_deref().ok_or_else(|| {
+            let name = encoding.ok_or_else(|| {
                 ApiError::new(
                     ErrorCode::BadQuery,
                     "raw pixels need `encoding` (mono8, rgb8, bgr8)",
@@ -56,7 +78,7 @@ fn header_of(headers: &HeaderMap, q: &ImageQuery) -> Result<FrameHeader, ApiErro
             return Err(e);
         }
     };
-    let (width, height) = match (encoding.is_raw(), q.width, q.height) {
+    let (width, height) = match (format.is_raw(), width, height) {
         (false, _, _) => (0, 0),
         (true, Some(w), Some(h)) if w > 0 && h > 0 => (w, h),
         (true, _, _) => {
@@ -66,6 +88,12 @@ fn header_of(headers: &HeaderMap, q: &ImageQuery) -> Result<FrameHeader, ApiErro
             ));
         }
     };
+    Ok((format, width, height))
+}
+
+/// A frame's header from the request's query and content type.
+fn header_of(headers: &HeaderMap, q: &ImageQuery) -> Result<FrameHeader, ApiError> {
+    let (encoding, width, height) = encoding_of(headers, q.encoding.as_deref(), q.width, q.height)?;
     let velocity = match &q.velocity {
         None => None,
         Some(text) => Some(velocity_of(text)?),
@@ -157,4 +185,29 @@ pub(super) async fn post_image(
         .await
         .unwrap_or_else(|_| Err(ServiceError::UnknownSession(id.clone())))?;
     Ok(Json(outcome))
+}
+
+/// A goal image in, the set-point its tags make out.
+pub(super) async fn put_goal_image(
+    s: &HttpState,
+    id: &str,
+    q: &GoalImageQuery,
+    headers: &HeaderMap,
+    bytes: Bytes,
+) -> Result<SetpointAccepted, ApiError> {
+    let (encoding, width, height) = encoding_of(headers, q.encoding.as_deref(), q.width, q.height)?;
+    let mut header = FrameHeader::raw(0, encoding, width, height);
+    header.stride = q.stride.unwrap_or(0);
+    let frame = Frame {
+        header,
+        image: bytes,
+    };
+    let (engine, session) = (s.engine.clone(), id.to_string());
+    let points = tokio::task::spawn_blocking(move || goal_image::teach(&engine, &session, &frame))
+        .await
+        .map_err(|e| ApiError::from(ServiceError::Storage(format!("goal image: {e}"))))??;
+    Ok(SetpointAccepted {
+        setpoint: id.to_string(),
+        points,
+    })
 }

@@ -24,7 +24,7 @@ use axum::routing::{get, post, put};
 use axum::{Json, Router};
 use proto::{
     Access, ErrorBody, ErrorCode, History, HistoryQuery, Measurement, Role, SessionConfig,
-    SessionInfo, SessionList, Setpoint, StepResult,
+    SessionInfo, SessionList, Setpoint, SetpointAccepted, StepResult,
 };
 use utoipa::OpenApi;
 
@@ -231,6 +231,9 @@ where
         SessionInfo,
         SessionList,
         Setpoint,
+        proto::TagGoal,
+        proto::Pose,
+        SetpointAccepted,
         Measurement,
         StepResult,
         History,
@@ -254,7 +257,10 @@ pub fn router(state: HttpState, body_limit: usize) -> Router {
                 .put(configure_session)
                 .delete(delete_session),
         )
-        .route("/v1/sessions/{id}/setpoint", put(put_setpoint))
+        .route(
+            "/v1/sessions/{id}/setpoint",
+            put(put_setpoint).layer(DefaultBodyLimit::max(MAX_FRAME_BYTES)),
+        )
         .route("/v1/sessions/{id}/measurements", post(post_measurement))
         .route(
             "/v1/sessions/{id}/images",
@@ -387,15 +393,49 @@ async fn delete_session(
     Ok(StatusCode::NO_CONTENT)
 }
 
-#[utoipa::path(put, path = "/v1/sessions/{id}/setpoint", params(("id" = String, Path)), request_body = Setpoint,
-    responses((status = 204), (status = 404, body = ErrorBody), (status = 422, body = ErrorBody)))]
+/// A set-point in: JSON (`points` in pixels, or `tags` at their poses), or a goal image
+/// (`image/jpeg`, `image/png`, raw pixels as `application/octet-stream`) whose tags the
+/// session's detector finds. The answer gives the desired points the session now has.
+#[utoipa::path(put, path = "/v1/sessions/{id}/setpoint", params(("id" = String, Path), proto::frame::GoalImageQuery),
+    request_body(content = Setpoint, description = "JSON; or a goal image: image/jpeg, image/png, or raw pixels (application/octet-stream)"),
+    responses((status = 200, body = SetpointAccepted), (status = 404, body = ErrorBody), (status = 413, body = ErrorBody),
+        (status = 415, body = ErrorBody), (status = 422, body = ErrorBody)))]
 async fn put_setpoint(
     State(s): State<HttpState>,
     Path(id): Path<String>,
-    ApiJson(setpoint): ApiJson<Setpoint>,
-) -> Result<StatusCode, ApiError> {
-    s.engine.set_setpoint(&id, &setpoint.points)?;
-    Ok(StatusCode::NO_CONTENT)
+    SaysJson(json): SaysJson,
+    ApiQuery(q): ApiQuery<proto::frame::GoalImageQuery>,
+    headers: HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<Json<SetpointAccepted>, ApiError> {
+    let bytes = body.map_err(|r| {
+        let code = if r.status() == StatusCode::PAYLOAD_TOO_LARGE {
+            ErrorCode::TooLarge
+        } else {
+            ErrorCode::BadJson
+        };
+        ApiError::new(code, r.body_text())
+    })?;
+    if images::says_image(&headers) {
+        return Ok(Json(
+            images::put_goal_image(&s, &id, &q, &headers, bytes).await?,
+        ));
+    }
+    if !json {
+        let mut e = ApiError::new(
+            ErrorCode::BadJson,
+            "a set-point is application/json, or a goal image: image/jpeg, image/png or application/octet-stream",
+        );
+        e.0 = StatusCode::UNSUPPORTED_MEDIA_TYPE;
+        return Err(e);
+    }
+    // JSON is held to what any other JSON body may be; only images get the frame limit.
+    let setpoint: Setpoint = payload::decode(payload::bounded(&bytes)?)?;
+    let points = s.engine.set_setpoint(&id, &setpoint)?;
+    Ok(Json(SetpointAccepted {
+        setpoint: id,
+        points,
+    }))
 }
 
 /// One measurement in, the step's result out. A body that cannot be read is refused here

@@ -5,9 +5,12 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use proto::{AprilTagFeatures, FrameCounts};
+use nalgebra::{Quaternion, Rotation3, UnitQuaternion, Vector3};
+use proto::{AprilTagFeatures, FrameCounts, TagGoal};
+use servo_law::{Distortion, Intrinsics};
+use servo_vision::pose::TagPose;
 use servo_vision::tags::{TagSet, TagSpec};
-use servo_vision::{Detector, DetectorConfig, FamilyKind, Lens};
+use servo_vision::{Detection, Detector, DetectorConfig, FamilyKind, Lens};
 
 use crate::error::ServiceError;
 
@@ -16,6 +19,8 @@ use crate::error::ServiceError;
 pub struct TagVision {
     pub detector: Detector,
     pub tags: TagSet,
+    intrinsics: Intrinsics,
+    distortion: Distortion,
     counts: Counts,
 }
 
@@ -42,6 +47,8 @@ impl TagVision {
         let invalid = |m: String| ServiceError::InvalidConfig(format!("features: {m}"));
         let family = FamilyKind::from_name(&features.family)
             .ok_or_else(|| invalid(format!("unknown tag family {:?}: 36h11", features.family)))?;
+        let (intrinsics, distortion) = servo_law::proto_conversion::camera_of(camera)?;
+        let distortion = distortion.unwrap_or_default();
         let detector = Detector::new(
             family,
             DetectorConfig {
@@ -49,7 +56,7 @@ impl TagVision {
                 ..DetectorConfig::default()
             },
         )
-        .with_lens(lens_of(camera)?);
+        .with_lens(Lens::new(intrinsics, distortion));
         if features.tags.is_empty() {
             return Err(invalid("at least one tag".into()));
         }
@@ -83,8 +90,51 @@ impl TagVision {
                 tags,
                 centres: features.centres,
             },
+            intrinsics,
+            distortion,
             counts: Counts::default(),
         })
+    }
+
+    /// The desired points of the tags at `goals` (one per tag), pixels through the lens.
+    pub fn goal_points(&self, goals: &[TagGoal]) -> Result<Vec<[f64; 2]>, ServiceError> {
+        let poses = goals
+            .iter()
+            .map(|g| Ok((g.id, pose_of(g)?)))
+            .collect::<Result<Vec<_>, ServiceError>>()?;
+        self.tags
+            .project(&poses, &self.intrinsics, &self.distortion)
+            .map_err(|e| ServiceError::InvalidPayload(format!("set-point: {e}")))
+    }
+
+    /// The points of a goal image's `detections`: every tag must be in it, once.
+    pub fn taught_points(&self, detections: &[Detection]) -> Result<Vec<[f64; 2]>, ServiceError> {
+        let invalid = |m: String| ServiceError::InvalidPayload(format!("goal image: {m}"));
+        let points = self
+            .tags
+            .measure(detections)
+            .map_err(|e| invalid(e.to_string()))?;
+        let missing: Vec<String> = self
+            .tags
+            .tags
+            .iter()
+            .filter(|t| !detections.iter().any(|d| d.id == t.id))
+            .map(|t| t.id.to_string())
+            .collect();
+        if !missing.is_empty() {
+            return Err(invalid(format!(
+                "tag {} of the session's not found in it ({} tags found{})",
+                missing.join(", "),
+                detections.len(),
+                if detections.is_empty() {
+                    String::new()
+                } else {
+                    let ids: Vec<String> = detections.iter().map(|d| d.id.to_string()).collect();
+                    format!(": {}", ids.join(", "))
+                }
+            )));
+        }
+        Ok(points.into_iter().flatten().collect())
     }
 
     pub fn count(&self, fate: Fate) {
@@ -109,8 +159,44 @@ impl TagVision {
     }
 }
 
-/// The lens the detector looks through: the camera's, when it distorts.
-fn lens_of(camera: &proto::Camera) -> Result<Option<Lens>, ServiceError> {
-    let (intrinsics, distortion) = servo_law::proto_conversion::camera_of(camera)?;
-    Ok(distortion.and_then(|d| Lens::new(intrinsics, d)))
+/// A tag's goal as a pose, checked.
+fn pose_of(g: &TagGoal) -> Result<TagPose, ServiceError> {
+    let invalid = |m: &str| ServiceError::InvalidPayload(format!("set-point: tag {}: {m}", g.id));
+    let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+    match (g.distance, &g.pose) {
+        (Some(distance), None) => {
+            let offset = g.offset.unwrap_or([0.0; 2]);
+            let roll = g.roll_deg.unwrap_or(0.0);
+            if !(finite(&[distance, roll]) && finite(&offset) && distance > 0.0) {
+                return Err(invalid(
+                    "`distance` must be positive, it and `offset` and `roll_deg` finite",
+                ));
+            }
+            Ok(TagPose::facing(distance, offset, roll.to_radians()))
+        }
+        (None, Some(pose)) => {
+            if g.offset.is_some() || g.roll_deg.is_some() {
+                return Err(invalid(
+                    "`offset` and `roll_deg` go with `distance`, not with `pose`",
+                ));
+            }
+            let [x, y, z, w] = pose.orientation;
+            let q = Quaternion::new(w, x, y, z);
+            if !(finite(&pose.position) && finite(&pose.orientation))
+                || (q.norm() - 1.0).abs() > 1e-3
+            {
+                return Err(invalid(
+                    "`pose` must be finite, its `orientation` a unit quaternion [x, y, z, w]",
+                ));
+            }
+            Ok(TagPose {
+                rotation: Rotation3::from(UnitQuaternion::new_normalize(q)),
+                translation: Vector3::from(pose.position),
+            })
+        }
+        (Some(_), Some(_)) => Err(invalid("give `distance` or `pose`, not both")),
+        (None, None) => Err(invalid(
+            "give its `distance` (facing the camera) or its `pose`",
+        )),
+    }
 }

@@ -133,6 +133,7 @@ impl ZenohDoor {
             twists: twists.clone(),
             keys: session_keys.clone(),
             prefix: prefix.to_string(),
+            runtime: tokio::runtime::Handle::current(),
         };
         let mut declared = subscribers::declare(&session, Arc::new(doors))
             .await

@@ -14,6 +14,8 @@ use zenoh::query::Query;
 
 use crate::engine::Engine;
 use crate::error::ServiceError;
+use crate::frames::MAX_FRAME_BYTES;
+use crate::goal_image;
 use crate::payload;
 
 async fn reply<T: Serialize>(query: &Query, outcome: Result<T, ServiceError>) {
@@ -37,22 +39,25 @@ async fn reply_err(query: &Query, body: ErrorBody) -> zenoh::Result<()> {
 
 /// The query's payload, when it has a non-empty one; refused, before it is copied, when it
 /// is over [`payload::MAX_ZENOH_PAYLOAD`].
-fn payload_of(query: &Query) -> Result<Option<Vec<u8>>, ServiceError> {
+/// A set-point may be a goal image, held to the frame limit; what it holds to if it is JSON
+/// is checked after.
+fn payload_of(query: &Query, what: SessionQuery) -> Result<Option<Vec<u8>>, ServiceError> {
     let Some(p) = query.payload() else {
         return Ok(None);
     };
-    if p.len() > payload::MAX_ZENOH_PAYLOAD {
-        return Err(ServiceError::TooLarge {
-            size: p.len(),
-            max: payload::MAX_ZENOH_PAYLOAD,
-        });
+    let max = match what {
+        SessionQuery::Setpoint => MAX_FRAME_BYTES,
+        _ => payload::MAX_ZENOH_PAYLOAD,
+    };
+    if p.len() > max {
+        return Err(ServiceError::TooLarge { size: p.len(), max });
     }
     Ok(Some(p.to_bytes().into_owned()).filter(|p| !p.is_empty()))
 }
 
 /// Answers one query about session `id`.
-async fn answer(engine: &Engine, id: &str, what: SessionQuery, query: &Query) {
-    let payload = match payload_of(query) {
+async fn answer(engine: &Arc<Engine>, id: &str, what: SessionQuery, query: &Query) {
+    let payload = match payload_of(query, what) {
         Ok(payload) => payload,
         Err(e) => return reply::<()>(query, Err(e)).await,
     };
@@ -95,11 +100,16 @@ async fn answer(engine: &Engine, id: &str, what: SessionQuery, query: &Query) {
         }
         SessionQuery::Setpoint => {
             // No payload reads as an empty body does over HTTP: not JSON.
-            let outcome = payload::decode::<proto::Setpoint>(payload.as_deref().unwrap_or(&[]))
-                .and_then(|s| engine.set_setpoint(id, &s.points))
-                .map(|()| proto::SetpointAccepted {
-                    setpoint: id.to_string(),
-                });
+            let bytes = payload.unwrap_or_default();
+            let outcome = if goal_image::is_goal_image(&bytes) {
+                goal_image::teach_payload(engine, id, bytes.into()).await
+            } else {
+                goal_image::set_json(engine, id, &bytes)
+            };
+            let outcome = outcome.map(|points| proto::SetpointAccepted {
+                setpoint: id.to_string(),
+                points,
+            });
             reply(query, outcome).await
         }
     }

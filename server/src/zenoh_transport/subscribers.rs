@@ -24,6 +24,7 @@ use super::twists::Twists;
 use crate::engine::{Engine, Handle};
 use crate::error::ServiceError;
 use crate::frames::{Frame, Frames, MAX_FRAME_BYTES};
+use crate::goal_image;
 use crate::payload;
 
 /// What the subscribers share.
@@ -33,6 +34,8 @@ pub(super) struct Doors {
     pub(super) twists: Arc<Twists>,
     pub(super) keys: Arc<SessionKeys>,
     pub(super) prefix: String,
+    /// Where set-points are read, off zenoh's threads.
+    pub(super) runtime: tokio::runtime::Handle,
 }
 
 impl Doors {
@@ -141,17 +144,30 @@ impl Doors {
         let Some(id) = keys::session_of(&self.prefix, sample.key_expr().as_str()) else {
             return;
         };
-        let bytes = sample.payload().to_bytes();
-        let outcome = payload::bounded(&bytes)
-            .and_then(payload::decode::<proto::Setpoint>)
-            .and_then(|s| self.engine.set_setpoint(id, &s.points));
-        if let Err(e) = outcome
-            && super::speaks_for(&self.engine, id)
-        {
-            tracing::info!(session = %id, error = %e, "set-point refused");
-            self.twists
-                .answer(id, &StepResult::rejected(id, None, e.detail()), Reply::Json);
+        let payload = sample.payload();
+        let bytes = payload.to_bytes();
+        if !goal_image::is_goal_image(&bytes) {
+            // JSON is set here, in order with the measurements that follow it.
+            if let Err(e) = goal_image::set_json(&self.engine, id, &bytes) {
+                refused_setpoint(&self.engine, &self.twists, id, &e);
+            }
+            return;
         }
+        if payload.len() > MAX_FRAME_BYTES {
+            let e = ServiceError::TooLarge {
+                size: payload.len(),
+                max: MAX_FRAME_BYTES,
+            };
+            return refused_setpoint(&self.engine, &self.twists, id, &e);
+        }
+        let bytes = bytes::Bytes::from(bytes.into_owned());
+        let (engine, twists, id) = (self.engine.clone(), self.twists.clone(), id.to_string());
+        // A goal image is read and searched off zenoh's thread.
+        self.runtime.spawn(async move {
+            if let Err(e) = goal_image::teach_payload(&engine, &id, bytes).await {
+                refused_setpoint(&engine, &twists, &id, &e);
+            }
+        });
     }
 
     /// A robot's liveliness token went away: its session is stale at once.
@@ -162,6 +178,14 @@ impl Doors {
         {
             tracing::info!(session = %id, "robot left: session stale");
         }
+    }
+}
+
+/// A refused set-point is answered on the twist key, as a refused measurement is.
+fn refused_setpoint(engine: &Arc<Engine>, twists: &Twists, id: &str, e: &ServiceError) {
+    if super::speaks_for(engine, id) {
+        tracing::info!(session = %id, error = %e, "set-point refused");
+        twists.answer(id, &StepResult::rejected(id, None, e.detail()), Reply::Json);
     }
 }
 

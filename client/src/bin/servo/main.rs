@@ -11,6 +11,7 @@ use std::process::ExitCode;
 mod record;
 
 use clap::{Parser, Subcommand};
+use proto::frame::{FrameHeader, ImageEncoding};
 use proto::{SessionConfig, SessionInfo, Setpoint, StepResult};
 use servo_client::{Client, ClientError, ZenohOptions};
 
@@ -73,11 +74,19 @@ enum Command {
         #[arg(long)]
         file: PathBuf,
     },
-    /// Set a session's desired points from a JSON file: {"points": [[u, v], ...]} or [[u, v], ...].
+    /// Set a session's desired points from a JSON file: {"points": [[u, v], ...]}, [[u, v], ...],
+    /// or its tags' poses, {"tags": [{"id": 7, "distance": 0.3, "roll_deg": 10}, ...]}.
     Setpoint {
         id: String,
         #[arg(long)]
         file: PathBuf,
+    },
+    /// Teach a session its set-point from a goal image (PNG or JPEG) of its tags, taken where
+    /// the robot should end up.
+    Teach {
+        id: String,
+        #[arg(long)]
+        image: PathBuf,
     },
     /// Delete a session.
     Delete { id: String },
@@ -165,16 +174,42 @@ fn parse_config(path: &Path) -> Result<SessionConfig, Failure> {
 fn parse_setpoint(path: &Path) -> Result<Setpoint, Failure> {
     let text = read_file(path)?;
     serde_json::from_str::<Setpoint>(&text)
-        .or_else(|_| serde_json::from_str::<Vec<[f64; 2]>>(&text).map(|points| Setpoint { points }))
+        .or_else(|_| serde_json::from_str::<Vec<[f64; 2]>>(&text).map(Setpoint::points))
         .map_err(|e| {
             Failure(
                 1,
                 format!(
-                    "{}: expected {{\"points\": [[u, v], ...]}}: {e}",
+                    "{}: expected {{\"points\": [[u, v], ...]}} or {{\"tags\": [...]}}: {e}",
                     path.display()
                 ),
             )
         })
+}
+
+/// A PNG or JPEG file, told apart by its first bytes.
+fn read_goal_image(path: &Path) -> Result<(FrameHeader, Vec<u8>), Failure> {
+    let bytes = std::fs::read(path)
+        .map_err(|e| Failure(1, format!("cannot read {}: {e}", path.display())))?;
+    let encoding = if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
+        ImageEncoding::Png
+    } else if bytes.starts_with(&[0xff, 0xd8]) {
+        ImageEncoding::Jpeg
+    } else {
+        return Err(Failure(
+            1,
+            format!("{}: not a PNG or JPEG file", path.display()),
+        ));
+    };
+    Ok((FrameHeader::file(0, encoding), bytes))
+}
+
+fn setpoint_text(d: &proto::SetpointAccepted) -> String {
+    let points: Vec<String> = d
+        .points
+        .iter()
+        .map(|[u, v]| format!("({u:.2}, {v:.2})"))
+        .collect();
+    format!("set-point of {} set: {}", d.setpoint, points.join(" "))
 }
 
 fn print_json<T: serde::Serialize>(value: &T) {
@@ -312,11 +347,13 @@ async fn command(cli: &Cli, client: &Client) -> Result<(), Failure> {
             report(cli, &info, |i| format!("created {}", i.id));
         }
         Command::Setpoint { id, file } => {
-            client.set_setpoint(id, &parse_setpoint(file)?).await?;
-            let done = proto::SetpointAccepted {
-                setpoint: id.clone(),
-            };
-            report(cli, &done, |d| format!("set-point of {} set", d.setpoint));
+            let done = client.set_setpoint(id, &parse_setpoint(file)?).await?;
+            report(cli, &done, setpoint_text);
+        }
+        Command::Teach { id, image } => {
+            let (header, bytes) = read_goal_image(image)?;
+            let done = client.teach(id, &header, &bytes).await?;
+            report(cli, &done, setpoint_text);
         }
         Command::Delete { id } => {
             client.delete(id).await?;
