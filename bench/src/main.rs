@@ -293,6 +293,7 @@ fn measurement(seq: u64) -> proto::Measurement {
         depths: None,
         velocity: None,
         stamp_ns: None,
+        depth_priors: None,
     }
 }
 

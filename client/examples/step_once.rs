@@ -34,6 +34,7 @@ async fn main() -> Result<(), servo_client::ClientError> {
         depths: None,
         velocity: None,
         stamp_ns: None,
+        depth_priors: None,
     };
     let result = client
         .step("example", &seen, Duration::from_millis(500))

@@ -187,6 +187,11 @@ impl DepthEstimator for NonlinearDepthAdaptation {
     fn reset(&mut self) {
         self.theta.copy_from_slice(&self.initial);
     }
+
+    fn seed(&mut self, i: usize, depth: f64, _std: f64) {
+        let (lo, hi) = self.config.theta_bounds();
+        self.theta[i] = (1.0 / depth).clamp(lo, hi);
+    }
 }
 
 impl NonlinearDepthAdaptation {

@@ -70,4 +70,9 @@ pub trait DepthEstimator: Clone {
 
     /// Returns every estimate to its initial value.
     fn reset(&mut self);
+
+    /// Starts point `i` from a depth measured another way (a tag's pose): `depth` m, with a
+    /// standard deviation of `std` m for an estimator that tracks one. Clamped into the
+    /// estimator's bounds.
+    fn seed(&mut self, i: usize, depth: f64, std: f64);
 }

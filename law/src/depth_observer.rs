@@ -262,6 +262,17 @@ impl DepthEstimator for DepthObserver {
         }
     }
 
+    fn seed(&mut self, i: usize, depth: f64, std: f64) {
+        let (lo, hi) = self.config.theta_bounds();
+        let theta = (1.0 / depth).clamp(lo, hi);
+        self.theta[i] = theta;
+        // What is known of the depth now is the seed: no correlation with the image point.
+        let cov = &mut self.filters[i].cov;
+        cov[2] = 0.0;
+        cov[4] = 0.0;
+        cov[5] = (std * theta * theta).powi(2);
+    }
+
     fn reset(&mut self) {
         self.theta.copy_from_slice(&self.initial);
         for (filter, var) in self.filters.iter_mut().zip(&self.initial_variance) {

@@ -52,6 +52,10 @@ pub enum InputError {
     DepthCount { expected: usize, got: usize },
     #[error("depth of point {index} is {value}: depths must be finite and positive")]
     InvalidDepth { index: usize, value: f64 },
+    #[error("expected {expected} depth priors, got {got}")]
+    DepthPriorCount { expected: usize, got: usize },
+    #[error("the depth prior of point {index} must have a finite, positive depth and std")]
+    InvalidDepthPrior { index: usize },
     #[error("the measured velocity must have six finite components")]
     NonFiniteVelocity,
     #[error("no set-point has been given yet")]

@@ -53,6 +53,13 @@ impl DepthEstimator for Estimator {
             Estimator::Observer(e) => e.reset(),
         }
     }
+
+    fn seed(&mut self, i: usize, depth: f64, std: f64) {
+        match self {
+            Estimator::Adaptation(e) => e.seed(i, depth, std),
+            Estimator::Observer(e) => e.seed(i, depth, std),
+        }
+    }
 }
 
 impl Clone for Estimator {

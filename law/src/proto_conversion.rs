@@ -9,7 +9,7 @@
 
 use proto::{EstimatorStatus, ImageError, LawConfig, SessionConfig, StepResult, StepStatus};
 
-use crate::error::{ConfigError, LawError};
+use crate::error::{ConfigError, InputError, LawError};
 pub use crate::estimators::Estimator;
 use crate::{
     self as law, AdaptationConfig, CameraTwist, DepthEstimator, DepthObserver, EstimatorOutcome,
@@ -183,8 +183,27 @@ pub fn step(
     interrupted: bool,
 ) -> Result<StepOutput, LawError> {
     let observation = measurement(m);
-    if interrupted {
+    let priors = m.depth_priors.as_deref();
+    if interrupted || priors.is_some() {
         law.check(state, &observation)?;
+    }
+    if let Some(priors) = priors {
+        if priors.len() != state.len() {
+            return Err(InputError::DepthPriorCount {
+                expected: state.len(),
+                got: priors.len(),
+            }
+            .into());
+        }
+        let bad = |p: &proto::DepthPrior| {
+            !(p.depth.is_finite() && p.depth > 0.0 && p.std.is_finite() && p.std > 0.0)
+        };
+        if let Some(index) = priors.iter().position(|p| p.as_ref().is_some_and(bad)) {
+            return Err(InputError::InvalidDepthPrior { index }.into());
+        }
+        state.seed_depths(priors.iter().map(|p| p.map(|p| (p.depth, p.std))));
+    }
+    if interrupted {
         state.interrupt();
     }
     Ok(law.step(state, &observation)?)

@@ -797,6 +797,8 @@ pub struct ServoState<E> {
     hold_remaining: u32,
     last_lyapunov: Option<f64>,
     last_conditioning: Conditioning,
+    /// Point `i`'s estimate has started from a measured depth since the last reset.
+    seeded: Vec<bool>,
 }
 
 impl<E: DepthEstimator> ServoState<E> {
@@ -851,7 +853,38 @@ impl<E: DepthEstimator> ServoState<E> {
             hold_remaining: 0,
             last_lyapunov: None,
             last_conditioning: NO_CONDITIONING,
+            seeded: vec![false; n],
         })
+    }
+
+    /// Starts each point not started yet since the last reset from its depth in `priors`
+    /// (m, and its standard deviation; `None` where there is none): a point's first measured
+    /// depth seeds its estimate, and the estimator goes on from there. Returns how many it
+    /// seeded; none for a law without an estimator, or with `priors` of the wrong length.
+    pub fn seed_depths(
+        &mut self,
+        priors: impl ExactSizeIterator<Item = Option<(f64, f64)>>,
+    ) -> usize {
+        let Some(estimator) = &mut self.estimator else {
+            return 0;
+        };
+        if priors.len() != self.seeded.len() {
+            return 0;
+        }
+        let mut count = 0;
+        for (i, (prior, seeded)) in priors.zip(&mut self.seeded).enumerate() {
+            if let (Some((depth, std)), false) = (prior, *seeded)
+                && depth.is_finite()
+                && depth > 0.0
+                && std.is_finite()
+                && std > 0.0
+            {
+                estimator.seed(i, depth, std);
+                *seeded = true;
+                count += 1;
+            }
+        }
+        count
     }
 
     /// Number of points.
@@ -883,8 +916,10 @@ impl<E: DepthEstimator> ServoState<E> {
     }
 
     /// Mutable access for restoring saved estimates; the next step skips the prediction term.
+    /// Restored estimates were learned: no depth prior replaces them until a reset.
     pub fn estimator_mut(&mut self) -> Option<&mut E> {
         self.interrupt();
+        self.seeded.fill(true);
         self.estimator.as_mut()
     }
 
@@ -923,6 +958,7 @@ impl<E: DepthEstimator> ServoState<E> {
         self.last_sequence = None;
         self.visible.fill(false);
         self.last_conditioning = NO_CONDITIONING;
+        self.seeded.fill(false);
         self.interrupt();
     }
 

@@ -613,3 +613,148 @@ fn a_velocity_that_is_not_finite_is_refused_and_changes_nothing() {
         assert_eq!(state, before);
     }
 }
+
+/// A measurement of four points seen by the tests' camera, with depth priors.
+fn with_priors(seq: u64, priors: Option<Vec<Option<(f64, f64)>>>) -> proto::Measurement {
+    proto::Measurement {
+        seq,
+        points: vec![
+            Some([300.0, 220.0]),
+            Some([340.0, 221.0]),
+            Some([341.0, 262.0]),
+            Some([299.0, 261.0]),
+        ],
+        depths: None,
+        velocity: None,
+        stamp_ns: None,
+        depth_priors: priors.map(|p| {
+            p.into_iter()
+                .map(|p| p.map(|(depth, std)| proto::DepthPrior { depth, std }))
+                .collect()
+        }),
+    }
+}
+
+fn session_with(law: serde_json::Value) -> (ServoLaw, ServoState<Estimator>) {
+    let config: proto::SessionConfig = serde_json::from_value(serde_json::json!({
+        "camera": {"fx": F, "fy": F, "cx": 320.0, "cy": 240.0},
+        "points": 4,
+        "setpoint": [[310.0, 230.0], [330.0, 230.0], [330.0, 250.0], [310.0, 250.0]],
+        "law": law,
+    }))
+    .unwrap();
+    let (law, mut state) = proto_conversion::law_and_state(&config).unwrap();
+    law.set_desired(&mut state, config.setpoint.as_ref().unwrap())
+        .unwrap();
+    (law, state)
+}
+
+/// A point's first prior since the start or a reset seeds it, with its deviation; later
+/// ones are not read; a reset lets the next one seed again; a bad prior is refused and
+/// changes nothing.
+#[test]
+fn a_depth_prior_seeds_each_point_once_until_a_reset() {
+    let (law, mut state) =
+        session_with(serde_json::json!({"kind": "observer", "initial_depth": 1.0}));
+    let std_of = |state: &ServoState<Estimator>, i: usize| {
+        let theta = state.inverse_depths()[i];
+        state
+            .estimator()
+            .unwrap()
+            .inverse_depth_variance(i)
+            .unwrap()
+            .sqrt()
+            / (theta * theta)
+    };
+    let seeds = vec![
+        Some((0.4, 0.004)),
+        Some((0.41, 0.005)),
+        Some((0.42, 0.006)),
+        None,
+    ];
+    proto_conversion::step(&law, &mut state, &with_priors(1, Some(seeds)), false).unwrap();
+    for (i, (z, s)) in [(0.4, 0.004), (0.41, 0.005), (0.42, 0.006)]
+        .into_iter()
+        .enumerate()
+    {
+        assert!((state.depth(i).unwrap() - z).abs() < 1e-12, "point {i}");
+        assert!(
+            (std_of(&state, i) - s).abs() < 1e-9,
+            "point {i}: {}",
+            std_of(&state, i)
+        );
+    }
+    assert_eq!(state.depth(3), Some(1.0), "no prior, no seed");
+    assert!((std_of(&state, 3) - 1.0).abs() < 1e-9);
+
+    // Later priors seed only the point that had none.
+    let later = vec![Some((0.7, 0.01)); 4];
+    proto_conversion::step(
+        &law,
+        &mut state,
+        &with_priors(2, Some(later.clone())),
+        false,
+    )
+    .unwrap();
+    for i in 0..3 {
+        assert!(
+            (state.depth(i).unwrap() - 0.7).abs() > 0.2,
+            "point {i} was seeded again"
+        );
+    }
+    assert!((state.depth(3).unwrap() - 0.7).abs() < 1e-12);
+
+    // A bad prior is refused before anything changes.
+    let before: Vec<f64> = state.inverse_depths().to_vec();
+    let bad = vec![Some((0.5, 0.0)), None, None, None];
+    assert_eq!(
+        proto_conversion::step(&law, &mut state, &with_priors(3, Some(bad)), false),
+        Err(LawError::Input(InputError::InvalidDepthPrior { index: 0 }))
+    );
+    assert_eq!(
+        proto_conversion::step(
+            &law,
+            &mut state,
+            &with_priors(3, Some(vec![None; 3])),
+            false
+        ),
+        Err(LawError::Input(InputError::DepthPriorCount {
+            expected: 4,
+            got: 3
+        }))
+    );
+    assert_eq!(state.inverse_depths(), &before[..]);
+
+    // After a reset the next prior seeds every point again.
+    state.reset();
+    assert_eq!(state.depth(0), Some(1.0));
+    proto_conversion::step(&law, &mut state, &with_priors(4, Some(later)), false).unwrap();
+    for i in 0..4 {
+        assert!((state.depth(i).unwrap() - 0.7).abs() < 1e-12);
+    }
+
+    // Restored estimates were learned: a prior does not replace them.
+    let (law, mut state) =
+        session_with(serde_json::json!({"kind": "observer", "initial_depth": 1.0}));
+    state.estimator_mut().unwrap().restore(&[2.0; 4]).unwrap();
+    proto_conversion::step(
+        &law,
+        &mut state,
+        &with_priors(1, Some(vec![Some((0.9, 0.01)); 4])),
+        false,
+    )
+    .unwrap();
+    assert!((state.depth(0).unwrap() - 0.5).abs() < 1e-12);
+}
+
+#[test]
+fn the_papers_law_starts_from_a_prior_and_the_laws_without_estimates_ignore_it() {
+    let (law, mut state) =
+        session_with(serde_json::json!({"kind": "adaptive", "initial_depth": 1.0}));
+    let priors = Some(vec![Some((0.3, 0.01)); 4]);
+    proto_conversion::step(&law, &mut state, &with_priors(1, priors.clone()), false).unwrap();
+    assert!((state.depth(2).unwrap() - 0.3).abs() < 1e-12);
+    let (law, mut state) = session_with(serde_json::json!({"kind": "fixed_depth", "depth": 0.8}));
+    proto_conversion::step(&law, &mut state, &with_priors(1, priors), false).unwrap();
+    assert_eq!(state.depth(2), Some(0.8));
+}

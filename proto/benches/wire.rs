@@ -22,6 +22,7 @@ fn measurement() -> Measurement {
         depths: None,
         velocity: None,
         stamp_ns: None,
+        depth_priors: None,
     }
 }
 

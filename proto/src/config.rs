@@ -82,6 +82,11 @@ pub struct AprilTagFeatures {
     /// millisecond a tag), or by fitting its outer edges alone.
     #[serde(default = "default_fit_pattern")]
     pub fit_pattern: bool,
+    /// Start each point's depth estimate from its tag's pose in the first frame that shows
+    /// the tag after the session starts or is reset (its size, the camera and the corners
+    /// give it), for the laws that estimate depths. Default true.
+    #[serde(default = "default_seed_depths")]
+    pub seed_depths: bool,
 }
 
 impl AprilTagFeatures {
@@ -106,6 +111,10 @@ fn default_family() -> String {
 }
 
 fn default_fit_pattern() -> bool {
+    true
+}
+
+fn default_seed_depths() -> bool {
     true
 }
 

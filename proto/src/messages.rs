@@ -27,6 +27,23 @@ pub struct Measurement {
     /// twist with it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stamp_ns: Option<i64>,
+    /// A depth for each point measured another way, to start its estimate from: the first
+    /// prior a point gets after the session starts or is reset seeds its depth estimator
+    /// (the observer takes the deviation too), which learns on from there; later priors are
+    /// not read. `null` for a point without one. The service fills it from the tags' poses
+    /// in a session's frames; a robot with a depth sensor may send it. JSON only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth_priors: Option<Vec<Option<DepthPrior>>>,
+}
+
+/// A point's depth measured another way, and how sure it is.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct DepthPrior {
+    /// m.
+    pub depth: f64,
+    /// Its standard deviation, m.
+    pub std: f64,
 }
 
 /// The desired image points: given in pixels, every point present, or as the poses the

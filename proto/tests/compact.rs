@@ -44,6 +44,7 @@ fn measurement() -> impl Strategy<Value = (Measurement, Reply)> {
                             angular: [v[3], v[4], v[5]],
                         }),
                         stamp_ns,
+                        depth_priors: None,
                     },
                     reply,
                 )

@@ -26,6 +26,7 @@ fn a_measurement_is_laid_out_as_the_protocol_says() {
         depths: Some(vec![Some(0.5), None, Some(0.25), Some(2.0)]),
         velocity: None,
         stamp_ns: None,
+        depth_priors: None,
     };
     let mut expected = Vec::new();
     expected.extend_from_slice(&0x0102_0304_0506_0708u64.to_le_bytes()); // 0: seq

@@ -64,6 +64,7 @@ fn event(seq: u64) -> StepEvent {
             depths: None,
             velocity: None,
             stamp_ns: None,
+            depth_priors: None,
         },
         result,
     }

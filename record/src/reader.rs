@@ -321,6 +321,7 @@ mod tests {
                 depths: None,
                 velocity: None,
                 stamp_ns: None,
+                depth_priors: None,
             },
             result,
         }

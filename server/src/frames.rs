@@ -183,6 +183,7 @@ impl Frames {
             depths: h.depths.clone(),
             velocity: h.velocity,
             stamp_ns: h.stamp_ns,
+            depth_priors: vision.depth_priors(&detections),
         };
         // Counted, stepped or refused, by the session.
         self.engine

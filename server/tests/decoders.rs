@@ -340,6 +340,7 @@ fn camera_engine() -> (Arc<Engine>, Arc<Frames>) {
         ],
         centres: false,
         fit_pattern: true,
+        seed_depths: true,
     }));
     engine.create(c).unwrap();
     let engine = Arc::new(engine);

@@ -421,3 +421,64 @@ async fn a_slow_frame_delays_no_other_sessions_step() {
     assert_eq!((frames.received, frames.stepped), (1, 1));
     running.service.shutdown().await.unwrap();
 }
+
+/// The first frame's tag pose gives each corner's depth: the observer starts there, with a
+/// deviation that covers its error; told not to, it starts from its configured depth.
+#[tokio::test(flavor = "multi_thread")]
+async fn the_first_frame_seeds_the_depths_from_the_tags_pose() {
+    let running = start(|_| {}).await;
+    let client = servo_client::Client::http(&running.http, None).unwrap();
+    let placed = tag(7, 0.03, 0.2, 0.5);
+    let truth: Vec<f64> = placed.corners().iter().map(|c| c.z).collect();
+    let seen = png(&frame(vec![placed]));
+    for (id, seed) in [("seeded", true), ("cold", false)] {
+        let mut c = tag_session(id);
+        c.law =
+            serde_json::from_value(serde_json::json!({"kind": "observer", "initial_depth": 1.0}))
+                .unwrap();
+        if let Some(proto::Features::Apriltag(t)) = &mut c.features {
+            t.seed_depths = seed;
+        }
+        client.create(&c).await.unwrap();
+        let r = client
+            .step_frame(
+                id,
+                &FrameHeader::file(1, ImageEncoding::Png),
+                &seen,
+                STEP_TIMEOUT,
+            )
+            .await
+            .unwrap();
+        let std = r.depth_std.clone().expect("the observer's deviations");
+        for (i, z) in truth.iter().enumerate() {
+            let (got, s) = (r.depths[i].unwrap(), std[i].unwrap());
+            if seed {
+                assert!((got - z).abs() / z < 0.01, "{id} point {i}: {got} for {z}");
+                assert!(
+                    (got - z).abs() <= 3.0 * s && s < 0.02,
+                    "{id} point {i}: std {s}"
+                );
+            } else {
+                assert_eq!((got, s), (1.0, 1.0), "{id} point {i}");
+            }
+        }
+        // A reset starts from the configured depth, and the next frame seeds again.
+        client.reset(id).await.unwrap();
+        assert_eq!(client.state(id).await.unwrap().depths[0], Some(1.0));
+        let r = client
+            .step_frame(
+                id,
+                &FrameHeader::file(2, ImageEncoding::Png),
+                &seen,
+                STEP_TIMEOUT,
+            )
+            .await
+            .unwrap();
+        assert_eq!(
+            (r.depths[0].unwrap() - truth[0]).abs() / truth[0] < 0.01,
+            seed,
+            "{id}"
+        );
+    }
+    running.service.shutdown().await.unwrap();
+}

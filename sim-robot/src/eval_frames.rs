@@ -5,10 +5,12 @@
 //! of the camera at the goal, and a start pose displaced by up to 5 cm and 30 degrees with
 //! every tag whole in view and at least 40 px across at both ends. Each start runs under
 //! four conditions (initial depths 0.5x and 1.5x the true ones, with and without a 56 ms
-//! actuation delay) for the observer and the known-depth law, twice: once on the tags'
-//! exact corners, once on the corners the detector finds in the frames the synthetic
+//! actuation delay) for the observer and the known-depth law, three times: once on the
+//! tags' exact corners, once on the corners the detector finds in the frames the synthetic
 //! camera renders (640 x 480, one grey level of noise), through the service's own code
-//! (`servo_vision`'s detector and `TagSet`, the law from `law_and_state`).
+//! (`servo_vision`'s detector and `TagSet`, the law from `law_and_state`), and once more on
+//! the frames with the depth estimates seeded from the tags' poses in the first frame, as a
+//! session with `seed_depths` starts (a cold start is where the condition puts it).
 //!
 //! A run succeeds when the true RMS image error falls below 0.5 px within 20 s with every
 //! tag in view; it stops 2 s after that, so that the final depth error is the one the law
@@ -17,7 +19,7 @@
 use nalgebra::{Rotation3, Unit, Vector3};
 use proto::SessionConfig;
 use servo_law::proto_conversion::law_and_state;
-use servo_law::{CameraTwist, Intrinsics, Observation};
+use servo_law::{CameraTwist, Distortion, Intrinsics, Observation};
 use servo_vision::render::{Camera, PlacedTag, Renderer, Scene};
 use servo_vision::tags::{TagSet, TagSpec};
 use servo_vision::{Detector, DetectorConfig, FamilyKind};
@@ -40,6 +42,8 @@ const TOLERANCE: f64 = 0.5;
 const DELAY: f64 = 0.056;
 /// Grey-level noise of the rendered frames.
 const GREY_NOISE: f64 = 1.0;
+/// The least corner noise a tag's pose fit assumes, px: the observer's default.
+const PIXEL_NOISE: f64 = 0.5;
 
 /// Starts of `--quick`, the size the tests run.
 pub const QUICK_STARTS: usize = 3;
@@ -54,6 +58,9 @@ pub enum Source {
     Points,
     /// The corners the detector finds in rendered frames.
     Frames,
+    /// The same, each point's depth estimate started from its tag's pose in the first
+    /// frame, as a session with `seed_depths` does.
+    SeededFrames,
 }
 
 /// One start: the tags in the goal camera's frame and the start pose.
@@ -93,6 +100,8 @@ pub struct RunResult {
     pub steps: Option<usize>,
     /// Mean of `|z_est - z| / z` over the points at the end, per cent.
     pub depth_error: f64,
+    /// The same after the first step: where the estimates started.
+    pub first_depth_error: f64,
     /// Over the frames, the median of the detected corners' distance to the true ones, px
     /// (0 on exact points).
     pub median_corner_error: f64,
@@ -273,6 +282,7 @@ pub fn run(law: &str, start: &Start, condition: Condition, source: Source, seed:
     let mut depths = vec![None; n];
     let mut last = STEPS;
     let mut k_step = 0;
+    let mut first_depth_error = f64::NAN;
     while k_step < last {
         if !all_in_view(&k, &tags) {
             lost = true;
@@ -294,7 +304,7 @@ pub fn run(law: &str, start: &Start, condition: Condition, source: Source, seed:
         }
         let seen: Vec<Option<[f64; 2]>> = match source {
             Source::Points => truth.iter().map(|p| Some(*p)).collect(),
-            Source::Frames => {
+            Source::Frames | Source::SeededFrames => {
                 let scene = Scene {
                     family: FamilyKind::Tag36h11,
                     tags: tags.clone(),
@@ -303,9 +313,12 @@ pub fn run(law: &str, start: &Start, condition: Condition, source: Source, seed:
                     black: 25.0,
                 };
                 let frame = renderer.render(&scene, GREY_NOISE, seed.wrapping_add(k_step as u64));
-                let points = set
-                    .measure(&detector.detect(&frame))
-                    .unwrap_or_else(|_| vec![None; n]);
+                let detections = detector.detect(&frame);
+                if source == Source::SeededFrames {
+                    let priors = set.depths(&detections, &k, &Distortion::default(), PIXEL_NOISE);
+                    state.seed_depths(priors.into_iter());
+                }
+                let points = set.measure(&detections).unwrap_or_else(|_| vec![None; n]);
                 if points.iter().any(Option::is_none) {
                     missed_frames += 1;
                 }
@@ -329,6 +342,9 @@ pub fn run(law: &str, start: &Start, condition: Condition, source: Source, seed:
         let next = servo
             .step(&mut state, &observation)
             .map_or(CameraTwist::ZERO, |out| out.twist);
+        if k_step == 0 {
+            first_depth_error = depth_error_of(&corners, state.inverse_depths());
+        }
         let d = condition.delay.min(PERIOD);
         fly(&mut tags, &applied, d);
         fly(&mut tags, &next, PERIOD - d);
@@ -340,30 +356,36 @@ pub fn run(law: &str, start: &Start, condition: Condition, source: Source, seed:
         applied = next;
         k_step += 1;
     }
-    let z: Vec<f64> = corners_of(&tags).iter().map(|c| c.z).collect();
-    let depth_error = 100.0
-        * z.iter()
-            .zip(state.inverse_depths())
-            .map(|(z, t)| {
-                if *t > 0.0 {
-                    (1.0 / t - z).abs() / z
-                } else {
-                    0.0
-                }
-            })
-            .sum::<f64>()
-        / n as f64;
+    let depth_error = depth_error_of(&corners_of(&tags), state.inverse_depths());
     corner_errors.sort_by(f64::total_cmp);
     RunResult {
         converged: steps.is_some() && !lost,
         steps: steps.filter(|_| !lost),
         depth_error,
+        first_depth_error,
         median_corner_error: corner_errors
             .get(corner_errors.len() / 2)
             .copied()
             .unwrap_or(0.0),
         missed_frames,
     }
+}
+
+/// Mean of `|z_est - z| / z` over the points, per cent.
+fn depth_error_of(corners: &[nalgebra::Point3<f64>], thetas: &[f64]) -> f64 {
+    100.0
+        * corners
+            .iter()
+            .zip(thetas)
+            .map(|(c, t)| {
+                if *t > 0.0 {
+                    (1.0 / t - c.z).abs() / c.z
+                } else {
+                    0.0
+                }
+            })
+            .sum::<f64>()
+        / corners.len() as f64
 }
 
 /// Every run of one start: per law and condition, on points and on frames.
@@ -373,6 +395,8 @@ pub struct Pair {
     pub condition: Condition,
     pub points: RunResult,
     pub frames: RunResult,
+    /// On frames, the depths seeded from the tags' poses.
+    pub seeded: RunResult,
 }
 
 /// Runs both laws on `starts` starts from `seed`, over `threads` threads; `progress` is
@@ -410,6 +434,13 @@ pub fn evaluate(
                                 condition,
                                 points: run(law, &all[s], condition, Source::Points, frame_seed),
                                 frames: run(law, &all[s], condition, Source::Frames, frame_seed),
+                                seeded: run(
+                                    law,
+                                    &all[s],
+                                    condition,
+                                    Source::SeededFrames,
+                                    frame_seed,
+                                ),
                             };
                             let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
                             progress(n as f64 / jobs.len() as f64);
@@ -442,6 +473,8 @@ pub struct Summary {
     pub median_step_ratio: Option<f64>,
     pub max_step_ratio: Option<f64>,
     pub median_depth_error: f64,
+    /// Where the estimates started: the median depth error after the first step, per cent.
+    pub median_first_depth_error: f64,
     pub median_corner_error: f64,
     pub missed_frames: usize,
 }
@@ -460,28 +493,34 @@ pub fn summaries(pairs: &[Pair]) -> Vec<Summary> {
     let mut out = Vec::new();
     for law in LAWS {
         let mine: Vec<&Pair> = pairs.iter().filter(|p| p.law == law).collect();
-        let ratios = sorted(
-            mine.iter()
-                .filter_map(|p| Some(p.frames.steps? as f64 / p.points.steps?.max(1) as f64))
-                .collect(),
-        );
-        for source in [Source::Points, Source::Frames] {
-            let runs: Vec<&RunResult> = mine
-                .iter()
-                .map(|p| match source {
-                    Source::Points => &p.points,
-                    Source::Frames => &p.frames,
-                })
-                .collect();
+        for source in [Source::Points, Source::Frames, Source::SeededFrames] {
+            let run_of = |p: &'_ Pair| -> RunResult {
+                match source {
+                    Source::Points => p.points,
+                    Source::Frames => p.frames,
+                    Source::SeededFrames => p.seeded,
+                }
+            };
+            let ratios = sorted(
+                mine.iter()
+                    .filter_map(|p| Some(run_of(p).steps? as f64 / p.points.steps?.max(1) as f64))
+                    .collect(),
+            );
+            let runs: Vec<RunResult> = mine.iter().map(|p| run_of(p)).collect();
             let steps = sorted(
                 runs.iter()
                     .filter_map(|r| r.steps.map(|s| s as f64))
                     .collect(),
             );
-            let frames = source == Source::Frames;
+            let frames = source != Source::Points;
             out.push(Summary {
                 law: law.to_string(),
-                source: if frames { "frames" } else { "points" }.into(),
+                source: match source {
+                    Source::Points => "points",
+                    Source::Frames => "frames",
+                    Source::SeededFrames => "frames, seeded",
+                }
+                .into(),
                 runs: runs.len(),
                 success_rate: runs.iter().filter(|r| r.converged).count() as f64
                     / runs.len().max(1) as f64,
@@ -502,6 +541,11 @@ pub fn summaries(pairs: &[Pair]) -> Vec<Summary> {
                     0.5,
                 )
                 .unwrap_or(f64::NAN),
+                median_first_depth_error: quantile(
+                    &sorted(runs.iter().map(|r| r.first_depth_error).collect()),
+                    0.5,
+                )
+                .unwrap_or(f64::NAN),
                 median_corner_error: quantile(
                     &sorted(runs.iter().map(|r| r.median_corner_error).collect()),
                     0.5,
@@ -518,11 +562,11 @@ pub fn summaries(pairs: &[Pair]) -> Vec<Summary> {
 pub fn table(summaries: &[Summary]) -> String {
     let f = |v: Option<f64>, d: usize| v.map_or("-".to_string(), |v| format!("{v:.d$}"));
     let mut out = String::from(
-        "| law | camera | success | median steps | 90th pct steps | steps vs points, median / max | median depth error | median corner error | frames with a tag missed |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
+        "| law | camera | success | median steps | 90th pct steps | steps vs points, median / max | median depth error, first step | at the end | median corner error | frames with a tag missed |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
     );
     for s in summaries {
         out.push_str(&format!(
-            "| {} | {} | {:.1} % | {} | {} | {} / {} | {:.2} % | {:.3} px | {} |\n",
+            "| {} | {} | {:.1} % | {} | {} | {} / {} | {:.2} % | {:.2} % | {:.3} px | {} |\n",
             s.law,
             s.source,
             100.0 * s.success_rate,
@@ -530,6 +574,7 @@ pub fn table(summaries: &[Summary]) -> String {
             f(s.p90_steps, 0),
             f(s.median_step_ratio, 2),
             f(s.max_step_ratio, 2),
+            s.median_first_depth_error,
             s.median_depth_error,
             s.median_corner_error,
             s.missed_frames,

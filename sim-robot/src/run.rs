@@ -251,6 +251,7 @@ impl<'a> Robot<'a> {
             points,
             velocity: robot.measured_velocity.then_some(self.measured),
             stamp_ns: None,
+            depth_priors: None,
         };
         (m, true_points, true_depths)
     }

@@ -371,6 +371,7 @@ impl Scenario {
                     .collect(),
                 centres: false,
                 fit_pattern: true,
+                seed_depths: true,
             }));
         }
         c.id = Some(id.to_string());

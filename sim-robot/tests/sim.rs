@@ -262,11 +262,22 @@ fn through_frames_the_loop_converges_as_on_exact_points() {
         assert!(p.points.converged, "{p:?}");
         assert!(p.frames.median_corner_error < 0.1, "{p:?}");
         assert_eq!(p.points.median_corner_error, 0.0, "{p:?}");
+        // Seeded from the tags' poses, the observer starts within a per cent or two of the
+        // true depths instead of 50 % off, and converges as a cold start does.
+        assert!(p.seeded.converged, "{p:?}");
+        if p.law == "observer" {
+            assert!((p.frames.first_depth_error - 50.0).abs() < 1e-6, "{p:?}");
+            assert!(p.seeded.first_depth_error < 2.0, "{p:?}");
+        }
     }
     let summaries = frames::summaries(&pairs);
     let table = frames::table(&summaries);
     for law in frames::LAWS {
         assert!(table.contains(&format!("| {law} | frames |")), "{table}");
+        assert!(
+            table.contains(&format!("| {law} | frames, seeded |")),
+            "{table}"
+        );
     }
 }
 

@@ -99,6 +99,7 @@ async fn the_cli_over_both_doors() {
             depths: None,
             velocity: None,
             stamp_ns: None,
+            depth_priors: None,
         };
         robot
             .step("cam1", &m, Duration::from_secs(2))
@@ -335,6 +336,7 @@ async fn servo_record_then_replay_gives_back_the_twists_and_survives_a_cut_file(
             depths: None,
             velocity: None,
             stamp_ns: None,
+            depth_priors: None,
         };
         twists.push(
             client

@@ -40,6 +40,7 @@ fn m(seq: u64, shift: f64) -> proto::Measurement {
         depths: None,
         velocity: None,
         stamp_ns: None,
+        depth_priors: None,
     }
 }
 
@@ -244,6 +245,7 @@ async fn the_documented_examples_run_as_written() {
         depths: None,
         velocity: None,
         stamp_ns: None,
+        depth_priors: None,
     };
     let setpoint = vec![
         [300.0, 200.0],

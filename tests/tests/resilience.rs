@@ -75,6 +75,7 @@ async fn a_restart_and_a_burst_of_garbage_during_servoing_are_survived() {
             depths: None,
             velocity: None,
             stamp_ns: None,
+            depth_priors: None,
         };
         assert!(
             http.step("arm", &bad, Duration::from_secs(2))

@@ -46,6 +46,9 @@ impl Measurement {
     pub fn encode_compact(&self, reply: Reply, out: &mut Vec<u8>) -> Result<(), CompactError> {
         let n = self.points.len();
         let points: u16 = count("points", n)?;
+        if self.depth_priors.is_some() {
+            return Err(CompactError::NoCompactForm("depth priors"));
+        }
         if let Some(depths) = &self.depths
             && depths.len() != n
         {
@@ -163,6 +166,7 @@ impl Measurement {
                 depths,
                 velocity,
                 stamp_ns,
+                depth_priors: None,
             },
             reply,
         ))
@@ -193,6 +197,7 @@ mod tests {
             depths: Some(vec![Some(0.4), None, Some(1.0 / 3.0), Some(-0.0)]),
             velocity: None,
             stamp_ns: None,
+            depth_priors: None,
         };
         let bytes = m.to_compact(Reply::Compact).unwrap();
         assert_eq!(bytes.len(), 12 + 16 * 4 + 8 * 4);
@@ -214,6 +219,7 @@ mod tests {
             depths: None,
             velocity: None,
             stamp_ns: None,
+            depth_priors: None,
         };
         let bytes = plain.to_compact(Reply::Json).unwrap();
         assert_eq!(bytes.len(), 12 + 16 * 12);
@@ -231,6 +237,7 @@ mod tests {
             depths: None,
             velocity: None,
             stamp_ns: None,
+            depth_priors: None,
         };
         let good = m.to_compact(Reply::Json).unwrap();
         assert_eq!(
@@ -279,6 +286,7 @@ mod tests {
             depths: None,
             velocity: None,
             stamp_ns: None,
+            depth_priors: None,
         };
         assert_eq!(
             many.to_compact(Reply::Json),
@@ -294,6 +302,7 @@ mod tests {
             depths: Some(vec![None]),
             velocity: None,
             stamp_ns: None,
+            depth_priors: None,
         };
         assert_eq!(
             uneven.to_compact(Reply::Json),

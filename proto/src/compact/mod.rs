@@ -56,9 +56,9 @@ pub enum CompactError {
         /// The length received.
         got: usize,
     },
-    /// A result with what the compact form does not carry (its detections: a result of a
-    /// camera frame goes out in JSON).
-    #[error("a result with {0} has no compact form")]
+    /// A message with what the compact form does not carry: a result's detections (a result
+    /// of a camera frame goes out in JSON), a measurement's depth priors.
+    #[error("a message with {0} has no compact form")]
     NoCompactForm(&'static str),
     /// A result that ends before its fields do.
     #[error("a compact result ends after {got} bytes; its fields need at least {needed}")]

@@ -65,9 +65,7 @@ impl Session {
             .map_err(ServiceError::InvalidConfig)?;
         check_service_fields(&config)?;
         let vision = match &config.features {
-            Some(proto::Features::Apriltag(tags)) => {
-                Some(Arc::new(TagVision::new(tags, &config.camera)?))
-            }
+            Some(proto::Features::Apriltag(tags)) => Some(Arc::new(TagVision::new(tags, &config)?)),
             None => None,
         };
         let law = LawState::new(&config)?;

@@ -6,7 +6,9 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use nalgebra::{Quaternion, Rotation3, UnitQuaternion, Vector3};
-use proto::{AprilTagFeatures, FrameCounts, TagGoal};
+use proto::{
+    AprilTagFeatures, DepthPrior, FrameCounts, LawConfig, ObserverLawConfig, SessionConfig, TagGoal,
+};
 use servo_law::{Distortion, Intrinsics};
 use servo_vision::pose::TagPose;
 use servo_vision::tags::{TagSet, TagSpec};
@@ -21,6 +23,8 @@ pub struct TagVision {
     pub tags: TagSet,
     intrinsics: Intrinsics,
     distortion: Distortion,
+    /// With depth priors from the tags' poses: the least pixel noise their fit assumes.
+    priors: Option<f64>,
     counts: Counts,
 }
 
@@ -43,7 +47,8 @@ pub enum Fate {
 
 impl TagVision {
     /// The vision `features` describe, checked.
-    pub fn new(features: &AprilTagFeatures, camera: &proto::Camera) -> Result<Self, ServiceError> {
+    pub fn new(features: &AprilTagFeatures, config: &SessionConfig) -> Result<Self, ServiceError> {
+        let camera = &config.camera;
         let invalid = |m: String| ServiceError::InvalidConfig(format!("features: {m}"));
         let family = FamilyKind::from_name(&features.family)
             .ok_or_else(|| invalid(format!("unknown tag family {:?}: 36h11", features.family)))?;
@@ -92,8 +97,31 @@ impl TagVision {
             },
             intrinsics,
             distortion,
+            priors: features
+                .seed_depths
+                .then_some(())
+                .and_then(|()| match &config.law {
+                    LawConfig::Observer(o) => Some(o.pixel_noise),
+                    LawConfig::Adaptive(_) => Some(ObserverLawConfig::default().pixel_noise),
+                    _ => None,
+                }),
             counts: Counts::default(),
         })
+    }
+
+    /// Each point's depth from its tag's pose in a frame with `detections`, for a session
+    /// whose law estimates depths and which seeds them (`seed_depths`).
+    pub fn depth_priors(&self, detections: &[Detection]) -> Option<Vec<Option<DepthPrior>>> {
+        let noise = self.priors?;
+        let depths = self
+            .tags
+            .depths(detections, &self.intrinsics, &self.distortion, noise);
+        Some(
+            depths
+                .into_iter()
+                .map(|d| d.map(|(depth, std)| DepthPrior { depth, std }))
+                .collect(),
+        )
     }
 
     /// The desired points of the tags at `goals` (one per tag), pixels through the lens.

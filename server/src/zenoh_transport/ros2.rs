@@ -360,6 +360,7 @@ fn measurement(sample: &Sample) -> Result<Measurement, Refused> {
         depths,
         velocity: None,
         stamp_ns: Some(polygon.stamp.as_nanos()),
+        depth_priors: None,
     })
 }
 

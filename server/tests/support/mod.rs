@@ -73,6 +73,7 @@ pub fn measurement(seq: u64, shift: f64) -> proto::Measurement {
         depths: None,
         velocity: None,
         stamp_ns: None,
+        depth_priors: None,
     }
 }
 
