@@ -104,49 +104,44 @@ fn expect<T>(value: Option<T>) -> Result<T, ClientError> {
     value.ok_or_else(|| ClientError::Protocol("empty answer".into()))
 }
 
+/// How an image goes over HTTP: its content type, and for raw pixels the query parameters
+/// that say what they are.
+fn image_params(h: &proto::frame::FrameHeader) -> (Vec<String>, &'static str) {
+    use proto::frame::ImageEncoding;
+    match h.encoding {
+        ImageEncoding::Jpeg => (Vec::new(), "image/jpeg"),
+        ImageEncoding::Png => (Vec::new(), "image/png"),
+        raw => {
+            let mut params = vec![
+                format!("encoding={}", raw.name()),
+                format!("width={}", h.width),
+                format!("height={}", h.height),
+            ];
+            if h.stride != 0 {
+                params.push(format!("stride={}", h.stride));
+            }
+            (params, "application/octet-stream")
+        }
+    }
+}
+
 /// The route and content type of a goal image over HTTP.
 fn goal_image_request(id: &str, h: &proto::frame::FrameHeader) -> (String, &'static str) {
-    use proto::frame::ImageEncoding;
+    let (params, content_type) = image_params(h);
     let mut path = format!("/v1/sessions/{id}/setpoint");
-    let content_type = match h.encoding {
-        ImageEncoding::Jpeg => "image/jpeg",
-        ImageEncoding::Png => "image/png",
-        raw => {
-            path += &format!(
-                "?encoding={}&width={}&height={}",
-                raw.name(),
-                h.width,
-                h.height
-            );
-            if h.stride != 0 {
-                path += &format!("&stride={}", h.stride);
-            }
-            "application/octet-stream"
-        }
-    };
+    if !params.is_empty() {
+        path += &format!("?{}", params.join("&"));
+    }
     (path, content_type)
 }
 
 /// The route and content type of a frame over HTTP: what its header says, in the query.
 fn frame_request(id: &str, h: &proto::frame::FrameHeader) -> (String, &'static str) {
-    use proto::frame::ImageEncoding;
+    let (params, content_type) = image_params(h);
     let mut path = format!("/v1/sessions/{id}/images?seq={}", h.seq);
-    let content_type = match h.encoding {
-        ImageEncoding::Jpeg => "image/jpeg",
-        ImageEncoding::Png => "image/png",
-        raw => {
-            path += &format!(
-                "&encoding={}&width={}&height={}",
-                raw.name(),
-                h.width,
-                h.height
-            );
-            if h.stride != 0 {
-                path += &format!("&stride={}", h.stride);
-            }
-            "application/octet-stream"
-        }
-    };
+    for p in params {
+        path += &format!("&{p}");
+    }
     if let Some(stamp) = h.stamp_ns {
         path += &format!("&stamp_ns={stamp}");
     }
