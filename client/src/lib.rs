@@ -19,7 +19,8 @@
 //!     depths: None,
 //!     velocity: None,
 //!     stamp_ns: None,
-//!, depth_priors: None };
+//!     depth_priors: None,
+//! };
 //! let result = client.step("arm1", &m, Duration::from_millis(100)).await?;
 //! println!("move the camera with {:?}", result.twist);
 //! # Ok(()) }
@@ -44,7 +45,8 @@
 //!     depths: None,
 //!     velocity: None,
 //!     stamp_ns: None,
-//!, depth_priors: None };
+//!     depth_priors: None,
+//! };
 //! let result = client.step("cam1", &m, Duration::from_secs(1)).await?;
 //! println!("{:?}: move the camera with {:?}", result.status, result.twist);
 //! # Ok(()) }
