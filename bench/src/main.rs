@@ -399,6 +399,7 @@ async fn ros2_round_trips(client: &Client, samples: usize) -> anyhow::Result<(Pe
         features_topic: None,
         image_topic: None,
         compressed: false,
+        camera_info_topic: None,
     };
     let key = proto::ros2::graph::data_key(
         0,

@@ -1,9 +1,10 @@
-//! The ROS 2 wire: CDR `PolygonStamped`, `TwistStamped`, `Image` and `CompressedImage`,
-//! and rmw_zenoh's attachment.
+//! The ROS 2 wire: CDR `PolygonStamped`, `TwistStamped`, `Image`, `CompressedImage` and
+//! `CameraInfo`, and rmw_zenoh's attachment.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
 use proto::ros2::cdr::TwistStamped;
+use proto::ros2::camera_info::CameraInfo;
 use proto::ros2::image::{CompressedImage, Image};
 use proto::ros2::{Attachment, PolygonStamped};
 
@@ -25,6 +26,17 @@ fuzz_target!(|bytes: &[u8]| {
             .expect("a decoded twist decodes again")
             .encode(&mut again);
         assert_eq!(again, once);
+    }
+    if let Ok(c) = CameraInfo::decode(bytes) {
+        // Doubles may be NaN: the bytes, not the values, must come back the same.
+        let mut once = Vec::new();
+        c.encode(&mut once);
+        let mut again = Vec::new();
+        CameraInfo::decode(&once)
+            .expect("a decoded calibration decodes again")
+            .encode(&mut again);
+        assert_eq!(again, once);
+        let _ = c.camera();
     }
     if let Ok(i) = Image::decode(bytes) {
         let mut once = Vec::new();

@@ -946,6 +946,14 @@ impl<E: DepthEstimator> ServoState<E> {
         self.last_lyapunov = None;
     }
 
+    /// Forgets the image points seen so far, for a camera model that changed under them:
+    /// the next sample starts the filter and the estimators' image points again, and the
+    /// depths learned are kept. The set-point must be set again, in the new model's terms.
+    pub fn forget_points(&mut self) {
+        self.visible.fill(false);
+        self.interrupt();
+    }
+
     /// Back to the initial estimates and no history; the set-point is kept.
     pub fn reset(&mut self) {
         if let Some(e) = &mut self.estimator {

@@ -413,6 +413,11 @@ pub struct Ros2Config {
     /// `image_topic` carries `sensor_msgs/msg/CompressedImage`. Default false.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub compressed: bool,
+    /// Where the camera's calibration comes from, if anywhere: each
+    /// `sensor_msgs/msg/CameraInfo` that differs from the session's `camera` replaces it
+    /// (intrinsics and plumb_bob distortion), the set-point and the estimates kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera_info_topic: Option<String>,
 }
 
 fn root_namespace() -> String {

@@ -3,6 +3,7 @@
 
 use servo_proto::Twist;
 use servo_proto::config::{Ros2Config, Ros2Distro};
+use servo_proto::ros2::camera_info::{CameraInfo, RegionOfInterest};
 use servo_proto::ros2::cdr::{self, TwistStamped};
 use servo_proto::ros2::graph::{self, Endpoint, NodeId, Qos, Reliability};
 use servo_proto::ros2::image::{CompressedImage, Image};
@@ -27,6 +28,7 @@ fn config(distro: Ros2Distro) -> Ros2Config {
         features_topic: Some("/camera/features".into()),
         image_topic: None,
         compressed: false,
+        camera_info_topic: None,
     }
 }
 
@@ -179,6 +181,16 @@ fn data_keys_for_humble_and_for_jazzy_and_later() {
          RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a"
     );
     assert_eq!(
+        graph::data_key(
+            0,
+            Ros2Distro::Jazzy,
+            "/camera/camera_info",
+            graph::CAMERA_INFO
+        ),
+        "0/camera/camera_info/sensor_msgs::msg::dds_::CameraInfo_/\
+         RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275"
+    );
+    assert_eq!(
         graph::data_key(3, Ros2Distro::Humble, "/cam/image", graph::IMAGE),
         "3/cam/image/sensor_msgs::msg::dds_::Image_/TypeHashNotSupported"
     );
@@ -232,6 +244,89 @@ fn an_image_is_header_size_encoding_step_then_its_pixels() {
     let mut out = Vec::new();
     message.encode(&mut out);
     assert_eq!(out, bytes);
+}
+
+/// A 640 x 480 camera's calibration, field by field (doubles little endian, each aligned to
+/// 8 counted from after the encapsulation header): 357 bytes.
+const CAMERA_INFO_CAM: &[&str] = &[
+    // encapsulation
+    "00010000",
+    // stamp 5 s 250 ns
+    "05000000 fa000000",
+    // frame_id "cam"
+    "04000000 63616d00",
+    // height 480, width 640
+    "e0010000 80020000",
+    // distortion_model "plumb_bob"
+    "0a000000 706c756d625f626f6200",
+    // 2 bytes of padding to 4, then d's length: 5 doubles
+    "0000 05000000",
+    // 4 bytes of padding to 8
+    "00000000",
+    // d = -0.25, 0.1, 0.001, -0.002, 0
+    "000000000000d0bf 9a9999999999b93f fca9f1d24d62503f fca9f1d24d6260bf 0000000000000000",
+    // k = [600 0 319.5; 0 601 239.5; 0 0 1]
+    "0000000000c08240 0000000000000000 0000000000f87340 0000000000000000 0000000000c88240
+     0000000000f06d40 0000000000000000 0000000000000000 000000000000f03f",
+    // r = identity
+    "000000000000f03f 0000000000000000 0000000000000000 0000000000000000 000000000000f03f
+     0000000000000000 0000000000000000 0000000000000000 000000000000f03f",
+    // p = [600 0 319.5 0; 0 601 239.5 0; 0 0 1 0]
+    "0000000000c08240 0000000000000000 0000000000f87340 0000000000000000 0000000000000000
+     0000000000c88240 0000000000f06d40 0000000000000000 0000000000000000 0000000000000000
+     000000000000f03f 0000000000000000",
+    // binning_x, binning_y
+    "00000000 00000000",
+    // roi: x_offset, y_offset, height, width, do_rectify
+    "00000000 00000000 00000000 00000000 00",
+];
+
+#[test]
+fn camera_info_is_header_size_model_coefficients_then_the_matrices() {
+    let bytes = hex(&CAMERA_INFO_CAM.join(" "));
+    assert_eq!(bytes.len(), 357);
+    let message = CameraInfo {
+        stamp: Time {
+            sec: 5,
+            nanosec: 250,
+        },
+        frame_id: "cam".into(),
+        height: 480,
+        width: 640,
+        distortion_model: "plumb_bob".into(),
+        d: vec![-0.25, 0.1, 0.001, -0.002, 0.0],
+        k: [600.0, 0.0, 319.5, 0.0, 601.0, 239.5, 0.0, 0.0, 1.0],
+        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: [
+            600.0, 0.0, 319.5, 0.0, 0.0, 601.0, 239.5, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ],
+        binning_x: 0,
+        binning_y: 0,
+        roi: RegionOfInterest::default(),
+    };
+    assert_eq!(CameraInfo::decode(&bytes).unwrap(), message);
+    let mut out = Vec::new();
+    message.encode(&mut out);
+    assert_eq!(out, bytes);
+    for cut in 0..bytes.len() {
+        assert!(CameraInfo::decode(&bytes[..cut]).is_err(), "cut at {cut}");
+    }
+    // A do_rectify that is not a bool, and more coefficients than any model has.
+    let mut bad = bytes.clone();
+    bad[356] = 2;
+    assert!(matches!(
+        CameraInfo::decode(&bad),
+        Err(CdrError::OutOfRange {
+            field: "roi.do_rectify",
+            ..
+        })
+    ));
+    let mut many = bytes.clone();
+    many[44..48].copy_from_slice(&1000u32.to_le_bytes());
+    assert!(matches!(
+        CameraInfo::decode(&many),
+        Err(CdrError::OutOfRange { field: "d", .. })
+    ));
 }
 
 #[test]
@@ -399,5 +494,74 @@ fn time_from_nanoseconds_and_back() {
             sec: -1,
             nanosec: 999_999_999
         }
+    );
+}
+
+#[test]
+fn a_calibration_is_a_camera_when_it_is_a_pinhole_with_plumb_bob_distortion() {
+    use servo_proto::ros2::camera_info::CameraInfoError;
+    let base = CameraInfo::decode(&hex(&CAMERA_INFO_CAM.join(" "))).unwrap();
+    let camera = base.camera().unwrap();
+    assert_eq!(
+        (camera.fx, camera.fy, camera.cx, camera.cy),
+        (600.0, 601.0, 319.5, 239.5)
+    );
+    let d = camera.distortion.unwrap();
+    assert_eq!(
+        (d.k1, d.k2, d.p1, d.p2, d.k3),
+        (-0.25, 0.1, 0.001, -0.002, 0.0)
+    );
+    let with = |f: &dyn Fn(&mut CameraInfo)| {
+        let mut info = base.clone();
+        f(&mut info);
+        info.camera()
+    };
+    // No coefficients: no distortion. Eight rational ones whose last three are 0: plumb_bob.
+    assert_eq!(with(&|i| i.d.clear()).unwrap().distortion, None);
+    let rational = with(&|i| {
+        i.distortion_model = "rational_polynomial".into();
+        i.d.extend([0.0; 3]);
+    });
+    assert_eq!(rational.unwrap(), camera);
+    let refused = [
+        (with(&|i| i.k = [0.0; 9]), CameraInfoError::Uncalibrated),
+        (with(&|i| i.k[1] = 0.5), CameraInfoError::NotPinhole),
+        (with(&|i| i.k[0] = -600.0), CameraInfoError::NotPinhole),
+        (
+            with(&|i| {
+                i.distortion_model = "rational_polynomial".into();
+                i.d.extend([0.1, 0.0, 0.0]);
+            }),
+            CameraInfoError::Model {
+                model: "rational_polynomial".into(),
+                count: 8,
+            },
+        ),
+        (
+            with(&|i| i.distortion_model = "equidistant".into()),
+            CameraInfoError::Model {
+                model: "equidistant".into(),
+                count: 5,
+            },
+        ),
+        (
+            with(&|i| i.binning_x = 2),
+            CameraInfoError::Binning { x: 2, y: 0 },
+        ),
+        (
+            with(&|i| i.roi.x_offset = 10),
+            CameraInfoError::Binning { x: 0, y: 0 },
+        ),
+    ];
+    for (got, want) in refused {
+        assert_eq!(got, Err(want));
+    }
+    // A region of interest that is the whole image is no region.
+    assert!(
+        with(&|i| {
+            i.roi.width = 640;
+            i.roi.height = 480;
+        })
+        .is_ok()
     );
 }

@@ -9,9 +9,13 @@
 //! sender, if it waits, told `superseded`). A session's frames are read one at a time, in
 //! order; different sessions' at once, one per thread. Nothing here takes a lock that a
 //! measurement of points takes: a camera's slow frame never delays a step of points.
+//!
+//! While someone watches a session, its latest frame is also kept, small
+//! (`crate::frame_view`), for the dashboard.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
+use std::time::Instant;
 
 use dashmap::DashMap;
 use proto::compact::Reply;
@@ -23,6 +27,7 @@ use tokio::sync::oneshot;
 
 use crate::engine::Engine;
 use crate::error::ServiceError;
+use crate::frame_view::{FrameViews, View};
 use crate::session::vision::Fate;
 
 /// The most bytes a frame may have (a 4K RGB frame is 25 MB): a bound on what a sender can
@@ -57,6 +62,7 @@ pub struct Frames {
     slots: DashMap<String, Arc<Slot>>,
     queue: Mutex<Option<mpsc::Sender<Arc<Slot>>>>,
     threads: Mutex<Vec<std::thread::JoinHandle<()>>>,
+    views: FrameViews,
 }
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -72,6 +78,7 @@ impl Frames {
             slots: DashMap::new(),
             queue: Mutex::new(Some(queue)),
             threads: Mutex::new(Vec::new()),
+            views: FrameViews::default(),
         });
         let taken = Arc::new(Mutex::new(taken));
         for k in 0..threads.max(1) {
@@ -136,6 +143,11 @@ impl Frames {
         Ok(())
     }
 
+    /// The latest frame of session `id` kept while it was watched.
+    pub fn view(&self, id: &str) -> Option<Arc<View>> {
+        self.views.get(id)
+    }
+
     /// Reads the session's frames until none waits.
     fn drain(&self, slot: &Slot) {
         loop {
@@ -149,6 +161,7 @@ impl Frames {
                 }
                 if self.engine.vision(&slot.id).is_none() {
                     self.slots.remove(&slot.id);
+                    self.views.forget(&slot.id);
                 }
                 return;
             };
@@ -172,6 +185,10 @@ impl Frames {
             e
         };
         let image = decode(h, &frame.image).map_err(refuse)?;
+        let now = Instant::now();
+        if self.views.due(id, now) && self.engine.watched(id) {
+            self.views.keep(id, h.seq, &image, now);
+        }
         let detections = vision.detector.detect(&image);
         let points = vision
             .tags

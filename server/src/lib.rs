@@ -26,6 +26,7 @@ pub mod store;
 
 mod clock;
 mod cluster;
+mod frame_view;
 pub mod frames;
 mod goal_image;
 mod http;

@@ -12,6 +12,7 @@ mod support;
 
 use std::time::{Duration, SystemTime};
 
+use proto::ros2::camera_info::CameraInfo;
 use proto::ros2::cdr::TwistStamped;
 use proto::ros2::graph;
 use proto::ros2::image::{CompressedImage, Image};
@@ -43,6 +44,7 @@ fn ros2(distro: Ros2Distro) -> Ros2Config {
             features_topic: Some("/camera/features".into()),
             image_topic: None,
             compressed: false,
+            camera_info_topic: None,
         },
         Ros2Distro::Humble => Ros2Config {
             domain_id: 5,
@@ -54,6 +56,7 @@ fn ros2(distro: Ros2Distro) -> Ros2Config {
             features_topic: None,
             image_topic: None,
             compressed: false,
+            camera_info_topic: None,
         },
     }
 }
@@ -413,6 +416,7 @@ fn camera_node(node: &str, twist_topic: &str, image_topic: &str, compressed: boo
         features_topic: None,
         image_topic: Some(image_topic.into()),
         compressed,
+        camera_info_topic: None,
     }
 }
 
@@ -678,5 +682,164 @@ async fn a_camera_driver_publishes_images_and_the_session_servoes_on_them() {
     assert_eq!(after.depths, good.depths);
     assert_eq!(after.frames.unwrap().refused, 1);
     client.close().await;
+    running.service.shutdown().await.unwrap();
+}
+
+const CAMERA_INFO_KEY: &str = "0/camera/camera_info/sensor_msgs::msg::dds_::CameraInfo_/\
+    RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275";
+
+/// A `CameraInfo` sample's CDR, as a camera driver publishes it with each frame.
+fn camera_info_sample(k: [f64; 9], model: &str, d: Vec<f64>, binning: u32) -> Vec<u8> {
+    let mut out = Vec::new();
+    CameraInfo {
+        stamp: Time {
+            sec: 20,
+            nanosec: 0,
+        },
+        frame_id: "camera_optical_frame".into(),
+        height: 480,
+        width: 640,
+        distortion_model: model.into(),
+        d,
+        k,
+        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: [0.0; 12],
+        binning_x: binning,
+        binning_y: binning,
+        roi: Default::default(),
+    }
+    .encode(&mut out);
+    out
+}
+
+/// A driver's calibration becomes the session's camera, its set-point, estimates and step
+/// count kept; the same calibration again changes nothing; one that cannot be a camera is
+/// refused, counted, and the session keeps its camera and servoes on.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_camera_drivers_calibration_becomes_the_sessions_camera() {
+    let running = start(|_| {}).await;
+    let http = Client::http(&running.http, None).unwrap();
+    let client = zenoh_client(&running.zenoh).await;
+    let z = client.zenoh_transport().unwrap().session().clone();
+    let mut c = camera::tag_session("calib");
+    let mut node = camera_node(
+        "calib_servo",
+        "/servo_node/delta_twist_cmds",
+        "/camera/image_raw",
+        false,
+    );
+    node.camera_info_topic = Some("/camera/camera_info".into());
+    c.ros2 = Some(node);
+    http.create(&c).await.unwrap();
+    let graph = tokens_once_there_are(&z, 0, 4).await;
+    assert!(
+        graph.iter().any(|t| t.ends_with(
+            "/MS/%/%/calib_servo/%camera%camera_info/sensor_msgs::msg::dds_::CameraInfo_/\
+             RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275/2::,1:,:,:,,"
+        )),
+        "{graph:?}"
+    );
+    let mut results = client.subscribe("calib").await.unwrap();
+    let seen = camera::frame(vec![camera::tag(7, 0.03, 0.2, 0.5)]);
+    let (w, h) = (camera::W as u32, camera::H as u32);
+    let frame = |seq: i64| {
+        let payload = image_sample(
+            Time {
+                sec: 10,
+                nanosec: 0,
+            },
+            "mono8",
+            w,
+            w,
+            h,
+            seen.pixels(),
+        );
+        let z = z.clone();
+        async move {
+            z.put(IMAGE_KEY, payload)
+                .attachment(attachment(seq))
+                .await
+                .unwrap()
+        }
+    };
+    frame(1).await;
+    let first = tokio::time::timeout(STEP_TIMEOUT, results.next())
+        .await
+        .unwrap()
+        .unwrap();
+    assert_ne!(first.status, StepStatus::Rejected, "{:?}", first.error);
+    let before = http.state("calib").await.unwrap();
+
+    let calibration = |k1: f64| {
+        camera_info_sample(
+            [610.0, 0.0, 320.5, 0.0, 612.0, 240.5, 0.0, 0.0, 1.0],
+            "plumb_bob",
+            vec![k1, 0.01, 0.0, 0.0, 0.0],
+            0,
+        )
+    };
+    z.put(CAMERA_INFO_KEY, calibration(-0.1))
+        .attachment(attachment(1))
+        .await
+        .unwrap();
+    let want = proto::Camera {
+        distortion: Some(proto::Distortion {
+            k1: -0.1,
+            k2: 0.01,
+            ..Default::default()
+        }),
+        ..proto::Camera::pinhole(610.0, 612.0, 320.5, 240.5)
+    };
+    let taken = eventually(Duration::from_secs(5), async || {
+        http.state("calib").await.unwrap().config.camera == want
+    })
+    .await;
+    assert!(taken, "the calibration became the session's camera");
+    let after = http.state("calib").await.unwrap();
+    assert_eq!(
+        after.setpoint, before.setpoint,
+        "the set-point, in pixels, is kept"
+    );
+    assert_eq!(after.depths, before.depths, "the estimates are kept");
+    assert_eq!(after.steps, before.steps);
+
+    // The same calibration again, and calibrations that cannot be a camera: refused and
+    // counted, the camera kept.
+    let bad = [
+        calibration(-0.1),
+        camera_info_sample([0.0; 9], "plumb_bob", vec![0.0; 5], 0),
+        camera_info_sample(
+            [610.0, 0.0, 320.5, 0.0, 612.0, 240.5, 0.0, 0.0, 1.0],
+            "equidistant",
+            vec![0.1, 0.0, 0.0, 0.0],
+            0,
+        ),
+        camera_info_sample(
+            [305.0, 0.0, 160.0, 0.0, 306.0, 120.0, 0.0, 0.0, 1.0],
+            "plumb_bob",
+            vec![0.0; 5],
+            2,
+        ),
+        calibration(-0.2)[..100].to_vec(),
+    ];
+    for (n, sample) in bad.into_iter().enumerate() {
+        z.put(CAMERA_INFO_KEY, sample)
+            .attachment(attachment(n as i64 + 2))
+            .await
+            .unwrap();
+        // The first is what the session has: nothing to refuse, nothing counted.
+        if n > 0 {
+            await_metric(&running.http, "servo_ros2_refused_total", n as f64).await;
+        }
+    }
+    assert_eq!(http.state("calib").await.unwrap().config.camera, want);
+    // It servoes on through its new camera.
+    frame(2).await;
+    let next = tokio::time::timeout(STEP_TIMEOUT, results.next())
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(next.seq, Some(2));
+    assert_ne!(next.status, StepStatus::Rejected, "{:?}", next.error);
     running.service.shutdown().await.unwrap();
 }

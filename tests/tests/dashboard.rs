@@ -310,3 +310,131 @@ fn with_a_token_the_dashboard_shows_nothing_until_it_is_given_and_a_viewer_only_
     );
     assert!(!browser.visible("#role"));
 }
+
+/// A GET on loopback: status, headers (lower case) and body.
+fn get(base: &str, path: &str) -> (u16, Vec<(String, String)>, Vec<u8>) {
+    use std::io::{Read, Write};
+    let addr = base.trim_start_matches("http://");
+    let mut stream = std::net::TcpStream::connect(addr).unwrap();
+    stream
+        .set_read_timeout(Some(Duration::from_secs(10)))
+        .unwrap();
+    write!(
+        stream,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut response = Vec::new();
+    stream.read_to_end(&mut response).unwrap();
+    let split = response
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .expect("a response head");
+    let head = String::from_utf8_lossy(&response[..split]).to_string();
+    let mut lines = head.lines();
+    let status = lines.next().unwrap()[9..12].parse().unwrap();
+    let headers = lines
+        .filter_map(|l| l.split_once(':'))
+        .map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_string()))
+        .collect();
+    (status, headers, response[split + 4..].to_vec())
+}
+
+/// A session of tags, its frames sent by the real `sim-robot`: while the page watches, it
+/// draws the camera's latest frame under the points, with where each will be next; the
+/// frame it draws is the service's, small, as PNG.
+#[test]
+fn the_dashboard_draws_the_camera_frame_under_its_points() {
+    let server = server(free_port(), free_port(), None);
+    let dir = temp_dir("dashboard-frame");
+    let args = [
+        "--scenario",
+        "tag",
+        "--zenoh-connect",
+        &server.zenoh,
+        "--session",
+        "tags",
+        "--duration",
+        "15",
+    ];
+    let robot = robot(&args, &dir);
+    let browser = Browser::start(1400, 1300);
+    browser.open(&format!("{}/", server.http));
+    assert!(
+        browser.until(
+            Duration::from_secs(20),
+            "return document.querySelector('tr[data-session=\"tags\"]') !== null"
+        ),
+        "the session appears in the list"
+    );
+    browser.click("tr[data-session=\"tags\"] a");
+    // Two tags: eight corners seen, eight predicted, on a frame of the service's.
+    assert!(
+        browser.until(
+            Duration::from_secs(15),
+            "const c = document.getElementById('plot-image'); \
+             return Number(c.dataset.frameSeq || 0) > 0 && c.dataset.visible === '8' \
+             && c.dataset.predicted === '8'"
+        ),
+        "the frame and the points are drawn: {}",
+        browser.eval(
+            "const c = document.getElementById('plot-image'); return JSON.stringify(c.dataset)"
+        )
+    );
+    // The frame fills the image's rectangle: along the canvas's middle row, most pixels are
+    // the frame's greys, not the page's white.
+    let painted = browser.eval(
+        "const c = document.getElementById('plot-image'); const g = c.getContext('2d'); \
+         const row = g.getImageData(0, Math.floor(c.height / 2), c.width, 1).data; let n = 0; \
+         for (let i = 0; i < row.length; i += 4) { if (row[i + 3] > 0 && row[i] < 240) n++; } \
+         return n / (row.length / 4);",
+    );
+    assert!(
+        painted.as_f64().unwrap() > 0.3,
+        "the frame is drawn: {painted}"
+    );
+    // It moves on: a later frame is drawn a moment later.
+    let seq = |b: &Browser| {
+        b.eval("return Number(document.getElementById('plot-image').dataset.frameSeq)")
+            .as_u64()
+            .unwrap()
+    };
+    let first = seq(&browser);
+    assert!(
+        browser.until(
+            Duration::from_secs(5),
+            &format!(
+                "return Number(document.getElementById('plot-image').dataset.frameSeq) > {first}"
+            )
+        ),
+        "a later frame replaces frame {first}"
+    );
+    browser.screenshot(&screenshots().join("tag-frame.png"));
+
+    // The route the page reads: a PNG a quarter of the frame's size, its seq and size said.
+    let (status, headers, body) = get(&server.http, "/v1/sessions/tags/frame");
+    assert_eq!(status, 200);
+    let header = |name: &str| {
+        headers
+            .iter()
+            .find(|(k, _)| k == name)
+            .map(|(_, v)| v.clone())
+            .unwrap_or_default()
+    };
+    assert_eq!(header("content-type"), "image/png");
+    assert_eq!(
+        (
+            header("x-servo-frame-width"),
+            header("x-servo-frame-height")
+        ),
+        ("640".into(), "480".into())
+    );
+    assert!(header("x-servo-seq").parse::<u64>().is_ok());
+    let decoder = png::Decoder::new(std::io::Cursor::new(body));
+    let info = decoder.read_info().unwrap();
+    assert_eq!((info.info().width, info.info().height), (320, 240));
+    let (status, _, _) = get(&server.http, "/v1/sessions/nobody/frame");
+    assert_eq!(status, 404);
+    let status = robot.wait(Duration::from_secs(60)).expect("the run ends");
+    assert!(status.success(), "sim-robot: {status}");
+}

@@ -190,6 +190,10 @@ impl<'a> Reader<'a> {
         self.aligned::<4>(field).map(u32::from_le_bytes)
     }
 
+    pub(super) fn f64(&mut self, field: &'static str) -> Result<f64, CdrError> {
+        self.aligned::<8>(field).map(f64::from_le_bytes)
+    }
+
     pub(super) fn u8(&mut self, field: &'static str) -> Result<u8, CdrError> {
         Ok(self.take(field, 1)?[0])
     }

@@ -45,6 +45,12 @@ pub const COMPRESSED_IMAGE: MessageType = MessageType {
     rihs01: "RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a",
 };
 
+/// `sensor_msgs/msg/CameraInfo`.
+pub const CAMERA_INFO: MessageType = MessageType {
+    dds_name: "sensor_msgs::msg::dds_::CameraInfo_",
+    rihs01: "RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275",
+};
+
 /// What Humble's rmw_zenoh writes where later ones write a type hash.
 pub const NO_TYPE_HASH: &str = "TypeHashNotSupported";
 
@@ -228,6 +234,7 @@ pub fn check(config: &Ros2Config) -> Result<(), NameError> {
         ("twist_topic", Some(&config.twist_topic)),
         ("features_topic", config.features_topic.as_ref()),
         ("image_topic", config.image_topic.as_ref()),
+        ("camera_info_topic", config.camera_info_topic.as_ref()),
     ];
     for (field, topic) in topics {
         if let Some(topic) = topic
@@ -252,6 +259,13 @@ pub fn check(config: &Ros2Config) -> Result<(), NameError> {
             "image_topic",
             &config.twist_topic,
             "the image topic cannot be the twist topic",
+        ));
+    }
+    if config.camera_info_topic.as_ref() == Some(&config.twist_topic) {
+        return Err(invalid(
+            "camera_info_topic",
+            &config.twist_topic,
+            "the camera info topic cannot be the twist topic",
         ));
     }
     if config.compressed && config.image_topic.is_none() {

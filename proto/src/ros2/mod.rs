@@ -7,12 +7,13 @@
 //! - [`cdr`]: `geometry_msgs/msg/TwistStamped` and `geometry_msgs/msg/PolygonStamped` in CDR,
 //!   little endian;
 //! - [`image`]: `sensor_msgs/msg/Image` and `sensor_msgs/msg/CompressedImage`, as camera
-//!   drivers publish them.
+//!   drivers publish them; [`camera_info`]: `sensor_msgs/msg/CameraInfo`, their calibration.
 //!
 //! The layouts were read from rmw_zenoh_cpp's source (Humble 0.1.2 and later, Jazzy 0.2.4 and
 //! later, Rolling); the tests check them against bytes worked out by hand.
 
 pub mod attachment;
+pub mod camera_info;
 pub mod cdr;
 pub mod graph;
 pub mod image;

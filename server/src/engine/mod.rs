@@ -365,6 +365,11 @@ impl Engine {
         )
     }
 
+    /// Whether anyone watches session `id` (a viewer of its events, a recording).
+    pub fn watched(&self, id: &str) -> bool {
+        self.sessions.get(id).is_some_and(|s| lock(&s).is_watched())
+    }
+
     /// The detector and tags of session `id`, if its points come from camera frames.
     pub fn vision(&self, id: &str) -> Option<Arc<crate::session::vision::TagVision>> {
         let session = self.sessions.get(id)?;
@@ -489,6 +494,18 @@ impl Engine {
         session.set_setpoint(points)?;
         self.persist(&session);
         Ok(())
+    }
+
+    /// Replaces the session's camera model (a ROS 2 `CameraInfo`); whether it changed.
+    pub fn set_camera(&self, id: &str, camera: proto::Camera) -> Result<bool, ServiceError> {
+        let session = self.get(id)?;
+        let mut session = self.live(id, &session)?;
+        let changed = session.set_camera(camera)?;
+        if changed {
+            self.persist(&session);
+            tracing::info!(session = %id, camera = ?camera, "camera model replaced");
+        }
+        Ok(changed)
     }
 
     pub fn reset(&self, id: &str) -> Result<(), ServiceError> {

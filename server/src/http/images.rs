@@ -12,13 +12,15 @@ use axum::Json;
 use axum::body::Bytes;
 use axum::extract::rejection::BytesRejection;
 use axum::extract::{Path, State};
-use axum::http::{HeaderMap, StatusCode, header};
+use axum::http::{HeaderMap, HeaderName, StatusCode, header};
+use axum::response::{IntoResponse, Response};
 use proto::compact::Reply;
 use proto::frame::{FrameHeader, GoalImageQuery, ImageEncoding, ImageQuery};
 use proto::{ErrorCode, SetpointAccepted, StepResult, Twist};
 
 use super::{ApiError, ApiQuery, HttpState};
 use crate::error::ServiceError;
+use crate::frame_view;
 use crate::frames::Frame;
 use crate::goal_image;
 
@@ -210,4 +212,44 @@ pub(super) async fn put_goal_image(
         setpoint: id.to_string(),
         points,
     })
+}
+
+/// The session's latest frame kept while it was watched, small, as PNG: what the
+/// dashboard draws its points on. Its `seq` and the frame's own size in headers.
+#[utoipa::path(get, path = "/v1/sessions/{id}/frame", params(("id" = String, Path)),
+    responses((status = 200, content_type = "image/png", description = "the frame, downscaled; headers x-servo-seq, x-servo-frame-width, x-servo-frame-height"),
+        (status = 404, body = proto::ErrorBody), (status = 422, body = proto::ErrorBody)))]
+pub(super) async fn get_frame(
+    State(s): State<HttpState>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    s.engine.vision_of(&id, "frames")?;
+    let view = s.frames.view(&id).ok_or_else(|| {
+        ApiError::new(
+            ErrorCode::NotFound,
+            format!("no frame of session {id:?} yet: frames are kept while someone watches it"),
+        )
+    })?;
+    let image = view.image.clone();
+    let png = tokio::task::spawn_blocking(move || frame_view::png(&image))
+        .await
+        .map_err(|e| ApiError::from(ServiceError::Storage(format!("frame: {e}"))))?
+        .map_err(|e| ApiError::from(ServiceError::Storage(format!("frame: {e}"))))?;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "image/png".to_string()),
+            (header::CACHE_CONTROL, "no-store".to_string()),
+            (HeaderName::from_static("x-servo-seq"), view.seq.to_string()),
+            (
+                HeaderName::from_static("x-servo-frame-width"),
+                view.frame_width.to_string(),
+            ),
+            (
+                HeaderName::from_static("x-servo-frame-height"),
+                view.frame_height.to_string(),
+            ),
+        ],
+        png,
+    )
+        .into_response())
 }

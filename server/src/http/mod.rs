@@ -214,6 +214,7 @@ where
         put_setpoint,
         post_measurement,
         images::post_image,
+        images::get_frame,
         reset_session,
         get_history,
         events::session_events,
@@ -266,6 +267,7 @@ pub fn router(state: HttpState, body_limit: usize) -> Router {
             "/v1/sessions/{id}/images",
             post(images::post_image).layer(DefaultBodyLimit::max(MAX_FRAME_BYTES)),
         )
+        .route("/v1/sessions/{id}/frame", get(images::get_frame))
         .route("/v1/sessions/{id}/reset", post(reset_session))
         .route("/v1/sessions/{id}/history", get(get_history))
         .route("/v1/sessions/{id}/events", get(events::session_events))

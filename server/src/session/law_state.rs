@@ -86,6 +86,22 @@ impl LawState {
         self.state.reset();
     }
 
+    /// The law of `config`, which differs from this one in its camera only, over the same
+    /// state: estimates, counts and history kept, the set-point converted anew, the image
+    /// points forgotten. Checked whole before anything changes.
+    pub(super) fn set_camera(&mut self, config: &SessionConfig) -> Result<(), LawError> {
+        let (law, mut scratch) = conversion::law_and_state(config)?;
+        if let Some(points) = &config.setpoint {
+            law.set_desired(&mut scratch, points)?;
+        }
+        self.law = law;
+        self.state.forget_points();
+        if let Some(points) = &config.setpoint {
+            self.law.set_desired(&mut self.state, points)?;
+        }
+        Ok(())
+    }
+
     pub(super) fn interrupt(&mut self) {
         self.state.interrupt();
     }

@@ -153,6 +153,28 @@ impl Session {
         Ok(())
     }
 
+    /// A new camera model (a ROS 2 `CameraInfo`): the intrinsics and lens replaced, the
+    /// set-point (in pixels), the estimates, the counts and the history kept, the image
+    /// points seen so far forgotten. `false` when it is the camera the session has.
+    pub fn set_camera(&mut self, camera: proto::Camera) -> Result<bool, ServiceError> {
+        if self.config.camera == camera {
+            return Ok(false);
+        }
+        let mut config = self.config.clone();
+        config.camera = camera;
+        let vision = match (&config.features, &self.vision) {
+            (Some(proto::Features::Apriltag(tags)), Some(v)) => {
+                Some(Arc::new(v.with_camera(tags, &config)?))
+            }
+            _ => None,
+        };
+        self.law.set_camera(&config)?;
+        self.vision = vision;
+        self.config = config;
+        self.copies.configured();
+        Ok(true)
+    }
+
     /// Back to the initial estimates; the set-point is kept.
     pub fn reset(&mut self) {
         self.law.reset();
@@ -174,6 +196,11 @@ impl Session {
             self.mark_stale();
         }
         silent
+    }
+
+    /// Whether anyone may be watching it.
+    pub fn is_watched(&self) -> bool {
+        self.viewers.watched()
     }
 
     /// Its camera frames' detector and tags, when its points come from frames.

@@ -3,6 +3,7 @@
 //! Detection runs outside the session's lock (`crate::frames`); the session only lends it
 //! this.
 
+use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use nalgebra::{Quaternion, Rotation3, UnitQuaternion, Vector3};
@@ -25,7 +26,8 @@ pub struct TagVision {
     distortion: Distortion,
     /// With depth priors from the tags' poses: the least pixel noise their fit assumes.
     priors: Option<f64>,
-    counts: Counts,
+    /// Shared with the vision that replaces this one when the camera changes.
+    counts: Arc<Counts>,
 }
 
 #[derive(Debug, Default)]
@@ -105,7 +107,7 @@ impl TagVision {
                     LawConfig::Adaptive(_) => Some(ObserverLawConfig::default().pixel_noise),
                     _ => None,
                 }),
-            counts: Counts::default(),
+            counts: Arc::default(),
         })
     }
 
@@ -122,6 +124,18 @@ impl TagVision {
                 .map(|d| d.map(|(depth, std)| DepthPrior { depth, std }))
                 .collect(),
         )
+    }
+
+    /// The vision of `config`, a new camera for the same tags, counting on with these counts.
+    pub fn with_camera(
+        &self,
+        features: &AprilTagFeatures,
+        config: &SessionConfig,
+    ) -> Result<Self, ServiceError> {
+        Ok(Self {
+            counts: self.counts.clone(),
+            ..Self::new(features, config)?
+        })
     }
 
     /// The desired points of the tags at `goals` (one per tag), pixels through the lens.

@@ -14,6 +14,10 @@
 //! (which the twist it brings carries). A sample that is not one, or whose pixels are not
 //! mono8, rgb8 or bgr8 (16-bit encodings, Bayer, YUV), is refused as a bad image.
 //!
+//! With a camera info topic, a subscription to `sensor_msgs/msg/CameraInfo` and its token:
+//! a calibration that differs from the session's camera replaces it (`Engine::set_camera`);
+//! one that cannot be a camera is counted and logged, and changes nothing.
+//!
 //! A `PolygonStamped` sample is a measurement: its points' `x, y` in pixels (both NaN for a
 //! point out of view), `z` the depth or 0 when unknown, its seq the sequence number of
 //! rmw_zenoh's attachment (so that a lost sample is a gap) and its stamp the header's. A
@@ -27,6 +31,7 @@ use std::time::SystemTime;
 use dashmap::DashMap;
 use proto::compact::Reply;
 use proto::frame::{FrameHeader, ImageEncoding};
+use proto::ros2::camera_info::CameraInfo;
 use proto::ros2::graph::{self, Endpoint, NodeId, Qos, Reliability};
 use proto::ros2::image::{CompressedImage, Image};
 use proto::ros2::{Attachment, PolygonStamped, Time, cdr};
@@ -100,6 +105,7 @@ struct Node {
     tokens: Vec<LivelinessToken>,
     features: Option<Subscriber<()>>,
     images: Option<Subscriber<()>>,
+    camera_info: Option<Subscriber<()>>,
 }
 
 fn now_nanos() -> i64 {
@@ -196,7 +202,7 @@ impl Ros2Nodes {
         config: Ros2Config,
         engine: &Arc<Engine>,
     ) -> zenoh::Result<Node> {
-        let first = self.next_id.fetch_add(4, Ordering::Relaxed);
+        let first = self.next_id.fetch_add(5, Ordering::Relaxed);
         let who = NodeId {
             zid: &self.zid,
             node: first,
@@ -276,6 +282,29 @@ impl Ros2Nodes {
             }
             None => None,
         };
+        let camera_info = match &config.camera_info_topic {
+            Some(topic) => {
+                tokens.push(graph::endpoint_token(
+                    &config,
+                    who,
+                    first + 4,
+                    Endpoint::Subscription,
+                    topic,
+                    graph::CAMERA_INFO,
+                    FEATURES_QOS,
+                ));
+                let key = graph::data_key(domain, distro, topic, graph::CAMERA_INFO);
+                let (engine, refusals, session) =
+                    (engine.clone(), self.refusals.clone(), id.to_string());
+                let subscriber = self
+                    .session
+                    .declare_subscriber(key)
+                    .callback(move |sample| on_camera_info(&engine, &refusals, &session, &sample))
+                    .await?;
+                Some(subscriber)
+            }
+            None => None,
+        };
         let mut declared = Vec::with_capacity(tokens.len());
         for token in tokens {
             declared.push(self.session.liveliness().declare_token(token).await?);
@@ -288,6 +317,7 @@ impl Ros2Nodes {
             tokens: declared,
             features,
             images,
+            camera_info,
         })
     }
 
@@ -307,7 +337,10 @@ impl Ros2Nodes {
                 tracing::warn!(session = %id, error = %e, "cannot undeclare a ROS 2 token");
             }
         }
-        for subscriber in [node.features, node.images].into_iter().flatten() {
+        for subscriber in [node.features, node.images, node.camera_info]
+            .into_iter()
+            .flatten()
+        {
             let _ = subscriber.undeclare().await;
         }
         let _ = node.publisher.undeclare().await;
@@ -456,4 +489,29 @@ fn on_image(
     };
     engine.refuse_unread(id, seq, error.clone(), Reply::Json);
     refusals.refused(id, &error);
+}
+
+/// Makes a driver's calibration the session's camera when it differs from it. Drivers
+/// publish it with every frame: one that says what the session has changes nothing. One
+/// that cannot be a camera is counted and logged, and the session keeps its camera.
+fn on_camera_info(engine: &Engine, refusals: &Refusals, id: &str, sample: &Sample) {
+    let bytes = sample.payload().to_bytes();
+    let camera = crate::payload::bounded(&bytes)
+        .map_err(|e| e.detail())
+        .and_then(|b| {
+            CameraInfo::decode(b).map_err(|e| {
+                ErrorDetail::new(
+                    ErrorCode::InvalidInput,
+                    format!("not a sensor_msgs/msg/CameraInfo: {e}"),
+                )
+            })
+        })
+        .and_then(|info| {
+            info.camera()
+                .map_err(|e| ErrorDetail::new(ErrorCode::InvalidInput, format!("CameraInfo: {e}")))
+        });
+    let outcome = camera.and_then(|c| engine.set_camera(id, c).map_err(|e| e.detail()));
+    if let Err(error) = outcome {
+        refusals.refused(id, &error);
+    }
 }
