@@ -101,7 +101,7 @@ pub fn replay(recording: &Recording, config: &SessionConfig) -> Result<Replay, L
             Entry::Setpoint(points) => law.set_desired(&mut state, points)?,
             Entry::Reset => state.reset(),
             Entry::Dropped(n) => dropped += n,
-            Entry::Twist(_) | Entry::Other(_) => {}
+            Entry::Twist(_) | Entry::Frame(_) | Entry::Other(_) => {}
         }
     }
     Ok(Replay {

@@ -4,11 +4,12 @@
 use std::collections::HashMap;
 
 use mcap::records::Record;
+use proto::frame::{FrameHeader, ImageEncoding};
 use proto::ros2::cdr::TwistStamped;
 use proto::{Measurement, SessionConfig, Setpoint, StepResult};
 use serde::de::DeserializeOwned;
 
-use crate::layout::{self, Dropped, Estimates, Interruption, Truth};
+use crate::layout::{self, CompressedImage, Dropped, Estimates, Interruption, RawImage, Truth};
 
 /// What a recording holds, in the order it was written.
 #[derive(Debug, Clone, PartialEq)]
@@ -73,6 +74,9 @@ pub enum Entry {
     Reset,
     Dropped(u64),
     Truth(Truth),
+    /// A camera frame: its header (`seq` 0: the measurement that follows it is its step's)
+    /// and its bytes.
+    Frame(Box<(FrameHeader, Vec<u8>)>),
     /// A message on a channel this version does not know.
     Other(String),
 }
@@ -277,9 +281,37 @@ fn decode(topic: &str, data: &[u8]) -> Result<Decoded, String> {
         layout::RESET => Entry::Reset,
         layout::DROPPED => Entry::Dropped(json::<Dropped>(data)?.events),
         layout::TRUTH => Entry::Truth(json(data)?),
+        layout::IMAGE => {
+            let m: CompressedImage = json(data)?;
+            let encoding = ImageEncoding::from_name(&m.format)
+                .filter(|e| !e.is_raw())
+                .ok_or_else(|| format!("an image in format {:?}", m.format))?;
+            Entry::Frame(Box::new((
+                FrameHeader::file(0, encoding),
+                base64_of(&m.data)?,
+            )))
+        }
+        layout::IMAGE_RAW => {
+            let m: RawImage = json(data)?;
+            let encoding = ImageEncoding::from_name(&m.encoding)
+                .filter(|e| e.is_raw())
+                .ok_or_else(|| format!("raw pixels in encoding {:?}", m.encoding))?;
+            let header = FrameHeader {
+                stride: m.step,
+                ..FrameHeader::raw(0, encoding, m.width, m.height)
+            };
+            Entry::Frame(Box::new((header, base64_of(&m.data)?)))
+        }
         other => Entry::Other(other.to_string()),
     };
     Ok(Decoded::Entry(Box::new(entry)))
+}
+
+fn base64_of(text: &str) -> Result<Vec<u8>, String> {
+    use base64::Engine as _;
+    base64::engine::general_purpose::STANDARD
+        .decode(text)
+        .map_err(|e| format!("an image's data: {e}"))
 }
 
 #[cfg(test)]

@@ -9,7 +9,13 @@ use proto::ros2::cdr;
 use proto::{Measurement, SessionConfig, Setpoint, StepEvent, StepResult};
 use serde::Serialize;
 
-use crate::layout::{self, Dropped, Estimates, Interruption, Reset, Truth};
+use base64::Engine as _;
+use proto::frame::{FrameHeader, ImageEncoding};
+
+use crate::layout::{
+    self, Color, CompressedImage, Dropped, Estimates, FoxgloveTime, ImageAnnotations, Interruption,
+    Point2, PointsAnnotation, RawImage, Reset, Truth,
+};
 use crate::schema::json_schema;
 
 /// Why a recording could not be written.
@@ -47,6 +53,10 @@ struct Channels {
     reset: u16,
     dropped: u16,
     truth: Option<u16>,
+    /// Made with the first frame of each kind.
+    image: Option<u16>,
+    image_raw: Option<u16>,
+    annotations: Option<u16>,
 }
 
 /// A recording being written: the configuration first, then what happens, in order.
@@ -55,6 +65,8 @@ pub struct Writer<W: Write + Seek> {
     channels: Channels,
     sequence: u32,
     frame_id: String,
+    /// The set-point now, for the frames' annotations.
+    desired: Vec<[f64; 2]>,
     /// Reused for every message, so that a step costs no allocation once warm.
     buf: Vec<u8>,
 }
@@ -101,6 +113,9 @@ impl<W: Write + Seek> Writer<W> {
             reset: json_channel::<Reset, W>(&mut mcap, layout::RESET)?,
             dropped: json_channel::<Dropped, W>(&mut mcap, layout::DROPPED)?,
             truth: None,
+            image: None,
+            image_raw: None,
+            annotations: None,
         };
         let frame_id = config
             .ros2
@@ -112,6 +127,7 @@ impl<W: Write + Seek> Writer<W> {
             channels,
             sequence: 0,
             frame_id,
+            desired: config.setpoint.clone().unwrap_or_default(),
             buf: Vec::with_capacity(1024),
         };
         writer.json(channels.config, log_time, config)?;
@@ -204,6 +220,7 @@ impl<W: Write + Seek> Writer<W> {
     }
 
     pub fn setpoint(&mut self, log_time: u64, points: &[[f64; 2]]) -> Result<(), WriteError> {
+        self.desired = points.to_vec();
         let message = Setpoint::points(points.to_vec());
         self.json(self.channels.setpoint, log_time, &message)
     }
@@ -215,6 +232,119 @@ impl<W: Write + Seek> Writer<W> {
     /// The recording lost `events` events here.
     pub fn dropped(&mut self, log_time: u64, events: u64) -> Result<(), WriteError> {
         self.json(self.channels.dropped, log_time, &Dropped { events })
+    }
+
+    /// The camera frame a step was made from, before the step: a `foxglove.CompressedImage`
+    /// (JPEG, PNG) or `foxglove.RawImage`, and the points found in it (`points`, the
+    /// measurement's) and the set-point as `foxglove.ImageAnnotations`, so that Foxglove
+    /// draws them on the frame.
+    pub fn frame(
+        &mut self,
+        log_time: u64,
+        header: &FrameHeader,
+        image: &[u8],
+        points: &[Option<[f64; 2]>],
+    ) -> Result<(), WriteError> {
+        let timestamp =
+            FoxgloveTime::from_nanos(header.stamp_ns.map_or(log_time, |s| s.max(0) as u64));
+        let data = base64::engine::general_purpose::STANDARD.encode(image);
+        let frame_id = self.frame_id.clone();
+        if header.encoding.is_raw() {
+            let channel = self.foxglove_channel(1, layout::IMAGE_RAW)?;
+            let bytes_per_pixel = if header.encoding == ImageEncoding::Mono8 {
+                1
+            } else {
+                3
+            };
+            let message = RawImage {
+                timestamp,
+                frame_id,
+                width: header.width,
+                height: header.height,
+                encoding: header.encoding.name().into(),
+                step: if header.stride == 0 {
+                    header.width * bytes_per_pixel
+                } else {
+                    header.stride
+                },
+                data,
+            };
+            self.json(channel, log_time, &message)?;
+        } else {
+            let channel = self.foxglove_channel(0, layout::IMAGE)?;
+            let message = CompressedImage {
+                timestamp,
+                frame_id,
+                data,
+                format: header.encoding.name().into(),
+            };
+            self.json(channel, log_time, &message)?;
+        }
+        // Foxglove's image coordinates start at the corner of the first pixel, ours at its
+        // centre.
+        let corner = |p: &[f64; 2]| Point2 {
+            x: p[0] + 0.5,
+            y: p[1] + 0.5,
+        };
+        let points_of = |points: Vec<Point2>, color: Color| PointsAnnotation {
+            timestamp,
+            kind: 1,
+            points,
+            outline_color: color,
+            outline_colors: Vec::new(),
+            fill_color: color,
+            thickness: 6.0,
+        };
+        let found = points.iter().flatten().map(corner).collect();
+        let desired = self.desired.iter().map(corner).collect();
+        let message = ImageAnnotations {
+            circles: Vec::new(),
+            points: vec![
+                points_of(
+                    found,
+                    Color {
+                        r: 0.1,
+                        g: 0.8,
+                        b: 0.2,
+                        a: 1.0,
+                    },
+                ),
+                points_of(
+                    desired,
+                    Color {
+                        r: 0.9,
+                        g: 0.1,
+                        b: 0.1,
+                        a: 1.0,
+                    },
+                ),
+            ],
+            texts: Vec::new(),
+        };
+        let channel = self.foxglove_channel(2, layout::ANNOTATIONS)?;
+        self.json(channel, log_time, &message)
+    }
+
+    /// The channel of Foxglove schema `k` ([`layout::FOXGLOVE_SCHEMAS`]) on `topic`, made
+    /// the first time.
+    fn foxglove_channel(&mut self, k: usize, topic: &str) -> Result<u16, WriteError> {
+        let slot = match k {
+            0 => &mut self.channels.image,
+            1 => &mut self.channels.image_raw,
+            _ => &mut self.channels.annotations,
+        };
+        if let Some(c) = *slot {
+            return Ok(c);
+        }
+        let (name, schema) = layout::FOXGLOVE_SCHEMAS[k];
+        let schema = self
+            .mcap
+            .add_schema(name, "jsonschema", schema.as_bytes())?;
+        let channel = self
+            .mcap
+            .add_channel(schema, topic, "json", &BTreeMap::new())?;
+        *slot = Some(channel);
+        Ok(channel)
     }
 
     /// What a simulated robot knew at a step.

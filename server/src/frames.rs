@@ -35,7 +35,8 @@ use crate::session::vision::Fate;
 pub const MAX_FRAME_BYTES: usize = 32 << 20;
 
 /// A frame as a door received it: its header, and the image's bytes, shared with the
-/// door's buffer rather than copied out of it.
+/// door's buffer rather than copied out of it (and with a recording, which writes it).
+#[derive(Debug, Clone, PartialEq)]
 pub struct Frame {
     pub header: FrameHeader,
     pub image: bytes::Bytes,
@@ -204,7 +205,7 @@ impl Frames {
         };
         // Counted, stepped or refused, by the session.
         self.engine
-            .step_frame(id, &m, detections.iter().map(wire).collect())
+            .step_frame(id, &m, detections.iter().map(wire).collect(), frame)
     }
 }
 

@@ -17,7 +17,8 @@ use std::sync::{Arc, OnceLock};
 use proto::StepResult;
 use proto::compact::Reply;
 
-use crate::viewers::{SessionEvent, Viewers};
+use crate::frames::Frame;
+use crate::viewers::{SessionEvent, Stepped, Viewers};
 
 /// What one measurement came to, as it leaves the engine.
 #[derive(Debug, Clone, Copy)]
@@ -62,16 +63,20 @@ impl Outbox {
     }
 
     /// A measurement's outcome, read and stepped or refused by its session: into the
-    /// session's ring when someone watches (`event` is built only then), then to the
-    /// follower.
+    /// session's ring when someone watches (`event` is built only then, and the `frame` it
+    /// was made from goes with it, shared), then to the follower.
     pub fn post(
         &self,
         viewers: &mut Viewers,
         event: impl FnOnce() -> proto::StepEvent,
+        frame: Option<&Frame>,
         outcome: &Outcome<'_>,
     ) {
         if viewers.watched() {
-            viewers.send(SessionEvent::Step(Box::new(event())));
+            viewers.send(SessionEvent::Step(Box::new(Stepped {
+                event: event(),
+                frame: frame.cloned(),
+            })));
         }
         self.post_unread(outcome);
     }

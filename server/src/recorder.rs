@@ -287,7 +287,18 @@ impl<W: Write + Seek> Job<W> {
         while let Some(next) = self.events.try_next_exact() {
             match next {
                 Next::Event(published) => match &published.event {
-                    SessionEvent::Step(step) => self.writer.step(step)?,
+                    SessionEvent::Step(step) => {
+                        if let Some(frame) = &step.frame {
+                            let e = &step.event;
+                            self.writer.frame(
+                                e.received_ns,
+                                &frame.header,
+                                &frame.image,
+                                &e.measurement.points,
+                            )?;
+                        }
+                        self.writer.step(&step.event)?
+                    }
                     SessionEvent::Setpoint(points) => {
                         self.writer.setpoint(published.at_ns, points)?
                     }

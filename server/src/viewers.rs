@@ -19,7 +19,7 @@ pub const RING: usize = 64;
 #[derive(Debug, Clone, PartialEq)]
 pub enum SessionEvent {
     /// A measurement was stepped.
-    Step(Box<proto::StepEvent>),
+    Step(Box<Stepped>),
     /// New desired points.
     Setpoint(Vec<[f64; 2]>),
     /// The estimates went back to their initial values.
@@ -28,6 +28,14 @@ pub enum SessionEvent {
     Configured,
     /// The session is gone; nothing follows.
     Deleted,
+}
+
+/// A step, and the camera frame it was made from (for a recording; a live stream sends the
+/// step alone).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Stepped {
+    pub event: proto::StepEvent,
+    pub frame: Option<crate::frames::Frame>,
 }
 
 /// An event as the viewers share it.

@@ -290,3 +290,157 @@ async fn a_service_that_stops_finishes_its_recordings() {
     assert_eq!(recording.results().count(), 15);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A recorded session of tags: each frame is in the file before its measurement, as
+/// Foxglove reads images (`foxglove.CompressedImage`, `foxglove.RawImage`) with the found
+/// points and the set-point as `foxglove.ImageAnnotations`; the frames read back as sent,
+/// and the recording replays bit for bit.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_recorded_session_of_tags_carries_its_frames_and_their_points() {
+    use base64::Engine as _;
+    use proto::frame::{FrameHeader, ImageEncoding};
+    use support::camera;
+
+    let dir = temp_dir("recording-frames");
+    let running = start(|s| s.store.recordings = Some(dir.clone())).await;
+    let http = servo_client::Client::http(&running.http, None).unwrap();
+    let mut c = camera::tag_session("tags");
+    c.record = true;
+    http.create(&c).await.unwrap();
+    let placed = |k: u64| camera::tag(7, 0.03 - 0.002 * k as f64, 0.2, 0.5);
+    let mut sent = Vec::new();
+    for seq in 1..=4u64 {
+        let image = camera::frame(vec![placed(seq)]);
+        let (header, bytes) = if seq % 2 == 0 {
+            let h = FrameHeader::raw(
+                seq,
+                ImageEncoding::Mono8,
+                camera::W as u32,
+                camera::H as u32,
+            );
+            (h, image.pixels().to_vec())
+        } else {
+            (
+                FrameHeader::file(seq, ImageEncoding::Png),
+                camera::png(&image),
+            )
+        };
+        let r = http
+            .step_frame("tags", &header, &bytes, STEP_TIMEOUT)
+            .await
+            .unwrap();
+        sent.push((bytes, r));
+    }
+    let written = eventually(Duration::from_secs(5), async || {
+        let r = http.state("tags").await.unwrap().recording.unwrap();
+        // config, then per step: frame, annotations, measurement, result, twist.
+        r.messages == 1 + 5 * 4
+    })
+    .await;
+    assert!(written, "{:?}", http.state("tags").await.unwrap().recording);
+    http.delete("tags").await.unwrap();
+    let file = only_file(&dir);
+    let mut bytes = Vec::new();
+    let complete = eventually(Duration::from_secs(5), async || {
+        bytes = std::fs::read(&file).unwrap();
+        servo_record::read(&bytes).is_ok()
+    })
+    .await;
+    assert!(complete);
+
+    // Through the mcap crate: the images and annotations on their channels, with Foxglove's
+    // schema names, in order before each measurement.
+    let mut order = Vec::new();
+    let mut images = Vec::new();
+    let mut annotations = Vec::new();
+    for message in mcap::MessageStream::new(&bytes).unwrap() {
+        let message = message.unwrap();
+        let topic = message.channel.topic.clone();
+        let schema = message.channel.schema.as_ref().unwrap().name.clone();
+        let json: serde_json::Value = match message.channel.message_encoding.as_str() {
+            "json" => serde_json::from_slice(&message.data).unwrap(),
+            _ => serde_json::Value::Null,
+        };
+        match topic.as_str() {
+            layout::IMAGE => assert_eq!(schema, "foxglove.CompressedImage"),
+            layout::IMAGE_RAW => assert_eq!(schema, "foxglove.RawImage"),
+            layout::ANNOTATIONS => assert_eq!(schema, "foxglove.ImageAnnotations"),
+            _ => {}
+        }
+        if topic == layout::IMAGE || topic == layout::IMAGE_RAW {
+            images.push(json.clone());
+        }
+        if topic == layout::ANNOTATIONS {
+            annotations.push(json);
+        }
+        order.push(topic);
+    }
+    let steps: Vec<&[String]> = order[1..].chunks(5).collect();
+    for (k, step) in steps.iter().enumerate() {
+        let image = if k % 2 == 0 {
+            layout::IMAGE
+        } else {
+            layout::IMAGE_RAW
+        };
+        assert_eq!(
+            step,
+            &[
+                image,
+                layout::ANNOTATIONS,
+                layout::MEASUREMENT,
+                layout::RESULT,
+                layout::TWIST
+            ],
+            "step {k}"
+        );
+    }
+    for (k, ((sent_bytes, result), (image, notes))) in
+        sent.iter().zip(images.iter().zip(&annotations)).enumerate()
+    {
+        let data = base64::engine::general_purpose::STANDARD
+            .decode(image["data"].as_str().unwrap())
+            .unwrap();
+        assert_eq!(&data, sent_bytes, "frame {k}");
+        if k % 2 == 0 {
+            assert_eq!(image["format"], "png");
+        } else {
+            assert_eq!(
+                (
+                    image["encoding"].as_str(),
+                    image["width"].as_u64(),
+                    image["step"].as_u64()
+                ),
+                (Some("mono8"), Some(640), Some(640))
+            );
+        }
+        // Found points (green) half a pixel from ours, Foxglove's origin being the corner.
+        let found = &notes["points"][0]["points"];
+        let corners = &result.detections.as_ref().unwrap()[0].corners;
+        for (p, c) in found.as_array().unwrap().iter().zip(corners) {
+            assert_eq!(p["x"].as_f64().unwrap(), c[0] + 0.5);
+            assert_eq!(p["y"].as_f64().unwrap(), c[1] + 0.5);
+        }
+        assert_eq!(
+            notes["points"][1]["points"].as_array().unwrap().len(),
+            4,
+            "the set-point"
+        );
+    }
+
+    // Our reader gives each frame back, then its measurement; the replay is bit for bit.
+    let recording = servo_record::read(&bytes).unwrap();
+    let frames: Vec<&(FrameHeader, Vec<u8>)> = recording
+        .entries
+        .iter()
+        .filter_map(|l| match &l.entry {
+            Entry::Frame(f) => Some(&**f),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(frames.len(), 4);
+    assert_eq!(frames[1].0.encoding, ImageEncoding::Mono8);
+    assert_eq!(frames[0].1, sent[0].0);
+    let replayed = replay::replay(&recording, &recording.config).unwrap();
+    assert_eq!(replayed.steps.len(), 4);
+    assert!(replayed.steps.iter().all(|s| s.same_twist()));
+}

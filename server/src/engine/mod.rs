@@ -353,6 +353,7 @@ impl Engine {
         id: &str,
         m: &proto::Measurement,
         detections: Vec<proto::TagDetection>,
+        frame: &crate::frames::Frame,
     ) -> Result<StepResult, ServiceError> {
         let session = self.get(id).inspect_err(|_| self.metrics.count_error())?;
         self.run_step(
@@ -361,7 +362,7 @@ impl Engine {
             m,
             Reply::Json,
             Instant::now(),
-            Some(detections),
+            Some((detections, frame)),
         )
     }
 
@@ -418,11 +419,11 @@ impl Engine {
         m: &proto::Measurement,
         reply: Reply,
         now: Instant,
-        detections: Option<Vec<proto::TagDetection>>,
+        seen: Option<(Vec<proto::TagDetection>, &crate::frames::Frame)>,
     ) -> Result<StepResult, ServiceError> {
         let started = Instant::now();
         let result = match self.live(id, session) {
-            Ok(mut session) => session.step(m, now, reply, &self.outbox, detections),
+            Ok(mut session) => session.step(m, now, reply, &self.outbox, seen),
             Err(e) => Err(e),
         };
         match &result {

@@ -74,7 +74,7 @@ fn name_of(event: &SessionEvent) -> &'static str {
 fn shared_data(event: &SessionEvent, id: &str) -> String {
     let id = id.to_string();
     match event {
-        SessionEvent::Step(step) => json(step),
+        SessionEvent::Step(step) => json(&step.event),
         SessionEvent::Setpoint(points) => json(&proto::Setpoint::points(points.clone())),
         SessionEvent::Reset => json(&proto::Reset { reset: id }),
         SessionEvent::Configured | SessionEvent::Deleted => json(&proto::Deleted { deleted: id }),

@@ -24,6 +24,7 @@ use proto::{HistoryEntry, SessionConfig, SessionInfo, SessionSummary, StepResult
 
 use crate::clock::unix_ns;
 use crate::error::ServiceError;
+use crate::frames::Frame;
 use crate::outbox::{Outbox, Outcome};
 use crate::recorder::{Prepared, Recording};
 use crate::store::PersistedSession;
@@ -101,8 +102,12 @@ impl Session {
         now: Instant,
         reply: Reply,
         outbox: &Outbox,
-        detections: Option<Vec<proto::TagDetection>>,
+        seen: Option<(Vec<proto::TagDetection>, &Frame)>,
     ) -> Result<StepResult, ServiceError> {
+        let (detections, frame) = match seen {
+            Some((d, f)) => (Some(d), Some(f)),
+            None => (None, None),
+        };
         let interrupted = self.activity.interrupted(now, self.config.watchdog);
         let (mut result, refused) = match self.law.step(&self.id, m, interrupted) {
             Ok((result, estimates)) => {
@@ -131,6 +136,7 @@ impl Session {
                 measurement: m.clone(),
                 result: result.clone(),
             },
+            frame,
             &Outcome {
                 session: &self.id,
                 result: &result,
