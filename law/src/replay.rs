@@ -6,7 +6,8 @@
 //!
 //! Pure: no I/O, no clock. Reading the file is `servo_record`'s.
 
-use proto::{SessionConfig, StepResult};
+use proto::frame::FrameHeader;
+use proto::{Measurement, SessionConfig, StepResult};
 use servo_record::{Entry, Recording};
 
 use crate::error::{ConfigError, LawError};
@@ -51,8 +52,24 @@ pub struct Replay {
     pub dropped: u64,
 }
 
+/// Finds a recorded frame's points again: from the frame's header (its `seq`, stamp,
+/// velocity and depths those of the measurement that was made of it) and bytes, the
+/// measurement to step instead of the recorded one, or why there is none.
+pub type Redetect<'a> = dyn FnMut(&FrameHeader, &[u8]) -> Result<Measurement, String> + 'a;
+
 /// Runs `recording` through the law of `config` (the recorded one, or one with overrides).
 pub fn replay(recording: &Recording, config: &SessionConfig) -> Result<Replay, LawError> {
+    replay_with(recording, config, None)
+}
+
+/// [`replay`], each measurement that was made of a recorded frame made again by
+/// `redetect` (a detector, perhaps configured otherwise); a frame it cannot read is a
+/// refused step, as it was for the service.
+pub fn replay_with(
+    recording: &Recording,
+    config: &SessionConfig,
+    mut redetect: Option<&mut Redetect<'_>>,
+) -> Result<Replay, LawError> {
     let (law, mut state) = proto_conversion::law_and_state(config)?;
     if let Some(points) = &config.setpoint {
         law.set_desired(&mut state, points)?;
@@ -60,8 +77,10 @@ pub fn replay(recording: &Recording, config: &SessionConfig) -> Result<Replay, L
     let id = config.id.clone().unwrap_or_default();
     let mut steps: Vec<ReplayedStep> = Vec::new();
     let (mut interrupted, mut joined_after, mut dropped) = (false, 0, 0);
+    let mut frame: Option<&(FrameHeader, Vec<u8>)> = None;
     for logged in &recording.entries {
         match &logged.entry {
+            Entry::Frame(f) => frame = Some(&**f),
             Entry::Estimates {
                 inverse_depths,
                 steps: before,
@@ -73,9 +92,32 @@ pub fn replay(recording: &Recording, config: &SessionConfig) -> Result<Replay, L
             }
             Entry::Interruption(_) => interrupted = true,
             Entry::Measurement(m) => {
-                let replayed = match proto_conversion::step(&law, &mut state, m, interrupted) {
+                let made = match (frame.take(), redetect.as_mut()) {
+                    (Some((header, image)), Some(redetect)) => {
+                        let header = FrameHeader {
+                            seq: m.seq,
+                            stamp_ns: m.stamp_ns,
+                            velocity: m.velocity,
+                            depths: m.depths.clone(),
+                            ..header.clone()
+                        };
+                        Some(redetect(&header, image))
+                    }
+                    _ => None,
+                };
+                let stepped = match &made {
+                    None => proto_conversion::step(&law, &mut state, m, interrupted)
+                        .map_err(|e| e.detail()),
+                    Some(Ok(again)) => proto_conversion::step(&law, &mut state, again, interrupted)
+                        .map_err(|e| e.detail()),
+                    Some(Err(why)) => Err(proto::ErrorDetail::new(
+                        proto::ErrorCode::BadImage,
+                        why.clone(),
+                    )),
+                };
+                let replayed = match stepped {
                     Ok(out) => proto_conversion::result_of(&id, &out, &state),
-                    Err(e) => StepResult::rejected(id.clone(), Some(m.seq), e.detail()),
+                    Err(detail) => StepResult::rejected(id.clone(), Some(m.seq), detail),
                 };
                 interrupted = false;
                 steps.push(ReplayedStep {
@@ -101,7 +143,7 @@ pub fn replay(recording: &Recording, config: &SessionConfig) -> Result<Replay, L
             Entry::Setpoint(points) => law.set_desired(&mut state, points)?,
             Entry::Reset => state.reset(),
             Entry::Dropped(n) => dropped += n,
-            Entry::Twist(_) | Entry::Frame(_) | Entry::Other(_) => {}
+            Entry::Twist(_) | Entry::Other(_) => {}
         }
     }
     Ok(Replay {

@@ -19,10 +19,9 @@ use std::time::Instant;
 
 use dashmap::DashMap;
 use proto::compact::Reply;
-use proto::frame::{FrameHeader, ImageEncoding};
-use proto::{Measurement, StepResult, TagDetection};
-use servo_vision::codec::{self, Encoding};
-use servo_vision::{Detection, PixelFormat};
+use proto::frame::FrameHeader;
+use proto::{StepResult, TagDetection};
+use servo_vision::Detection;
 use tokio::sync::oneshot;
 
 use crate::engine::Engine;
@@ -190,19 +189,11 @@ impl Frames {
         if self.views.due(id, now) && self.engine.watched(id) {
             self.views.keep(id, h.seq, &image, now);
         }
-        let detections = vision.detector.detect(&image);
-        let points = vision
-            .tags
-            .measure(&detections)
+        let seen = vision
+            .vision
+            .measure_image(h, &image)
             .map_err(|e| refuse(ServiceError::InvalidPayload(e.to_string())))?;
-        let m = Measurement {
-            seq: h.seq,
-            points,
-            depths: h.depths.clone(),
-            velocity: h.velocity,
-            stamp_ns: h.stamp_ns,
-            depth_priors: vision.depth_priors(&detections),
-        };
+        let (m, detections) = (seen.measurement, seen.detections);
         // Counted, stepped or refused, by the session.
         self.engine
             .step_frame(id, &m, detections.iter().map(wire).collect(), frame)
@@ -214,21 +205,7 @@ pub(crate) fn decode(
     h: &FrameHeader,
     bytes: &[u8],
 ) -> Result<servo_vision::GrayImage, ServiceError> {
-    let encoding = match h.encoding {
-        ImageEncoding::Mono8 => Encoding::Raw(PixelFormat::Mono8),
-        ImageEncoding::Rgb8 => Encoding::Raw(PixelFormat::Rgb8),
-        ImageEncoding::Bgr8 => Encoding::Raw(PixelFormat::Bgr8),
-        ImageEncoding::Jpeg => Encoding::Jpeg,
-        ImageEncoding::Png => Encoding::Png,
-    };
-    codec::decode(
-        encoding,
-        h.width as usize,
-        h.height as usize,
-        h.stride as usize,
-        bytes,
-    )
-    .map_err(|e| ServiceError::BadImage(e.to_string()))
+    servo_vision::session::decode(h, bytes).map_err(|e| ServiceError::BadImage(e.to_string()))
 }
 
 fn wire(d: &Detection) -> TagDetection {

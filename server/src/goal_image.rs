@@ -18,7 +18,7 @@ use crate::payload;
 pub fn teach(engine: &Engine, id: &str, frame: &Frame) -> Result<Vec<[f64; 2]>, ServiceError> {
     let vision = engine.vision_of(id, "goal images")?;
     let image = frames::decode(&frame.header, &frame.image)?;
-    let points = vision.taught_points(&vision.detector.detect(&image))?;
+    let points = vision.taught_points(&vision.vision.detector.detect(&image))?;
     engine.set_setpoint_points(id, &points)?;
     Ok(points)
 }

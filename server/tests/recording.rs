@@ -443,4 +443,44 @@ async fn a_recorded_session_of_tags_carries_its_frames_and_their_points() {
     let replayed = replay::replay(&recording, &recording.config).unwrap();
     assert_eq!(replayed.steps.len(), 4);
     assert!(replayed.steps.iter().all(|s| s.same_twist()));
+
+    // The points found again in the recorded frames by the same detector: the same twists,
+    // to the bit; by a detector configured otherwise (edges only), other twists.
+    let redetected = |config: &proto::SessionConfig| {
+        let Some(proto::Features::Apriltag(features)) = &config.features else {
+            panic!("a session of tags")
+        };
+        let vision = servo_vision::session::SessionVision::new(features, config).unwrap();
+        let mut measure = |h: &FrameHeader, image: &[u8]| {
+            vision
+                .measure(h, image)
+                .map(|seen| seen.measurement)
+                .map_err(|e| e.to_string())
+        };
+        replay::replay_with(&recording, config, Some(&mut measure)).unwrap()
+    };
+    let again = redetected(&recording.config);
+    assert_eq!(again.steps.len(), 4);
+    assert!(
+        again.steps.iter().all(|s| s.same_twist()),
+        "{:?}",
+        again.steps
+    );
+    let edges = replay::with_overrides(
+        &recording.config,
+        None,
+        &["features.fit_pattern=false".into()],
+    )
+    .unwrap();
+    let other = redetected(&edges);
+    assert!(
+        other
+            .steps
+            .iter()
+            .all(|s| s.replayed.status != proto::StepStatus::Rejected)
+    );
+    assert!(
+        !other.steps.iter().all(|s| s.same_twist()),
+        "another detector, other points"
+    );
 }

@@ -426,3 +426,79 @@ async fn servo_record_then_replay_gives_back_the_twists_and_survives_a_cut_file(
     service.shutdown().await.unwrap();
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `servo replay --redetect` finds the points again in a recording's frames: with the
+/// recorded detector the twists come back to the bit; with another (`--set
+/// features.fit_pattern=false`) they are that detector's.
+#[tokio::test(flavor = "multi_thread")]
+async fn servo_replay_redetect_finds_the_points_again_in_the_recorded_frames() {
+    let dir = std::env::temp_dir().join(format!("servo-cli-redetect-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let (hp, zp) = (free_port(), free_port());
+    let mut settings = Settings::loopback(hp, zp);
+    settings.store.recordings = Some(dir.join("rec"));
+    let service = Service::start(&settings).await.unwrap();
+    let http = format!("http://127.0.0.1:{hp}");
+    let client = servo_client::Client::http(&http, None).unwrap();
+    let (_, goal) = goal_png(7, 0.45);
+    let config: proto::SessionConfig = serde_json::from_value(serde_json::json!({
+        "id": "tags",
+        "record": true,
+        "camera": {"fx": 600.0, "fy": 600.0, "cx": 319.5, "cy": 239.5},
+        "features": {"kind": "apriltag", "tags": [{"id": 7, "size": 0.1}]},
+        "setpoint": goal,
+    }))
+    .unwrap();
+    client.create(&config).await.unwrap();
+    for seq in 1..=5u64 {
+        let (png, _) = goal_png(7, 0.5 - 0.01 * seq as f64);
+        let header = proto::frame::FrameHeader::file(seq, proto::frame::ImageEncoding::Png);
+        client
+            .step_frame("tags", &header, &png, Duration::from_secs(5))
+            .await
+            .unwrap();
+    }
+    let written = servo_testkit::eventually(Duration::from_secs(5), async || {
+        let r = client.state("tags").await.unwrap().recording.unwrap();
+        r.messages == 1 + 5 * 5
+    })
+    .await;
+    assert!(written);
+    client.delete("tags").await.unwrap();
+    let file = std::fs::read_dir(dir.join("rec"))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let finished = servo_testkit::eventually(Duration::from_secs(5), async || {
+        servo_record::read(&std::fs::read(&file).unwrap()).is_ok()
+    })
+    .await;
+    assert!(finished);
+    let replay = |extra: &[&str]| {
+        let mut args = vec![
+            "--json".to_string(),
+            "replay".into(),
+            file.display().to_string(),
+        ];
+        args.extend(extra.iter().map(|s| s.to_string()));
+        servo(args)
+    };
+    let same = |out: &Output| -> Vec<bool> {
+        assert!(out.status.success(), "{out:?}");
+        text(out)
+            .lines()
+            .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["same_twist"] == true)
+            .collect()
+    };
+    assert_eq!(same(&replay(&["--redetect"]).await), vec![true; 5]);
+    let other = same(&replay(&["--redetect", "--set", "features.fit_pattern=false"]).await);
+    assert_eq!(other.len(), 5);
+    assert!(
+        other.iter().any(|s| !s),
+        "another detector, other twists: {other:?}"
+    );
+    service.shutdown().await.unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -9,6 +9,8 @@
 //! - [`tags`]: a session's configured tags, and the points a frame's detections make.
 //! - [`homography`]: plane-to-plane maps; [`pose`]: a tag's pose from its corners, and its
 //!   corners from a pose.
+//! - [`session`]: what a session's configuration makes of its frames, and one frame read
+//!   into its measurement (the service and `servo replay --redetect` both).
 //! - [`render`]: a synthetic camera, for the simulator, the tests and the benchmarks.
 //!
 //! Pure: no I/O, no threads, no clock. docs/vision.md has the detector's accuracy and speed,
@@ -22,6 +24,7 @@ pub mod image;
 pub mod lens;
 pub mod pose;
 pub mod render;
+pub mod session;
 pub mod tags;
 
 pub use apriltag::{Detection, Detector, DetectorConfig, FamilyKind};

@@ -7,25 +7,18 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use nalgebra::{Quaternion, Rotation3, UnitQuaternion, Vector3};
-use proto::{
-    AprilTagFeatures, DepthPrior, FrameCounts, LawConfig, ObserverLawConfig, SessionConfig, TagGoal,
-};
-use servo_law::{Distortion, Intrinsics};
+use proto::{AprilTagFeatures, FrameCounts, SessionConfig, TagGoal};
+use servo_vision::Detection;
 use servo_vision::pose::TagPose;
-use servo_vision::tags::{TagSet, TagSpec};
-use servo_vision::{Detection, Detector, DetectorConfig, FamilyKind, Lens};
+use servo_vision::session::SessionVision;
 
 use crate::error::ServiceError;
 
-/// What a frame needs of its session to become a measurement.
+/// What a frame needs of its session to become a measurement, and the counts of what
+/// became of its frames.
 #[derive(Debug)]
 pub struct TagVision {
-    pub detector: Detector,
-    pub tags: TagSet,
-    intrinsics: Intrinsics,
-    distortion: Distortion,
-    /// With depth priors from the tags' poses: the least pixel noise their fit assumes.
-    priors: Option<f64>,
+    pub vision: SessionVision,
     /// Shared with the vision that replaces this one when the camera changes.
     counts: Arc<Counts>,
 }
@@ -50,80 +43,12 @@ pub enum Fate {
 impl TagVision {
     /// The vision `features` describe, checked.
     pub fn new(features: &AprilTagFeatures, config: &SessionConfig) -> Result<Self, ServiceError> {
-        let camera = &config.camera;
-        let invalid = |m: String| ServiceError::InvalidConfig(format!("features: {m}"));
-        let family = FamilyKind::from_name(&features.family)
-            .ok_or_else(|| invalid(format!("unknown tag family {:?}: 36h11", features.family)))?;
-        let (intrinsics, distortion) = servo_law::proto_conversion::camera_of(camera)?;
-        let distortion = distortion.unwrap_or_default();
-        let detector = Detector::new(
-            family,
-            DetectorConfig {
-                fit_pattern: features.fit_pattern,
-                ..DetectorConfig::default()
-            },
-        )
-        .with_lens(Lens::new(intrinsics, distortion));
-        if features.tags.is_empty() {
-            return Err(invalid("at least one tag".into()));
-        }
-        let mut tags = Vec::with_capacity(features.tags.len());
-        for (k, t) in features.tags.iter().enumerate() {
-            if t.id as usize >= detector.family().len() {
-                return Err(invalid(format!(
-                    "tag {} is not in {} (ids 0 to {})",
-                    t.id,
-                    family.name(),
-                    detector.family().len() - 1
-                )));
-            }
-            if !(t.size.is_finite() && t.size > 0.0) {
-                return Err(invalid(format!(
-                    "the size of tag {} must be finite and positive",
-                    t.id
-                )));
-            }
-            if features.tags[..k].iter().any(|o| o.id == t.id) {
-                return Err(invalid(format!("tag {} is given twice", t.id)));
-            }
-            tags.push(TagSpec {
-                id: t.id,
-                size: t.size,
-            });
-        }
+        let vision = SessionVision::new(features, config)
+            .map_err(|m| ServiceError::InvalidConfig(format!("features: {m}")))?;
         Ok(Self {
-            detector,
-            tags: TagSet {
-                tags,
-                centres: features.centres,
-            },
-            intrinsics,
-            distortion,
-            priors: features
-                .seed_depths
-                .then_some(())
-                .and_then(|()| match &config.law {
-                    LawConfig::Observer(o) => Some(o.pixel_noise),
-                    LawConfig::Adaptive(_) => Some(ObserverLawConfig::default().pixel_noise),
-                    _ => None,
-                }),
+            vision,
             counts: Arc::default(),
         })
-    }
-
-    /// Each point's depth from its tag's pose in a frame with `detections`, for a session
-    /// whose law estimates depths and which seeds them (`seed_depths`).
-    pub fn depth_priors(&self, detections: &[Detection]) -> Option<Vec<Option<DepthPrior>>> {
-        let noise = self.priors?;
-        let depths = self
-            .tags
-            .depths(detections, &self.intrinsics, &self.distortion, noise);
-        Some(
-            depths
-                .into_iter()
-                .map(|d| d.map(|(depth, std)| DepthPrior { depth, std }))
-                .collect(),
-        )
     }
 
     /// The vision of `config`, a new camera for the same tags, counting on with these counts.
@@ -144,8 +69,9 @@ impl TagVision {
             .iter()
             .map(|g| Ok((g.id, pose_of(g)?)))
             .collect::<Result<Vec<_>, ServiceError>>()?;
-        self.tags
-            .project(&poses, &self.intrinsics, &self.distortion)
+        let v = &self.vision;
+        v.tags
+            .project(&poses, &v.intrinsics, &v.distortion)
             .map_err(|e| ServiceError::InvalidPayload(format!("set-point: {e}")))
     }
 
@@ -153,10 +79,12 @@ impl TagVision {
     pub fn taught_points(&self, detections: &[Detection]) -> Result<Vec<[f64; 2]>, ServiceError> {
         let invalid = |m: String| ServiceError::InvalidPayload(format!("goal image: {m}"));
         let points = self
+            .vision
             .tags
             .measure(detections)
             .map_err(|e| invalid(e.to_string()))?;
         let missing: Vec<String> = self
+            .vision
             .tags
             .tags
             .iter()

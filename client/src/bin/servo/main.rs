@@ -130,6 +130,11 @@ enum Command {
         /// Replay what comes before the damage of a damaged file.
         #[arg(long)]
         partial: bool,
+        /// Find the points again in the recorded frames (a session of tags), with the
+        /// detector the configuration and `--set features....` describe, rather than step
+        /// on the recorded points.
+        #[arg(long)]
+        redetect: bool,
         /// A line every this many steps.
         #[arg(long, default_value_t = 25)]
         every: usize,
@@ -281,25 +286,9 @@ fn view(r: &StepResult) {
 }
 
 async fn run(cli: Cli) -> Result<(), Failure> {
-    if let Command::Replay {
-        file,
-        law,
-        sets,
-        plot,
-        partial,
-        every,
-    } = &cli.command
-    {
+    if let Command::Replay { .. } = &cli.command {
         // In process: no service needed.
-        return replay(
-            &cli,
-            file,
-            law.as_deref(),
-            sets,
-            plot.as_deref(),
-            *partial,
-            *every,
-        );
+        return replay(&cli);
     }
     let client = connect(&cli).await?;
     let outcome = command(&cli, &client).await;
@@ -471,17 +460,22 @@ async fn watch(cli: &Cli, client: &Client, id: &str, count: Option<u64>) -> Resu
 }
 
 /// `servo replay`: a recording through its law or another, in process.
-fn replay(
-    cli: &Cli,
-    file: &Path,
-    law: Option<&str>,
-    sets: &[String],
-    plot: Option<&Path>,
-    partial: bool,
-    every: usize,
-) -> Result<(), Failure> {
+fn replay(cli: &Cli) -> Result<(), Failure> {
+    let Command::Replay {
+        file,
+        law,
+        sets,
+        plot,
+        partial,
+        redetect,
+        every,
+    } = &cli.command
+    else {
+        return Ok(());
+    };
+    let (partial, every) = (*partial, *every);
     let recording = record::read(file, partial)?;
-    let replay = record::replay(&recording, law, sets)?;
+    let replay = record::replay(&recording, law.as_deref(), sets, *redetect)?;
     if cli.json {
         for s in &replay.steps {
             let line = serde_json::json!({

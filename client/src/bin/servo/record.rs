@@ -141,10 +141,30 @@ pub fn replay(
     recording: &servo_record::Recording,
     law: Option<&str>,
     sets: &[String],
+    redetect: bool,
 ) -> Result<Replay, Failure> {
     let refused = |e: servo_law::LawError| Failure(2, e.to_string());
     let config = replay::with_overrides(&recording.config, law, sets).map_err(refused)?;
-    replay::replay(recording, &config).map_err(refused)
+    if !redetect {
+        return replay::replay(recording, &config).map_err(refused);
+    }
+    // The points found again in the recorded frames, by the detector the configuration
+    // (overrides included) describes.
+    let Some(proto::Features::Apriltag(features)) = &config.features else {
+        return Err(Failure(
+            2,
+            "--redetect: the session has no `features`: its points did not come from frames".into(),
+        ));
+    };
+    let vision = servo_vision::session::SessionVision::new(features, &config)
+        .map_err(|e| Failure(2, format!("--redetect: features: {e}")))?;
+    let mut measure = |header: &proto::frame::FrameHeader, image: &[u8]| {
+        vision
+            .measure(header, image)
+            .map(|seen| seen.measurement)
+            .map_err(|e| e.to_string())
+    };
+    replay::replay_with(recording, &config, Some(&mut measure)).map_err(refused)
 }
 
 /// The replay beside the recording, as text: a line per `every` steps and a summary.
