@@ -24,6 +24,7 @@ use proto::{StepResult, TagDetection};
 use servo_vision::Detection;
 use tokio::sync::oneshot;
 
+pub use crate::camera_frame::Frame;
 use crate::engine::Engine;
 use crate::error::ServiceError;
 use crate::frame_view::{FrameViews, View};
@@ -32,14 +33,6 @@ use crate::session::vision::Fate;
 /// The most bytes a frame may have (a 4K RGB frame is 25 MB): a bound on what a sender can
 /// make the service hold.
 pub const MAX_FRAME_BYTES: usize = 32 << 20;
-
-/// A frame as a door received it: its header, and the image's bytes, shared with the
-/// door's buffer rather than copied out of it (and with a recording, which writes it).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Frame {
-    pub header: FrameHeader,
-    pub image: bytes::Bytes,
-}
 
 /// What the sender of a frame is told.
 pub type Answer = oneshot::Sender<Result<StepResult, ServiceError>>;

@@ -15,6 +15,9 @@
 //! - `cluster`: the other services on the zenoh network, and who serves which session;
 //! - `security`: who may do what on both doors: tokens, zenoh's logins and access rules,
 //!   the refusal to open a door beyond loopback unguarded, TLS;
+//! - `camera_frame`: a frame as a door received it; [`frames`]: frames to steps, off the
+//!   async workers; `frame_view`: the latest frame of a watched session, for the dashboard;
+//!   `goal_image`: a set-point taught by a goal image;
 //! - `metrics`, `log_gate`, `clock`: counting, logging refusals, telling the time.
 
 pub mod engine;
@@ -24,6 +27,7 @@ pub mod service;
 pub mod settings;
 pub mod store;
 
+mod camera_frame;
 mod clock;
 mod cluster;
 mod frame_view;

@@ -17,7 +17,7 @@ use std::sync::{Arc, OnceLock};
 use proto::StepResult;
 use proto::compact::Reply;
 
-use crate::frames::Frame;
+use crate::camera_frame::Frame;
 use crate::viewers::{SessionEvent, Stepped, Viewers};
 
 /// What one measurement came to, as it leaves the engine.

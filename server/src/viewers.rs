@@ -35,7 +35,7 @@ pub enum SessionEvent {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Stepped {
     pub event: proto::StepEvent,
-    pub frame: Option<crate::frames::Frame>,
+    pub frame: Option<crate::camera_frame::Frame>,
 }
 
 /// An event as the viewers share it.

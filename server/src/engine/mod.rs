@@ -353,7 +353,7 @@ impl Engine {
         id: &str,
         m: &proto::Measurement,
         detections: Vec<proto::TagDetection>,
-        frame: &crate::frames::Frame,
+        frame: &crate::camera_frame::Frame,
     ) -> Result<StepResult, ServiceError> {
         let session = self.get(id).inspect_err(|_| self.metrics.count_error())?;
         self.run_step(
@@ -419,7 +419,7 @@ impl Engine {
         m: &proto::Measurement,
         reply: Reply,
         now: Instant,
-        seen: Option<(Vec<proto::TagDetection>, &crate::frames::Frame)>,
+        seen: Option<(Vec<proto::TagDetection>, &crate::camera_frame::Frame)>,
     ) -> Result<StepResult, ServiceError> {
         let started = Instant::now();
         let result = match self.live(id, session) {

@@ -22,9 +22,9 @@ use std::time::Instant;
 use proto::compact::Reply;
 use proto::{HistoryEntry, SessionConfig, SessionInfo, SessionSummary, StepResult};
 
+use crate::camera_frame::Frame;
 use crate::clock::unix_ns;
 use crate::error::ServiceError;
-use crate::frames::Frame;
 use crate::outbox::{Outbox, Outcome};
 use crate::recorder::{Prepared, Recording};
 use crate::store::PersistedSession;
