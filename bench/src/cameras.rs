@@ -13,8 +13,8 @@ use servo_client::Client;
 use servo_vision::FamilyKind;
 use servo_vision::render::{Camera, PlacedTag, Renderer, Scene};
 
-const WIDTH: usize = 640;
-const HEIGHT: usize = 480;
+pub const WIDTH: usize = 640;
+pub const HEIGHT: usize = 480;
 const PERIOD: Duration = Duration::from_millis(80);
 
 /// Image sessions, configured, and what their frames did.
@@ -124,7 +124,8 @@ fn tag() -> PlacedTag {
     }
 }
 
-fn frame() -> anyhow::Result<Vec<u8>> {
+/// The frame every camera sends: tag 7 on a grey background, mono8.
+pub fn frame() -> anyhow::Result<Vec<u8>> {
     let scene = Scene {
         family: FamilyKind::Tag36h11,
         tags: vec![tag()],
@@ -137,7 +138,7 @@ fn frame() -> anyhow::Result<Vec<u8>> {
 }
 
 /// A session that finds tag 7, its set-point the tag's corners a little nearer.
-fn config(id: &str) -> anyhow::Result<proto::SessionConfig> {
+pub fn config(id: &str) -> anyhow::Result<proto::SessionConfig> {
     let renderer = Renderer::new(camera()?, FamilyKind::Tag36h11);
     let mut goal = tag();
     goal.translation.z = 0.4;

@@ -16,6 +16,9 @@
 //!    session beside none, and a fleet's service CPU with a dashboard on the list, or on
 //!    every session's steps, beside none; and what cameras cost ([`cameras`]): the same
 //!    round trip while four cameras send their sessions frames at 12.5 Hz, beside none;
+//!    and what seeing frames costs ([`frames_seen`]): a camera's round trip and another
+//!    session's, with the camera's session watched on the dashboard or recorded, beside
+//!    neither;
 //! 5. what recording costs (every session recorded to MCAP, beside none), and what a fleet
 //!    spread over two services costs (`--spread-fleet`: one service, two replicating, two
 //!    not replicating).
@@ -25,6 +28,7 @@
 
 mod cameras;
 mod fleet;
+mod frames_seen;
 mod viewers;
 
 use std::process::{Child, Command, Stdio};
@@ -77,6 +81,10 @@ struct Args {
     /// cost; 0 to skip.
     #[arg(long, default_value_t = 1000)]
     spread_fleet: usize,
+    /// Frames of each kind (plain, watched, recorded) in the measurement of what seeing a
+    /// camera's frames costs; 0 to skip.
+    #[arg(long, default_value_t = 500)]
+    seen_frames: usize,
     /// Another build's `servo-server`: one robot's round trips (compact, JSON, HTTP) against
     /// it and against this build's, in alternating blocks of one run, so that the machine's
     /// drift falls on both alike (a change measured before and after).
@@ -100,6 +108,18 @@ enum Role {
         zenoh: String,
         #[arg(long)]
         http: String,
+    },
+    /// One block of the Rust client's round trips (JSON over zenoh, lock step) on session
+    /// `id` of the service at `connect`, configured afresh, printed as JSON
+    /// `{"round_trips_us": [...]}`, after a tenth as many unprinted: what another client is
+    /// compared with in the same run (python/bench/round_trip.py).
+    ClientSteps {
+        #[arg(long)]
+        connect: String,
+        #[arg(long)]
+        id: String,
+        #[arg(long)]
+        samples: usize,
     },
 }
 
@@ -357,6 +377,24 @@ async fn http_floor(
     Ok(h)
 }
 
+/// `Role::ClientSteps`: the session configured afresh, then the block.
+async fn client_steps(connect: &str, id: &str, samples: usize) -> anyhow::Result<()> {
+    let client = Client::zenoh(&ZenohOptions::connect(connect)).await?;
+    client.configure(id, &session_config(id)).await?;
+    let mut round_trips = Vec::with_capacity(samples);
+    for k in 0..(samples + samples / 10) {
+        let m = measurement(k as u64);
+        let t = Instant::now();
+        client.step(id, &m, Duration::from_secs(2)).await?;
+        if k >= samples / 10 {
+            round_trips.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+    }
+    client.close().await;
+    println!("{}", serde_json::json!({ "round_trips_us": round_trips }));
+    Ok(())
+}
+
 async fn service_round_trips(
     client: &Client,
     id: &str,
@@ -446,8 +484,14 @@ fn ratio(a: Percentiles, floor: Percentiles) -> [f64; 4] {
 #[tokio::main(flavor = "multi_thread")]
 async fn main() -> anyhow::Result<()> {
     let mut args = Args::parse();
-    if let Some(Role::Floor { zenoh, http }) = args.role {
-        return floor(zenoh, http).await;
+    match args.role {
+        Some(Role::Floor { zenoh, http }) => return floor(zenoh, http).await,
+        Some(Role::ClientSteps {
+            connect,
+            id,
+            samples,
+        }) => return client_steps(&connect, &id, samples).await,
+        None => {}
     }
     if args.quick {
         quick(&mut args);
@@ -455,6 +499,13 @@ async fn main() -> anyhow::Result<()> {
     let floors = floors(args.samples).await?;
     let singles = single_robot(args.samples).await?;
     print_round_trips(args.samples, &floors, &singles);
+    let seen = match args.seen_frames {
+        0 => None,
+        n => Some(frames_seen::measure(n).await?),
+    };
+    if let Some(seen) = &seen {
+        print_frames_seen(seen);
+    }
     let baseline = match &args.baseline_server {
         Some(path) => Some(baseline_round_trips(path, args.samples).await?),
         None => None,
@@ -467,7 +518,7 @@ async fn main() -> anyhow::Result<()> {
     if let Some(path) = &args.json {
         let out = serde_json::json!({
             "watched_round_trips": singles.watched, "filmed_round_trips": singles.filmed,
-            "access_control_round_trips": singles.guarded,
+            "access_control_round_trips": singles.guarded, "frames_seen": seen,
             "dashboard_fleets": dashboards, "recorded_fleets": recorded, "spread_fleets": spread,
             "zenoh_floor": floors.zenoh_json, "zenoh_service": singles.json,
             "zenoh_compact_floor": floors.zenoh_compact, "zenoh_compact_service": singles.compact,
@@ -487,6 +538,7 @@ fn quick(args: &mut Args) {
     args.dashboard_fleet = 5;
     args.record_fleet = 5;
     args.spread_fleet = 5;
+    args.seen_frames = 30;
     args.duration = 1.0;
     args.fleet_encoding = vec![
         fleet::Encoding::Json,
@@ -674,6 +726,48 @@ fn print_round_trips(samples: usize, floors: &Floors, singles: &Singles) {
     );
     row("HTTP echo (floor)", floors.http, None);
     row("service over HTTP", singles.http, Some(floors.http));
+}
+
+fn print_frames_seen(seen: &frames_seen::FramesSeen) {
+    println!(
+        "\na camera's frames seen: 640 x 480 mono8 frames at 25 Hz in blocks plain, watched and recorded in turn, and a robot of points stepping every 10 ms beside them, microseconds:"
+    );
+    println!(
+        "| round trip | during the camera's blocks | p50 | p99 | p99.9 | max | p50 / p99 against plain |"
+    );
+    println!("| --- | --- | --- | --- | --- | --- | --- |");
+    for (whose, kinds) in [
+        ("the camera's frames", seen.camera),
+        ("the robot of points' steps", seen.points),
+    ] {
+        for (name, p) in [
+            ("plain", kinds.plain),
+            (
+                "watched (its event stream and its frame fetched)",
+                kinds.watched,
+            ),
+            ("recorded", kinds.recorded),
+        ] {
+            println!(
+                "| {whose} | {name} | {} | {} | {} | {} | {:+.1} % / {:+.1} % |",
+                p.p50_us,
+                p.p99_us,
+                p.p999_us,
+                p.max_us,
+                change(p.p50_us, kinds.plain.p50_us),
+                change(p.p99_us, kinds.plain.p99_us),
+            );
+        }
+    }
+    println!(
+        "({} frames stepped, {} refused or unanswered; the dashboard read {} events and {} frames; the recording wrote {} messages and lost {})",
+        seen.frames_stepped,
+        seen.frames_failed,
+        seen.events,
+        seen.images,
+        seen.recorded_messages,
+        seen.recording_dropped
+    );
 }
 
 /// A fleet that could not start or keep up: a row that says so, and the next still runs.

@@ -82,6 +82,51 @@ impl Viewers {
     }
 }
 
+/// A dashboard's fetches of a session's latest frame (`GET /v1/sessions/{id}/frame`), one
+/// each [`FRAME_POLL`] after the last answer, as the page does; until dropped.
+pub struct FramePoller {
+    task: tokio::task::JoinHandle<()>,
+    images: Arc<AtomicU64>,
+}
+
+/// The dashboard's wait between two fetches of a session's frame.
+pub const FRAME_POLL: std::time::Duration = std::time::Duration::from_millis(300);
+
+impl FramePoller {
+    pub fn start(http_port: u16, id: &str) -> FramePoller {
+        let images = Arc::new(AtomicU64::new(0));
+        let request = format!("GET /v1/sessions/{id}/frame HTTP/1.0\r\n\r\n");
+        let counted = images.clone();
+        let task = tokio::spawn(async move {
+            let mut answer = Vec::with_capacity(64 * 1024);
+            loop {
+                answer.clear();
+                if let Ok(mut stream) =
+                    tokio::net::TcpStream::connect(("127.0.0.1", http_port)).await
+                    && stream.write_all(request.as_bytes()).await.is_ok()
+                    && stream.read_to_end(&mut answer).await.is_ok()
+                    && answer.get(9..12) == Some(b"200")
+                {
+                    counted.fetch_add(1, Ordering::Relaxed);
+                }
+                tokio::time::sleep(FRAME_POLL).await;
+            }
+        });
+        FramePoller { task, images }
+    }
+
+    /// Frames (PNG images) fetched so far.
+    pub fn images(&self) -> u64 {
+        self.images.load(Ordering::Relaxed)
+    }
+}
+
+impl Drop for FramePoller {
+    fn drop(&mut self) {
+        self.task.abort();
+    }
+}
+
 impl Drop for Viewers {
     fn drop(&mut self) {
         for task in &self.tasks {

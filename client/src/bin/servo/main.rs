@@ -7,6 +7,7 @@
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::Duration;
 
 mod record;
 
@@ -87,6 +88,16 @@ enum Command {
         id: String,
         #[arg(long)]
         image: PathBuf,
+    },
+    /// Send one measurement from a JSON file ({"seq": 0, "points": [[u, v], null, ...]}, as
+    /// docs/protocol.md has it) and print the twist that comes back.
+    Step {
+        id: String,
+        #[arg(long)]
+        file: PathBuf,
+        /// How long to wait for the twist, seconds.
+        #[arg(long, default_value_t = 2.0)]
+        timeout: f64,
     },
     /// Delete a session.
     Delete { id: String },
@@ -189,6 +200,29 @@ fn parse_setpoint(path: &Path) -> Result<Setpoint, Failure> {
                 ),
             )
         })
+}
+
+fn parse_measurement(path: &Path) -> Result<proto::Measurement, Failure> {
+    serde_json::from_str(&read_file(path)?)
+        .map_err(|e| Failure(1, format!("{}: not a measurement: {e}", path.display())))
+}
+
+fn step_text(r: &StepResult) -> String {
+    let (v, w) = (r.twist.linear, r.twist.angular);
+    format!(
+        "{}: v = ({:.6}, {:.6}, {:.6}) m/s, w = ({:.6}, {:.6}, {:.6}) rad/s, error {:.3} px rms",
+        serde_json::to_value(r.status)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_string))
+            .unwrap_or_default(),
+        v[0],
+        v[1],
+        v[2],
+        w[0],
+        w[1],
+        w[2],
+        r.image_error.rms_px
+    )
 }
 
 /// A PNG or JPEG file, told apart by its first bytes.
@@ -343,6 +377,13 @@ async fn command(cli: &Cli, client: &Client) -> Result<(), Failure> {
             let (header, bytes) = read_goal_image(image)?;
             let done = client.teach(id, &header, &bytes).await?;
             report(cli, &done, setpoint_text);
+        }
+        Command::Step { id, file, timeout } => {
+            let m = parse_measurement(file)?;
+            let timeout = Duration::try_from_secs_f64(*timeout)
+                .map_err(|_| Failure(2, format!("--timeout {timeout}: seconds, not negative")))?;
+            let result = client.step(id, &m, timeout).await?;
+            report(cli, &result, step_text);
         }
         Command::Delete { id } => {
             client.delete(id).await?;

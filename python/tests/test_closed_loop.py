@@ -1,0 +1,76 @@
+"""The loop closed through the package: a simulated camera converges on its set-point over
+every door, and a twist equals the Rust client's for the same measurement, bit for bit."""
+
+import json
+import os
+import struct
+import subprocess
+
+import numpy as np
+import pytest
+
+from camera import Camera, config
+
+CLI = os.environ.get("SERVO_CLI", "servo")
+MAX_STEPS = 300
+
+
+@pytest.mark.parametrize("law", ["observer", "known_depth", "adaptive"])
+def test_the_camera_converges(client, session_id, law):
+    client.create(config(session_id, law={"kind": law}))
+    camera = Camera(offset=(0.04, -0.03, 0.1), turn=(0.0, 0.0, 0.3))
+    first = np.sqrt(np.mean(np.sum((camera.points() - config(session_id)["setpoint"]) ** 2, 1)))
+    speeds = []
+    for step in range(MAX_STEPS):
+        depths = camera.depths() if law == "known_depth" else None
+        r = client.step(session_id, camera.points(), depths=depths)
+        assert r.seq == step
+        speeds.append(np.linalg.norm(r.twist))
+        if r.status == "converged":
+            break
+        assert r.status == "tracking", r
+        camera.move(r.twist)
+    assert r.status == "converged", f"{law}: not converged in {MAX_STEPS} steps: {r}"
+    assert r.image_error_rms < 0.1 * first
+    # Still moving a little (the law converges exponentially), far slower than at the start.
+    assert speeds[-1] < 0.1 * speeds[0]
+    if law == "observer":
+        # The observer has learnt the depths (0.5 m at the goal); the paper's adaptive law
+        # is not bound to (its estimates need only make the loop converge).
+        np.testing.assert_allclose(r.depths, camera.depths(), rtol=0.05)
+
+
+def bits(x: float) -> int:
+    return struct.unpack("<q", struct.pack("<d", x))[0]
+
+
+@pytest.mark.parametrize("door", ["http", "zenoh"])
+def test_a_twist_is_the_rust_clients_to_the_bit(service, session_id, door, tmp_path):
+    import servo_client
+
+    py = servo_client.Client.http(service.http) if door == "http" else \
+        servo_client.Client.zenoh([service.zenoh])
+    camera = Camera(offset=(0.031, -0.017, 0.07), turn=(0.01, -0.02, 0.2))
+    points = camera.points()
+    points[2] = np.nan  # one point out of view
+    ids = (f"{session_id}-py", f"{session_id}-rust")
+    for id in ids:
+        py.create(config(id, points=5, setpoint=config(id)["setpoint"] + [[330.0, 250.0]]))
+    five = np.vstack([points, [[333.3, 251.7]]])
+    mine = py.step(ids[0], five, seq=7)
+
+    m = {"seq": 7, "points": [None if np.isnan(p).any() else p.tolist() for p in five]}
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps(m))
+    door_flags = ["--http", service.http] if door == "http" else ["--zenoh-connect", service.zenoh]
+    out = subprocess.run([CLI, *door_flags, "--json", "step", ids[1], "--file", str(path)],
+                         capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    theirs = json.loads(out.stdout)
+    twist = theirs["twist"]["linear"] + theirs["twist"]["angular"]
+    assert [bits(x) for x in mine.twist] == [bits(x) for x in twist]
+    assert mine.status == theirs["status"] == "tracking"
+    assert np.abs(mine.twist).max() > 0
+    depths = [np.nan if d is None else d for d in theirs["depths"]]
+    assert [bits(x) for x in mine.depths] == [bits(x) for x in depths]
+    py.close()
