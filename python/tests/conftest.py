@@ -24,9 +24,9 @@ def free_port() -> int:
 class Service:
     """A servo-server process, stopped by stop()."""
 
-    def __init__(self, *extra: str):
+    def __init__(self, *extra: str, scheme: str = "http"):
         self.http_port, self.zenoh_port = free_port(), free_port()
-        self.http = f"http://127.0.0.1:{self.http_port}"
+        self.http = f"{scheme}://127.0.0.1:{self.http_port}"
         self.zenoh = f"tcp/127.0.0.1:{self.zenoh_port}"
         self.process = subprocess.Popen(
             [SERVER, "--http-listen", f"127.0.0.1:{self.http_port}",
