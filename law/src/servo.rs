@@ -347,7 +347,9 @@ impl ServoLaw {
                 return Err(InputError::InvalidDepth { index, value: z });
             }
         }
-        if self.config.law == Law::KnownDepth {
+        // With every point out of view the target is lost, whatever the law: the step
+        // answers `TooFewPoints` with a zero twist rather than ask for depths of nothing.
+        if self.config.law == Law::KnownDepth && m.points.iter().any(Option::is_some) {
             let depths = m.depths.ok_or(InputError::MissingDepths)?;
             if m.points
                 .iter()

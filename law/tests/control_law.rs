@@ -730,6 +730,52 @@ fn fewer_than_four_visible_points_stop_the_camera() {
     assert_eq!(state.inverse_depths(), &before[..]);
 }
 
+/// With every point out of view the target is lost: a zero twist and `TooFewPoints`, for
+/// every law, the known-depth one too (it has no visible point to want a depth for). With
+/// one point in view and no depth, the known-depth law still refuses.
+#[test]
+fn every_point_out_of_view_is_a_lost_target_for_every_law() {
+    let start = pixels(&object(0.4));
+    let goal = pixels(&displaced(&object(0.4), 0.1, [0.02, 0.0, 0.03]));
+    let laws = [
+        Law::KnownDepth,
+        ADAPTIVE,
+        Law::FixedDepth {
+            depth: 0.3,
+            at: EvaluatedAt::Current,
+        },
+    ];
+    for law_kind in laws {
+        let law = ServoLaw::new(config(law_kind, 0.5)).unwrap();
+        let estimator = matches!(law_kind, Law::Adaptive { .. })
+            .then(|| NonlinearDepthAdaptation::new(adaptation(1e-5, 1e4), &[0.2; 12]).unwrap());
+        let mut state = ServoState::new(&law, 12, estimator).unwrap();
+        law.set_desired(&mut state, &goal).unwrap();
+        let depths = depths_of(&object(0.4));
+        let moving = law
+            .step(&mut state, &measurement(0, &seen(&start), Some(&depths)))
+            .unwrap();
+        assert!(!moving.twist.is_zero(), "{law_kind:?}");
+        let before = state.inverse_depths().to_vec();
+        let out = law
+            .step(&mut state, &measurement(1, &[None; 12], None))
+            .unwrap();
+        assert_eq!(out.status, Status::TooFewPoints, "{law_kind:?}");
+        assert!(out.twist.is_zero(), "{law_kind:?}: {:?}", out.twist);
+        assert_eq!(out.visible_points, 0);
+        assert_eq!(state.inverse_depths(), &before[..]);
+    }
+    let law = ServoLaw::new(config(Law::KnownDepth, 0.5)).unwrap();
+    let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, 12, None).unwrap();
+    law.set_desired(&mut state, &goal).unwrap();
+    let mut one = vec![None; 12];
+    one[4] = Some(start[4]);
+    assert_eq!(
+        law.step(&mut state, &measurement(0, &one, None)).err(),
+        Some(InputError::MissingDepths)
+    );
+}
+
 #[test]
 fn fixed_depth_evaluates_the_interaction_matrix_where_asked() {
     let start = object(0.5);

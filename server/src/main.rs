@@ -1,5 +1,7 @@
 //! `servo-server`: runs the controller service until SIGINT or SIGTERM.
 
+use std::io::IsTerminal;
+
 use anyhow::Context;
 use clap::Parser;
 use servo_server::service::Service;
@@ -13,7 +15,8 @@ async fn main() -> anyhow::Result<()> {
     let filter =
         EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,zenoh=warn"));
     // The log's own filter, and beside it the audit of what zenoh refuses.
-    let log = tracing_subscriber::fmt::layer();
+    // Colour only for a person at a terminal, not in a file, a pipe or a journal.
+    let log = tracing_subscriber::fmt::layer().with_ansi(std::io::stdout().is_terminal());
     let log = if args.log_json {
         log.json().with_filter(filter).boxed()
     } else {

@@ -1091,3 +1091,31 @@ async fn a_put_that_creates_answers_201_and_one_that_replaces_200() {
     assert_eq!(status, 422);
     running.service.shutdown().await.unwrap();
 }
+
+/// Every point out of view is a lost target whatever the law: a `known_depth` session
+/// answers `too_few_points` with a zero twist, through both doors, rather than ask for the
+/// depths of no point.
+#[tokio::test(flavor = "multi_thread")]
+async fn every_point_out_of_view_stops_a_known_depth_session_too() {
+    let running = start(|_| {}).await;
+    let http = Client::http(&running.http, None).unwrap();
+    let zenoh = zenoh_client(&running.zenoh).await;
+    let mut c = config("lost");
+    c.law = proto::LawConfig::KnownDepth;
+    http.create(&c).await.unwrap();
+    for (seq, client) in [(1, &http), (2, &zenoh)] {
+        let lost = proto::Measurement {
+            points: vec![None; 8],
+            ..measurement(seq, 0.01)
+        };
+        let r = client
+            .step("lost", &lost, Duration::from_secs(2))
+            .await
+            .unwrap();
+        assert_eq!(r.status, proto::StepStatus::TooFewPoints);
+        assert_eq!(r.twist, proto::Twist::ZERO);
+        assert_eq!(r.visible_points, 0);
+    }
+    zenoh.close().await;
+    running.service.shutdown().await.unwrap();
+}

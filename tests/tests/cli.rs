@@ -126,6 +126,43 @@ async fn the_cli_over_both_doors() {
     assert_eq!(lines.len(), 2);
     assert!(lines[0].seq < lines[1].seq);
 
+    // One measurement by hand (`servo step`), over both doors; then every text view spells
+    // statuses and liveness as the wire does.
+    let m = dir.join("m.json");
+    std::fs::write(
+        &m,
+        r#"{"seq": 1000, "points": [[286, 202], [363, 208], [357, 288], [278, 284]]}"#,
+    )
+    .unwrap();
+    let out = servo(with(&h, &["step", "cam1", "--file", m.to_str().unwrap()])).await;
+    assert!(out.status.success(), "{out:?}");
+    assert!(text(&out).starts_with("tracking: v = ("), "{}", text(&out));
+    std::fs::write(
+        &m,
+        r#"{"seq": 1001, "points": [[286, 202], [363, 208], [357, 288], [278, 284]]}"#,
+    )
+    .unwrap();
+    let out = servo(with(
+        &z,
+        &["--json", "step", "cam1", "--file", m.to_str().unwrap()],
+    ))
+    .await;
+    let stepped: proto::StepResult =
+        serde_json::from_slice(&out.stdout).expect("step --json is a StepResult");
+    assert_eq!(stepped.seq, Some(1001));
+    let out = servo(with(&h, &["step", "cam1", "--file", bad.to_str().unwrap()])).await;
+    assert_eq!(out.status.code(), Some(1), "not a measurement: {out:?}");
+    let shown = text(&servo(with(&h, &["show", "cam1"])).await);
+    assert!(shown.contains("status       tracking\n"), "{shown}");
+    assert!(shown.contains("liveness     active\n"), "{shown}");
+    let table = text(&servo(with(&h, &["sessions"])).await);
+    assert!(
+        table.contains(" active ") && table.contains(" tracking "),
+        "{table}"
+    );
+    let steps = text(&servo(with(&h, &["history", "cam1", "--last", "2"])).await);
+    assert_eq!(steps.matches(" tracking ").count(), 2, "{steps}");
+
     // Exit codes.
     let code = |o: &Output| o.status.code().unwrap();
     assert_eq!(code(&servo(with(&h, &["show", "nobody"])).await), 4);
@@ -501,4 +538,27 @@ async fn servo_replay_redetect_finds_the_points_again_in_the_recorded_frames() {
     );
     service.shutdown().await.unwrap();
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The service's log into a pipe (as into a file or a journal) has no terminal colour codes.
+#[test]
+fn the_service_log_has_no_colour_off_a_terminal() {
+    let (hp, zp) = (free_port(), free_port());
+    let log = std::sync::Arc::default();
+    let mut server = Command::new(servo_e2e::binary("servo-server"));
+    server
+        .args(["--http-listen", &format!("127.0.0.1:{hp}")])
+        .args(["--zenoh-listen", &format!("tcp/127.0.0.1:{zp}")])
+        .args(["--multicast-scouting", "false", "--no-store"])
+        .env("RUST_LOG", "info");
+    let (child, _) = servo_testkit::spawn_until_ready_keeping(
+        &mut server,
+        "servo-server ready",
+        Duration::from_secs(30),
+        std::sync::Arc::clone(&log),
+    );
+    let _running = servo_e2e::Process { child };
+    let lines = log.lock().unwrap().clone();
+    assert!(lines.iter().any(|l| l.contains("INFO")), "{lines:?}");
+    assert!(!lines.iter().any(|l| l.contains('\u{1b}')), "{lines:?}");
 }

@@ -211,10 +211,7 @@ fn step_text(r: &StepResult) -> String {
     let (v, w) = (r.twist.linear, r.twist.angular);
     format!(
         "{}: v = ({:.6}, {:.6}, {:.6}) m/s, w = ({:.6}, {:.6}, {:.6}) rad/s, error {:.3} px rms",
-        serde_json::to_value(r.status)
-            .ok()
-            .and_then(|v| v.as_str().map(str::to_string))
-            .unwrap_or_default(),
+        wire_name(&r.status),
         v[0],
         v[1],
         v[2],
@@ -265,11 +262,20 @@ fn depths(d: &[Option<f64>]) -> String {
         .join(" ")
 }
 
+/// A status, a liveness, ...: as the wire spells it (`too_few_points`), so that what the
+/// command prints is what a program reads.
+fn wire_name<T: serde::Serialize>(value: &T) -> String {
+    match serde_json::to_value(value) {
+        Ok(serde_json::Value::String(s)) => s,
+        _ => "?".into(),
+    }
+}
+
 fn show(info: &SessionInfo) {
     println!("session      {}", info.id);
     println!("law          {}", info.config.law.kind());
     println!("points       {}", info.config.points);
-    println!("liveness     {:?}", info.liveness);
+    println!("liveness     {}", wire_name(&info.liveness));
     println!("steps        {} ({} refused)", info.steps, info.rejected);
     println!(
         "set-point    {}",
@@ -292,7 +298,7 @@ fn view(r: &StepResult) {
         "seq          {}",
         r.seq.map_or("-".into(), |s| s.to_string())
     );
-    println!("status       {:?}", r.status);
+    println!("status       {}", wire_name(&r.status));
     println!(
         "image error  rms {:.3} px, norm {:.3} px",
         r.image_error.rms_px, r.image_error.norm_px
@@ -437,10 +443,9 @@ fn sessions(cli: &Cli, list: &proto::SessionList) {
             s.id,
             s.law,
             s.points,
-            format!("{:?}", s.liveness).to_lowercase(),
+            wire_name(&s.liveness),
             s.steps,
-            s.last_status
-                .map_or("-".into(), |st| format!("{st:?}").to_lowercase()),
+            s.last_status.map_or("-".into(), |st| wire_name(&st)),
             s.last_rms_px.map_or("-".into(), |r| format!("{r:.3}")),
             s.service.as_deref().unwrap_or("-")
         );
@@ -460,7 +465,7 @@ fn history(cli: &Cli, history: &proto::History) {
         println!(
             "{:>8} {:<14} {:>10.3} {:>12.3}  {}",
             s.seq,
-            format!("{:?}", s.status).to_lowercase(),
+            wire_name(&s.status),
             s.rms_px,
             s.lyapunov,
             depths(&s.depths)
