@@ -13,6 +13,8 @@ pub enum ConfigError {
     Period(f64),
     #[error("invalid gain sigma: {0} (must be in (0, 2): Proposition 1 converges only there)")]
     Sigma(f64),
+    #[error("invalid adaptive_gain: {0}")]
+    Gain(&'static str),
     #[error("invalid adaptation settings: {0}")]
     Adaptation(&'static str),
     #[error("invalid observer settings: {0}")]

@@ -37,6 +37,7 @@ pub mod depth_observer;
 pub mod error;
 pub mod estimators;
 pub mod filter;
+pub mod gain;
 pub mod interaction_matrix;
 pub mod proto_conversion;
 pub mod pseudo_inverse;
@@ -56,6 +57,7 @@ pub use depth_observer::{DepthObserver, ObserverConfig};
 pub use error::{ConfigError, InputError, LawError};
 pub use estimators::Estimator;
 pub use filter::LowPass;
+pub use gain::AdaptiveGain;
 pub use pseudo_inverse::Conditioning;
 pub use servo::{
     Displacement, EvaluatedAt, Law, Observation, ServoConfig, ServoLaw, ServoState,

@@ -12,9 +12,9 @@ use proto::{EstimatorStatus, ImageError, LawConfig, SessionConfig, StepResult, S
 use crate::error::{ConfigError, InputError, LawError};
 pub use crate::estimators::Estimator;
 use crate::{
-    self as law, AdaptationConfig, CameraTwist, DepthEstimator, DepthObserver, EstimatorOutcome,
-    Intrinsics, Law, LowPass, NonlinearDepthAdaptation, ObserverConfig, ServoConfig, ServoLaw,
-    ServoState, SingularityThresholds, Status, StepOutput, VelocityLimits,
+    self as law, AdaptationConfig, AdaptiveGain, CameraTwist, DepthEstimator, DepthObserver,
+    EstimatorOutcome, Intrinsics, Law, LowPass, NonlinearDepthAdaptation, ObserverConfig,
+    ServoConfig, ServoLaw, ServoState, SingularityThresholds, Status, StepOutput, VelocityLimits,
 };
 
 /// A configuration's camera: its intrinsics, checked, and its lens's distortion (none when
@@ -60,6 +60,11 @@ pub fn law_and_state(
         distortion,
         period: config.period,
         sigma: config.sigma,
+        adaptive_gain: config.adaptive_gain.map(|g| AdaptiveGain {
+            at_zero: g.at_zero,
+            at_infinity: g.at_infinity,
+            slope_at_zero: g.slope_at_zero,
+        }),
         law,
         limits: VelocityLimits {
             max_linear: config.limits.max_linear,

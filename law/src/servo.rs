@@ -22,6 +22,7 @@ use crate::camera::{Distortion, ImagePoint, Intrinsics, PixelPoint};
 use crate::depth_estimator::{DepthEstimator, EstimatorOutcome, Transition};
 use crate::error::{ConfigError, InputError};
 use crate::filter::LowPass;
+use crate::gain::AdaptiveGain;
 use crate::interaction_matrix::{NormalEquationsBuilder, point_rows};
 use crate::pseudo_inverse::{Conditioning, conditioning, pseudo_inverse_times};
 use crate::twist::{CameraTwist, VelocityLimits};
@@ -99,6 +100,9 @@ pub struct ServoConfig {
     pub period: f64,
     /// Control gain `sigma`; Proposition 1 needs `0 < sigma < 2`.
     pub sigma: f64,
+    /// An adaptive gain in place of `sigma`, from each step's RMS image error; `None` for
+    /// the fixed `sigma`.
+    pub adaptive_gain: Option<AdaptiveGain>,
     pub law: Law,
     pub limits: VelocityLimits,
     pub singularity: SingularityThresholds,
@@ -144,6 +148,7 @@ impl ServoConfig {
             distortion: None,
             period: d.period,
             sigma: d.sigma,
+            adaptive_gain: None,
             law,
             limits: VelocityLimits {
                 max_linear: d.limits.max_linear,
@@ -248,6 +253,9 @@ impl ServoLaw {
         }
         if !(config.sigma > 0.0 && config.sigma < 2.0) {
             return Err(ConfigError::Sigma(config.sigma));
+        }
+        if let Some(gain) = &config.adaptive_gain {
+            gain.validate()?;
         }
         if let Law::FixedDepth { depth, .. } = config.law
             && !(depth.is_finite() && depth > 0.0)
@@ -634,7 +642,8 @@ impl ServoLaw {
         out.conditioning = cond;
         let slowdown = cfg.singularity.scale_for(cond.condition_number);
         let solution = solution.filter(|_| slowdown > 0.0)?;
-        let unlimited = CameraTwist::from_vector(&(solution * (-cfg.sigma * slowdown)));
+        let gain = cfg.adaptive_gain.map_or(cfg.sigma, |g| g.at(out.error_rms));
+        let unlimited = CameraTwist::from_vector(&(solution * (-gain * slowdown)));
         let saturation = cfg.limits.scale_for(&unlimited);
         let twist = if saturation < 1.0 {
             unlimited.scaled(saturation)

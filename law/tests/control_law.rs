@@ -1409,3 +1409,168 @@ fn the_actuation_delay_is_credited_to_the_twists_that_acted() {
         .is_err()
     );
 }
+
+const SCHEDULE: AdaptiveGain = AdaptiveGain {
+    at_zero: 1.2,
+    at_infinity: 0.1,
+    slope_at_zero: 0.02,
+};
+
+/// The adaptive gain's schedule: `lambda(0)`, `lambda(inf)` and `lambda'(0)` as configured
+/// (the slope by central differences), falling, and inside `[at_infinity, at_zero]`.
+#[test]
+fn the_adaptive_gain_has_the_configured_ends_and_slope() {
+    let g = SCHEDULE;
+    assert_eq!(g.at(0.0), 1.2);
+    assert!((g.at(1e6) - 0.1).abs() < 1e-12);
+    let h = 1e-4;
+    let slope = (g.at(h) - g.at(-h)) / (2.0 * h);
+    assert!((slope + 0.02).abs() < 1e-8, "lambda'(0) = {slope}");
+    let mut last = f64::INFINITY;
+    for k in 0..2000 {
+        let lambda = g.at(f64::from(k) * 0.5);
+        assert!(
+            lambda < last && (0.1..=1.2).contains(&lambda),
+            "at {k}: {lambda}"
+        );
+        last = lambda;
+    }
+    let flat = AdaptiveGain {
+        at_infinity: 0.7,
+        at_zero: 0.7,
+        slope_at_zero: 3.0,
+    };
+    assert_eq!(flat.at(0.0), 0.7);
+    assert_eq!(flat.at(50.0), 0.7);
+}
+
+/// Both sides of the bound: a schedule that stays inside (0, 2) is taken, one that could
+/// leave it is refused, as a fixed sigma is.
+#[test]
+fn an_adaptive_gain_outside_0_2_is_refused() {
+    let with = |g: AdaptiveGain| {
+        ServoLaw::new(ServoConfig {
+            adaptive_gain: Some(g),
+            ..config(Law::KnownDepth, 0.5)
+        })
+        .map(drop)
+    };
+    let ok = [
+        SCHEDULE,
+        AdaptiveGain {
+            at_zero: 1.999,
+            ..SCHEDULE
+        },
+        AdaptiveGain {
+            at_infinity: 1e-12,
+            ..SCHEDULE
+        },
+        AdaptiveGain {
+            slope_at_zero: 0.0,
+            ..SCHEDULE
+        },
+    ];
+    for g in ok {
+        assert_eq!(with(g), Ok(()), "{g:?}");
+    }
+    let refused = [
+        AdaptiveGain {
+            at_zero: 2.0,
+            ..SCHEDULE
+        },
+        AdaptiveGain {
+            at_zero: f64::NAN,
+            ..SCHEDULE
+        },
+        AdaptiveGain {
+            at_infinity: 0.0,
+            ..SCHEDULE
+        },
+        AdaptiveGain {
+            at_infinity: 1.3,
+            ..SCHEDULE
+        },
+        AdaptiveGain {
+            slope_at_zero: -0.01,
+            ..SCHEDULE
+        },
+        AdaptiveGain {
+            slope_at_zero: f64::INFINITY,
+            ..SCHEDULE
+        },
+    ];
+    for g in refused {
+        assert!(
+            matches!(with(g), Err(ConfigError::Gain(_))),
+            "{g:?}: {:?}",
+            with(g)
+        );
+    }
+}
+
+/// Proposition 1 with the adaptive gain, on the Euler model with the true depths: each step
+/// is eq. (7) with that step's gain, `lambda(e(k))` from its RMS error, so V falls at every
+/// step; and the run reaches the goal in fewer steps than the fixed gain `lambda(inf)`,
+/// with a first twist no larger than the fixed gain `lambda(0)` would command.
+#[test]
+fn proposition_1_holds_step_by_step_with_the_adaptive_gain() {
+    let start = object(0.5);
+    let goal = displaced(&start, 0.3, [0.03, -0.02, 0.06]);
+    let pd = image_plane(&pixels(&goal));
+    let thetas: Vec<f64> = start.iter().map(|p| 1.0 / p[2]).collect();
+    let depths: Vec<Option<f64>> = thetas.iter().map(|t| Some(1.0 / t)).collect();
+    let run = |gain: Option<AdaptiveGain>, sigma: f64| {
+        let law = ServoLaw::new(ServoConfig {
+            adaptive_gain: gain,
+            ..config(Law::KnownDepth, sigma)
+        })
+        .unwrap();
+        let mut state =
+            ServoState::<NonlinearDepthAdaptation>::new(&law, start.len(), None).unwrap();
+        law.set_desired(&mut state, &pixels(&goal)).unwrap();
+        let mut p = image_plane(&pixels(&start));
+        // The part of p~ the law can act on (G_d G_d^+ p~): it goes to zero; on the Euler
+        // model with the start's depths the rest of V need not.
+        let projected = |p: &[ImagePoint]| projected_error(p, &thetas, &pd);
+        let e0 = projected(&p);
+        let mut first = None;
+        for k in 0..400u64 {
+            let v = lyapunov(&p, &pd);
+            if projected(&p) < 1e-8 * e0 {
+                return (k, first.unwrap());
+            }
+            let step = law
+                .step(
+                    &mut state,
+                    &measurement(k, &seen(&to_pixels(&p)), Some(&depths)),
+                )
+                .unwrap();
+            let lambda = gain.map_or(sigma, |g| g.at(step.error_rms));
+            let predicted = (lambda * lambda - 2.0 * lambda) * projected_error(&p, &thetas, &pd);
+            first.get_or_insert(step.twist.to_vector().norm());
+            p = euler_step(&p, &thetas, &step.twist);
+            let dv = lyapunov(&p, &pd) - v;
+            assert!(
+                (dv - predicted).abs() <= 1e-6 * v.max(1e-3),
+                "step {k}: dV {dv} vs eq. (7) {predicted} with lambda {lambda}"
+            );
+            if -predicted > 1e-9 * v {
+                assert!(dv < 0.0, "step {k}: V rose from {v} by {dv}");
+            } else {
+                assert!(
+                    dv <= 1e-9 * v.max(1e-3),
+                    "step {k}: V rose from {v} by {dv}"
+                );
+            }
+        }
+        panic!("not converged in 400 steps: {} of {e0}", projected(&p));
+    };
+    let (adaptive, adaptive_first) = run(Some(SCHEDULE), 0.5);
+    let (slow, _) = run(None, SCHEDULE.at_infinity);
+    let (_, fast_first) = run(None, SCHEDULE.at_zero);
+    assert!(adaptive < slow / 2, "{adaptive} steps against {slow}");
+    assert!(
+        adaptive_first < fast_first,
+        "{adaptive_first} vs {fast_first}"
+    );
+}

@@ -304,6 +304,20 @@ impl Default for Singularity {
     }
 }
 
+/// The adaptive gain `lambda(e)` on the RMS image error `e` (px):
+/// `(at_zero - at_infinity) exp(-(slope_at_zero / (at_zero - at_infinity)) e) + at_infinity`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct AdaptiveGainConfig {
+    /// `lambda(0)`, the gain at the goal: below 2.
+    pub at_zero: f64,
+    /// `lambda(inf)`, the gain far from it: above 0, at most `at_zero`.
+    pub at_infinity: f64,
+    /// How fast the gain falls from `at_zero`, per px of RMS error (`lambda'(0) =
+    /// -slope_at_zero`): at least 0.
+    pub slope_at_zero: f64,
+}
+
 /// Everything that defines a session. `camera` and `points` are required.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -323,6 +337,10 @@ pub struct SessionConfig {
     /// Control gain `sigma`, in (0, 2). Default 0.1.
     #[serde(default = "default_sigma")]
     pub sigma: f64,
+    /// A gain that adapts to the image error, in place of `sigma`: large near the goal,
+    /// small far from it (docs/control-law.md, "The gain"). None by default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub adaptive_gain: Option<AdaptiveGainConfig>,
     /// Default: the observer with its defaults.
     #[serde(default)]
     pub law: LawConfig,
@@ -455,6 +473,7 @@ impl SessionConfig {
             points,
             period: default_period(),
             sigma: default_sigma(),
+            adaptive_gain: None,
             law: LawConfig::default(),
             limits: Limits::default(),
             singularity: Singularity::default(),

@@ -1119,3 +1119,62 @@ async fn every_point_out_of_view_stops_a_known_depth_session_too() {
     zenoh.close().await;
     running.service.shutdown().await.unwrap();
 }
+
+/// An adaptive gain is taken through both doors and shows in the session's configuration; a
+/// schedule that could leave (0, 2) is refused as `invalid_config`, naming the field.
+#[tokio::test(flavor = "multi_thread")]
+async fn an_adaptive_gain_is_configured_and_its_bounds_are_checked() {
+    let running = start(|_| {}).await;
+    let http = Client::http(&running.http, None).unwrap();
+    let zenoh = zenoh_client(&running.zenoh).await;
+    let gain = proto::AdaptiveGainConfig {
+        at_zero: 0.5,
+        at_infinity: 0.1,
+        slope_at_zero: 0.03,
+    };
+    for (id, client) in [("gain-h", &http), ("gain-z", &zenoh)] {
+        let mut c = config(id);
+        c.adaptive_gain = Some(gain);
+        let info = client.configure(id, &c).await.unwrap();
+        assert_eq!(info.config.adaptive_gain, Some(gain));
+        let r = client
+            .step(id, &measurement(0, 0.01), Duration::from_secs(2))
+            .await
+            .unwrap();
+        assert_eq!(r.status, StepStatus::Tracking);
+        for bad in [
+            proto::AdaptiveGainConfig {
+                at_zero: 2.0,
+                ..gain
+            },
+            proto::AdaptiveGainConfig {
+                at_infinity: 0.0,
+                ..gain
+            },
+            proto::AdaptiveGainConfig {
+                at_infinity: 0.6,
+                ..gain
+            },
+            proto::AdaptiveGainConfig {
+                slope_at_zero: -1.0,
+                ..gain
+            },
+        ] {
+            c.adaptive_gain = Some(bad);
+            match client.configure(id, &c).await {
+                Err(ClientError::Rejected { code, message }) => {
+                    assert_eq!(code, ErrorCode::InvalidConfig);
+                    assert!(message.contains("adaptive_gain"), "{message}");
+                }
+                other => panic!("{bad:?}: {other:?}"),
+            }
+        }
+        assert_eq!(
+            client.state(id).await.unwrap().config.adaptive_gain,
+            Some(gain),
+            "a refused configuration leaves the session as it was"
+        );
+    }
+    zenoh.close().await;
+    running.service.shutdown().await.unwrap();
+}

@@ -17,7 +17,9 @@ use std::path::Path;
 
 use nalgebra::{Rotation3, Unit, Vector3};
 use plotters::prelude::*;
-use proto::{AdaptiveConfig, InteractionAt, LawConfig, ObserverLawConfig, SessionConfig};
+use proto::{
+    AdaptiveConfig, AdaptiveGainConfig, InteractionAt, LawConfig, ObserverLawConfig, SessionConfig,
+};
 use servo_law::proto_conversion::{Estimator, law_and_state};
 use servo_law::{CameraTwist, Observation, ServoLaw, ServoState};
 
@@ -39,15 +41,27 @@ const DELAY: f64 = 0.056;
 /// Starts of `sim-robot eval --quick`, the size the tests run.
 pub const QUICK_STARTS: usize = 12;
 
-/// The laws compared, as a session names them.
-pub const LAWS: [&str; 6] = [
+/// The laws compared, as a session names them; `+gain` with [`ADAPTIVE_GAIN`] in place
+/// of the fixed gain.
+pub const LAWS: [&str; 8] = [
     "known_depth",
     "fixed_current",
     "fixed_desired",
     "fixed_mean",
     "adaptive",
     "observer",
+    "known_depth+gain",
+    "observer+gain",
 ];
+
+/// The adaptive gain of the `+gain` rows: far from the goal the session's default gain
+/// (0.1), at the goal five times it, the excess halved every 10 px of RMS error. Not tuned
+/// to these starts: the two ends are the default and a gain still well inside (0, 2).
+pub const ADAPTIVE_GAIN: AdaptiveGainConfig = AdaptiveGainConfig {
+    at_zero: 0.5,
+    at_infinity: 0.1,
+    slope_at_zero: 0.4 * std::f64::consts::LN_2 / 10.0,
+};
 
 /// One start: the target in the goal camera's frame and the start pose.
 #[derive(Debug, Clone)]
@@ -172,7 +186,7 @@ impl Start {
 pub(crate) fn law_config(law: &str, initial: &[f64]) -> LawConfig {
     let mean = initial.iter().sum::<f64>() / initial.len() as f64;
     let fixed = |at| LawConfig::FixedDepth { depth: mean, at };
-    match law {
+    match law.trim_end_matches("+gain") {
         "known_depth" => LawConfig::KnownDepth,
         "fixed_current" => fixed(InteractionAt::Current),
         "fixed_desired" => fixed(InteractionAt::Desired),
@@ -212,6 +226,7 @@ pub fn run(law: &str, start: &Start, condition: Condition, seed: u64) -> RunResu
         POINTS,
     );
     config.law = law_config(law, &initial);
+    config.adaptive_gain = law.ends_with("+gain").then_some(ADAPTIVE_GAIN);
     config.actuation_delay = condition.delay;
     config.setpoint = Some(setpoint.clone());
     let (servo, mut state): (ServoLaw, ServoState<Estimator>) =
