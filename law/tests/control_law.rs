@@ -587,6 +587,20 @@ fn slows_down_linearly_between_the_thresholds() {
     assert!(halted.twist.is_zero());
 }
 
+/// `law_kind` at gain 0.5 on 12 points, with the paper's estimator when it is the adaptive
+/// law, its set-point `goal`.
+fn law_towards(
+    law_kind: Law,
+    goal: &[PixelPoint],
+) -> (ServoLaw, ServoState<NonlinearDepthAdaptation>) {
+    let law = ServoLaw::new(config(law_kind, 0.5)).unwrap();
+    let estimator = matches!(law_kind, Law::Adaptive { .. })
+        .then(|| NonlinearDepthAdaptation::new(adaptation(1e-5, 1e4), &[0.2; 12]).unwrap());
+    let mut state = ServoState::new(&law, 12, estimator).unwrap();
+    law.set_desired(&mut state, goal).unwrap();
+    (law, state)
+}
+
 #[test]
 fn p_equal_to_pd_gives_a_zero_twist_for_every_law() {
     let goal = pixels(&object(0.4));
@@ -607,11 +621,7 @@ fn p_equal_to_pd_gives_a_zero_twist_for_every_law() {
         },
     ];
     for law_kind in laws {
-        let law = ServoLaw::new(config(law_kind, 0.5)).unwrap();
-        let estimator = matches!(law_kind, Law::Adaptive { .. })
-            .then(|| NonlinearDepthAdaptation::new(adaptation(1e-5, 1e4), &[0.2; 12]).unwrap());
-        let mut state = ServoState::new(&law, 12, estimator).unwrap();
-        law.set_desired(&mut state, &goal).unwrap();
+        let (law, mut state) = law_towards(law_kind, &goal);
         let depths = depths_of(&object(0.4));
         let out = law
             .step(&mut state, &measurement(7, &seen(&goal), Some(&depths)))
@@ -746,11 +756,7 @@ fn every_point_out_of_view_is_a_lost_target_for_every_law() {
         },
     ];
     for law_kind in laws {
-        let law = ServoLaw::new(config(law_kind, 0.5)).unwrap();
-        let estimator = matches!(law_kind, Law::Adaptive { .. })
-            .then(|| NonlinearDepthAdaptation::new(adaptation(1e-5, 1e4), &[0.2; 12]).unwrap());
-        let mut state = ServoState::new(&law, 12, estimator).unwrap();
-        law.set_desired(&mut state, &goal).unwrap();
+        let (law, mut state) = law_towards(law_kind, &goal);
         let depths = depths_of(&object(0.4));
         let moving = law
             .step(&mut state, &measurement(0, &seen(&start), Some(&depths)))
