@@ -78,3 +78,31 @@ def test_events_need_the_http_door(service, session_id):
     with pytest.raises(servo_client.InvalidArgument, match="HTTP door"):
         z.events(session_id)
     z.close()
+
+
+def test_a_wait_releases_the_gil(client, session_id):
+    """While one thread waits on the service, another runs Python code."""
+    import threading
+    import time
+
+    client.create(config(session_id))
+    results = client.subscribe(session_id)
+    counted = [0]
+    done = threading.Event()
+
+    def count():
+        while not done.is_set():
+            counted[0] += 1
+
+    other = threading.Thread(target=count)
+    other.start()
+    time.sleep(0.05)
+    before = counted[0]
+    ended, item = results._poll(0.5)  # nothing is stepped: waits the whole 0.5 s
+    during = counted[0] - before
+    done.set()
+    other.join(5)
+    assert (ended, item) == (False, None)
+    # Were the GIL held through the wait, the counting thread could not run during it at all
+    # (this thread holds the GIL from `before` to `during` but for the wait).
+    assert during > 10_000, during
