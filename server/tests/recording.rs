@@ -27,6 +27,31 @@ fn only_file(dir: &Path) -> PathBuf {
     files[0].clone()
 }
 
+/// Waits (at most 5 s) for session `id`'s recording to have written `messages`, deletes
+/// the session, and returns the file, the only one in `dir`, once it is finished.
+async fn finished_file(
+    http: &servo_client::Client,
+    id: &str,
+    messages: u64,
+    dir: &Path,
+) -> Vec<u8> {
+    let written = eventually(Duration::from_secs(5), async || {
+        http.state(id).await.unwrap().recording.unwrap().messages == messages
+    })
+    .await;
+    assert!(written, "{:?}", http.state(id).await.unwrap().recording);
+    http.delete(id).await.unwrap();
+    let file = only_file(dir);
+    let mut bytes = Vec::new();
+    let complete = eventually(Duration::from_secs(5), async || {
+        bytes = std::fs::read(&file).unwrap();
+        servo_record::read(&bytes).is_ok()
+    })
+    .await;
+    assert!(complete, "the file is finished once the session is deleted");
+    bytes
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_recorded_session_reads_back_as_the_doors_saw_it_and_replays_bit_for_bit() {
     let dir = temp_dir("recording");
@@ -69,22 +94,8 @@ async fn a_recorded_session_reads_back_as_the_doors_saw_it_and_replays_bit_for_b
     assert!(http.step("rec", &bad, STEP_TIMEOUT).await.is_err());
     sent.push((bad, None));
 
-    let written = eventually(Duration::from_secs(5), async || {
-        let r = http.state("rec").await.unwrap().recording.unwrap();
-        // config, (61 measurements, results and twists), one interruption, set-point, reset
-        r.messages == 1 + 3 * (STEPS + 1) + 1 + 1 + 1
-    })
-    .await;
-    assert!(written, "{:?}", http.state("rec").await.unwrap().recording);
-    http.delete("rec").await.unwrap();
-    let file = only_file(&dir);
-    let mut bytes = Vec::new();
-    let complete = eventually(Duration::from_secs(5), async || {
-        bytes = std::fs::read(&file).unwrap();
-        servo_record::read(&bytes).is_ok()
-    })
-    .await;
-    assert!(complete, "the file is finished once the session is deleted");
+    // config, (61 measurements, results and twists), one interruption, set-point, reset
+    let bytes = finished_file(&http, "rec", 1 + 3 * (STEPS + 1) + 1 + 1 + 1, &dir).await;
     let recording = servo_record::read(&bytes).unwrap();
 
     // Every channel, with its schema.
@@ -331,22 +342,8 @@ async fn a_recorded_session_of_tags_carries_its_frames_and_their_points() {
             .unwrap();
         sent.push((bytes, r));
     }
-    let written = eventually(Duration::from_secs(5), async || {
-        let r = http.state("tags").await.unwrap().recording.unwrap();
-        // config, then per step: frame, annotations, measurement, result, twist.
-        r.messages == 1 + 5 * 4
-    })
-    .await;
-    assert!(written, "{:?}", http.state("tags").await.unwrap().recording);
-    http.delete("tags").await.unwrap();
-    let file = only_file(&dir);
-    let mut bytes = Vec::new();
-    let complete = eventually(Duration::from_secs(5), async || {
-        bytes = std::fs::read(&file).unwrap();
-        servo_record::read(&bytes).is_ok()
-    })
-    .await;
-    assert!(complete);
+    // config, then per step: frame, annotations, measurement, result, twist.
+    let bytes = finished_file(&http, "tags", 1 + 5 * 4, &dir).await;
 
     // Through the mcap crate: the images and annotations on their channels, with Foxglove's
     // schema names, in order before each measurement.

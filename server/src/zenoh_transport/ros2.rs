@@ -196,6 +196,30 @@ impl Ros2Nodes {
         self.refusals.metrics.set_ros2_nodes(self.len());
     }
 
+    /// A subscription of the node `entity` names (the node, the entity's number, the
+    /// message type) to `topic`, as a camera driver publishes (FEATURES_QOS): its rmw_zenoh
+    /// liveliness token goes into `tokens`, `on` gets each sample.
+    async fn subscribe(
+        &self,
+        config: &Ros2Config,
+        (who, entity, ty): (NodeId<'_>, u64, graph::MessageType),
+        topic: &str,
+        tokens: &mut Vec<String>,
+        on: impl Fn(Sample) + Send + Sync + 'static,
+    ) -> zenoh::Result<Subscriber<()>> {
+        tokens.push(graph::endpoint_token(
+            config,
+            who,
+            entity,
+            Endpoint::Subscription,
+            topic,
+            ty,
+            FEATURES_QOS,
+        ));
+        let key = graph::data_key(config.domain_id, config.distro, topic, ty);
+        self.session.declare_subscriber(key).callback(on).await
+    }
+
     async fn declare(
         &self,
         id: &str,
@@ -229,24 +253,14 @@ impl Ros2Nodes {
         let mut tokens = vec![graph::node_token(&config, who), publisher_token];
         let features = match &config.features_topic {
             Some(topic) => {
-                tokens.push(graph::endpoint_token(
-                    &config,
-                    who,
-                    first + 2,
-                    Endpoint::Subscription,
-                    topic,
-                    graph::POLYGON_STAMPED,
-                    FEATURES_QOS,
-                ));
-                let key = graph::data_key(domain, distro, topic, graph::POLYGON_STAMPED);
                 let (engine, refusals, session) =
                     (engine.clone(), self.refusals.clone(), id.to_string());
-                let subscriber = self
-                    .session
-                    .declare_subscriber(key)
-                    .callback(move |sample| on_features(&engine, &refusals, &session, &sample))
-                    .await?;
-                Some(subscriber)
+                let on = move |sample: Sample| on_features(&engine, &refusals, &session, &sample);
+                let entity = (who, first + 2, graph::POLYGON_STAMPED);
+                Some(
+                    self.subscribe(&config, entity, topic, &mut tokens, on)
+                        .await?,
+                )
             }
             None => None,
         };
@@ -257,51 +271,32 @@ impl Ros2Nodes {
                 } else {
                     graph::IMAGE
                 };
-                tokens.push(graph::endpoint_token(
-                    &config,
-                    who,
-                    first + 3,
-                    Endpoint::Subscription,
-                    topic,
-                    ty,
-                    FEATURES_QOS,
-                ));
-                let key = graph::data_key(domain, distro, topic, ty);
                 let frames = self.frames.upgrade().ok_or("the service is stopping")?;
                 let (engine, refusals, session) =
                     (engine.clone(), self.refusals.clone(), id.to_string());
                 let compressed = config.compressed;
-                let subscriber = self
-                    .session
-                    .declare_subscriber(key)
-                    .callback(move |sample| {
-                        on_image(&engine, &frames, &refusals, &session, &sample, compressed)
-                    })
-                    .await?;
-                Some(subscriber)
+                let on = move |sample: Sample| {
+                    on_image(&engine, &frames, &refusals, &session, &sample, compressed)
+                };
+                let entity = (who, first + 3, ty);
+                Some(
+                    self.subscribe(&config, entity, topic, &mut tokens, on)
+                        .await?,
+                )
             }
             None => None,
         };
         let camera_info = match &config.camera_info_topic {
             Some(topic) => {
-                tokens.push(graph::endpoint_token(
-                    &config,
-                    who,
-                    first + 4,
-                    Endpoint::Subscription,
-                    topic,
-                    graph::CAMERA_INFO,
-                    FEATURES_QOS,
-                ));
-                let key = graph::data_key(domain, distro, topic, graph::CAMERA_INFO);
                 let (engine, refusals, session) =
                     (engine.clone(), self.refusals.clone(), id.to_string());
-                let subscriber = self
-                    .session
-                    .declare_subscriber(key)
-                    .callback(move |sample| on_camera_info(&engine, &refusals, &session, &sample))
-                    .await?;
-                Some(subscriber)
+                let on =
+                    move |sample: Sample| on_camera_info(&engine, &refusals, &session, &sample);
+                let entity = (who, first + 4, graph::CAMERA_INFO);
+                Some(
+                    self.subscribe(&config, entity, topic, &mut tokens, on)
+                        .await?,
+                )
             }
             None => None,
         };
