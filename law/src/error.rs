@@ -23,6 +23,8 @@ pub enum ConfigError {
     Law(&'static str),
     #[error("invalid limits: {0}")]
     Limits(&'static str),
+    #[error("invalid axes: {0}")]
+    Axes(&'static str),
     #[error("invalid point count {0}: a session has from {min} to {max} points", min = crate::MIN_POINTS, max = crate::MAX_POINTS)]
     PointCount(usize),
     #[error("initial_depths has {given} entries for {points} points")]

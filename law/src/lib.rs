@@ -19,7 +19,8 @@
 //! - [`camera`]: intrinsics; pixels to the paper's image-plane coordinates.
 //! - [`depth_estimator`]: the interface to any estimator of point depths; [`estimators`]:
 //!   either of ours, as one type.
-//! - [`twist`]: the camera twist and its velocity limits.
+//! - [`twist`]: the camera twist and its velocity limits; [`motion_shaping`]: its
+//!   acceleration and jerk limits; [`axes`]: the camera axes a robot can move.
 //! - [`error`]: what the law refuses, typed.
 //! - [`proto_conversion`]: a session configuration (`proto`) into a law and its state, a
 //!   measurement into the law's input, a step into a `StepResult`.
@@ -30,6 +31,7 @@
 //! how the paper is read: the corrected sign of eq. (2), the causal form of eq. (9), the
 //! misprints.
 
+pub mod axes;
 pub mod camera;
 pub mod depth_adaptation;
 pub mod depth_estimator;
@@ -39,6 +41,7 @@ pub mod estimators;
 pub mod filter;
 pub mod gain;
 pub mod interaction_matrix;
+pub mod motion_shaping;
 pub mod proto_conversion;
 pub mod pseudo_inverse;
 pub mod replay;
@@ -50,6 +53,7 @@ pub const MIN_POINTS: usize = 4;
 /// Most points a session may have.
 pub const MAX_POINTS: usize = 256;
 
+pub use axes::AxisMask;
 pub use camera::{Distortion, ImagePoint, Intrinsics, PixelPoint};
 pub use depth_adaptation::{AdaptationConfig, NonlinearDepthAdaptation};
 pub use depth_estimator::{DepthEstimator, EstimatorOutcome, Transition};
@@ -58,6 +62,7 @@ pub use error::{ConfigError, InputError, LawError};
 pub use estimators::Estimator;
 pub use filter::LowPass;
 pub use gain::AdaptiveGain;
+pub use motion_shaping::{Commanded, MotionShaping, RateLimit};
 pub use pseudo_inverse::Conditioning;
 pub use servo::{
     Displacement, EvaluatedAt, Law, Observation, ServoConfig, ServoLaw, ServoState,

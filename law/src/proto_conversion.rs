@@ -12,9 +12,10 @@ use proto::{EstimatorStatus, ImageError, LawConfig, SessionConfig, StepResult, S
 use crate::error::{ConfigError, InputError, LawError};
 pub use crate::estimators::Estimator;
 use crate::{
-    self as law, AdaptationConfig, AdaptiveGain, CameraTwist, DepthEstimator, DepthObserver,
-    EstimatorOutcome, Intrinsics, Law, LowPass, NonlinearDepthAdaptation, ObserverConfig,
-    ServoConfig, ServoLaw, ServoState, SingularityThresholds, Status, StepOutput, VelocityLimits,
+    self as law, AdaptationConfig, AdaptiveGain, AxisMask, CameraTwist, DepthEstimator,
+    DepthObserver, EstimatorOutcome, Intrinsics, Law, LowPass, MotionShaping,
+    NonlinearDepthAdaptation, ObserverConfig, RateLimit, ServoConfig, ServoLaw, ServoState,
+    SingularityThresholds, Status, StepOutput, VelocityLimits,
 };
 
 /// A configuration's camera: its intrinsics, checked, and its lens's distortion (none when
@@ -70,6 +71,8 @@ pub fn law_and_state(
             max_linear: config.limits.max_linear,
             max_angular: config.limits.max_angular,
         },
+        axes: axes_of(&config.axes)?,
+        shaping: shaping_of(&config.limits)?,
         singularity: SingularityThresholds {
             slow: config.singularity.slow,
             halt: config.singularity.halt,
@@ -84,6 +87,33 @@ pub fn law_and_state(
         law.set_desired(&mut state, setpoint)?;
     }
     Ok((law, state))
+}
+
+/// The axes a configuration lists, each at most once.
+fn axes_of(axes: &[proto::Axis]) -> Result<AxisMask, ConfigError> {
+    let mut mask = [false; 6];
+    for a in axes {
+        if std::mem::replace(&mut mask[a.index()], true) {
+            return Err(ConfigError::Axes("an axis is listed twice"));
+        }
+    }
+    Ok(AxisMask(mask))
+}
+
+/// The acceleration and jerk limits of a configuration, when it has them.
+fn shaping_of(limits: &proto::Limits) -> Result<Option<MotionShaping>, ConfigError> {
+    let rate = |r: proto::RateLimits| RateLimit {
+        linear: r.linear,
+        angular: r.angular,
+    };
+    match (limits.acceleration, limits.jerk) {
+        (None, None) => Ok(None),
+        (None, Some(_)) => Err(ConfigError::Limits("limits.jerk needs limits.acceleration")),
+        (Some(a), j) => Ok(Some(MotionShaping {
+            acceleration: rate(a),
+            jerk: j.map(rate),
+        })),
+    }
 }
 
 /// One initial depth per point: the list when given (of the right length), else `one`.
@@ -295,6 +325,7 @@ pub fn step_result(
         min_singular_value: out.conditioning.min_singular_value,
         slowdown: out.slowdown,
         saturated: out.saturated,
+        shaped: out.shaped,
         visible_points: out.visible_points as usize,
         estimator: estimator_status(out.estimator),
         depths,

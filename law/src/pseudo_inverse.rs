@@ -12,6 +12,7 @@
 
 use nalgebra::{Matrix6, Vector6};
 
+use crate::axes::AxisMask;
 use crate::interaction_matrix::NormalEquations;
 
 /// The conditioning of `G_d` at one step.
@@ -218,10 +219,19 @@ const MAX_SWEEPS: usize = 16;
 
 /// The conditioning of `G_d = T G` from the Gram matrix `G^T G`.
 pub fn conditioning(gram: &Matrix6<f64>, period: f64) -> Conditioning {
+    conditioning_on(gram, period, &AxisMask::ALL)
+}
+
+/// The conditioning of `G_d` reduced to the free axes of `axes`, from normal equations
+/// reduced by [`AxisMask::reduce`]: a dropped axis is decoupled, so Jacobi never rotates it
+/// and its diagonal entry (the eigenvalue at its index) is left out.
+pub fn conditioning_on(gram: &Matrix6<f64>, period: f64, axes: &AxisMask) -> Conditioning {
     let eig = symmetric_eigenvalues(gram);
     let (min, max) = eig
         .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+        .enumerate()
+        .filter(|(j, _)| axes.free(*j))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (_, &v)| {
             (lo.min(v), hi.max(v))
         });
     // Rounding makes the eigenvalues of a rank-deficient Gram matrix tiny, of either sign;

@@ -13,18 +13,21 @@
 //! 3. while a twist is being held (actuation delay, section 4) report and return it;
 //! 4. adaptive law and observer, causal form: update `theta(k+1)` from the transition
 //!    `k -> k+1`, with the twist the robot measured when the measurement carries one;
-//! 5. accumulate `G^T G`, `G^T p~`; measure the conditioning; halt or slow down near
-//!    singularity; solve `u = -sigma G_d^+ p~`; saturate to the velocity limits;
+//! 5. accumulate `G^T G`, `G^T p~`, reduced to the axes the robot can move; measure the
+//!    conditioning; halt or slow down near singularity; solve `u = -sigma G_d^+ p~`;
+//!    saturate to the velocity limits; shape to the acceleration and jerk limits;
 //! 6. adaptive law, lagged form: update `theta(k+1)` with `p(k) - p(k-1)` and `u(k)`;
 //! 7. keep the estimates only if the step produced a twist.
 
+use crate::axes::AxisMask;
 use crate::camera::{Distortion, ImagePoint, Intrinsics, PixelPoint};
 use crate::depth_estimator::{DepthEstimator, EstimatorOutcome, Transition};
 use crate::error::{ConfigError, InputError};
 use crate::filter::LowPass;
 use crate::gain::AdaptiveGain;
 use crate::interaction_matrix::{NormalEquationsBuilder, point_rows};
-use crate::pseudo_inverse::{Conditioning, conditioning, pseudo_inverse_times};
+use crate::motion_shaping::{Commanded, MotionShaping};
+use crate::pseudo_inverse::{Conditioning, conditioning_on, pseudo_inverse_times};
 use crate::twist::{CameraTwist, VelocityLimits};
 use crate::{MAX_POINTS, MIN_POINTS};
 
@@ -105,6 +108,11 @@ pub struct ServoConfig {
     pub adaptive_gain: Option<AdaptiveGain>,
     pub law: Law,
     pub limits: VelocityLimits,
+    /// The camera axes the robot can move; the law is solved on these alone.
+    pub axes: AxisMask,
+    /// Acceleration and jerk limits on the commanded twist; `None` for none (each twist is
+    /// commanded as computed).
+    pub shaping: Option<MotionShaping>,
     pub singularity: SingularityThresholds,
     /// Hold each computed twist for this many samples (`d + 1` for an actuation delay of `d`
     /// samples); at least 1.
@@ -154,6 +162,8 @@ impl ServoConfig {
                 max_linear: d.limits.max_linear,
                 max_angular: d.limits.max_angular,
             },
+            axes: AxisMask::ALL,
+            shaping: None,
             singularity: SingularityThresholds {
                 slow: d.singularity.slow,
                 halt: d.singularity.halt,
@@ -220,6 +230,8 @@ pub struct StepOutput {
     pub slowdown: f64,
     /// The twist was scaled down to the velocity limits.
     pub saturated: bool,
+    /// The acceleration or jerk limit held the twist back from the one computed.
+    pub shaped: bool,
     /// What the depth estimator did this step.
     pub estimator: EstimatorOutcome,
 }
@@ -267,6 +279,10 @@ impl ServoLaw {
         let l = config.limits;
         if !(l.max_linear > 0.0 && l.max_angular > 0.0) {
             return Err(ConfigError::Limits("velocity limits must be positive"));
+        }
+        config.axes.validate()?;
+        if let Some(shaping) = &config.shaping {
+            shaping.validate()?;
         }
         let s = config.singularity;
         if !(s.slow >= 1.0 && s.halt > s.slow) {
@@ -458,6 +474,7 @@ impl ServoLaw {
             self.finish_without_motion(state, &mut out);
             return Ok(out);
         };
+        let twist = self.shape(state, &twist, &mut out);
         out.estimator = self.lagged_update(state, &twist).unwrap_or(estimator);
         if let (Some(estimator), Some(candidate)) = (&mut state.estimator, &mut state.candidate) {
             std::mem::swap(estimator, candidate);
@@ -531,6 +548,7 @@ impl ServoLaw {
             conditioning: state.last_conditioning,
             slowdown: 1.0,
             saturated: false,
+            shaped: false,
             estimator: EstimatorOutcome::NotRun,
         }
     }
@@ -633,11 +651,14 @@ impl ServoLaw {
                 ne.add_point(&self.rows(state, i, theta, f), state.errors[i]);
             }
         }
-        let ne = ne.finish();
+        let mut ne = ne.finish();
+        if !cfg.axes.is_all() {
+            cfg.axes.reduce(&mut ne);
+        }
         // The solve does not need the conditioning; started first, its dependent chain runs
         // beside the Jacobi rounds. Its result is dropped when the conditioning halts.
         let solution = pseudo_inverse_times(&ne, period);
-        let cond = conditioning(&ne.gram, period);
+        let cond = conditioning_on(&ne.gram, period, &cfg.axes);
         state.last_conditioning = cond;
         out.conditioning = cond;
         let slowdown = cfg.singularity.scale_for(cond.condition_number);
@@ -654,6 +675,24 @@ impl ServoLaw {
         out.slowdown = slowdown;
         out.saturated = saturation < 1.0;
         Some(twist)
+    }
+
+    /// The twist to command for the computed `twist`: within the acceleration and jerk
+    /// limits from the last one commanded, when the session has them.
+    #[inline(always)]
+    fn shape<E>(
+        &self,
+        state: &mut ServoState<E>,
+        twist: &CameraTwist,
+        out: &mut StepOutput,
+    ) -> CameraTwist {
+        let Some(shaping) = &self.config.shaping else {
+            return *twist;
+        };
+        let (shaped, limited) = shaping.shape(twist, &mut state.commanded, self.effective_period());
+        out.twist = shaped;
+        out.shaped = limited;
+        shaped
     }
 
     /// Point `i`'s two rows of `G`, where the law evaluates them.
@@ -698,10 +737,11 @@ impl ServoLaw {
         self.update_candidate(state, true, &acting)
     }
 
-    /// A step that commands no motion: the estimates stay, the sample becomes the previous one
-    /// (with a zero twist). The estimates did not follow the transition into this sample, so
-    /// the next one starts a new chain: an estimator that tracks the image points
-    /// re-anchors them rather than take this transition's motion for none.
+    /// A step that stops the law: a zero twist (or, under acceleration limits, one step of
+    /// the ramp down to it); the estimates stay, the sample becomes the previous one. The
+    /// estimates did not follow the transition into this sample, so the next one starts a
+    /// new chain: an estimator that tracks the image points re-anchors them rather than take
+    /// this transition's motion for none.
     fn finish_without_motion<E: DepthEstimator>(
         &self,
         state: &mut ServoState<E>,
@@ -709,7 +749,8 @@ impl ServoLaw {
     ) {
         out.twist = CameraTwist::ZERO;
         out.slowdown = 0.0;
-        state.remember_sample(CameraTwist::ZERO);
+        let twist = self.shape(state, &CameraTwist::ZERO, out);
+        state.remember_sample(twist);
         state.chain_intact = false;
         state.hold_remaining = 0;
     }
@@ -810,6 +851,9 @@ pub struct ServoState<E> {
     last_conditioning: Conditioning,
     /// Point `i`'s estimate has started from a measured depth since the last reset.
     seeded: Vec<bool>,
+    /// What the robot was last commanded, for motion shaping: kept over a reset and a new
+    /// set-point, which the robot does not stop for.
+    commanded: Commanded,
 }
 
 impl<E: DepthEstimator> ServoState<E> {
@@ -865,6 +909,7 @@ impl<E: DepthEstimator> ServoState<E> {
             last_lyapunov: None,
             last_conditioning: NO_CONDITIONING,
             seeded: vec![false; n],
+            commanded: Commanded::REST,
         })
     }
 
@@ -965,7 +1010,14 @@ impl<E: DepthEstimator> ServoState<E> {
         self.interrupt();
     }
 
-    /// Back to the initial estimates and no history; the set-point is kept.
+    /// The robot is at rest (it stopped sending, and its own watchdog stopped it): motion
+    /// shaping ramps the next twist up from zero.
+    pub fn assume_at_rest(&mut self) {
+        self.commanded = Commanded::REST;
+    }
+
+    /// Back to the initial estimates and no history; the set-point is kept. The twist
+    /// last commanded is kept too: under acceleration limits the next one ramps from it.
     pub fn reset(&mut self) {
         if let Some(e) = &mut self.estimator {
             e.reset();

@@ -81,7 +81,25 @@ fn a_step_allocates_nothing() {
         },
         Law::Observer,
     ];
-    for kind in laws {
+    // With a reduced set of axes and motion shaping too.
+    let shaping = MotionShaping {
+        acceleration: RateLimit {
+            linear: 0.05,
+            angular: 0.2,
+        },
+        jerk: Some(RateLimit {
+            linear: 0.5,
+            angular: 2.0,
+        }),
+    };
+    let options = [
+        (AxisMask::ALL, None),
+        (
+            AxisMask([true, true, true, false, false, true]),
+            Some(shaping),
+        ),
+    ];
+    for (kind, (axes, shaping)) in laws.into_iter().flat_map(|k| options.map(|o| (k, o))) {
         for n in [4usize, 12, 64] {
             let intrinsics = Intrinsics::new(800.0, 800.0, 320.0, 240.0).unwrap();
             let law = ServoLaw::new(ServoConfig {
@@ -92,6 +110,8 @@ fn a_step_allocates_nothing() {
                 actuation_delay: 0.05,
                 filter: Some(LowPass::new(0.3).unwrap()),
                 convergence_tolerance: 0.01,
+                axes,
+                shaping,
                 ..ServoConfig::new(intrinsics, kind)
             })
             .unwrap();

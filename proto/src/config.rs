@@ -265,7 +265,8 @@ impl Default for ObserverLawConfig {
     }
 }
 
-/// Maximum camera speeds; the twist is scaled as a whole to respect both.
+/// Maximum camera speeds, scaled as a whole to respect both; and, when given, how fast the
+/// twist may change (docs/control-law.md, "Motion shaping").
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct Limits {
@@ -273,6 +274,14 @@ pub struct Limits {
     pub max_linear: f64,
     /// rad/s. Default 0.5.
     pub max_angular: f64,
+    /// The most the twist may change per second: `linear` m/s^2, `angular` rad/s^2. None by
+    /// default (each twist is commanded as computed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub acceleration: Option<RateLimits>,
+    /// The most the acceleration may change per second: `linear` m/s^3, `angular` rad/s^3;
+    /// only with `acceleration`. None by default.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub jerk: Option<RateLimits>,
 }
 
 impl Default for Limits {
@@ -280,8 +289,64 @@ impl Default for Limits {
         Self {
             max_linear: 0.1,
             max_angular: 0.5,
+            acceleration: None,
+            jerk: None,
         }
     }
+}
+
+/// A bound on a rate of the twist, for its linear and its angular part; both finite and
+/// positive.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RateLimits {
+    /// Of the linear part: m/s^2 for an acceleration, m/s^3 for a jerk.
+    pub linear: f64,
+    /// Of the angular part: rad/s^2 for an acceleration, rad/s^3 for a jerk.
+    pub angular: f64,
+}
+
+/// One of the six components of a camera twist (camera frame, z along the optical axis).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Axis {
+    /// Translation along x (right in the image).
+    LinearX,
+    /// Translation along y (down in the image).
+    LinearY,
+    /// Translation along the optical axis.
+    LinearZ,
+    /// Rotation about x (tilt).
+    AngularX,
+    /// Rotation about y (pan).
+    AngularY,
+    /// Rotation about the optical axis.
+    AngularZ,
+}
+
+impl Axis {
+    /// The six, in the order of a twist's components.
+    pub const ALL: [Axis; 6] = [
+        Axis::LinearX,
+        Axis::LinearY,
+        Axis::LinearZ,
+        Axis::AngularX,
+        Axis::AngularY,
+        Axis::AngularZ,
+    ];
+
+    /// Its index in `[v_x, v_y, v_z, w_x, w_y, w_z]`.
+    pub fn index(self) -> usize {
+        self as usize
+    }
+}
+
+fn all_axes() -> Vec<Axis> {
+    Axis::ALL.to_vec()
+}
+
+fn is_all_axes(axes: &[Axis]) -> bool {
+    axes == Axis::ALL
 }
 
 /// Condition-number thresholds of `G_d`: full speed below `slow`, linearly slower up to
@@ -344,9 +409,13 @@ pub struct SessionConfig {
     /// Default: the observer with its defaults.
     #[serde(default)]
     pub law: LawConfig,
-    /// Velocity limits of the twist.
+    /// Velocity limits of the twist, and its acceleration and jerk limits.
     #[serde(default)]
     pub limits: Limits,
+    /// The camera axes the robot can move, each once; the law is solved on these alone and
+    /// the others stay zero. Default all six.
+    #[serde(default = "all_axes", skip_serializing_if = "is_all_axes")]
+    pub axes: Vec<Axis>,
     /// Where the twist slows down and halts near singularity.
     #[serde(default)]
     pub singularity: Singularity,
@@ -476,6 +545,7 @@ impl SessionConfig {
             adaptive_gain: None,
             law: LawConfig::default(),
             limits: Limits::default(),
+            axes: all_axes(),
             singularity: Singularity::default(),
             hold_samples: default_hold(),
             actuation_delay: 0.0,

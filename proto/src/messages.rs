@@ -384,6 +384,10 @@ pub struct StepResult {
     pub slowdown: f64,
     /// The twist was scaled to the velocity limits.
     pub saturated: bool,
+    /// The acceleration or jerk limit (`limits.acceleration`, `limits.jerk`) held the twist
+    /// back from the one the law computed. False when left out.
+    #[serde(default)]
+    pub shaped: bool,
     /// Points in view this step.
     pub visible_points: usize,
     /// What the depth estimator did.
@@ -437,6 +441,7 @@ impl StepResult {
             min_singular_value: 0.0,
             slowdown: 0.0,
             saturated: false,
+            shaped: false,
             visible_points: 0,
             estimator: EstimatorStatus::NotRun,
             depths: Vec::new(),

@@ -70,7 +70,7 @@ fn step_result() -> impl Strategy<Value = StepResult> {
         (
             prop::option::of(any::<bool>()),
             prop::option::of(any_f64()),
-            any::<bool>(),
+            (any::<bool>(), any::<bool>()),
             0usize..=256,
             prop::collection::vec(prop::option::of(any_f64()), 0..40),
             prop::option::of((prop::sample::select(ErrorCode::ALL.to_vec()), text(200))),
@@ -80,7 +80,7 @@ fn step_result() -> impl Strategy<Value = StepResult> {
         .prop_map(
             |(
                 (session, seq, status, estimator, twist, floats),
-                (decreased, condition, saturated, visible, depths, error, with_std),
+                (decreased, condition, (saturated, shaped), visible, depths, error, with_std),
             )| StepResult {
                 depth_std: with_std.then(|| depths.iter().map(|d| d.map(|d| d * 0.5)).collect()),
                 session,
@@ -100,6 +100,7 @@ fn step_result() -> impl Strategy<Value = StepResult> {
                 min_singular_value: floats[3],
                 slowdown: floats[4],
                 saturated,
+                shaped,
                 visible_points: visible,
                 estimator: EstimatorStatus::ALL[estimator],
                 depths,
@@ -195,8 +196,8 @@ proptest! {
             (r.seq, r.status, r.estimator, r.lyapunov_decreased)
         );
         prop_assert_eq!(
-            (back.saturated, back.visible_points, &back.error),
-            (r.saturated, r.visible_points, &r.error)
+            (back.saturated, back.shaped, back.visible_points, &back.error),
+            (r.saturated, r.shaped, r.visible_points, &r.error)
         );
         let reply = StepReply::from_compact(&bytes).unwrap();
         prop_assert_eq!((reply.seq, reply.status, &reply.error), (r.seq, r.status, &r.error));

@@ -126,6 +126,7 @@ fn a_result_is_laid_out_as_the_protocol_says() {
         min_singular_value: 0.75,
         slowdown: 0.875,
         saturated: true,
+        shaped: false,
         visible_points: 3,
         estimator: EstimatorStatus::Frozen,
         depths: vec![Some(0.3), None, Some(0.4), Some(0.45)],
@@ -166,6 +167,16 @@ fn a_result_is_laid_out_as_the_protocol_says() {
     with_std.extend_from_slice(b"arm-1");
     assert_eq!(observed.to_compact().unwrap(), with_std);
     assert_eq!(StepResult::from_compact(&with_std).unwrap(), observed);
+
+    // Held back by the acceleration limit: flag bit 7.
+    let shaped = StepResult {
+        shaped: true,
+        ..r.clone()
+    };
+    let mut with_shaped = expected.clone();
+    with_shaped[10] = 0b1001_1111;
+    assert_eq!(shaped.to_compact().unwrap(), with_shaped);
+    assert_eq!(StepResult::from_compact(&with_shaped).unwrap(), shaped);
     assert_eq!(
         StepReply::from_compact(&with_std).unwrap().twist,
         observed.twist

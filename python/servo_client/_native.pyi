@@ -37,6 +37,7 @@ class StepResult:
     """V = |p~|^2, px^2"""
     visible_points: int
     saturated: bool
+    shaped: bool
     slowdown: float
     condition_number: Optional[float]
     moving: bool

@@ -109,6 +109,12 @@ impl StepResult {
         self.inner.saturated
     }
 
+    /// Whether the acceleration or jerk limit held the twist back from the one computed.
+    #[getter]
+    fn shaped(&self) -> bool {
+        self.inner.shaped
+    }
+
     /// The singularity speed factor applied, 1 = full speed.
     #[getter]
     fn slowdown(&self) -> f64 {
@@ -121,13 +127,13 @@ impl StepResult {
         self.inner.condition_number
     }
 
-    /// Whether the step moves the camera: `tracking`, `frozen` or `holding`.
+    /// Whether the step moves the camera: its twist is not zero. A `converged` step still
+    /// moves a little; under acceleration limits a `too_few_points` or `singular` one moves
+    /// while the twist ramps down.
     #[getter]
     fn moving(&self) -> bool {
-        matches!(
-            self.inner.status,
-            proto::StepStatus::Tracking | proto::StepStatus::Frozen | proto::StepStatus::Holding
-        )
+        let t = &self.inner.twist;
+        t.linear.iter().chain(&t.angular).any(|c| *c != 0.0)
     }
 
     /// For a step from a camera frame: the tags found in it; None otherwise.

@@ -74,3 +74,33 @@ def test_a_twist_is_the_rust_clients_to_the_bit(service, session_id, door, tmp_p
     depths = [np.nan if d is None else d for d in theirs["depths"]]
     assert [bits(x) for x in mine.depths] == [bits(x) for x in depths]
     py.close()
+
+
+def test_a_shaped_twist_on_free_axes_ramps_and_converges(client, session_id):
+    """Acceleration limits and a SCARA's axes from a dict: the first twist is held to the
+    ramp and says so, the dropped axes stay zero, and the camera still converges."""
+    limits = {"max_linear": 0.1, "max_angular": 0.5,
+              "acceleration": {"linear": 0.05, "angular": 0.25}}
+    axes = ["linear_x", "linear_y", "linear_z", "angular_z"]
+    info = client.create(config(session_id, law={"kind": "known_depth"}, limits=limits,
+                                axes=axes, sigma=0.3))
+    assert info["config"]["limits"]["acceleration"] == limits["acceleration"]
+    assert info["config"]["axes"] == axes
+    camera = Camera(offset=(0.03, -0.02, 0.05), turn=(0.0, 0.0, 0.2))
+    last = np.zeros(6)
+    shaped = []
+    for step in range(MAX_STEPS):
+        r = client.step(session_id, camera.points(), depths=camera.depths())
+        if r.status == "converged":
+            break
+        assert r.status == "tracking", r
+        assert r.moving
+        assert r.twist[3] == 0.0 and r.twist[4] == 0.0
+        change = (r.twist - last) / 0.08
+        assert np.linalg.norm(change[:3]) <= 0.05 * (1 + 1e-9)
+        assert np.linalg.norm(change[3:]) <= 0.25 * (1 + 1e-9)
+        shaped.append(r.shaped)
+        last = r.twist
+        camera.move(r.twist)
+    assert r.status == "converged", f"not converged in {MAX_STEPS} steps: {r}"
+    assert shaped[0] and not shaped[-1]

@@ -61,14 +61,27 @@ pub fn bounded(bytes: &[u8]) -> Result<&[u8], ServiceError> {
 /// A number too large for an `f64` (`1e999`) is valid JSON that serde_json files with its
 /// syntax errors; here it is what it is, a value that is not finite: the payload's own code,
 /// as a NaN in the compact form gets. serde_json says which error it is only in its message.
+///
+/// A payload of the wrong shape is refused with the path of the field at fault
+/// (`limits.acceleration.linear: invalid type ...`), found by reading it a second time:
+/// the path costs nothing on a payload that is right.
 pub fn decode<T: Payload>(bytes: &[u8]) -> Result<T, ServiceError> {
     serde_json::from_slice(bytes).map_err(|e| {
         if e.is_data() || e.to_string().starts_with("number out of range") {
-            T::wrong_shape(e.to_string())
+            T::wrong_shape(with_path::<T>(bytes).unwrap_or_else(|| e.to_string()))
         } else {
             ServiceError::BadJson(e.to_string())
         }
     })
+}
+
+/// The error of a payload of the wrong shape, led by the path of its field; `None` when
+/// the fault is in the payload as a whole.
+fn with_path<T: DeserializeOwned>(bytes: &[u8]) -> Option<String> {
+    let mut json = serde_json::Deserializer::from_slice(bytes);
+    let e = serde_path_to_error::deserialize::<_, T>(&mut json).err()?;
+    let path = e.path().to_string();
+    (path != ".").then(|| format!("{path}: {}", e.inner()))
 }
 
 /// The `seq` of a payload that is JSON but not a valid measurement, so that its refusal can
@@ -137,5 +150,25 @@ mod tests {
                 .last,
             Some(3)
         );
+    }
+    #[test]
+    fn a_payload_of_the_wrong_shape_is_refused_naming_its_field() {
+        let message = |json: &str| match decode::<proto::SessionConfig>(json.as_bytes()) {
+            Err(ServiceError::InvalidConfig(m)) => m,
+            other => panic!("{other:?}"),
+        };
+        let camera = r#""camera": {"fx": 800, "fy": 800, "cx": 320, "cy": 240}, "points": 4"#;
+        let m = message(&format!(
+            r#"{{{camera}, "limits": {{"acceleration": {{"linear": "fast", "angular": 1}}}}}}"#
+        ));
+        assert!(
+            m.starts_with("limits.acceleration.linear: invalid type"),
+            "{m}"
+        );
+        let m = message(&format!(r#"{{{camera}, "axes": ["linear_x", "yaw"]}}"#));
+        assert!(m.starts_with("axes[1]: unknown variant `yaw`"), "{m}");
+        // A fault in the payload as a whole has no path to name.
+        let m = message("\"a config\"");
+        assert!(m.starts_with("invalid type"), "{m}");
     }
 }

@@ -761,6 +761,29 @@ async fn limits_protect_the_service_and_openapi_lists_every_route() {
     assert!(schemas["Measurement"]["properties"]["velocity"].is_object());
     assert!(schemas["Measurement"]["properties"]["stamp_ns"].is_object());
     assert!(schemas["StepResult"]["properties"]["depth_std"].is_object());
+    // Motion shaping and the axes.
+    assert!(schemas["StepResult"]["properties"]["shaped"].is_object());
+    assert!(schemas["Limits"]["properties"]["acceleration"].is_object());
+    assert!(schemas["Limits"]["properties"]["jerk"].is_object());
+    for field in ["linear", "angular"] {
+        assert!(schemas["RateLimits"]["properties"][field].is_object());
+    }
+    assert!(schemas["SessionConfig"]["properties"]["axes"].is_object());
+    let axes: Vec<&str> = schemas["Axis"]["enum"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|v| v.as_str()).collect())
+        .unwrap_or_default();
+    assert_eq!(
+        axes,
+        [
+            "linear_x",
+            "linear_y",
+            "linear_z",
+            "angular_x",
+            "angular_y",
+            "angular_z"
+        ]
+    );
     // And the ROS 2 node a session may be.
     assert!(schemas["SessionConfig"]["properties"]["ros2"].is_object());
     for field in [
@@ -1175,6 +1198,146 @@ async fn an_adaptive_gain_is_configured_and_its_bounds_are_checked() {
             "a refused configuration leaves the session as it was"
         );
     }
+    zenoh.close().await;
+    running.service.shutdown().await.unwrap();
+}
+
+/// Acceleration and jerk limits and a reduced set of axes, through every door (HTTP, zenoh
+/// JSON, zenoh compact): echoed in the configuration; the first twist from rest is held to
+/// the acceleration limit and says so (`shaped`), each change after it too, and the
+/// dropped axes stay at zero. Every bad value is refused as `invalid_config` naming its
+/// field, over HTTP and zenoh, and leaves the session as it was.
+#[tokio::test(flavor = "multi_thread")]
+async fn motion_limits_and_axes_through_every_door() {
+    use proto::{Axis, RateLimits};
+    let running = start(|_| {}).await;
+    let http = Client::http(&running.http, None).unwrap();
+    let zenoh = zenoh_client(&running.zenoh).await;
+    let compact = Client::zenoh(&ZenohOptions {
+        compact: true,
+        ..ZenohOptions::connect(&running.zenoh)
+    })
+    .await
+    .unwrap();
+    let acceleration = RateLimits {
+        linear: 0.01,
+        angular: 0.05,
+    };
+    let axes = vec![Axis::LinearX, Axis::LinearY, Axis::LinearZ, Axis::AngularZ];
+    let limited = |id: &str| {
+        let mut c = config(id);
+        c.limits.acceleration = Some(acceleration);
+        c.limits.jerk = Some(RateLimits {
+            linear: 1.0,
+            angular: 5.0,
+        });
+        c.axes = axes.clone();
+        c
+    };
+    let period = proto::SessionConfig::new(camera(), 8).period;
+    for (id, client) in [("lim-h", &http), ("lim-z", &zenoh), ("lim-c", &compact)] {
+        let c = limited(id);
+        let info = client.configure(id, &c).await.unwrap();
+        assert_eq!(
+            (info.config.limits, &info.config.axes),
+            (c.limits, &axes),
+            "{id}"
+        );
+        let mut last = proto::Twist::ZERO;
+        for seq in 0..3 {
+            let r = client
+                .step(id, &measurement(seq, 0.01), STEP_TIMEOUT)
+                .await
+                .unwrap();
+            assert_eq!(r.status, StepStatus::Tracking, "{id}");
+            assert!(
+                r.shaped,
+                "{id}, step {seq}: the law wants more than the ramp gives"
+            );
+            assert_eq!((r.twist.angular[0], r.twist.angular[1]), (0.0, 0.0), "{id}");
+            let change = |a: [f64; 3], b: [f64; 3]| {
+                ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+            };
+            let dv = change(r.twist.linear, last.linear) / period;
+            let dw = change(r.twist.angular, last.angular) / period;
+            assert!(
+                dv <= acceleration.linear * 1.000001 && dw <= acceleration.angular * 1.000001,
+                "{id}, step {seq}: {dv} m/s^2, {dw} rad/s^2"
+            );
+            assert!(dv > 0.0 || dw > 0.0, "{id}: it moves");
+            last = r.twist;
+        }
+        let before = client.state(id).await.unwrap().config;
+        let rate = |linear| RateLimits {
+            linear,
+            angular: 1.0,
+        };
+        let refused: Vec<(&str, proto::SessionConfig)> = vec![
+            ("axes", {
+                let mut c = limited(id);
+                c.axes = Vec::new();
+                c
+            }),
+            ("axes", {
+                let mut c = limited(id);
+                c.axes = vec![Axis::LinearX, Axis::LinearX];
+                c
+            }),
+            ("limits.acceleration", {
+                let mut c = limited(id);
+                c.limits.acceleration = Some(rate(0.0));
+                c
+            }),
+            ("limits.acceleration", {
+                let mut c = limited(id);
+                c.limits.acceleration = Some(rate(-1.0));
+                c
+            }),
+            ("limits.jerk", {
+                let mut c = limited(id);
+                c.limits.jerk = Some(rate(0.0));
+                c
+            }),
+            ("limits.jerk", {
+                let mut c = limited(id);
+                c.limits.acceleration = None;
+                c
+            }),
+        ];
+        for (field, bad) in refused {
+            match client.configure(id, &bad).await {
+                Err(ClientError::Rejected { code, message }) => {
+                    assert_eq!(code, ErrorCode::InvalidConfig, "{message}");
+                    assert!(message.contains(field), "{field}: {message}");
+                }
+                other => panic!("{field}: {other:?}"),
+            }
+        }
+        assert_eq!(client.state(id).await.unwrap().config, before, "{id}");
+    }
+    // What the typed client cannot send: an axis that is not one, a rate that is not a
+    // number. Refused through both doors, naming the field.
+    let session = zenoh.zenoh_transport().unwrap().session().clone();
+    let json = serde_json::to_value(limited("lim-h")).unwrap();
+    let with = |pointer: &str, value: serde_json::Value| {
+        let mut j = json.clone();
+        *j.pointer_mut(pointer).unwrap() = value;
+        j.to_string()
+    };
+    for (field, body) in [
+        ("axes[1]", with("/axes/1", "yaw".into())),
+        (
+            "limits.acceleration.linear",
+            with("/limits/acceleration/linear", "fast".into()),
+        ),
+    ] {
+        let (status, reply) = raw(&running.http, "PUT", "/v1/sessions/lim-h", JSON, &body).await;
+        assert_eq!((status, code_of(&reply).as_str()), (422, "invalid_config"));
+        assert!(reply.contains(field), "{field}: {reply}");
+        let over_zenoh = zenoh_query_code(&session, "servo/sessions/lim-h/config", &body).await;
+        assert_eq!(over_zenoh, Some(ErrorCode::InvalidConfig), "{field}");
+    }
+    compact.close().await;
     zenoh.close().await;
     running.service.shutdown().await.unwrap();
 }

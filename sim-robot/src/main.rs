@@ -22,8 +22,8 @@ use sim_robot::scenario::{BUILT_IN, Scenario};
     about = "A simulated PUMA 560 with an eye-in-hand camera, servoing through servo-server."
 )]
 struct Args {
-    /// A built-in scenario (paper-fig2, observer, known-depth, fixed-depth, tag) or a
-    /// scenario file.
+    /// A built-in scenario (paper-fig2, observer, observer-shaped, known-depth, fixed-depth,
+    /// tag) or a scenario file.
     #[arg(long, default_value = "paper-fig2")]
     scenario: String,
     /// What the camera sends: `points` (the tags' corners, exactly) or `images` (frames the

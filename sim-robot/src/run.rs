@@ -70,6 +70,9 @@ pub struct Summary {
     /// Mean of |z_est - z| / z over the points, at the end, per cent (`null` without estimates).
     pub final_depth_error_percent: Option<f64>,
     pub peak_joint_speed: [f64; 6],
+    /// The largest change of each joint's velocity from one period to the next, per second
+    /// (rad/s^2): what the twists ask of the motors.
+    pub peak_joint_acceleration: [f64; 6],
     pub velocity_limit_hits: u64,
     pub position_limit_hits: u64,
     pub timeouts: u64,
@@ -80,13 +83,12 @@ pub struct Summary {
 
 impl Summary {
     pub fn line(&self) -> String {
-        let speeds: Vec<String> = self
-            .peak_joint_speed
-            .iter()
-            .map(|s| format!("{s:.3}"))
-            .collect();
+        let list = |v: &[f64; 6], digits: usize| -> String {
+            let v: Vec<String> = v.iter().map(|s| format!("{s:.digits$}")).collect();
+            v.join(", ")
+        };
         format!(
-            "{}: {} {}, final RMS {:.3} px true ({:.3} px measured), final depth error {}, peak joint speeds [{}] rad/s, limits hit: {} velocity / {} position, timeouts {}{}",
+            "{}: {} {}, final RMS {:.3} px true ({:.3} px measured), final depth error {}, peak joint speeds [{}] rad/s, accelerations [{}] rad/s^2, limits hit: {} velocity / {} position, timeouts {}{}",
             self.scenario,
             if self.converged {
                 "converged"
@@ -99,7 +101,8 @@ impl Summary {
             self.final_rms_px,
             self.final_depth_error_percent
                 .map_or("-".to_string(), |e| format!("{e:.2} %")),
-            speeds.join(", "),
+            list(&self.peak_joint_speed, 3),
+            list(&self.peak_joint_acceleration, 2),
             self.velocity_limit_hits,
             self.position_limit_hits,
             self.timeouts,
@@ -165,6 +168,9 @@ struct Robot<'a> {
     /// No twist came in time: the arm is stopped until one does.
     stopped: bool,
     peak: [f64; 6],
+    peak_acceleration: [f64; 6],
+    /// The joint velocities at the end of the last period.
+    last_qd: [f64; 6],
     timeouts: u64,
     rejected: u64,
     velocity_limit_hits: u64,
@@ -199,6 +205,8 @@ impl<'a> Robot<'a> {
             measured: proto::Twist::ZERO,
             stopped: false,
             peak: [0.0; 6],
+            peak_acceleration: [0.0; 6],
+            last_qd: [0.0; 6],
             timeouts: 0,
             rejected: 0,
             velocity_limit_hits: 0,
@@ -337,6 +345,11 @@ impl<'a> Robot<'a> {
             }
             last_qd = c.qd.into();
         }
+        for (j, qd) in last_qd.iter().enumerate() {
+            let acceleration = (qd - self.last_qd[j]).abs() / PERIOD;
+            self.peak_acceleration[j] = self.peak_acceleration[j].max(acceleration);
+        }
+        self.last_qd = last_qd;
         self.applied = next;
         self.measured = proto::Twist {
             linear: linear.into(),
@@ -516,6 +529,7 @@ fn summarise(
         final_rms_px: last.map_or(f64::NAN, |r| r.rms_px),
         final_depth_error_percent,
         peak_joint_speed: robot.peak,
+        peak_joint_acceleration: robot.peak_acceleration,
         velocity_limit_hits: robot.velocity_limit_hits,
         position_limit_hits: robot.arm.position_limit_hits,
         timeouts: robot.timeouts,

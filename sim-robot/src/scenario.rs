@@ -1,5 +1,5 @@
 //! Scenarios: TOML files describing one experiment (robot start and goal, object or tags,
-//! camera, noise, law and gains, duration, seed). Five ship inside the binary.
+//! camera, noise, law and gains, duration, seed). Six ship inside the binary.
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
 use serde::Deserialize;
@@ -8,9 +8,13 @@ use crate::camera::CameraModel;
 use crate::puma560::{self, Joints};
 
 /// The scenarios built into `sim-robot`, by name.
-pub const BUILT_IN: [(&str, &str); 5] = [
+pub const BUILT_IN: [(&str, &str); 6] = [
     ("paper-fig2", include_str!("../scenarios/paper-fig2.toml")),
     ("observer", include_str!("../scenarios/observer.toml")),
+    (
+        "observer-shaped",
+        include_str!("../scenarios/observer-shaped.toml"),
+    ),
     ("known-depth", include_str!("../scenarios/known-depth.toml")),
     ("fixed-depth", include_str!("../scenarios/fixed-depth.toml")),
     ("tag", include_str!("../scenarios/tag.toml")),

@@ -45,6 +45,7 @@ async fn joint_velocity_limits_hold_at_every_step() {
     s.session.limits = proto::Limits {
         max_linear: 5.0,
         max_angular: 20.0,
+        ..proto::Limits::default()
     };
     s.duration = 3.0;
     let outcome = servo_fast(&client, "fast-arm", &s).await;
@@ -207,6 +208,44 @@ async fn paper_fig2_keeps_every_point_in_view_from_start_to_goal() {
         worst > 0.4 && worst <= 0.65,
         "largest initial error {worst}"
     );
+    client.close().await;
+    service.shutdown().await.unwrap();
+}
+
+/// The observer scenario with and without motion shaping, on the PUMA 560: with it, each
+/// twist changes from the last by at most the acceleration limit, the joints' peak
+/// accelerations fall, and it still converges, a little later.
+#[tokio::test(flavor = "multi_thread")]
+async fn motion_shaping_smooths_the_arm_and_still_converges() {
+    let (service, client) = service().await;
+    let free = Scenario::load("observer").unwrap();
+    let shaped = Scenario::load("observer-shaped").unwrap();
+    let limit = shaped.session.limits.acceleration.unwrap();
+    assert_eq!(free.session.limits.acceleration, None);
+    let a = servo_fast(&client, "free", &free).await.summary;
+    let run_shaped = servo_fast(&client, "shaped", &shaped).await;
+    let b = &run_shaped.summary;
+    assert!(a.converged && b.converged, "{}\n{}", a.line(), b.line());
+    let peak = |s: &[f64; 6]| s.iter().copied().fold(0.0, f64::max);
+    let (pa, pb) = (
+        peak(&a.peak_joint_acceleration),
+        peak(&b.peak_joint_acceleration),
+    );
+    assert!(
+        pb < pa / 3.0,
+        "peak joint accelerations {pa} -> {pb} rad/s^2"
+    );
+    let (ta, tb) = (a.time_to_converge.unwrap(), b.time_to_converge.unwrap());
+    assert!(tb >= ta && tb < 2.0 * ta, "converged in {ta} s -> {tb} s");
+    let mut last = proto::Twist::ZERO;
+    for r in &run_shaped.records {
+        let change = |x: [f64; 3], y: [f64; 3]| {
+            (0..3).map(|i| (x[i] - y[i]).powi(2)).sum::<f64>().sqrt() / 0.08
+        };
+        assert!(change(r.twist.linear, last.linear) <= limit.linear * 1.000001);
+        assert!(change(r.twist.angular, last.angular) <= limit.angular * 1.000001);
+        last = r.twist;
+    }
     client.close().await;
     service.shutdown().await.unwrap();
 }

@@ -8,7 +8,7 @@
 //! | 0 | 8 | `seq`, u64 (zero without flag bit 0) |
 //! | 8 | 1 | `status`: 0 tracking, 1 converged, 2 frozen, 3 holding, 4 singular, 5 too_few_points, 6 rejected |
 //! | 9 | 1 | `estimator`: 0 updated, 1 tracking_only, 2 frozen, 3 not_run |
-//! | 10 | 1 | flags: bit 0 `seq` present, bit 1 `lyapunov_decreased` known, bit 2 its value, bit 3 `condition_number` present, bit 4 `saturated`, bit 5 `error` follows, bit 6 `depth_std` follows; bit 7 zero |
+//! | 10 | 1 | flags: bit 0 `seq` present, bit 1 `lyapunov_decreased` known, bit 2 its value, bit 3 `condition_number` present, bit 4 `saturated`, bit 5 `error` follows, bit 6 `depth_std` follows, bit 7 `shaped` |
 //! | 11 | 1 | `L`, u8 |
 //! | 12 | 2 | `n`, u16 |
 //! | 14 | 2 | `visible_points`, u16 |
@@ -34,7 +34,7 @@ const CONDITION: u8 = 8;
 const SATURATED: u8 = 16;
 const ERROR: u8 = 32;
 const DEPTH_STD: u8 = 64;
-const FLAGS: u8 = SEQ | DECREASED_KNOWN | DECREASED | CONDITION | SATURATED | ERROR | DEPTH_STD;
+const SHAPED: u8 = 128;
 
 fn code_of<T: PartialEq>(all: &[T], value: &T) -> u8 {
     all.iter().position(|v| v == value).unwrap_or_default() as u8
@@ -70,10 +70,8 @@ impl Header {
         let seq = r.u64()?;
         let status = value_of(&StepStatus::ALL, "status", r.u8()?)?;
         let estimator = value_of(&EstimatorStatus::ALL, "estimator", r.u8()?)?;
+        // Every bit of the flags has its meaning.
         let flags = r.u8()?;
-        if flags & !FLAGS != 0 {
-            return Err(CompactError::Flags(flags));
-        }
         let header = Self {
             seq: (flags & SEQ != 0).then_some(seq),
             status,
@@ -143,7 +141,8 @@ impl StepResult {
             | bit(self.condition_number.is_some(), CONDITION)
             | bit(self.saturated, SATURATED)
             | bit(error.is_some(), ERROR)
-            | bit(self.depth_std.is_some(), DEPTH_STD);
+            | bit(self.depth_std.is_some(), DEPTH_STD)
+            | bit(self.shaped, SHAPED);
         out.reserve(
             FIXED
                 + 8 * self.depths.len() * if self.depth_std.is_some() { 2 } else { 1 }
@@ -235,6 +234,7 @@ impl StepResult {
             min_singular_value,
             slowdown,
             saturated: h.flags & SATURATED != 0,
+            shaped: h.flags & SHAPED != 0,
             visible_points: h.visible_points,
             estimator: h.estimator,
             depths,
@@ -288,6 +288,7 @@ mod tests {
             min_singular_value: 0.123_456_789_012_345_6,
             slowdown: 0.75,
             saturated: true,
+            shaped: false,
             visible_points: 11,
             estimator: EstimatorStatus::TrackingOnly,
             depths: vec![Some(0.4), None, Some(1.0 / 3.0), Some(-0.0)],
@@ -334,6 +335,7 @@ mod tests {
             r.lyapunov_decreased = [None, Some(true), Some(false)][i % 3];
             r.condition_number = (i % 2 == 0).then_some(1e6);
             r.saturated = i % 2 == 1;
+            r.shaped = i % 3 == 1;
             r.seq = (i % 2 == 0).then_some(i as u64);
             r.depths.truncate(i % 5);
             variants.push(r);
@@ -409,10 +411,6 @@ mod tests {
                 field: "estimator",
                 value: 4
             })
-        );
-        assert_eq!(
-            with(10, 0x80 | ERROR),
-            Some(CompactError::Flags(0x80 | ERROR))
         );
         // The error announced is not there, and an error that was not announced is.
         assert!(matches!(with(10, 0), Some(CompactError::Trailing(_))));

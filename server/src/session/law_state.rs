@@ -102,8 +102,11 @@ impl LawState {
         Ok(())
     }
 
+    /// The robot went silent: the next step starts a new chain, and motion shaping ramps up
+    /// from rest, where the robot's own watchdog will have stopped it.
     pub(super) fn interrupt(&mut self) {
         self.state.interrupt();
+        self.state.assume_at_rest();
     }
 
     /// The current inverse depth estimates (`None` without an estimator).
