@@ -40,8 +40,11 @@ async fn main() -> Result<(), servo_client::ClientError> {
         .step("example", &seen, Duration::from_millis(500))
         .await?;
     println!(
-        "status {:?}, RMS error {:.2} px",
-        result.status, result.image_error.rms_px
+        "status {:?}, RMS error {} px",
+        result.status,
+        result
+            .image_error
+            .map_or("-".to_string(), |e| format!("{:.2}", e.rms_px))
     );
     println!(
         "move the camera: v = {:?} m/s, w = {:?} rad/s",

@@ -21,6 +21,7 @@
 //!   either of ours, as one type.
 //! - [`twist`]: the camera twist and its velocity limits; [`motion_shaping`]: its
 //!   acceleration and jerk limits; [`axes`]: the camera axes a robot can move.
+//! - [`convergence`]: when a step is at its goal, under the pixel noise configured.
 //! - [`error`]: what the law refuses, typed.
 //! - [`proto_conversion`]: a session configuration (`proto`) into a law and its state, a
 //!   measurement into the law's input, a step into a `StepResult`.
@@ -33,6 +34,7 @@
 
 pub mod axes;
 pub mod camera;
+pub mod convergence;
 pub mod depth_adaptation;
 pub mod depth_estimator;
 pub mod depth_observer;

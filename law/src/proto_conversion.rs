@@ -81,6 +81,11 @@ pub fn law_and_state(
         actuation_delay: config.actuation_delay,
         filter,
         convergence_tolerance: config.convergence_tolerance,
+        // The noise a session states is the observer's; the other laws take exact points.
+        pixel_noise: match &config.law {
+            LawConfig::Observer(o) => o.pixel_noise,
+            _ => 0.0,
+        },
     })?;
     let mut state = ServoState::new(&law, n, estimator)?;
     if let Some(setpoint) = &config.setpoint {
@@ -315,11 +320,11 @@ pub fn step_result(
         seq: Some(out.sequence),
         status: step_status(out.status),
         twist: twist(&out.twist),
-        image_error: ImageError {
+        image_error: (out.visible_points > 0).then_some(ImageError {
             norm_px: out.error_norm,
             rms_px: out.error_rms,
-        },
-        lyapunov: out.lyapunov,
+        }),
+        lyapunov: (out.visible_points > 0).then_some(out.lyapunov),
         lyapunov_decreased: out.lyapunov_decreased,
         condition_number: cond.is_finite().then_some(cond),
         min_singular_value: out.conditioning.min_singular_value,

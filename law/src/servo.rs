@@ -21,6 +21,7 @@
 
 use crate::axes::AxisMask;
 use crate::camera::{Distortion, ImagePoint, Intrinsics, PixelPoint};
+use crate::convergence::ErrorFilter;
 use crate::depth_estimator::{DepthEstimator, EstimatorOutcome, Transition};
 use crate::error::{ConfigError, InputError};
 use crate::filter::LowPass;
@@ -126,6 +127,10 @@ pub struct ServoConfig {
     pub filter: Option<LowPass>,
     /// The step reports `Converged` when the RMS image error is below this (pixels).
     pub convergence_tolerance: f64,
+    /// The standard deviation of each measured pixel coordinate that the convergence test
+    /// allows for (pixels; the observer's `pixel_noise` in a session); 0 for exact points,
+    /// when each step's own error is judged ([`crate::convergence`]).
+    pub pixel_noise: f64,
 }
 
 impl ServoConfig {
@@ -172,6 +177,7 @@ impl ServoConfig {
             actuation_delay: d.actuation_delay,
             filter,
             convergence_tolerance: d.convergence_tolerance,
+            pixel_noise: 0.0,
         }
     }
 }
@@ -215,11 +221,12 @@ pub struct StepOutput {
     pub twist: CameraTwist,
     pub status: Status,
     pub visible_points: u32,
-    /// `|p~|` over the visible points, pixels.
+    /// `|p~|` over the visible points, pixels; NaN with no point in view (there is no
+    /// error to measure, and a NaN is below no tolerance).
     pub error_norm: f64,
-    /// RMS of the per-point image error, pixels.
+    /// RMS of the per-point image error, pixels; NaN with no point in view.
     pub error_rms: f64,
-    /// `V = |p~|^2` (eq. 6), image-plane units (pixels squared).
+    /// `V = |p~|^2` (eq. 6), image-plane units (pixels squared); NaN with no point in view.
     pub lyapunov: f64,
     /// Whether `V` fell since the previous sample; `None` when the two are not comparable
     /// (first sample, a gap, a new set-point, another set of visible points).
@@ -306,6 +313,9 @@ impl ServoLaw {
             return Err(ConfigError::Law(
                 "convergence tolerance must be finite, not negative",
             ));
+        }
+        if !(config.pixel_noise.is_finite() && config.pixel_noise >= 0.0) {
+            return Err(ConfigError::Law("pixel noise must be finite, not negative"));
         }
         let k = config.intrinsics;
         Ok(Self {
@@ -479,7 +489,12 @@ impl ServoLaw {
         if let (Some(estimator), Some(candidate)) = (&mut state.estimator, &mut state.candidate) {
             std::mem::swap(estimator, candidate);
         }
-        out.status = if out.error_rms < self.config.convergence_tolerance {
+        let converged = state.error_filter.converged(
+            out.error_rms,
+            self.config.convergence_tolerance,
+            self.config.pixel_noise,
+        );
+        out.status = if converged {
             Status::Converged
         } else if out.estimator == EstimatorOutcome::Frozen {
             Status::Frozen
@@ -505,6 +520,8 @@ impl ServoLaw {
         let mut visible_points = 0u32;
         let mut lyapunov = 0.0;
         let mut error_px_sq = 0.0;
+        // How far each point's error moved since the previous sample, for the noise.
+        let mut change_px_sq = 0.0;
         for i in 0..state.len() {
             let now = m.points[i]
                 .and_then(|px| self.undistort(px))
@@ -517,6 +534,9 @@ impl ServoLaw {
                 };
                 let d = state.desired[i];
                 let e = [state.current[i][0] - d[0], state.current[i][1] - d[1]];
+                let before = state.errors[i];
+                let dy_px = (e[1] - before[1]) * self.y_unscale;
+                change_px_sq += (e[0] - before[0]).powi(2) + dy_px * dy_px;
                 state.errors[i] = e;
                 lyapunov += e[0] * e[0] + e[1] * e[1];
                 let ey_px = e[1] * self.y_unscale;
@@ -525,23 +545,27 @@ impl ServoLaw {
             }
             state.visible[i] = now.is_some();
         }
-        let lyapunov_decreased = if same_visible_set {
+        let (error_rms, error_norm) = if visible_points > 0 {
+            let n = f64::from(visible_points);
+            let change = same_visible_set.then_some(change_px_sq / n);
+            state.error_filter.update(error_px_sq / n, change);
+            ((error_px_sq / n).sqrt(), error_px_sq.sqrt())
+        } else {
+            lyapunov = f64::NAN;
+            (f64::NAN, f64::NAN)
+        };
+        let lyapunov_decreased = if same_visible_set && visible_points > 0 {
             state.last_lyapunov.map(|last| lyapunov < last)
         } else {
             None
         };
         state.last_lyapunov = Some(lyapunov);
-        let error_rms = if visible_points > 0 {
-            (error_px_sq / f64::from(visible_points)).sqrt()
-        } else {
-            0.0
-        };
         StepOutput {
             sequence: m.sequence,
             twist: CameraTwist::ZERO,
             status: Status::Tracking,
             visible_points,
-            error_norm: error_px_sq.sqrt(),
+            error_norm,
             error_rms,
             lyapunov,
             lyapunov_decreased,
@@ -854,6 +878,8 @@ pub struct ServoState<E> {
     /// What the robot was last commanded, for motion shaping: kept over a reset and a new
     /// set-point, which the robot does not stop for.
     commanded: Commanded,
+    /// The smoothed image error the convergence test judges under noise.
+    error_filter: ErrorFilter,
 }
 
 impl<E: DepthEstimator> ServoState<E> {
@@ -910,6 +936,7 @@ impl<E: DepthEstimator> ServoState<E> {
             last_conditioning: NO_CONDITIONING,
             seeded: vec![false; n],
             commanded: Commanded::REST,
+            error_filter: ErrorFilter::default(),
         })
     }
 

@@ -611,6 +611,13 @@ fn every_point_out_of_view_is_a_lost_target_for_every_law() {
         assert!(out.twist.is_zero(), "{law_kind:?}: {:?}", out.twist);
         assert_eq!(out.visible_points, 0);
         assert_eq!(state.inverse_depths(), &before[..]);
+        // No error to measure: NaN, below no tolerance, and no comparison of V.
+        assert!(out.error_rms.is_nan() && out.error_norm.is_nan() && out.lyapunov.is_nan());
+        assert_eq!(out.lyapunov_decreased, None);
+        let again = law
+            .step(&mut state, &measurement(2, &[None; 12], None))
+            .unwrap();
+        assert_eq!(again.lyapunov_decreased, None, "{law_kind:?}");
     }
     let law = ServoLaw::new(config(Law::KnownDepth, 0.5)).unwrap();
     let mut state = ServoState::<NonlinearDepthAdaptation>::new(&law, 12, None).unwrap();

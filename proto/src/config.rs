@@ -229,7 +229,8 @@ impl Default for AdaptiveConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct ObserverLawConfig {
-    /// Standard deviation of the measured image points, px. Default 0.5.
+    /// Standard deviation of each measured pixel coordinate, px; the convergence test
+    /// allows for it. Default 0.5.
     pub pixel_noise: f64,
     /// Relative error of the twist that moved the camera (the measured one when the
     /// measurements carry it, the commanded one otherwise), a fraction. Default 0.1.
@@ -433,7 +434,9 @@ pub struct SessionConfig {
     /// A session that gets no measurement for this long is stale, s. Default 0.5.
     #[serde(default = "default_watchdog")]
     pub watchdog: f64,
-    /// RMS image error below which the status is `converged`, px. Default 0.5.
+    /// RMS image error below which the status is `converged`, px; for the observer, judged
+    /// allowing for its `pixel_noise` (docs/control-law.md, "Convergence under noise").
+    /// Default 0.5.
     #[serde(default = "default_tolerance")]
     pub convergence_tolerance: f64,
     /// How many steps the history keeps. Default 256, at most 10000.

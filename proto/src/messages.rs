@@ -368,10 +368,13 @@ pub struct StepResult {
     pub status: StepStatus,
     /// Zero unless `status` allows motion.
     pub twist: Twist,
-    /// The image error after the step.
-    pub image_error: ImageError,
-    /// `V = |p~|^2`, image-plane px^2.
-    pub lyapunov: f64,
+    /// The image error after the step; `null` when no point is in view (or the measurement
+    /// was refused): there is no error to measure.
+    #[serde(default)]
+    pub image_error: Option<ImageError>,
+    /// `V = |p~|^2`, image-plane px^2; `null` when `image_error` is.
+    #[serde(default)]
+    pub lyapunov: Option<f64>,
     /// Whether `V` fell since the previous comparable sample.
     #[serde(default)]
     pub lyapunov_decreased: Option<bool>,
@@ -434,8 +437,8 @@ impl StepResult {
             seq,
             status: StepStatus::Rejected,
             twist: Twist::ZERO,
-            image_error: ImageError::default(),
-            lyapunov: 0.0,
+            image_error: None,
+            lyapunov: None,
             lyapunov_decreased: None,
             condition_number: None,
             min_singular_value: 0.0,
@@ -638,10 +641,12 @@ pub struct HistoryEntry {
     pub seq: u64,
     /// The step's status.
     pub status: StepStatus,
-    /// RMS image error, px.
-    pub rms_px: f64,
-    /// `V = |p~|^2`, image-plane px^2.
-    pub lyapunov: f64,
+    /// RMS image error, px; `null` when no point was in view.
+    #[serde(default)]
+    pub rms_px: Option<f64>,
+    /// `V = |p~|^2`, image-plane px^2; `null` when no point was in view.
+    #[serde(default)]
+    pub lyapunov: Option<f64>,
     /// The twist of the step.
     pub twist: Twist,
     /// Depth of each point after the step (m); `null` where unknown.

@@ -90,11 +90,12 @@ fn step_result() -> impl Strategy<Value = StepResult> {
                     linear: [twist[0], twist[1], twist[2]],
                     angular: [twist[3], twist[4], twist[5]],
                 },
-                image_error: ImageError {
+                image_error: Some(ImageError {
                     norm_px: floats[0],
                     rms_px: floats[1],
-                },
-                lyapunov: floats[2],
+                })
+                .filter(|_| visible > 0),
+                lyapunov: Some(floats[2]).filter(|_| visible > 0),
                 lyapunov_decreased: decreased,
                 condition_number: condition,
                 min_singular_value: floats[3],
@@ -121,16 +122,12 @@ fn twist_bits(t: &Twist) -> [u64; 6] {
 /// Every float of a result as bits, each optional one with its presence.
 fn result_bits(r: &StepResult) -> (Vec<u64>, Option<u64>, Vec<Option<u64>>) {
     let mut floats = twist_bits(&r.twist).to_vec();
-    floats.extend(
-        [
-            r.image_error.norm_px,
-            r.image_error.rms_px,
-            r.lyapunov,
-            r.min_singular_value,
-            r.slowdown,
-        ]
-        .map(f64::to_bits),
-    );
+    floats.extend([r.min_singular_value, r.slowdown].map(f64::to_bits));
+    // What a compact reader gives back: NaN is "absent".
+    let rms = r.image_error.map(|e| e.rms_px).filter(|v| !v.is_nan());
+    let norm = rms.and(r.image_error.map(|e| e.norm_px));
+    let lyapunov = r.lyapunov.filter(|v| !v.is_nan());
+    floats.extend([norm, rms, lyapunov].map(|v| v.map_or(u64::MAX, f64::to_bits)));
     (
         floats,
         r.condition_number.map(f64::to_bits),

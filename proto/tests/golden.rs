@@ -116,11 +116,11 @@ fn a_result_is_laid_out_as_the_protocol_says() {
             linear: [0.01, -0.02, 0.03],
             angular: [-0.4, 0.5, -0.6],
         },
-        image_error: ImageError {
+        image_error: Some(ImageError {
             norm_px: 7.0,
             rms_px: 3.5,
-        },
-        lyapunov: 49.0,
+        }),
+        lyapunov: Some(49.0),
         lyapunov_decreased: Some(true),
         condition_number: Some(123.0),
         min_singular_value: 0.75,
@@ -192,7 +192,12 @@ fn a_result_is_laid_out_as_the_protocol_says() {
     expected.push(5);
     expected.extend_from_slice(&0u16.to_le_bytes()); // no depths
     expected.extend_from_slice(&0u16.to_le_bytes()); // no visible point
-    f64s(&mut expected, &[0.0; 12]);
+    // A zero twist; no image error or V (NaN: absent); the rest zero.
+    let nan = f64::NAN;
+    f64s(
+        &mut expected,
+        &[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, nan, nan, nan, 0.0, 0.0, 0.0],
+    );
     expected.extend_from_slice(b"arm-1");
     expected.extend_from_slice(&8u16.to_le_bytes()); // code length
     expected.extend_from_slice(b"bad_json");

@@ -26,7 +26,8 @@ for event in client.events(a.session):
     if result["status"] == "rejected":
         continue
     seqs.append(result["seq"])
-    errors.append(result["image_error"]["rms_px"])
+    # No point in view: no image error (null), a gap in the plot.
+    errors.append(result["image_error"]["rms_px"] if result["image_error"] else float("nan"))
     depths.append(result["depths"])
     if len(seqs) == a.steps:
         break

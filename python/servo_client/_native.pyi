@@ -29,11 +29,11 @@ class StepResult:
     """tracking, converged, frozen, holding, singular, too_few_points (rejected in streams)."""
     estimator: str
     """updated, tracking_only, frozen, not_run."""
-    image_error_rms: float
+    image_error_rms: Optional[float]
     """px"""
-    image_error_norm: float
+    image_error_norm: Optional[float]
     """px"""
-    lyapunov: float
+    lyapunov: Optional[float]
     """V = |p~|^2, px^2"""
     visible_points: int
     saturated: bool

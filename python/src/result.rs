@@ -79,21 +79,21 @@ impl StepResult {
         self.inner.seq
     }
 
-    /// RMS of the points' image errors after the step, px.
+    /// RMS of the points' image errors after the step, px; None with no point in view.
     #[getter]
-    fn image_error_rms(&self) -> f64 {
-        self.inner.image_error.rms_px
+    fn image_error_rms(&self) -> Option<f64> {
+        self.inner.image_error.map(|e| e.rms_px)
     }
 
-    /// Norm of the image error after the step, px.
+    /// Norm of the image error after the step, px; None with no point in view.
     #[getter]
-    fn image_error_norm(&self) -> f64 {
-        self.inner.image_error.norm_px
+    fn image_error_norm(&self) -> Option<f64> {
+        self.inner.image_error.map(|e| e.norm_px)
     }
 
-    /// The Lyapunov function V = |p~|^2, px^2.
+    /// The Lyapunov function V = |p~|^2, px^2; None with no point in view.
     #[getter]
-    fn lyapunov(&self) -> f64 {
+    fn lyapunov(&self) -> Option<f64> {
         self.inner.lyapunov
     }
 
@@ -171,7 +171,7 @@ impl StepResult {
     fn __repr__(&self) -> String {
         let t = &self.inner.twist;
         format!(
-            "StepResult(session={:?}, seq={}, status={:?}, twist=[{:.6}, {:.6}, {:.6}, {:.6}, {:.6}, {:.6}], image_error_rms={:.3})",
+            "StepResult(session={:?}, seq={}, status={:?}, twist=[{:.6}, {:.6}, {:.6}, {:.6}, {:.6}, {:.6}], image_error_rms={})",
             self.inner.session,
             self.inner.seq.map_or("None".to_string(), |s| s.to_string()),
             self.status,
@@ -181,7 +181,9 @@ impl StepResult {
             t.angular[0],
             t.angular[1],
             t.angular[2],
-            self.inner.image_error.rms_px
+            self.inner
+                .image_error
+                .map_or("None".to_string(), |e| format!("{:.3}", e.rms_px))
         )
     }
 }

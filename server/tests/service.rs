@@ -52,7 +52,7 @@ async fn create_step_query_delete_over_both_doors_with_identical_twists() {
             "step {k}"
         );
         assert_eq!(a.depths, b.depths);
-        assert_eq!(a.lyapunov.to_bits(), b.lyapunov.to_bits());
+        assert_eq!(a.lyapunov.map(f64::to_bits), b.lyapunov.map(f64::to_bits));
     }
     // Each door reads what the other wrote.
     let via_zenoh = zenoh.state("over-http").await.unwrap();
@@ -405,7 +405,7 @@ async fn compact_messages_step_exactly_as_json_and_broken_ones_are_refused() {
                 .collect::<Vec<_>>()
         };
         assert_eq!(bits(a.twist), bits(b.twist), "step {k}");
-        assert_eq!(a.lyapunov.to_bits(), b.lyapunov.to_bits());
+        assert_eq!(a.lyapunov.map(f64::to_bits), b.lyapunov.map(f64::to_bits));
         // The whole result, diagnostics and depths included, came back compact and whole.
         assert_eq!(next_encoding().await, result_encoding);
         let same = |r: &proto::StepResult| proto::StepResult {
@@ -1117,7 +1117,8 @@ async fn a_put_that_creates_answers_201_and_one_that_replaces_200() {
 
 /// Every point out of view is a lost target whatever the law: a `known_depth` session
 /// answers `too_few_points` with a zero twist, through both doors, rather than ask for the
-/// depths of no point.
+/// depths of no point; and with no error to measure, its `image_error` and `lyapunov` are
+/// null (JSON, compact, history), not a 0 a client would read as converged.
 #[tokio::test(flavor = "multi_thread")]
 async fn every_point_out_of_view_stops_a_known_depth_session_too() {
     let running = start(|_| {}).await;
@@ -1138,7 +1139,51 @@ async fn every_point_out_of_view_stops_a_known_depth_session_too() {
         assert_eq!(r.status, proto::StepStatus::TooFewPoints);
         assert_eq!(r.twist, proto::Twist::ZERO);
         assert_eq!(r.visible_points, 0);
+        // No point in view, no error: null, not a 0 a client would read as converged.
+        assert_eq!((r.image_error, r.lyapunov), (None, None));
     }
+    // The same in the compact encoding, in the JSON on the wire, and in the history.
+    let compact = Client::zenoh(&ZenohOptions {
+        compact: true,
+        ..ZenohOptions::connect(&running.zenoh)
+    })
+    .await
+    .unwrap();
+    let lost = proto::Measurement {
+        points: vec![None; 8],
+        ..measurement(3, 0.01)
+    };
+    let r = compact.step("lost", &lost, STEP_TIMEOUT).await.unwrap();
+    assert_eq!(
+        (r.status, r.image_error, r.lyapunov),
+        (proto::StepStatus::TooFewPoints, None, None)
+    );
+    let lost = proto::Measurement {
+        points: vec![None; 8],
+        ..measurement(4, 0.01)
+    };
+    let body = serde_json::to_string(&lost).unwrap();
+    let (_, json) = raw(
+        &running.http,
+        "POST",
+        "/v1/sessions/lost/measurements",
+        JSON,
+        &body,
+    )
+    .await;
+    let json: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert!(
+        json["image_error"].is_null() && json["lyapunov"].is_null(),
+        "{json}"
+    );
+    let history = http.history("lost", 10).await.unwrap();
+    assert!(!history.steps.is_empty());
+    for h in &history.steps {
+        assert_eq!((h.rms_px, h.lyapunov), (None, None), "{h:?}");
+    }
+    let info = http.state("lost").await.unwrap();
+    assert_eq!(info.last.and_then(|l| l.image_error), None);
+    compact.close().await;
     zenoh.close().await;
     running.service.shutdown().await.unwrap();
 }

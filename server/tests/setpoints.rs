@@ -269,7 +269,7 @@ async fn a_goal_image_teaches_the_set_point_through_either_door() {
         )
         .await
         .unwrap();
-    assert!(r.image_error.rms_px < 0.05, "{:?}", r.image_error);
+    assert!(r.image_error.unwrap().rms_px < 0.05, "{:?}", r.image_error);
 
     // HTTP, raw pixels.
     let seen = frame(vec![tag(7, -0.03, -0.2, 0.5)]);

@@ -212,18 +212,45 @@ async fn paper_fig2_keeps_every_point_in_view_from_start_to_goal() {
     service.shutdown().await.unwrap();
 }
 
-/// The observer scenario with and without motion shaping, on the PUMA 560: with it, each
-/// twist changes from the last by at most the acceleration limit, the joints' peak
-/// accelerations fall, and it still converges, a little later.
+/// The observer scenario (0.5 px of noise) with and without motion shaping, on the PUMA
+/// 560. Both say `converged` at the goal, at every step once there, and never before the
+/// true error is below the tolerance. With shaping each twist changes from the last by at
+/// most the acceleration limit, the joints' peak accelerations fall, and it still
+/// converges, a little later.
 #[tokio::test(flavor = "multi_thread")]
-async fn motion_shaping_smooths_the_arm_and_still_converges() {
+async fn the_observer_says_converged_under_noise_and_shaping_smooths_the_arm() {
     let (service, client) = service().await;
     let free = Scenario::load("observer").unwrap();
     let shaped = Scenario::load("observer-shaped").unwrap();
     let limit = shaped.session.limits.acceleration.unwrap();
     assert_eq!(free.session.limits.acceleration, None);
-    let a = servo_fast(&client, "free", &free).await.summary;
+    let run_free = servo_fast(&client, "free", &free).await;
     let run_shaped = servo_fast(&client, "shaped", &shaped).await;
+    for run in [&run_free, &run_shaped] {
+        let name = &run.summary.scenario;
+        let tolerance = free.session.convergence_tolerance;
+        for r in &run.records {
+            if r.status == "converged" {
+                assert!(
+                    r.true_rms_px < tolerance,
+                    "{name}, t {}: {} px",
+                    r.t,
+                    r.true_rms_px
+                );
+            }
+        }
+        // From a second after the true error settled, every step says so.
+        let settled = run.summary.time_to_converge.unwrap() + 1.0;
+        let after: Vec<&str> = run
+            .records
+            .iter()
+            .filter(|r| r.t >= settled)
+            .map(|r| r.status.as_str())
+            .collect();
+        assert!(after.len() > 100, "{name}");
+        assert!(after.iter().all(|s| *s == "converged"), "{name}: {after:?}");
+    }
+    let a = &run_free.summary;
     let b = &run_shaped.summary;
     assert!(a.converged && b.converged, "{}\n{}", a.line(), b.line());
     let peak = |s: &[f64; 6]| s.iter().copied().fold(0.0, f64::max);

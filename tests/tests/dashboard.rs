@@ -116,15 +116,19 @@ fn the_dashboard_shows_a_servo_loop_live_and_its_buttons_act() {
         Some(12),
         "the twelve points are drawn on the image plane"
     );
-    // With 0.5 px of noise the status goes between converged and tracking once the points
-    // are home: what the page must have shown is converged, at some step.
+    // With 0.5 px of noise the status says converged once the points are home, and keeps
+    // saying it (the convergence test allows for the noise the session is configured for).
+    let converged = "return document.getElementById('status').textContent === 'converged'";
     assert!(
-        browser.until(
-            Duration::from_secs(30),
-            "return document.getElementById('status').textContent === 'converged' || (view !== null && view.status.includes('converged'))"
-        ),
+        browser.until(Duration::from_secs(30), converged),
         "the status reaches converged: {}",
         browser.text("#status")
+    );
+    std::thread::sleep(Duration::from_millis(1000));
+    assert_eq!(
+        browser.text("#status"),
+        "converged",
+        "and stays there a second later"
     );
     browser.screenshot(&screenshots().join("session.png"));
 

@@ -12,7 +12,7 @@
 //! | 11 | 1 | `L`, u8 |
 //! | 12 | 2 | `n`, u16 |
 //! | 14 | 2 | `visible_points`, u16 |
-//! | 16 | 96 | f64s: `twist.linear` (3), `twist.angular` (3), `image_error.norm_px`, `image_error.rms_px`, `lyapunov`, `condition_number` (zero when absent), `min_singular_value`, `slowdown` |
+//! | 16 | 96 | f64s: `twist.linear` (3), `twist.angular` (3), `image_error.norm_px`, `image_error.rms_px` (both NaN when `image_error` is absent), `lyapunov` (NaN when absent), `condition_number` (zero when absent), `min_singular_value`, `slowdown` |
 //! | 112 | 8 n | `depths` (m) as f64, NaN where unknown |
 //! | 112 + 8 n | 8 n | with flag bit 6 only: `depth_std` (m) as f64, NaN where unknown |
 //! | then | L | `session`, UTF-8 |
@@ -159,9 +159,9 @@ impl StepResult {
         out.extend_from_slice(&depths.to_le_bytes());
         out.extend_from_slice(&visible.to_le_bytes());
         let diagnostics = [
-            self.image_error.norm_px,
-            self.image_error.rms_px,
-            self.lyapunov,
+            self.image_error.map_or(f64::NAN, |e| e.norm_px),
+            self.image_error.map_or(f64::NAN, |e| e.rms_px),
+            self.lyapunov.unwrap_or(f64::NAN),
             self.condition_number.unwrap_or(0.0),
             self.min_singular_value,
             self.slowdown,
@@ -200,11 +200,9 @@ impl StepResult {
         let mut r = Reader::new(bytes);
         let h = Header::read(&mut r)?;
         let twist = twist(&mut r)?;
-        let image_error = ImageError {
-            norm_px: r.f64()?,
-            rms_px: r.f64()?,
-        };
-        let lyapunov = r.f64()?;
+        let (norm_px, rms_px) = (r.f64()?, r.f64()?);
+        let image_error = (!rms_px.is_nan()).then_some(ImageError { norm_px, rms_px });
+        let lyapunov = Some(r.f64()?).filter(|v| !v.is_nan());
         let condition_number = r.f64()?;
         let (min_singular_value, slowdown) = (r.f64()?, r.f64()?);
         let mut per_point = || -> Result<Vec<Option<f64>>, CompactError> {
@@ -278,11 +276,11 @@ mod tests {
                 linear: [0.012_345_678_901_234_5, -0.0, 1e-300],
                 angular: [-2.5e-3, 7.0e-12, f64::MIN_POSITIVE],
             },
-            image_error: ImageError {
+            image_error: Some(ImageError {
                 norm_px: 10.882_796_185_405_3,
                 rms_px: 3.276_438_914_520_147,
-            },
-            lyapunov: 118.434_343_434_343_43,
+            }),
+            lyapunov: Some(118.434_343_434_343_43),
             lyapunov_decreased: Some(false),
             condition_number: Some(12.345_678_901_234_56),
             min_singular_value: 0.123_456_789_012_345_6,
@@ -314,9 +312,9 @@ mod tests {
         let mut all: Vec<f64> = r.twist.linear.to_vec();
         all.extend(r.twist.angular);
         all.extend([
-            r.image_error.norm_px,
-            r.image_error.rms_px,
-            r.lyapunov,
+            r.image_error.map_or(f64::NAN, |e| e.norm_px),
+            r.image_error.map_or(f64::NAN, |e| e.rms_px),
+            r.lyapunov.unwrap_or(f64::NAN),
             r.condition_number.unwrap_or(f64::NAN),
             r.min_singular_value,
             r.slowdown,

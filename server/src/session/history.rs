@@ -9,6 +9,7 @@ use super::depths_of;
 pub(super) struct Record {
     pub(super) seq: u64,
     pub(super) status: StepStatus,
+    /// The step's RMS error and V, as the law gives them: NaN with no point in view.
     pub(super) rms_px: f64,
     pub(super) lyapunov: f64,
     pub(super) twist: proto::Twist,
@@ -60,8 +61,9 @@ impl HistoryRing {
                 HistoryEntry {
                     seq: r.seq,
                     status: r.status,
-                    rms_px: r.rms_px,
-                    lyapunov: r.lyapunov,
+                    // NaN: no point was in view.
+                    rms_px: Some(r.rms_px).filter(|v| !v.is_nan()),
+                    lyapunov: Some(r.lyapunov).filter(|v| !v.is_nan()),
                     twist: r.twist,
                     depths: depths_of(&self.depths[slot * self.points..(slot + 1) * self.points]),
                 }

@@ -338,7 +338,7 @@ impl Session {
             liveness: self.activity.liveness(),
             steps: self.law.steps,
             last_status: last.map(|o| servo_law::proto_conversion::step_status(o.status)),
-            last_rms_px: last.map(|o| o.error_rms),
+            last_rms_px: last.map(|o| o.error_rms).filter(|v| !v.is_nan()),
             rate_hz: self.activity.rate_hz(),
             last_seen_s: self.activity.last_seen_s(),
             service: None,

@@ -210,7 +210,7 @@ fn parse_measurement(path: &Path) -> Result<proto::Measurement, Failure> {
 fn step_text(r: &StepResult) -> String {
     let (v, w) = (r.twist.linear, r.twist.angular);
     format!(
-        "{}: v = ({:.6}, {:.6}, {:.6}) m/s, w = ({:.6}, {:.6}, {:.6}) rad/s, error {:.3} px rms",
+        "{}: v = ({:.6}, {:.6}, {:.6}) m/s, w = ({:.6}, {:.6}, {:.6}) rad/s, error {} px rms",
         wire_name(&r.status),
         v[0],
         v[1],
@@ -218,8 +218,13 @@ fn step_text(r: &StepResult) -> String {
         w[0],
         w[1],
         w[2],
-        r.image_error.rms_px
+        or_dash(r.image_error.map(|e| e.rms_px), 3)
     )
+}
+
+/// `v` with `digits` decimals, or "-" when there is none (no point in view).
+fn or_dash(v: Option<f64>, digits: usize) -> String {
+    v.map_or("-".to_string(), |v| format!("{v:.digits$}"))
 }
 
 /// A PNG or JPEG file, told apart by its first bytes.
@@ -300,12 +305,13 @@ fn view(r: &StepResult) {
     );
     println!("status       {}", wire_name(&r.status));
     println!(
-        "image error  rms {:.3} px, norm {:.3} px",
-        r.image_error.rms_px, r.image_error.norm_px
+        "image error  rms {} px, norm {} px",
+        or_dash(r.image_error.map(|e| e.rms_px), 3),
+        or_dash(r.image_error.map(|e| e.norm_px), 3)
     );
     println!(
-        "V            {:.3} ({})",
-        r.lyapunov,
+        "V            {} ({})",
+        or_dash(r.lyapunov, 3),
         match r.lyapunov_decreased {
             Some(true) => "falling",
             Some(false) => "rising",
@@ -463,11 +469,11 @@ fn history(cli: &Cli, history: &proto::History) {
     );
     for s in &history.steps {
         println!(
-            "{:>8} {:<14} {:>10.3} {:>12.3}  {}",
+            "{:>8} {:<14} {:>10} {:>12}  {}",
             s.seq,
             wire_name(&s.status),
-            s.rms_px,
-            s.lyapunov,
+            or_dash(s.rms_px, 3),
+            or_dash(s.lyapunov, 3),
             depths(&s.depths)
         );
     }

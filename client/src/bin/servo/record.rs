@@ -176,16 +176,21 @@ pub fn print(replay: &Replay, every: usize) {
         "SEQ", "RMS_REC", "RMS_REPLAY", "|V|_REC", "|V|_REPLAY"
     );
     let norm = |t: &proto::Twist| t.linear.iter().map(|x| x * x).sum::<f64>().sqrt();
+    // "-" where there is no result, or no point was in view.
+    let rms = |r: Option<&proto::StepResult>| {
+        r.and_then(|r| r.image_error)
+            .map_or("-".to_string(), |e| format!("{:.3}", e.rms_px))
+    };
     for (k, s) in replay.steps.iter().enumerate() {
         if k % every.max(1) != 0 && k + 1 != replay.steps.len() {
             continue;
         }
         let rec = s.recorded.as_ref();
         println!(
-            "{:>8} {:>12} {:>12.3} {:>14} {:>14.6}",
+            "{:>8} {:>12} {:>12} {:>14} {:>14.6}",
             s.seq,
-            rec.map_or("-".into(), |r| format!("{:.3}", r.image_error.rms_px)),
-            s.replayed.image_error.rms_px,
+            rms(rec),
+            rms(Some(&s.replayed)),
             rec.map_or("-".into(), |r| format!("{:.6}", norm(&r.twist))),
             norm(&s.replayed.twist),
         );
@@ -232,7 +237,11 @@ pub fn plot(replay: &Replay, out: &Path) -> Result<(), Failure> {
             (format!("{name} replayed (dashed)"), rep, true),
         ]
     };
-    let error = pair("rms", &|r| r.image_error.rms_px.max(1e-6).log10());
+    // No point in view: no error, a gap in the line.
+    let error = pair("rms", &|r| {
+        r.image_error
+            .map_or(f64::NAN, |e| e.rms_px.max(1e-6).log10())
+    });
     // A few points' depths: two lines each, more would hide one another.
     let n = replay.config.points.min(4);
     let mut depths: Series = Vec::new();
