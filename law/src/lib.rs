@@ -67,7 +67,7 @@ pub use gain::AdaptiveGain;
 pub use motion_shaping::{Commanded, MotionShaping, RateLimit};
 pub use pseudo_inverse::Conditioning;
 pub use servo::{
-    Displacement, EvaluatedAt, Law, Observation, ServoConfig, ServoLaw, ServoState,
-    SingularityThresholds, Status, StepOutput,
+    Displacement, EvaluatedAt, Law, Observation, STALL_FRACTION, STALL_STEPS, ServoConfig,
+    ServoLaw, ServoState, SingularityThresholds, Status, StepOutput,
 };
 pub use twist::{CameraTwist, VelocityLimits};

@@ -284,6 +284,7 @@ pub fn step_status(s: Status) -> StepStatus {
         Status::Holding => StepStatus::Holding,
         Status::Singular => StepStatus::Singular,
         Status::TooFewPoints => StepStatus::TooFewPoints,
+        Status::Stalled => StepStatus::Stalled,
     }
 }
 

@@ -212,7 +212,21 @@ pub enum Status {
     Singular,
     /// Fewer than four visible points: zero twist, estimates untouched.
     TooFewPoints,
+    /// Above the convergence tolerance, and for [`STALL_STEPS`] computed twists in a row the
+    /// law could act on almost none of the image error: it has settled on a wrong
+    /// equilibrium (or on what the free axes cannot do), and will not reach the goal.
+    Stalled,
 }
+
+/// Computed twists in a row, short of the goal and acting on almost none of the error, after
+/// which a step says [`Status::Stalled`]: 2 s at 12.5 Hz.
+pub const STALL_STEPS: u32 = 25;
+
+/// "Almost none": the part of the image error in the range of `G_d` (the part `u` can
+/// remove, `|G_d G_d^+ p~|`) below this fraction of what it would be for an error of pure
+/// noise, `sqrt(k / 2n)` of `|p~|` for `k` free axes and `n` visible points. At a wrong
+/// equilibrium it tends to zero; while servoing it stays near the whole error.
+pub const STALL_FRACTION: f64 = 0.2;
 
 /// What one step produced.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -494,8 +508,14 @@ impl ServoLaw {
             self.config.convergence_tolerance,
             self.config.pixel_noise,
         );
+        state.stalled_steps = match (converged, state.acting_on < self.stall_below(&out)) {
+            (false, true) => state.stalled_steps.saturating_add(1),
+            _ => 0,
+        };
         out.status = if converged {
             Status::Converged
+        } else if state.stalled_steps >= STALL_STEPS {
+            Status::Stalled
         } else if out.estimator == EstimatorOutcome::Frozen {
             Status::Frozen
         } else {
@@ -682,6 +702,11 @@ impl ServoLaw {
         // The solve does not need the conditioning; started first, its dependent chain runs
         // beside the Jacobi rounds. Its result is dropped when the conditioning halts.
         let solution = pseudo_inverse_times(&ne, period);
+        // |G_d G_d^+ p~| / |p~| = sqrt(T (G^T p~) . (G_d^+ p~)) / sqrt(V), with V in the same
+        // image-plane units.
+        state.acting_on = solution.map_or(0.0, |x| {
+            (period * ne.rhs.dot(&x)).max(0.0).sqrt() / out.lyapunov.sqrt()
+        });
         let cond = conditioning_on(&ne.gram, period, &cfg.axes);
         state.last_conditioning = cond;
         out.conditioning = cond;
@@ -699,6 +724,13 @@ impl ServoLaw {
         out.slowdown = slowdown;
         out.saturated = saturation < 1.0;
         Some(twist)
+    }
+
+    /// The fraction of the image error the law must act on for the step not to count
+    /// towards [`Status::Stalled`].
+    fn stall_below(&self, out: &StepOutput) -> f64 {
+        let free = self.config.axes.0.iter().filter(|&&a| a).count() as f64;
+        STALL_FRACTION * (free / (2.0 * f64::from(out.visible_points))).sqrt()
     }
 
     /// The twist to command for the computed `twist`: within the acceleration and jerk
@@ -773,6 +805,7 @@ impl ServoLaw {
     ) {
         out.twist = CameraTwist::ZERO;
         out.slowdown = 0.0;
+        state.stalled_steps = 0;
         let twist = self.shape(state, &CameraTwist::ZERO, out);
         state.remember_sample(twist);
         state.chain_intact = false;
@@ -880,6 +913,10 @@ pub struct ServoState<E> {
     commanded: Commanded,
     /// The smoothed image error the convergence test judges under noise.
     error_filter: ErrorFilter,
+    /// The fraction of the image error the last computed twist acted on, and how many
+    /// computed twists in a row acted on too little of it.
+    acting_on: f64,
+    stalled_steps: u32,
 }
 
 impl<E: DepthEstimator> ServoState<E> {
@@ -937,6 +974,8 @@ impl<E: DepthEstimator> ServoState<E> {
             seeded: vec![false; n],
             commanded: Commanded::REST,
             error_filter: ErrorFilter::default(),
+            acting_on: 1.0,
+            stalled_steps: 0,
         })
     }
 
@@ -1027,6 +1066,7 @@ impl<E: DepthEstimator> ServoState<E> {
         self.chain_intact = false;
         self.hold_remaining = 0;
         self.last_lyapunov = None;
+        self.stalled_steps = 0;
     }
 
     /// Forgets the image points seen so far, for a camera model that changed under them:

@@ -187,11 +187,14 @@ fn a_task_the_free_axes_can_do_converges_and_one_they_cannot_does_not() {
     for u in &scara.twists {
         assert_eq!((u.angular.x, u.angular.y), (0.0, 0.0));
     }
+    assert!(!scara.statuses.contains(&Status::Stalled));
     // A pan-tilt unit cannot translate: it settles where rotation alone takes it, short of
-    // the goal, with its other axes still at rest.
+    // the goal, with its other axes still at rest, and stalls there.
     let pan_tilt = closed_loop(on_axes(PAN_TILT), &start, &goal, 400);
     assert!(pan_tilt.converged_at.is_none());
     assert!(pan_tilt.final_rms > 1.0, "{} px", pan_tilt.final_rms);
+    // And says so: what is left is what its axes cannot remove.
+    assert_eq!(pan_tilt.statuses.last(), Some(&Status::Stalled));
     for u in &pan_tilt.twists {
         assert_eq!((u.linear, u.angular.z), (Vector3::zeros(), 0.0));
     }

@@ -139,11 +139,14 @@ pub enum StepStatus {
     TooFewPoints,
     /// The measurement was refused (see `error`): zero twist, nothing changed.
     Rejected,
+    /// Short of the goal, and for 25 steps in a row the law could act on almost none of
+    /// the image error: settled on a wrong equilibrium, it will not reach the goal.
+    Stalled,
 }
 
 impl StepStatus {
     /// Every status, in the order of their codes in the compact result.
-    pub const ALL: [StepStatus; 7] = [
+    pub const ALL: [StepStatus; 8] = [
         StepStatus::Tracking,
         StepStatus::Converged,
         StepStatus::Frozen,
@@ -151,6 +154,7 @@ impl StepStatus {
         StepStatus::Singular,
         StepStatus::TooFewPoints,
         StepStatus::Rejected,
+        StepStatus::Stalled,
     ];
 }
 

@@ -62,7 +62,7 @@ fn step_result() -> impl Strategy<Value = StepResult> {
         (
             "[a-zA-Z0-9._-]{1,64}",
             prop::option::of(any::<u64>()),
-            0usize..7,
+            0usize..StepStatus::ALL.len(),
             0usize..4,
             prop::array::uniform6(any_f64()),
             prop::array::uniform6(any_f64()),

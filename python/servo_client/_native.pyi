@@ -26,7 +26,7 @@ class StepResult:
     depth_std: Optional[npt.NDArray[np.float64]]
     """Each depth's standard deviation, m (the observer law); None for the others."""
     status: str
-    """tracking, converged, frozen, holding, singular, too_few_points (rejected in streams)."""
+    """tracking, converged, frozen, holding, singular, too_few_points, stalled (rejected in streams)."""
     estimator: str
     """updated, tracking_only, frozen, not_run."""
     image_error_rms: Optional[float]

@@ -35,7 +35,7 @@ pub struct StepResult {
     #[pyo3(get)]
     depth_std: Option<Py<PyArray1<f64>>>,
     /// Why the twist is what it is: `tracking`, `converged`, `frozen`, `holding`,
-    /// `singular`, `too_few_points` (or `rejected`, in a live stream's result).
+    /// `singular`, `too_few_points`, `stalled` (or `rejected`, in a live stream's result).
     #[pyo3(get)]
     status: String,
     /// What the depth estimator did: `updated`, `tracking_only`, `frozen`, `not_run`.

@@ -44,6 +44,7 @@ pub struct Metrics {
     yielded: AtomicU64,
     http_unauthorized: AtomicU64,
     http_forbidden: AtomicU64,
+    stalled: AtomicU64,
 }
 
 impl Metrics {
@@ -57,6 +58,11 @@ impl Metrics {
             latency.as_nanos().min(u64::MAX as u128) as u64,
             Ordering::Relaxed,
         );
+    }
+
+    /// A step whose status is `stalled`.
+    pub fn count_stalled(&self) {
+        self.stalled.fetch_add(1, Ordering::Relaxed);
     }
 
     /// An HTTP request without a valid token.
@@ -237,6 +243,13 @@ impl Metrics {
             "Measurements refused.",
             self.errors(),
         );
+        metric(
+            o,
+            "servo_stalled_steps_total",
+            "counter",
+            "Steps whose status was stalled: short of the goal, the law acting on almost none of the error.",
+            self.stalled.load(Ordering::Relaxed),
+        );
         by_door(
             o,
             "servo_auth_failures_total",
@@ -326,6 +339,7 @@ mod tests {
         assert!(text.contains("servo_sessions 3"));
         assert!(text.contains("servo_steps_total 2"));
         assert!(text.contains("servo_errors_total 1"));
+        assert!(text.contains("servo_stalled_steps_total 0"));
         assert!(text.contains("servo_step_seconds_bucket{le=\"0.000002\"} 1"));
         assert!(text.contains("servo_step_seconds_bucket{le=\"0.00005\"} 2"));
         assert!(text.contains("servo_step_seconds_count 2"));

@@ -1386,3 +1386,66 @@ async fn motion_limits_and_axes_through_every_door() {
     zenoh.close().await;
     running.service.shutdown().await.unwrap();
 }
+
+/// A pan-tilt unit (rotation about x and y only) asked to come closer: the image must grow
+/// about its centre, which no pan or tilt does, so the law acts on none of the error. It
+/// says `tracking` for 24 steps, then `stalled`, through both doors; `/metrics` counts the
+/// stalled steps; a new set-point it can reach starts it again.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_task_the_axes_cannot_do_is_reported_stalled() {
+    use proto::Axis;
+    let running = start(|_| {}).await;
+    let http = Client::http(&running.http, None).unwrap();
+    let zenoh = zenoh_client(&running.zenoh).await;
+    let (cx, cy) = (camera().cx, camera().cy);
+    let nearer: Vec<[f64; 2]> = scene(0.0)
+        .iter()
+        .map(|p| [cx + 1.05 * (p[0] - cx), cy + 1.05 * (p[1] - cy)])
+        .collect();
+    for (id, client) in [("pt-h", &http), ("pt-z", &zenoh)] {
+        let mut c = config(id);
+        c.axes = vec![Axis::AngularX, Axis::AngularY];
+        c.setpoint = Some(nearer.clone());
+        // A law with no estimates to freeze, the scene's depth as its guess.
+        c.law = proto::LawConfig::FixedDepth {
+            depth: 0.4,
+            at: proto::InteractionAt::Current,
+        };
+        client.create(&c).await.unwrap();
+        let mut statuses = Vec::new();
+        for seq in 0..30 {
+            let r = client
+                .step(id, &measurement(seq, 0.0), STEP_TIMEOUT)
+                .await
+                .unwrap();
+            statuses.push(r.status);
+        }
+        let n = servo_law::STALL_STEPS as usize;
+        assert!(
+            statuses[..n - 1].iter().all(|s| *s == StepStatus::Tracking),
+            "{id}: {statuses:?}"
+        );
+        assert!(
+            statuses[n - 1..].iter().all(|s| *s == StepStatus::Stalled),
+            "{id}: {statuses:?}"
+        );
+        // A set-point a tilt can reach: the image moved up.
+        let up: Vec<[f64; 2]> = scene(0.0).iter().map(|p| [p[0], p[1] - 5.0]).collect();
+        client
+            .set_setpoint(id, &proto::Setpoint::points(up))
+            .await
+            .unwrap();
+        let r = client
+            .step(id, &measurement(30, 0.0), STEP_TIMEOUT)
+            .await
+            .unwrap();
+        assert_eq!(r.status, StepStatus::Tracking, "{id}");
+    }
+    let metrics = raw(&running.http, "GET", "/metrics", "", "").await.1;
+    assert!(
+        metrics.contains("servo_stalled_steps_total 12"),
+        "6 stalled steps a door: {metrics}"
+    );
+    zenoh.close().await;
+    running.service.shutdown().await.unwrap();
+}

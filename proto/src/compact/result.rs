@@ -6,7 +6,7 @@
 //! | offset | size | field |
 //! | --- | --- | --- |
 //! | 0 | 8 | `seq`, u64 (zero without flag bit 0) |
-//! | 8 | 1 | `status`: 0 tracking, 1 converged, 2 frozen, 3 holding, 4 singular, 5 too_few_points, 6 rejected |
+//! | 8 | 1 | `status`: 0 tracking, 1 converged, 2 frozen, 3 holding, 4 singular, 5 too_few_points, 6 rejected, 7 stalled |
 //! | 9 | 1 | `estimator`: 0 updated, 1 tracking_only, 2 frozen, 3 not_run |
 //! | 10 | 1 | flags: bit 0 `seq` present, bit 1 `lyapunov_decreased` known, bit 2 its value, bit 3 `condition_number` present, bit 4 `saturated`, bit 5 `error` follows, bit 6 `depth_std` follows, bit 7 `shaped` |
 //! | 11 | 1 | `L`, u8 |
@@ -397,10 +397,10 @@ mod tests {
             both(&bad)
         };
         assert_eq!(
-            with(8, 7),
+            with(8, 8),
             Some(CompactError::Unknown {
                 field: "status",
-                value: 7
+                value: 8
             })
         );
         assert_eq!(

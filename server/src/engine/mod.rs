@@ -427,7 +427,12 @@ impl Engine {
             Err(e) => Err(e),
         };
         match &result {
-            Ok(_) => self.metrics.count_step(started.elapsed()),
+            Ok(r) => {
+                self.metrics.count_step(started.elapsed());
+                if r.status == proto::StepStatus::Stalled {
+                    self.metrics.count_stalled();
+                }
+            }
             Err(_) => self.metrics.count_error(),
         }
         result

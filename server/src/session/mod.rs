@@ -109,10 +109,21 @@ impl Session {
             None => (None, None),
         };
         let interrupted = self.activity.interrupted(now, self.config.watchdog);
+        let was_stalled = self.law.last().map(|o| o.status) == Some(servo_law::Status::Stalled);
         let (mut result, refused) = match self.law.step(&self.id, m, interrupted) {
             Ok((result, estimates)) => {
                 self.activity.heard(now);
                 self.copies.stepped(estimates);
+                if result.status == proto::StepStatus::Stalled && !was_stalled {
+                    tracing::warn!(
+                        session = %self.id,
+                        law = self.config.law.kind(),
+                        rms_px = result.image_error.map(|e| e.rms_px),
+                        "stalled: the {} law acts on almost none of the image error and will \
+                         not reach the goal; a new set-point, a reset or another law may",
+                        self.config.law.kind()
+                    );
+                }
                 (result, None)
             }
             Err(e) => {
