@@ -9,11 +9,15 @@
 //! - the mean square error smoothed over about five steps (an exponential average), which
 //!   takes out most of the flicker;
 //! - less the noise floor `2 n^2`, where `n^2` is the smaller of the configured `s^2` and the
-//!   noise measured from the jitter of the error between consecutive steps (half the mean
-//!   square change of a point's error: at the goal the true error hardly moves, so the
-//!   change is the noise). The measured part keeps a configured noise that is not there (a
-//!   camera better than the configuration says) from loosening the test: with exact points
-//!   the jitter is the motion alone, small near the goal.
+//!   noise measured from the jitter between consecutive steps: how far each point moved
+//!   beyond what the twist that acted predicts (eq. 4), a quarter of its mean square (two
+//!   coordinates, each the difference of two noisy samples). The measured part keeps a
+//!   configured noise that is not there (a camera better than the configuration says) from
+//!   loosening the test: with exact points what is left of the motion is the model's error.
+//!
+//! When the measured floor is negligible against the tolerance (below a tenth of its square)
+//! each step's own error is judged, as with exact points: smoothing would only delay
+//! `converged`.
 //!
 //! The smoothed value starts again (at the step's own error, with no floor) whenever two
 //! steps are not comparable: a gap, a new set-point, a reset, another set of visible points.
@@ -22,6 +26,8 @@
 
 /// The weight of the past in the smoothed squares: about five steps.
 const SMOOTHING: f64 = 0.8;
+/// A noise floor below this fraction of the squared tolerance is no noise to speak of.
+const NEGLIGIBLE: f64 = 0.1;
 
 /// The smoothed mean square image error and jitter of one session.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -36,14 +42,15 @@ pub struct ErrorFilter {
 
 impl ErrorFilter {
     /// Takes in a step's mean square error and, when the step is comparable with the one
-    /// before, the mean square change of a point's error since then (px^2).
+    /// before, the mean square over the points of how far each moved since then beyond the
+    /// motion predicted (px^2, both coordinates).
     #[inline]
     pub fn update(&mut self, mean_square: f64, change: Option<f64>) {
         match change {
             Some(change) if self.steps > 0 => {
                 let a = SMOOTHING;
                 self.mean_square = a * self.mean_square + (1.0 - a) * mean_square;
-                let jitter = 0.5 * change;
+                let jitter = 0.25 * change;
                 self.jitter = if self.steps == 1 {
                     jitter
                 } else {
@@ -74,7 +81,11 @@ impl ErrorFilter {
         } else {
             0.0
         };
-        (self.mean_square - floor).max(0.0) < tolerance * tolerance
+        let t2 = tolerance * tolerance;
+        if floor < NEGLIGIBLE * t2 {
+            return error_rms < tolerance;
+        }
+        (self.mean_square - floor).max(0.0) < t2
     }
 }
 
@@ -94,7 +105,7 @@ mod tests {
     fn a_restart_forgets_the_past_and_the_floor() {
         let mut f = ErrorFilter::default();
         for _ in 0..50 {
-            f.update(0.5, Some(1.0));
+            f.update(0.5, Some(2.0));
         }
         // At the noise floor (2 s^2 = 0.5 for s = 0.5): converged.
         assert!(f.converged(0.7, 0.5, 0.5));

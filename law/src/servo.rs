@@ -540,23 +540,42 @@ impl ServoLaw {
         let mut visible_points = 0u32;
         let mut lyapunov = 0.0;
         let mut error_px_sq = 0.0;
-        // How far each point's error moved since the previous sample, for the noise.
+        // How far each point moved since the previous sample beyond what the twist that
+        // acted predicts (eq. 4): the noise, for the convergence test.
         let mut change_px_sq = 0.0;
+        let noise_aware = self.config.pixel_noise > 0.0;
+        let flow_twist = if noise_aware {
+            (self.acting_twist(state).to_vector() * self.config.period).into()
+        } else {
+            [0.0; 6]
+        };
+        let f = k.focal();
         for i in 0..state.len() {
             let now = m.points[i]
                 .and_then(|px| self.undistort(px))
                 .map(|px| [px[0] - k.cx, (px[1] - k.cy) * self.y_scale]);
             same_visible_set &= state.visible[i] == now.is_some();
             if let Some(p) = now {
+                let before = state.current[i];
                 state.current[i] = match self.config.filter {
                     Some(lp) if consecutive && state.visible[i] => lp.apply(state.current[i], p),
                     _ => p,
                 };
+                if noise_aware && state.visible[i] {
+                    let theta = state
+                        .estimator
+                        .as_ref()
+                        .map_or(state.thetas[i], |e| e.inverse_depths()[i]);
+                    let (rx, ry) = point_rows(before, theta, f);
+                    let dot =
+                        |r: &[f64; 6]| r.iter().zip(&flow_twist).map(|(a, b)| a * b).sum::<f64>();
+                    let now = state.current[i];
+                    let dx = now[0] - before[0] - dot(&rx);
+                    let dy = (now[1] - before[1] - dot(&ry)) * self.y_unscale;
+                    change_px_sq += dx * dx + dy * dy;
+                }
                 let d = state.desired[i];
                 let e = [state.current[i][0] - d[0], state.current[i][1] - d[1]];
-                let before = state.errors[i];
-                let dy_px = (e[1] - before[1]) * self.y_unscale;
-                change_px_sq += (e[0] - before[0]).powi(2) + dy_px * dy_px;
                 state.errors[i] = e;
                 lyapunov += e[0] * e[0] + e[1] * e[1];
                 let ey_px = e[1] * self.y_unscale;
@@ -612,17 +631,22 @@ impl ServoLaw {
         if !causal || !state.has_prev {
             return EstimatorOutcome::NotRun;
         }
-        // The twist that acted over the transition: the robot's measurement of it, or else
-        // u(k-1) until the delay, then u(k).
-        let acting = state.measured.mean().unwrap_or_else(|| {
+        let acting = self.acting_twist(state);
+        self.update_candidate(state, false, &acting)
+            .unwrap_or(EstimatorOutcome::NotRun)
+    }
+
+    /// The twist that acted over the transition into this sample: the robot's measurement of
+    /// it, or else u(k-1) until the delay, then u(k).
+    #[inline(always)]
+    fn acting_twist<E>(&self, state: &ServoState<E>) -> CameraTwist {
+        state.measured.mean().unwrap_or_else(|| {
             let a = self.config.actuation_delay / self.effective_period();
             CameraTwist {
                 linear: state.prev_twist.linear * (1.0 - a) + state.acting_before.linear * a,
                 angular: state.prev_twist.angular * (1.0 - a) + state.acting_before.angular * a,
             }
-        });
-        self.update_candidate(state, false, &acting)
-            .unwrap_or(EstimatorOutcome::NotRun)
+        })
     }
 
     /// Runs the candidate estimator over the transition from the previous sample to this

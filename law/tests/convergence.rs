@@ -97,3 +97,50 @@ fn a_negative_or_infinite_noise_is_refused() {
         assert!(matches!(refused, Err(ConfigError::Law(_))), "{bad}");
     }
 }
+
+/// A closed loop on the Euler model with exact points: the step at which each step says
+/// `converged` first, and whether any said it with the error at or above the tolerance.
+fn exact_run(sigma: f64, configured: f64) -> (Option<u64>, bool) {
+    let start = object(0.5);
+    let goal = displaced(&start, 0.2, [0.02, -0.01, 0.04]);
+    let law = ServoLaw::new(ServoConfig {
+        pixel_noise: configured,
+        convergence_tolerance: 0.5,
+        ..config(Law::KnownDepth, sigma)
+    })
+    .unwrap();
+    let mut state = ServoState::<Estimator>::new(&law, start.len(), None).unwrap();
+    law.set_desired(&mut state, &pixels(&goal)).unwrap();
+    let thetas: Vec<f64> = start.iter().map(|p| 1.0 / p[2]).collect();
+    let depths: Vec<Option<f64>> = thetas.iter().map(|t| Some(1.0 / t)).collect();
+    let mut p = image_plane(&pixels(&start));
+    let (mut first, mut early) = (None, false);
+    for k in 0..300u64 {
+        let out = law
+            .step(
+                &mut state,
+                &measurement(k, &seen(&to_pixels(&p)), Some(&depths)),
+            )
+            .unwrap();
+        if out.status == Status::Converged {
+            first.get_or_insert(k);
+            early |= out.error_rms >= 0.5;
+        }
+        p = euler_step(&p, &thetas, &out.twist);
+    }
+    (first, early)
+}
+
+#[test]
+fn with_exact_points_the_allowance_neither_delays_nor_hastens_converged() {
+    for sigma in [0.1, 0.5, 1.0] {
+        let (plain, plain_early) = exact_run(sigma, 0.0);
+        let (allowed, allowed_early) = exact_run(sigma, 0.5);
+        assert!(plain.is_some(), "sigma {sigma}");
+        assert_eq!(allowed, plain, "sigma {sigma}: the first converged step");
+        assert!(
+            !plain_early && !allowed_early,
+            "sigma {sigma}: converged above 0.5 px"
+        );
+    }
+}
