@@ -33,6 +33,12 @@ fn main() {
             slow: 1e4,
             halt: 1e6,
         },
+        // As a session does: the observer's noise is what convergence allows for.
+        pixel_noise: if observer {
+            ObserverConfig::default().pixel_noise
+        } else {
+            0.0
+        },
         ..ServoConfig::new(k, kind)
     })
     .expect("valid configuration");

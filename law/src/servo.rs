@@ -268,6 +268,8 @@ pub struct ServoLaw {
     /// `fx / fy` and `fy / fx`, kept so that a step divides by neither.
     y_scale: f64,
     y_unscale: f64,
+    /// How many axes the law may move.
+    free_axes: f64,
 }
 
 const NO_CONDITIONING: Conditioning = Conditioning {
@@ -333,6 +335,7 @@ impl ServoLaw {
         }
         let k = config.intrinsics;
         Ok(Self {
+            free_axes: config.axes.0.iter().filter(|&&a| a).count() as f64,
             config,
             y_scale: k.fx / k.fy,
             y_unscale: k.fy / k.fx,
@@ -508,7 +511,7 @@ impl ServoLaw {
             self.config.convergence_tolerance,
             self.config.pixel_noise,
         );
-        state.stalled_steps = match (converged, state.acting_on < self.stall_below(&out)) {
+        state.stalled_steps = match (converged, self.acts_on_too_little(state, &out)) {
             (false, true) => state.stalled_steps.saturating_add(1),
             _ => 0,
         };
@@ -726,11 +729,8 @@ impl ServoLaw {
         // The solve does not need the conditioning; started first, its dependent chain runs
         // beside the Jacobi rounds. Its result is dropped when the conditioning halts.
         let solution = pseudo_inverse_times(&ne, period);
-        // |G_d G_d^+ p~| / |p~| = sqrt(T (G^T p~) . (G_d^+ p~)) / sqrt(V), with V in the same
-        // image-plane units.
-        state.acting_on = solution.map_or(0.0, |x| {
-            (period * ne.rhs.dot(&x)).max(0.0).sqrt() / out.lyapunov.sqrt()
-        });
+        // |G_d G_d^+ p~|^2 = T (G^T p~) . (G_d^+ p~), in the image-plane units of V.
+        state.acted_on = solution.map_or(0.0, |x| period * ne.rhs.dot(&x));
         let cond = conditioning_on(&ne.gram, period, &cfg.axes);
         state.last_conditioning = cond;
         out.conditioning = cond;
@@ -750,11 +750,13 @@ impl ServoLaw {
         Some(twist)
     }
 
-    /// The fraction of the image error the law must act on for the step not to count
-    /// towards [`Status::Stalled`].
-    fn stall_below(&self, out: &StepOutput) -> f64 {
-        let free = self.config.axes.0.iter().filter(|&&a| a).count() as f64;
-        STALL_FRACTION * (free / (2.0 * f64::from(out.visible_points))).sqrt()
+    /// Whether the last computed twist acted on less of the image error than
+    /// [`Status::Stalled`] allows: `|G_d G_d^+ p~| / |p~| < STALL_FRACTION sqrt(k / 2n)`,
+    /// squared so that a step takes no square root or division for it.
+    #[inline(always)]
+    fn acts_on_too_little<E>(&self, state: &ServoState<E>, out: &StepOutput) -> bool {
+        let n = f64::from(out.visible_points);
+        state.acted_on * 2.0 * n < STALL_FRACTION * STALL_FRACTION * self.free_axes * out.lyapunov
     }
 
     /// The twist to command for the computed `twist`: within the acceleration and jerk
@@ -937,9 +939,9 @@ pub struct ServoState<E> {
     commanded: Commanded,
     /// The smoothed image error the convergence test judges under noise.
     error_filter: ErrorFilter,
-    /// The fraction of the image error the last computed twist acted on, and how many
-    /// computed twists in a row acted on too little of it.
-    acting_on: f64,
+    /// `|G_d G_d^+ p~|^2` at the last computed twist: the part of `V` it acted on; and how
+    /// many computed twists in a row acted on too little of it.
+    acted_on: f64,
     stalled_steps: u32,
 }
 
@@ -998,7 +1000,7 @@ impl<E: DepthEstimator> ServoState<E> {
             seeded: vec![false; n],
             commanded: Commanded::REST,
             error_filter: ErrorFilter::default(),
-            acting_on: 1.0,
+            acted_on: 0.0,
             stalled_steps: 0,
         })
     }
