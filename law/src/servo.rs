@@ -473,7 +473,10 @@ impl ServoLaw {
         }
         state.last_sequence = Some(m.sequence);
         state.measured.add(m.velocity.as_ref());
-        let mut out = self.observe(state, m, consecutive);
+        // What moved the camera into this sample: read by the noise measurement and by the
+        // causal update, found once.
+        let acting = self.acting_twist(state);
+        let mut out = self.observe(state, m, consecutive, &acting);
 
         if state.hold_remaining > 0 && consecutive {
             state.hold_remaining -= 1;
@@ -494,7 +497,7 @@ impl ServoLaw {
                 }
             }
         }
-        let estimator = self.causal_update(state);
+        let estimator = self.causal_update(state, &acting);
         let Some(twist) = self.twist(state, &mut out) else {
             out.status = Status::Singular;
             out.estimator = EstimatorOutcome::NotRun;
@@ -537,6 +540,7 @@ impl ServoLaw {
         state: &mut ServoState<E>,
         m: &Observation<'_>,
         consecutive: bool,
+        acting: &CameraTwist,
     ) -> StepOutput {
         let k = &self.config.intrinsics;
         let mut same_visible_set = consecutive && state.last_lyapunov.is_some();
@@ -548,7 +552,7 @@ impl ServoLaw {
         let mut change_px_sq = 0.0;
         let noise_aware = self.config.pixel_noise > 0.0;
         let flow_twist = if noise_aware {
-            (self.acting_twist(state).to_vector() * self.config.period).into()
+            (acting.to_vector() * self.config.period).into()
         } else {
             [0.0; 6]
         };
@@ -622,7 +626,11 @@ impl ServoLaw {
     /// The causal form of eq. (9): `theta(k+1)` from the transition `k -> k+1`, into the
     /// candidate estimator, before `u(k+1)` is computed with it.
     #[inline(always)]
-    fn causal_update<E: DepthEstimator>(&self, state: &mut ServoState<E>) -> EstimatorOutcome {
+    fn causal_update<E: DepthEstimator>(
+        &self,
+        state: &mut ServoState<E>,
+        acting: &CameraTwist,
+    ) -> EstimatorOutcome {
         let (Some(estimator), Some(candidate)) = (&state.estimator, &mut state.candidate) else {
             return EstimatorOutcome::NotRun;
         };
@@ -634,8 +642,7 @@ impl ServoLaw {
         if !causal || !state.has_prev {
             return EstimatorOutcome::NotRun;
         }
-        let acting = self.acting_twist(state);
-        self.update_candidate(state, false, &acting)
+        self.update_candidate(state, false, acting)
             .unwrap_or(EstimatorOutcome::NotRun)
     }
 

@@ -287,32 +287,42 @@ fn a_jerk_limit_bounds_the_change_of_acceleration() {
     );
 }
 
-/// Steps towards the goal until the twist is large, then `event` changes the state or the
-/// measurement; returns the twists from that step on.
-fn after_event(
+/// Steps of [`moving_fast`] before the twist is large.
+const WARM_UP: u64 = 8;
+
+/// The known-depth law under `shaping`, `WARM_UP` steps from [`far`]'s start towards its
+/// goal: the law, its state, where the points are and the twist now commanded.
+fn moving_fast(
     shaping: Option<MotionShaping>,
-    event: impl Fn(&ServoLaw, &mut ServoState<Estimator>, &mut Vec<Option<PixelPoint>>),
-) -> (CameraTwist, Vec<(CameraTwist, Status)>) {
+) -> (ServoLaw, ServoState<Estimator>, Vec<[f64; 3]>, CameraTwist) {
     let (start, goal) = far();
     let law = ServoLaw::new(shaped_by(shaping)).unwrap();
     let mut state = ServoState::<Estimator>::new(&law, start.len(), None).unwrap();
     law.set_desired(&mut state, &pixels(&goal)).unwrap();
-    let mut points = start.clone();
+    let mut points = start;
     let mut moving = CameraTwist::ZERO;
-    let mut k = 0u64;
-    for _ in 0..8 {
+    for k in 0..WARM_UP {
         let (now, depths) = (seen(&pixels(&points)), depths_of(&points));
         moving = law
             .step(&mut state, &measurement(k, &now, Some(&depths)))
             .unwrap()
             .twist;
         fly(&mut points, &moving, T);
-        k += 1;
     }
+    (law, state, points, moving)
+}
+
+/// Steps towards the goal until the twist is large, then `event` changes the state or the
+/// measurement; returns the twists from that step on.
+fn after_event(
+    shaping: Option<MotionShaping>,
+    event: impl Fn(&ServoLaw, &mut ServoState<Estimator>, &mut Vec<Option<PixelPoint>>),
+) -> (CameraTwist, Vec<(CameraTwist, Status)>) {
+    let (law, mut state, mut points, moving) = moving_fast(shaping);
     let mut after = Vec::new();
-    for i in 0..40 {
+    for k in WARM_UP..WARM_UP + 40 {
         let (mut now, depths) = (seen(&pixels(&points)), depths_of(&points));
-        if i == 0 {
+        if k == WARM_UP {
             event(&law, &mut state, &mut now);
         }
         let out = law
@@ -320,7 +330,6 @@ fn after_event(
             .unwrap();
         fly(&mut points, &out.twist, T);
         after.push((out.twist, out.status));
-        k += 1;
     }
     (moving, after)
 }
@@ -331,23 +340,10 @@ fn a_lost_target_ramps_down_to_rest_and_stops_at_once_without_limits() {
         now.iter_mut().skip(2).for_each(|p| *p = None);
     };
     // Moving fast, then only two points in view from then on.
-    let (start, goal) = far();
-    let law = ServoLaw::new(shaped_by(shaping(None))).unwrap();
-    let mut state = ServoState::<Estimator>::new(&law, start.len(), None).unwrap();
-    law.set_desired(&mut state, &pixels(&goal)).unwrap();
-    let mut points = start.clone();
-    let mut last = CameraTwist::ZERO;
-    for k in 0..8u64 {
-        let (now, depths) = (seen(&pixels(&points)), depths_of(&points));
-        last = law
-            .step(&mut state, &measurement(k, &now, Some(&depths)))
-            .unwrap()
-            .twist;
-        fly(&mut points, &last, T);
-    }
+    let (law, mut state, mut points, mut last) = moving_fast(shaping(None));
     assert!(!last.is_zero());
     let mut steps_to_rest = None;
-    for k in 8..60u64 {
+    for k in WARM_UP..60u64 {
         let (mut now, depths) = (seen(&pixels(&points)), depths_of(&points));
         lose(&law, &mut state, &mut now);
         let out = law
@@ -358,7 +354,7 @@ fn a_lost_target_ramps_down_to_rest_and_stops_at_once_without_limits() {
         // It only slows down, along the line to rest.
         assert!(out.twist.to_vector().norm() < last.to_vector().norm() || last.is_zero());
         if out.twist.is_zero() {
-            steps_to_rest.get_or_insert(k - 8);
+            steps_to_rest.get_or_insert(k - WARM_UP);
         }
         fly(&mut points, &out.twist, T);
         last = out.twist;

@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use proto::ErrorCode;
 use proto::{Liveness, StepStatus};
-use servo_client::{Client, ClientError, ZenohOptions};
+use servo_client::{Client, ClientError};
 use support::*;
 
 const JSON: &str = "Content-Type: application/json\r\n";
@@ -359,12 +359,7 @@ async fn invalid_zenoh_input_gets_a_rejection_with_a_zero_twist() {
 async fn compact_messages_step_exactly_as_json_and_broken_ones_are_refused() {
     let running = start(|_| {}).await;
     let json = zenoh_client(&running.zenoh).await;
-    let compact = Client::zenoh(&ZenohOptions {
-        compact: true,
-        ..ZenohOptions::connect(&running.zenoh)
-    })
-    .await
-    .unwrap();
+    let compact = compact_client(&running.zenoh).await;
     json.create(&config("json")).await.unwrap();
     json.create(&config("compact")).await.unwrap();
     // What went out on the compact session's twist key, as zenoh's encoding says.
@@ -1143,12 +1138,7 @@ async fn every_point_out_of_view_stops_a_known_depth_session_too() {
         assert_eq!((r.image_error, r.lyapunov), (None, None));
     }
     // The same in the compact encoding, in the JSON on the wire, and in the history.
-    let compact = Client::zenoh(&ZenohOptions {
-        compact: true,
-        ..ZenohOptions::connect(&running.zenoh)
-    })
-    .await
-    .unwrap();
+    let compact = compact_client(&running.zenoh).await;
     let lost = proto::Measurement {
         points: vec![None; 8],
         ..measurement(3, 0.01)
@@ -1258,12 +1248,7 @@ async fn motion_limits_and_axes_through_every_door() {
     let running = start(|_| {}).await;
     let http = Client::http(&running.http, None).unwrap();
     let zenoh = zenoh_client(&running.zenoh).await;
-    let compact = Client::zenoh(&ZenohOptions {
-        compact: true,
-        ..ZenohOptions::connect(&running.zenoh)
-    })
-    .await
-    .unwrap();
+    let compact = compact_client(&running.zenoh).await;
     let acceleration = RateLimits {
         linear: 0.01,
         angular: 0.05,

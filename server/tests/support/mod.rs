@@ -42,6 +42,16 @@ pub async fn zenoh_client(endpoint: &str) -> Client {
         .expect("zenoh client")
 }
 
+/// A zenoh client that steps in the compact encodings.
+pub async fn compact_client(endpoint: &str) -> Client {
+    Client::zenoh(&ZenohOptions {
+        compact: true,
+        ..ZenohOptions::connect(endpoint)
+    })
+    .await
+    .expect("compact zenoh client")
+}
+
 pub use servo_testkit::camera;
 
 /// Eight points of a box seen from 0.4 m, and the same box displaced.
