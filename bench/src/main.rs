@@ -314,6 +314,7 @@ fn measurement(seq: u64) -> proto::Measurement {
         velocity: None,
         stamp_ns: None,
         depth_priors: None,
+        tool_pose: None,
     }
 }
 
@@ -434,6 +435,8 @@ async fn ros2_round_trips(client: &Client, samples: usize) -> anyhow::Result<(Pe
         namespace: "/".into(),
         twist_topic: "/bench/delta_twist_cmds".into(),
         frame_id: "camera_optical_frame".into(),
+        tool_frame_id: None,
+        base_frame_id: None,
         features_topic: None,
         image_topic: None,
         compressed: false,

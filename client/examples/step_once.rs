@@ -35,6 +35,7 @@ async fn main() -> Result<(), servo_client::ClientError> {
         velocity: None,
         stamp_ns: None,
         depth_priors: None,
+        tool_pose: None,
     };
     let result = client
         .step("example", &seen, Duration::from_millis(500))

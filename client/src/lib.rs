@@ -163,6 +163,15 @@ fn frame_request(id: &str, h: &proto::frame::FrameHeader) -> (String, &'static s
             .collect();
         path += &format!("&depths={}", d.join(","));
     }
+    if let Some(p) = h.tool_pose {
+        let c: Vec<String> = p
+            .position
+            .iter()
+            .chain(&p.orientation)
+            .map(f64::to_string)
+            .collect();
+        path += &format!("&tool_pose={}", c.join(","));
+    }
     (path, content_type)
 }
 

@@ -25,6 +25,8 @@ pub enum ConfigError {
     Limits(&'static str),
     #[error("invalid axes: {0}")]
     Axes(&'static str),
+    #[error("invalid hand_eye: {0}")]
+    HandEye(&'static str),
     #[error("invalid point count {0}: a session has from {min} to {max} points", min = crate::MIN_POINTS, max = crate::MAX_POINTS)]
     PointCount(usize),
     #[error("initial_depths has {given} entries for {points} points")]
@@ -62,6 +64,12 @@ pub enum InputError {
     InvalidDepthPrior { index: usize },
     #[error("the measured velocity must have six finite components")]
     NonFiniteVelocity,
+    #[error(
+        "tool_pose is missing: this session speaks in the base frame, so each measurement needs the tool's pose in it"
+    )]
+    MissingToolPose,
+    #[error("invalid tool_pose: {0}")]
+    InvalidToolPose(&'static str),
     #[error("no set-point has been given yet")]
     NoSetpoint,
     #[error("sequence number {0} was already processed")]

@@ -21,6 +21,8 @@
 //!   either of ours, as one type.
 //! - [`twist`]: the camera twist and its velocity limits; [`motion_shaping`]: its
 //!   acceleration and jerk limits; [`axes`]: the camera axes a robot can move.
+//! - [`twist_frame`]: the tool and base frames a session may speak in, and the adjoint
+//!   that takes the camera's twist to them.
 //! - [`convergence`]: when a step is at its goal, under the pixel noise configured.
 //! - [`error`]: what the law refuses, typed.
 //! - [`proto_conversion`]: a session configuration (`proto`) into a law and its state, a
@@ -49,6 +51,7 @@ pub mod pseudo_inverse;
 pub mod replay;
 pub mod servo;
 pub mod twist;
+pub mod twist_frame;
 
 /// Fewest visible points for which the law commands motion (the paper's `n > 3`).
 pub const MIN_POINTS: usize = 4;
@@ -71,3 +74,4 @@ pub use servo::{
     ServoLaw, ServoState, SingularityThresholds, Status, StepOutput,
 };
 pub use twist::{CameraTwist, VelocityLimits};
+pub use twist_frame::{FrameTwist, Frames};

@@ -10,6 +10,9 @@
 //! zero by the time the twist arrives (the discrete ramp may still overshoot `u*` by about
 //! `j_max T_e^2`).
 //!
+//! The linear parts are measured at one point, the origin of the frame the twists are sent
+//! in ([`crate::twist_frame::Frames::limited_point`]), as the velocity limits are.
+//!
 //! The laws and the observer are given the twist so shaped, which is the one the robot
 //! moves with. docs/control-law.md ("Motion shaping") says what this does to Proposition 1.
 
@@ -90,18 +93,22 @@ impl MotionShaping {
     }
 
     /// The twist to command for the wanted `target`, over a twist period of `period` seconds,
-    /// from `last`; `last` becomes it. Returns it, and whether the limits held it back from `target`.
+    /// from `last`; `last` becomes it. Linear rates are those of the point `at` (camera
+    /// coordinates). Returns the twist, and whether the limits held it back from `target`.
     #[inline]
     pub fn shape(
         &self,
         target: &CameraTwist,
         last: &mut Commanded,
         period: f64,
+        at: &Vector3<f64>,
     ) -> (CameraTwist, bool) {
         let dv = target.linear - last.twist.linear;
         let dw = target.angular - last.twist.angular;
+        // The change of the limited point's velocity.
+        let dv_at = dv + dw.cross(at);
         // The acceleration that would reach the target in one period, within the limits.
-        let mut s = self.acceleration.factor(&dv, &dw, period);
+        let mut s = self.acceleration.factor(&dv_at, &dw, period);
         let mut t = 1.0;
         let acceleration = if let Some(jerk) = &self.jerk {
             // No faster than it can still fall to zero on arrival: |a| <= sqrt(2 j |du|),
@@ -115,14 +122,14 @@ impl MotionShaping {
                 }
             };
             s = s
-                .min(brake(jerk.linear, dv.norm()))
+                .min(brake(jerk.linear, dv_at.norm()))
                 .min(brake(jerk.angular, dw.norm()));
             let wanted_v = dv * (s / period);
             let wanted_w = dw * (s / period);
             let jv = wanted_v - last.acceleration.linear;
             let jw = wanted_w - last.acceleration.angular;
             // A convex combination of two accelerations within the limits is within them.
-            t = jerk.factor(&jv, &jw, period);
+            t = jerk.factor(&(jv + jw.cross(at)), &jw, period);
             CameraTwist {
                 linear: last.acceleration.linear + jv * t,
                 angular: last.acceleration.angular + jw * t,

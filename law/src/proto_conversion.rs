@@ -11,12 +11,14 @@ use proto::{EstimatorStatus, ImageError, LawConfig, SessionConfig, StepResult, S
 
 use crate::error::{ConfigError, InputError, LawError};
 pub use crate::estimators::Estimator;
+use crate::twist_frame::pose_of;
 use crate::{
-    self as law, AdaptationConfig, AdaptiveGain, AxisMask, CameraTwist, DepthEstimator,
-    DepthObserver, EstimatorOutcome, Intrinsics, Law, LowPass, MotionShaping,
+    self as law, AdaptationConfig, AdaptiveGain, AxisMask, DepthEstimator, DepthObserver,
+    EstimatorOutcome, FrameTwist, Frames, Intrinsics, Law, LowPass, MotionShaping,
     NonlinearDepthAdaptation, ObserverConfig, RateLimit, ServoConfig, ServoLaw, ServoState,
     SingularityThresholds, Status, StepOutput, VelocityLimits,
 };
+use nalgebra::Isometry3;
 
 /// A configuration's camera: its intrinsics, checked, and its lens's distortion (none when
 /// it does not distort).
@@ -86,12 +88,26 @@ pub fn law_and_state(
             LawConfig::Observer(o) => o.pixel_noise,
             _ => 0.0,
         },
+        frames: frames_of(config)?,
     })?;
     let mut state = ServoState::new(&law, n, estimator)?;
     if let Some(setpoint) = &config.setpoint {
         law.set_desired(&mut state, setpoint)?;
     }
     Ok((law, state))
+}
+
+/// The frames a configuration speaks in, its hand-eye transform checked.
+fn frames_of(config: &SessionConfig) -> Result<Frames, ConfigError> {
+    let hand_eye = match &config.hand_eye {
+        None => Isometry3::identity(),
+        Some(p) => pose_of(p.position, p.orientation).map_err(ConfigError::HandEye)?,
+    };
+    Ok(Frames::new(
+        hand_eye,
+        config.twist_frame,
+        config.velocity_frame(),
+    ))
 }
 
 /// The axes a configuration lists, each at most once.
@@ -200,29 +216,42 @@ fn flow_difference(d: proto::FlowDifference) -> law::Displacement {
     }
 }
 
-/// The law's view of a measurement; borrows, copies nothing.
-pub fn measurement(m: &proto::Measurement) -> law::Observation<'_> {
-    law::Observation {
+/// The law's view of a measurement, its measured velocity brought to the camera frame,
+/// and the tool's pose when the session's frames need it (refused when it is missing or
+/// not a pose). Borrows the points, copies nothing.
+pub fn measurement<'a>(
+    frames: &Frames,
+    m: &'a proto::Measurement,
+) -> Result<(law::Observation<'a>, Option<Isometry3<f64>>), InputError> {
+    let tool = if frames.needs_tool_pose() {
+        let p = m.tool_pose.as_ref().ok_or(InputError::MissingToolPose)?;
+        Some(pose_of(p.position, p.orientation).map_err(InputError::InvalidToolPose)?)
+    } else {
+        None
+    };
+    let observation = law::Observation {
         sequence: m.seq,
         points: &m.points,
         depths: m.depths.as_deref(),
-        velocity: m.velocity.map(|v| CameraTwist {
-            linear: v.linear.into(),
-            angular: v.angular.into(),
-        }),
-    }
+        velocity: m
+            .velocity
+            .map(|v| frames.to_camera(&v.linear.into(), &v.angular.into(), tool.as_ref())),
+    };
+    Ok((observation, tool))
 }
 
-/// One step of the law as a session takes it. After an `interrupted` period the state
-/// forgets its previous sample, but only once the measurement is known to be good, so that
-/// a refused measurement changes nothing at all.
+/// One step of the law as a session takes it: its output, and the twist in the session's
+/// twist frame. After an `interrupted` period the state forgets its previous sample, but
+/// only once the measurement is known to be good, so that a refused measurement changes
+/// nothing at all.
 pub fn step(
     law: &ServoLaw,
     state: &mut ServoState<Estimator>,
     m: &proto::Measurement,
     interrupted: bool,
-) -> Result<StepOutput, LawError> {
-    let observation = measurement(m);
+) -> Result<(StepOutput, FrameTwist), LawError> {
+    let frames = &law.config().frames;
+    let (observation, tool) = measurement(frames, m)?;
     let priors = m.depth_priors.as_deref();
     if interrupted || priors.is_some() {
         law.check(state, &observation)?;
@@ -246,13 +275,25 @@ pub fn step(
     if interrupted {
         state.interrupt();
     }
-    Ok(law.step(state, &observation)?)
+    let out = law.step(state, &observation)?;
+    Ok((out, frames.from_camera(&out.twist, tool.as_ref())))
 }
 
-/// The wire result of a step of session `id`, with the depths (and deviations) it left.
-pub fn result_of(id: &str, out: &StepOutput, state: &ServoState<Estimator>) -> StepResult {
+/// The wire result of a step of session `id` that sent `twist`, with the depths (and
+/// deviations) it left.
+pub fn result_of(
+    id: &str,
+    out: &StepOutput,
+    twist: &FrameTwist,
+    state: &ServoState<Estimator>,
+) -> StepResult {
     let variance = |i| state.estimator().and_then(|e| e.inverse_depth_variance(i));
-    step_result(id, out, depths_and_std(state.inverse_depths(), variance))
+    step_result(
+        id,
+        out,
+        twist,
+        depths_and_std(state.inverse_depths(), variance),
+    )
 }
 
 /// Each point's depth and its standard deviation (m) from inverse depths and, for an
@@ -301,18 +342,20 @@ pub fn estimator_status(o: EstimatorOutcome) -> EstimatorStatus {
     }
 }
 
-pub fn twist(t: &law::CameraTwist) -> proto::Twist {
+pub fn twist(t: &FrameTwist) -> proto::Twist {
     proto::Twist {
         linear: [t.linear.x, t.linear.y, t.linear.z],
         angular: [t.angular.x, t.angular.y, t.angular.z],
     }
 }
 
-/// The wire result of one step of session `id`, with the depths it left and their standard
-/// deviations where the law has them.
+/// The wire result of one step of session `id` that sent `twist` (its output's, in the
+/// session's frame), with the depths it left and their standard deviations where the law
+/// has them.
 pub fn step_result(
     id: &str,
     out: &StepOutput,
+    sent: &FrameTwist,
     (depths, depth_std): (Vec<Option<f64>>, Option<Vec<Option<f64>>>),
 ) -> StepResult {
     let cond = out.conditioning.condition_number;
@@ -320,7 +363,8 @@ pub fn step_result(
         session: id.to_string(),
         seq: Some(out.sequence),
         status: step_status(out.status),
-        twist: twist(&out.twist),
+        twist: twist(sent),
+        frame: sent.frame,
         image_error: (out.visible_points > 0).then_some(ImageError {
             norm_px: out.error_norm,
             rms_px: out.error_rms,

@@ -116,7 +116,7 @@ pub fn replay_with(
                     )),
                 };
                 let replayed = match stepped {
-                    Ok(out) => proto_conversion::result_of(&id, &out, &state),
+                    Ok((out, sent)) => proto_conversion::result_of(&id, &out, &sent, &state),
                     Err(detail) => StepResult::rejected(id.clone(), Some(m.seq), detail),
                 };
                 interrupted = false;

@@ -19,6 +19,8 @@
 //! 6. adaptive law, lagged form: update `theta(k+1)` with `p(k) - p(k-1)` and `u(k)`;
 //! 7. keep the estimates only if the step produced a twist.
 
+use nalgebra::Vector3;
+
 use crate::axes::AxisMask;
 use crate::camera::{Distortion, ImagePoint, Intrinsics, PixelPoint};
 use crate::convergence::ErrorFilter;
@@ -30,6 +32,7 @@ use crate::interaction_matrix::{NormalEquationsBuilder, point_rows};
 use crate::motion_shaping::{Commanded, MotionShaping};
 use crate::pseudo_inverse::{Conditioning, conditioning_on, pseudo_inverse_times};
 use crate::twist::{CameraTwist, VelocityLimits};
+use crate::twist_frame::Frames;
 use crate::{MAX_POINTS, MIN_POINTS};
 
 /// Where the fixed-depth law evaluates the interaction matrix (ViSP's CURRENT, DESIRED, MEAN).
@@ -131,6 +134,9 @@ pub struct ServoConfig {
     /// allows for (pixels; the observer's `pixel_noise` in a session); 0 for exact points,
     /// when each step's own error is judged ([`crate::convergence`]).
     pub pixel_noise: f64,
+    /// The frames the robot speaks in. The step works in the camera's; the limits bound
+    /// the speed of the origin of the frame the twists are sent in.
+    pub frames: Frames,
 }
 
 impl ServoConfig {
@@ -178,6 +184,7 @@ impl ServoConfig {
             filter,
             convergence_tolerance: d.convergence_tolerance,
             pixel_noise: 0.0,
+            frames: Frames::default(),
         }
     }
 }
@@ -270,6 +277,8 @@ pub struct ServoLaw {
     y_unscale: f64,
     /// How many axes the law may move.
     free_axes: f64,
+    /// The point the limits bound the speed of, camera coordinates.
+    limited_point: Vector3<f64>,
 }
 
 const NO_CONDITIONING: Conditioning = Conditioning {
@@ -336,6 +345,7 @@ impl ServoLaw {
         let k = config.intrinsics;
         Ok(Self {
             free_axes: config.axes.0.iter().filter(|&&a| a).count() as f64,
+            limited_point: config.frames.limited_point(),
             config,
             y_scale: k.fx / k.fy,
             y_unscale: k.fy / k.fx,
@@ -745,7 +755,7 @@ impl ServoLaw {
         let solution = solution.filter(|_| slowdown > 0.0)?;
         let gain = cfg.adaptive_gain.map_or(cfg.sigma, |g| g.at(out.error_rms));
         let unlimited = CameraTwist::from_vector(&(solution * (-gain * slowdown)));
-        let saturation = cfg.limits.scale_for(&unlimited);
+        let saturation = cfg.limits.scale_for(&unlimited.at(&self.limited_point));
         let twist = if saturation < 1.0 {
             unlimited.scaled(saturation)
         } else {
@@ -778,7 +788,12 @@ impl ServoLaw {
         let Some(shaping) = &self.config.shaping else {
             return *twist;
         };
-        let (shaped, limited) = shaping.shape(twist, &mut state.commanded, self.effective_period());
+        let (shaped, limited) = shaping.shape(
+            twist,
+            &mut state.commanded,
+            self.effective_period(),
+            &self.limited_point,
+        );
         out.twist = shaped;
         out.shaped = limited;
         shaped

@@ -66,6 +66,16 @@ impl CameraTwist {
         (rotation, jacobian * self.linear * period)
     }
 
+    /// The same motion described at `point` (camera coordinates): that point's velocity,
+    /// `v + w x point`, with the same angular velocity.
+    #[inline(always)]
+    pub fn at(&self, point: &Vector3<f64>) -> Self {
+        Self {
+            linear: self.linear + self.angular.cross(point),
+            angular: self.angular,
+        }
+    }
+
     pub fn is_zero(&self) -> bool {
         self.linear
             .iter()

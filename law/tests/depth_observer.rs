@@ -632,6 +632,7 @@ fn with_priors(seq: u64, priors: Option<Vec<Option<(f64, f64)>>>) -> proto::Meas
                 .map(|p| p.map(|(depth, std)| proto::DepthPrior { depth, std }))
                 .collect()
         }),
+        tool_pose: None,
     }
 }
 

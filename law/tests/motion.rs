@@ -287,6 +287,47 @@ fn a_jerk_limit_bounds_the_change_of_acceleration() {
     );
 }
 
+#[test]
+fn with_twists_sent_to_the_tool_the_ramp_bounds_the_tools_acceleration() {
+    // The camera 25 cm off the flange's axis: the turn the task needs swings the tool.
+    let hand_eye = nalgebra::Isometry3::translation(0.25, 0.0, 0.1);
+    let frames = Frames::new(hand_eye, proto::TwistFrame::Tool, proto::TwistFrame::Tool);
+    let lever = hand_eye.inverse().translation.vector;
+    let (start, goal) = far();
+    let at_tool = |u: &CameraTwist| u.at(&lever);
+    let tool = closed_loop(
+        ServoConfig {
+            frames,
+            ..shaped_by(shaping(None))
+        },
+        &start,
+        &goal,
+        600,
+    );
+    let camera = closed_loop(shaped_by(shaping(None)), &start, &goal, 600);
+    assert!(tool.converged_at.is_some(), "{} px left", tool.final_rms);
+    let mut last = CameraTwist::ZERO;
+    for (k, u) in tool.twists.iter().enumerate() {
+        assert!(
+            within(rates(&at_tool(&last), &at_tool(u)), ACCELERATION),
+            "step {k}: the tool's origin"
+        );
+        last = *u;
+    }
+    // Shaped at the camera's origin instead, the tool's origin accelerates past the limit.
+    let mut last = CameraTwist::ZERO;
+    let worst = camera
+        .twists
+        .iter()
+        .map(|u| {
+            let r = rates(&at_tool(&last), &at_tool(u)).0;
+            last = *u;
+            r
+        })
+        .fold(0.0, f64::max);
+    assert!(worst > 1.2 * ACCELERATION.linear, "{worst} m/s^2");
+}
+
 /// Steps of [`moving_fast`] before the twist is large.
 const WARM_UP: u64 = 8;
 

@@ -23,6 +23,7 @@ fn measurement() -> Measurement {
         velocity: None,
         stamp_ns: None,
         depth_priors: None,
+        tool_pose: None,
     }
 }
 

@@ -1,6 +1,7 @@
 //! A session's configuration, with the documented defaults. Every field but `camera` and
 //! `points` may be left out.
 
+use crate::messages::{Pose, TwistFrame};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
@@ -417,6 +418,19 @@ pub struct SessionConfig {
     /// the others stay zero. Default all six.
     #[serde(default = "all_axes", skip_serializing_if = "is_all_axes")]
     pub axes: Vec<Axis>,
+    /// The camera's optical frame in the tool's frame (flange or tool centre point): the
+    /// hand-eye calibration, for twists in the `tool` or `base` frame. Identity when left
+    /// out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hand_eye: Option<Pose>,
+    /// The frame of the twists the session sends: `camera`, `tool` or `base`
+    /// (docs/protocol.md, "Frames"); `base` needs the tool's pose in every measurement.
+    /// The velocity limits bound the speed of that frame's origin. Default `camera`.
+    #[serde(default, skip_serializing_if = "TwistFrame::is_camera")]
+    pub twist_frame: TwistFrame,
+    /// The frame of the measured `velocity` in measurements; default `twist_frame`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity_frame: Option<TwistFrame>,
     /// Where the twist slows down and halts near singularity.
     #[serde(default)]
     pub singularity: Singularity,
@@ -490,8 +504,17 @@ pub struct Ros2Config {
     pub namespace: String,
     /// Where the twists go, e.g. `/servo_node/delta_twist_cmds` (MoveIt Servo's input).
     pub twist_topic: String,
-    /// The twist's frame: the camera's optical frame in the robot's TF tree.
+    /// The camera's optical frame in the robot's TF tree: the twist's `frame_id` when the
+    /// session's `twist_frame` is `camera`.
     pub frame_id: String,
+    /// The tool's frame in the TF tree (e.g. `tool0`): the twist's `frame_id` when
+    /// `twist_frame` is `tool`, and then required.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tool_frame_id: Option<String>,
+    /// The robot's base frame in the TF tree (e.g. `base_link`): the twist's `frame_id`
+    /// when `twist_frame` is `base`, and then required.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub base_frame_id: Option<String>,
     /// Where image points come from, if anywhere.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub features_topic: Option<String>,
@@ -508,6 +531,18 @@ pub struct Ros2Config {
     /// (intrinsics and plumb_bob distortion), the set-point and the estimates kept.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub camera_info_topic: Option<String>,
+}
+
+impl Ros2Config {
+    /// The `frame_id` of twists in `frame`: `frame_id`, `tool_frame_id` or `base_frame_id`
+    /// (`None` when that one is not given).
+    pub fn frame_id_for(&self, frame: TwistFrame) -> Option<&str> {
+        match frame {
+            TwistFrame::Camera => Some(&self.frame_id),
+            TwistFrame::Tool => self.tool_frame_id.as_deref(),
+            TwistFrame::Base => self.base_frame_id.as_deref(),
+        }
+    }
 }
 
 fn root_namespace() -> String {
@@ -549,6 +584,9 @@ impl SessionConfig {
             law: LawConfig::default(),
             limits: Limits::default(),
             axes: all_axes(),
+            hand_eye: None,
+            twist_frame: TwistFrame::Camera,
+            velocity_frame: None,
             singularity: Singularity::default(),
             hold_samples: default_hold(),
             actuation_delay: 0.0,
@@ -561,6 +599,16 @@ impl SessionConfig {
             record: false,
             features: None,
         }
+    }
+
+    /// The frame the measured velocity comes in: `velocity_frame`, else `twist_frame`.
+    pub fn velocity_frame(&self) -> TwistFrame {
+        self.velocity_frame.unwrap_or(self.twist_frame)
+    }
+
+    /// Whether measurements must carry the tool's pose: something is in the base frame.
+    pub fn needs_tool_pose(&self) -> bool {
+        self.twist_frame == TwistFrame::Base || self.velocity_frame() == TwistFrame::Base
     }
 
     /// The point count: `points`, or what `features` give when it is left out (0). `Err`

@@ -6,7 +6,7 @@
 //! | 0 | 4 | `SVFR` |
 //! | 4 | 1 | version, 1 |
 //! | 5 | 1 | encoding: 0 `mono8`, 1 `rgb8`, 2 `bgr8`, 3 `jpeg`, 4 `png` |
-//! | 6 | 2 | flags: bit 0 `stamp_ns` follows, bit 1 `velocity` follows, bit 2 `depths` follow; the others 0 |
+//! | 6 | 2 | flags: bit 0 `stamp_ns` follows, bit 1 `velocity` follows, bit 2 `depths` follow, bit 3 `tool_pose` follows; the others 0 |
 //! | 8 | 8 | `seq`, u64: as a measurement's |
 //! | 16 | 4 | width, u32, px (raw pixels; 0 for JPEG and PNG, whose files say it) |
 //! | 20 | 4 | height, u32, px (likewise) |
@@ -14,6 +14,7 @@
 //! | 28 | 8 | with flag bit 0: `stamp_ns`, i64 |
 //! | then | 48 | with flag bit 1: `velocity`, six f64 (`linear` then `angular`) |
 //! | then | 2 + 8 n | with flag bit 2: `depths`: u16 `n`, then `n` f64, m (NaN: unknown), one per point of the session, for the known-depth law |
+//! | then | 56 | with flag bit 3: `tool_pose`, seven f64 (`position`, then `orientation` `[x, y, z, w]`) |
 //! | then | the rest | the pixels, row after row (raw), or the JPEG or PNG file |
 //!
 //! Over HTTP a frame is the body of `POST /v1/sessions/{id}/images`, its header the query
@@ -22,13 +23,14 @@
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
-use crate::Twist;
+use crate::{Pose, Twist};
 
 const MAGIC: &[u8; 4] = b"SVFR";
 const VERSION: u8 = 1;
 const STAMP: u16 = 1;
 const VELOCITY: u16 = 2;
 const DEPTHS: u16 = 4;
+const TOOL_POSE: u16 = 8;
 /// The header's fixed part.
 pub const HEADER_BYTES: usize = 28;
 
@@ -97,11 +99,15 @@ pub struct FrameHeader {
     pub stride: u32,
     /// When the image was taken, ns by the robot's clock.
     pub stamp_ns: Option<i64>,
-    /// The camera twist the robot measured over the period that ended with this frame.
+    /// The twist the robot measured over the period that ended with this frame, in the
+    /// session's `velocity_frame`.
     pub velocity: Option<Twist>,
     /// Each point's depth, m (`None` where unknown), for the known-depth law: what a depth
     /// camera beside the image would say.
     pub depths: Option<Vec<Option<f64>>>,
+    /// The tool's pose in the base frame when the frame was taken, for a session that
+    /// speaks in the base frame.
+    pub tool_pose: Option<Pose>,
 }
 
 /// A frame's header that cannot be read.
@@ -149,12 +155,13 @@ impl FrameHeader {
             stamp_ns: None,
             velocity: None,
             depths: None,
+            tool_pose: None,
         }
     }
 
     /// The frame as zenoh carries it: this header, then `image`.
     pub fn encode(&self, image: &[u8]) -> Vec<u8> {
-        let mut out = Vec::with_capacity(HEADER_BYTES + 56 + image.len());
+        let mut out = Vec::with_capacity(HEADER_BYTES + 112 + image.len());
         out.extend_from_slice(MAGIC);
         out.push(VERSION);
         let encoding = ImageEncoding::ALL
@@ -164,7 +171,12 @@ impl FrameHeader {
         out.push(encoding);
         let flags = if self.stamp_ns.is_some() { STAMP } else { 0 }
             | if self.velocity.is_some() { VELOCITY } else { 0 }
-            | if self.depths.is_some() { DEPTHS } else { 0 };
+            | if self.depths.is_some() { DEPTHS } else { 0 }
+            | if self.tool_pose.is_some() {
+                TOOL_POSE
+            } else {
+                0
+            };
         out.extend_from_slice(&flags.to_le_bytes());
         out.extend_from_slice(&self.seq.to_le_bytes());
         out.extend_from_slice(&self.width.to_le_bytes());
@@ -183,6 +195,11 @@ impl FrameHeader {
             out.extend_from_slice(&(n as u16).to_le_bytes());
             for z in &depths[..n] {
                 out.extend_from_slice(&z.unwrap_or(f64::NAN).to_le_bytes());
+            }
+        }
+        if let Some(p) = self.tool_pose {
+            for c in p.position.iter().chain(&p.orientation) {
+                out.extend_from_slice(&c.to_le_bytes());
             }
         }
         out.extend_from_slice(image);
@@ -214,7 +231,7 @@ impl FrameHeader {
             .get(usize::from(payload[5]))
             .ok_or(FrameError::Encoding(payload[5]))?;
         let flags = u16::from_le_bytes([payload[6], payload[7]]);
-        if flags & !(STAMP | VELOCITY | DEPTHS) != 0 {
+        if flags & !(STAMP | VELOCITY | DEPTHS | TOOL_POSE) != 0 {
             return Err(FrameError::Flags(flags));
         }
         let mut at = HEADER_BYTES;
@@ -259,6 +276,21 @@ impl FrameHeader {
         } else {
             None
         };
+        // Kept as sent, for the session's checks to refuse what is not a pose.
+        let tool_pose = if flags & TOOL_POSE != 0 {
+            if payload.len() < at + 56 {
+                return Err(FrameError::TooShort(payload.len()));
+            }
+            let c = |k: usize| f64::from_bits(u64_at(at + 8 * k));
+            let pose = Pose {
+                position: [c(0), c(1), c(2)],
+                orientation: [c(3), c(4), c(5), c(6)],
+            };
+            at += 56;
+            Some(pose)
+        } else {
+            None
+        };
         let header = FrameHeader {
             seq: u64_at(8),
             encoding,
@@ -268,6 +300,7 @@ impl FrameHeader {
             stamp_ns,
             velocity,
             depths,
+            tool_pose,
         };
         if encoding.is_raw() && (header.width == 0 || header.height == 0) {
             return Err(FrameError::NoSize);
@@ -294,10 +327,14 @@ pub struct ImageQuery {
     pub stride: Option<u32>,
     /// When the image was taken, ns by the robot's clock.
     pub stamp_ns: Option<i64>,
-    /// The camera twist the robot measured, `vx,vy,vz,wx,wy,wz` (m/s, rad/s).
+    /// The twist the robot measured, `vx,vy,vz,wx,wy,wz` (m/s, rad/s), in the session's
+    /// `velocity_frame`.
     pub velocity: Option<String>,
     /// Each point's depth, m, comma separated, `nan` where unknown (the known-depth law).
     pub depths: Option<String>,
+    /// The tool's pose in the base frame, `x,y,z,qx,qy,qz,qw` (m; a unit quaternion), for
+    /// a session that speaks in the base frame.
+    pub tool_pose: Option<String>,
 }
 
 /// The query of a goal image (`PUT /v1/sessions/{id}/setpoint` with an image body): what a
@@ -333,14 +370,18 @@ mod tests {
                 angular: [f64::MIN_POSITIVE, 2.5, -1.0],
             }),
             depths: Some(vec![Some(0.25), None, Some(1e-3)]),
+            tool_pose: Some(Pose {
+                position: [0.4, 0.0, -0.2],
+                orientation: [0.0, 0.0, 0.6, 0.8],
+            }),
         };
         let bytes = h.encode(&[1, 2, 3]);
-        assert_eq!(bytes.len(), HEADER_BYTES + 8 + 48 + 2 + 24 + 3);
+        assert_eq!(bytes.len(), HEADER_BYTES + 8 + 48 + 2 + 24 + 56 + 3);
         assert_eq!(
             FrameHeader::decode(&bytes),
             Ok((h.clone(), &[1u8, 2, 3][..]))
         );
-        // Cut inside the depths: refused, not read short.
+        // Cut inside the pose: refused, not read short.
         let cut = bytes.len() - 4;
         assert_eq!(
             FrameHeader::decode(&bytes[..cut]),

@@ -17,9 +17,9 @@ pub struct Measurement {
     /// Depth of each point (m), for the `known_depth` law; `null` for a point out of view.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub depths: Option<Vec<Option<f64>>>,
-    /// The camera twist the robot measured over the period that ended with this sample
-    /// (camera frame, as the twists the service sends). When given, the depth estimators
-    /// use it instead of the twist the service commanded.
+    /// The twist the robot measured over the period that ended with this sample, in the
+    /// session's `velocity_frame` (by default the frame of the twists it is sent). When
+    /// given, the depth estimators use it instead of the twist the service commanded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub velocity: Option<Twist>,
     /// When the image was taken, ns since the epoch of the robot's clock (ROS time for a ROS
@@ -34,6 +34,11 @@ pub struct Measurement {
     /// in a session's frames; a robot with a depth sensor may send it. JSON only.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub depth_priors: Option<Vec<Option<DepthPrior>>>,
+    /// The tool's pose in the robot's base frame at this sample (forward kinematics), for a
+    /// session that speaks in the `base` frame (`twist_frame` or `velocity_frame`), which
+    /// refuses a measurement without it. Read by no other session.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tool_pose: Option<Pose>,
 }
 
 /// A point's depth measured another way, and how sure it is.
@@ -93,8 +98,10 @@ pub struct TagGoal {
     pub pose: Option<Pose>,
 }
 
-/// A frame in another, as ROS's `geometry_msgs/Pose`: the tag's frame (origin at its centre,
-/// x right and y down as printed, z into it) in the camera's optical frame.
+/// A frame in another, as ROS's `geometry_msgs/Pose`: for a tag, the tag's frame (origin at
+/// its centre, x right and y down as printed, z into it) in the camera's optical frame; for
+/// a hand-eye transform, the camera's optical frame in the tool's; for a tool pose, the
+/// tool's frame in the robot's base frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Pose {
@@ -104,7 +111,9 @@ pub struct Pose {
     pub orientation: [f64; 4],
 }
 
-/// A camera velocity twist in the camera frame.
+/// A velocity twist: the linear velocity of a frame's origin and its angular velocity. The
+/// service's twists are in the camera frame unless the session's `twist_frame` says
+/// otherwise (a result says which in its `frame`).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ToSchema)]
 pub struct Twist {
     /// m/s.
@@ -119,6 +128,41 @@ impl Twist {
         linear: [0.0; 3],
         angular: [0.0; 3],
     };
+}
+
+/// The frame a twist is expressed in (docs/protocol.md, "Frames").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Hash, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum TwistFrame {
+    /// The camera's optical frame (x right, y down, z forward): the camera origin's
+    /// velocity and the angular velocity, in the camera's axes.
+    #[default]
+    Camera,
+    /// The tool's frame (the flange or tool centre point that the hand-eye transform is
+    /// given in): the tool origin's velocity and the angular velocity, in the tool's axes.
+    Tool,
+    /// The robot's base frame: the tool origin's velocity and the angular velocity, in the
+    /// base's axes (a UR's `speedL`, MoveIt Servo in its planning frame).
+    Base,
+}
+
+impl TwistFrame {
+    /// Every frame, in the order of its code in compact results.
+    pub const ALL: [TwistFrame; 3] = [TwistFrame::Camera, TwistFrame::Tool, TwistFrame::Base];
+
+    /// Its name on the wire.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            TwistFrame::Camera => "camera",
+            TwistFrame::Tool => "tool",
+            TwistFrame::Base => "base",
+        }
+    }
+
+    /// Whether it is the camera's frame (the default).
+    pub fn is_camera(&self) -> bool {
+        *self == TwistFrame::Camera
+    }
 }
 
 /// Why a step produced the twist it did.
@@ -372,6 +416,9 @@ pub struct StepResult {
     pub status: StepStatus,
     /// Zero unless `status` allows motion.
     pub twist: Twist,
+    /// The frame `twist` is in: the session's `twist_frame`. `camera` when left out.
+    #[serde(default)]
+    pub frame: TwistFrame,
     /// The image error after the step; `null` when no point is in view (or the measurement
     /// was refused): there is no error to measure.
     #[serde(default)]
@@ -441,6 +488,7 @@ impl StepResult {
             seq,
             status: StepStatus::Rejected,
             twist: Twist::ZERO,
+            frame: TwistFrame::Camera,
             image_error: None,
             lyapunov: None,
             lyapunov_decreased: None,
@@ -472,6 +520,9 @@ pub struct StepReply {
     pub status: StepStatus,
     /// The twist to apply; zero unless `status` allows motion.
     pub twist: Twist,
+    /// The frame `twist` is in. `camera` when left out.
+    #[serde(default)]
+    pub frame: TwistFrame,
     /// Why the measurement was refused, with `status: rejected`.
     #[serde(default)]
     pub error: Option<ErrorDetail>,

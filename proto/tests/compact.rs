@@ -45,6 +45,7 @@ fn measurement() -> impl Strategy<Value = (Measurement, Reply)> {
                         }),
                         stamp_ns,
                         depth_priors: None,
+                        tool_pose: None,
                     },
                     reply,
                 )
@@ -63,7 +64,7 @@ fn step_result() -> impl Strategy<Value = StepResult> {
             "[a-zA-Z0-9._-]{1,64}",
             prop::option::of(any::<u64>()),
             0usize..StepStatus::ALL.len(),
-            0usize..4,
+            (0usize..4, 0usize..TwistFrame::ALL.len()),
             prop::array::uniform6(any_f64()),
             prop::array::uniform6(any_f64()),
         ),
@@ -79,7 +80,7 @@ fn step_result() -> impl Strategy<Value = StepResult> {
     )
         .prop_map(
             |(
-                (session, seq, status, estimator, twist, floats),
+                (session, seq, status, (estimator, frame), twist, floats),
                 (decreased, condition, (saturated, shaped), visible, depths, error, with_std),
             )| StepResult {
                 depth_std: with_std.then(|| depths.iter().map(|d| d.map(|d| d * 0.5)).collect()),
@@ -90,6 +91,7 @@ fn step_result() -> impl Strategy<Value = StepResult> {
                     linear: [twist[0], twist[1], twist[2]],
                     angular: [twist[3], twist[4], twist[5]],
                 },
+                frame: TwistFrame::ALL[frame],
                 image_error: Some(ImageError {
                     norm_px: floats[0],
                     rms_px: floats[1],

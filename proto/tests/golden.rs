@@ -27,6 +27,7 @@ fn a_measurement_is_laid_out_as_the_protocol_says() {
         velocity: None,
         stamp_ns: None,
         depth_priors: None,
+        tool_pose: None,
     };
     let mut expected = Vec::new();
     expected.extend_from_slice(&0x0102_0304_0506_0708u64.to_le_bytes()); // 0: seq
@@ -101,9 +102,26 @@ fn a_measurement_is_laid_out_as_the_protocol_says() {
     assert_eq!(stamped.to_compact(Reply::Json).unwrap(), expected);
     assert_eq!(
         Measurement::from_compact(&expected).unwrap(),
-        (stamped, Reply::Json)
+        (stamped.clone(), Reply::Json)
     );
     assert!(Measurement::from_compact(&expected[..expected.len() - 1]).is_err());
+
+    // With the tool's pose too: flag bit 4, seven f64s after the stamp.
+    let posed = Measurement {
+        tool_pose: Some(Pose {
+            position: [0.25, -0.5, 0.75],
+            orientation: [0.0, 0.0, 0.6, 0.8],
+        }),
+        ..stamped
+    };
+    expected[10] = 0b1_1100;
+    f64s(&mut expected, &[0.25, -0.5, 0.75, 0.0, 0.0, 0.6, 0.8]); // position, [x, y, z, w]
+    assert_eq!(expected.len(), 12 + 16 * 4 + 48 + 8 + 56);
+    assert_eq!(posed.to_compact(Reply::Json).unwrap(), expected);
+    assert_eq!(
+        Measurement::from_compact(&expected).unwrap(),
+        (posed, Reply::Json)
+    );
 }
 
 #[test]
@@ -116,6 +134,7 @@ fn a_result_is_laid_out_as_the_protocol_says() {
             linear: [0.01, -0.02, 0.03],
             angular: [-0.4, 0.5, -0.6],
         },
+        frame: TwistFrame::Camera,
         image_error: Some(ImageError {
             norm_px: 7.0,
             rms_px: 3.5,
@@ -180,6 +199,20 @@ fn a_result_is_laid_out_as_the_protocol_says() {
     assert_eq!(
         StepReply::from_compact(&with_std).unwrap().twist,
         observed.twist
+    );
+
+    // In the base frame: its code, 2, in the upper half of byte 9.
+    let in_base = StepResult {
+        frame: TwistFrame::Base,
+        ..r.clone()
+    };
+    let mut with_frame = expected.clone();
+    with_frame[9] = 2 | 2 << 4;
+    assert_eq!(in_base.to_compact().unwrap(), with_frame);
+    assert_eq!(StepResult::from_compact(&with_frame).unwrap(), in_base);
+    assert_eq!(
+        StepReply::from_compact(&with_frame).unwrap().frame,
+        TwistFrame::Base
     );
 
     // A refusal: no seq, the error after the session.

@@ -25,6 +25,8 @@ fn config(distro: Ros2Distro) -> Ros2Config {
         namespace: "/".into(),
         twist_topic: "/servo_node/delta_twist_cmds".into(),
         frame_id: "camera_optical_frame".into(),
+        tool_frame_id: None,
+        base_frame_id: None,
         features_topic: Some("/camera/features".into()),
         image_topic: None,
         compressed: false,

@@ -12,6 +12,7 @@ Config = Union[Dict[str, Any], str, os.PathLike]
 Points = npt.ArrayLike  # shape (N, 2), float64, px; a NaN row for a point out of view
 PerPoint = npt.ArrayLike  # shape (N,), float64; NaN where there is none
 Twist6 = npt.ArrayLike  # (vx, vy, vz) m/s, (wx, wy, wz) rad/s
+Pose7 = npt.ArrayLike  # (x, y, z) m, then the unit quaternion (qx, qy, qz, qw)
 Image = npt.NDArray[np.uint8]  # (H, W) grey or (H, W, 3) RGB
 
 class StepResult:
@@ -20,7 +21,9 @@ class StepResult:
     session: str
     seq: Optional[int]
     twist: npt.NDArray[np.float64]
-    """Shape (6,): vx, vy, vz (m/s), wx, wy, wz (rad/s), camera frame; zero unless moving."""
+    """Shape (6,): vx, vy, vz (m/s), wx, wy, wz (rad/s), in `frame`; zero unless moving."""
+    frame: str
+    """camera, tool or base: the session's twist_frame."""
     depths: npt.NDArray[np.float64]
     """Each point's depth after the step, m, shape (N,); NaN where unknown."""
     depth_std: Optional[npt.NDArray[np.float64]]
@@ -116,6 +119,7 @@ class Client:
         depths: Optional[PerPoint] = None,
         velocity: Optional[Twist6] = None,
         stamp_ns: Optional[int] = None,
+        tool_pose: Optional[Pose7] = None,
         seq: Optional[int] = None,
         timeout: float = 1.0,
     ) -> StepResult: ...
@@ -126,6 +130,7 @@ class Client:
         *,
         velocity: Optional[Twist6] = None,
         stamp_ns: Optional[int] = None,
+        tool_pose: Optional[Pose7] = None,
         seq: Optional[int] = None,
         timeout: float = 2.0,
     ) -> StepResult: ...

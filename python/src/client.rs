@@ -231,10 +231,12 @@ impl Client {
     /// camera's, through its lens), a row of NaN for a point out of view; `depths`, shape
     /// (N,), m, for the `known_depth` law (NaN where unknown); `velocity`, the camera twist
     /// measured over the last period (vx, vy, vz m/s, wx, wy, wz rad/s); `stamp_ns`, when
-    /// the image was taken (ns); `seq`, the sample's number (by default this client's next
-    /// for the session, from 0); `timeout`, s. A refused measurement raises `Rejected`
-    /// (and the service commands no motion).
-    #[pyo3(signature = (id, points, *, depths = None, velocity = None, stamp_ns = None, seq = None, timeout = 1.0))]
+    /// the image was taken (ns); `tool_pose`, the tool's pose in the robot's base frame (x,
+    /// y, z m, qx, qy, qz, qw), for a session whose `twist_frame` is `base`; `seq`, the
+    /// sample's number (by default this client's next for the session, from 0); `timeout`,
+    /// s. A refused measurement raises `Rejected` (and the service commands no motion).
+    /// `velocity` is in the session's `velocity_frame` (its `twist_frame` by default).
+    #[pyo3(signature = (id, points, *, depths = None, velocity = None, stamp_ns = None, tool_pose = None, seq = None, timeout = 1.0))]
     #[allow(clippy::too_many_arguments)]
     fn step<'py>(
         &self,
@@ -244,6 +246,7 @@ impl Client {
         depths: Option<PyArrayLike1<'py, f64, AllowTypeChange>>,
         velocity: Option<PyArrayLike1<'py, f64, AllowTypeChange>>,
         stamp_ns: Option<i64>,
+        tool_pose: Option<PyArrayLike1<'py, f64, AllowTypeChange>>,
         seq: Option<u64>,
         timeout: f64,
     ) -> PyResult<StepResult> {
@@ -254,6 +257,7 @@ impl Client {
             velocity: velocity.map(|v| convert::twist(py, v)).transpose()?,
             stamp_ns,
             depth_priors: None,
+            tool_pose: tool_pose.map(|p| convert::pose(py, p)).transpose()?,
             seq: self.seq(id, seq),
         };
         let result = wait(py, self.inner.step(id, &m, limit)).or_raise(py)?;
@@ -262,9 +266,9 @@ impl Client {
 
     /// One camera frame of session `id` (a session of tags: its `features`), and its twist:
     /// `image` uint8, (H, W) grey or (H, W, 3) RGB; the service finds the tags and steps on
-    /// their corners (the result's `detections`). `velocity`, `stamp_ns`, `seq` and
-    /// `timeout` as for `step`.
-    #[pyo3(signature = (id, image, *, velocity = None, stamp_ns = None, seq = None, timeout = 2.0))]
+    /// their corners (the result's `detections`). `velocity`, `stamp_ns`, `tool_pose`, `seq`
+    /// and `timeout` as for `step`.
+    #[pyo3(signature = (id, image, *, velocity = None, stamp_ns = None, tool_pose = None, seq = None, timeout = 2.0))]
     #[allow(clippy::too_many_arguments)]
     fn step_image<'py>(
         &self,
@@ -273,15 +277,18 @@ impl Client {
         image: PyReadonlyArrayDyn<'py, u8>,
         velocity: Option<PyArrayLike1<'py, f64, AllowTypeChange>>,
         stamp_ns: Option<i64>,
+        tool_pose: Option<PyArrayLike1<'py, f64, AllowTypeChange>>,
         seq: Option<u64>,
         timeout: f64,
     ) -> PyResult<StepResult> {
         let limit = self::timeout(py, timeout)?;
+        let tool_pose = tool_pose.map(|p| convert::pose(py, p)).transpose()?;
         let p = pixels(py, &image)?;
         drop(image);
         let mut header = raw_header(self.seq(id, seq), &p);
         header.stamp_ns = stamp_ns;
         header.velocity = velocity.map(|v| convert::twist(py, v)).transpose()?;
+        header.tool_pose = tool_pose;
         let result = wait(py, self.inner.step_frame(id, &header, &p.bytes, limit)).or_raise(py)?;
         Ok(StepResult::new(py, result))
     }

@@ -72,6 +72,27 @@ pub fn twist(
     })
 }
 
+/// A pose from seven numbers: `x, y, z` (m) and the quaternion `qx, qy, qz, qw`.
+pub fn pose(
+    py: Python<'_>,
+    values: PyArrayLike1<'_, f64, AllowTypeChange>,
+) -> PyResult<proto::Pose> {
+    let a = values.as_array();
+    if a.len() != 7 {
+        return Err(invalid(
+            py,
+            format!(
+                "a pose is seven numbers (x, y, z, qx, qy, qz, qw), not {}",
+                a.len()
+            ),
+        ));
+    }
+    Ok(proto::Pose {
+        position: [a[0], a[1], a[2]],
+        orientation: [a[3], a[4], a[5], a[6]],
+    })
+}
+
 /// `value` as the Python object its JSON is (dicts, lists, numbers, strings).
 pub fn to_python<'py, T: Serialize>(py: Python<'py>, value: &T) -> PyResult<Bound<'py, PyAny>> {
     let text = serde_json::to_string(value)

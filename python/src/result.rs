@@ -23,8 +23,8 @@ fn per_point<'py>(py: Python<'py>, values: &[Option<f64>]) -> Bound<'py, PyArray
 #[pyclass(module = "servo_client", frozen)]
 pub struct StepResult {
     inner: proto::StepResult,
-    /// The camera twist to apply, shape (6,): vx, vy, vz (m/s), wx, wy, wz (rad/s), in the
-    /// camera frame; zero unless `status` allows motion.
+    /// The twist to apply, shape (6,): vx, vy, vz (m/s), wx, wy, wz (rad/s), in `frame`
+    /// (the session's `twist_frame`); zero unless `status` allows motion.
     #[pyo3(get)]
     twist: Py<PyArray1<f64>>,
     /// Each point's depth after the step, m, shape (N,); NaN where unknown.
@@ -113,6 +113,12 @@ impl StepResult {
     #[getter]
     fn shaped(&self) -> bool {
         self.inner.shaped
+    }
+
+    /// The frame `twist` is in: `camera`, `tool` or `base`.
+    #[getter]
+    fn frame(&self) -> &'static str {
+        self.inner.frame.as_str()
     }
 
     /// The singularity speed factor applied, 1 = full speed.

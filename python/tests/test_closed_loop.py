@@ -104,3 +104,48 @@ def test_a_shaped_twist_on_free_axes_ramps_and_converges(client, session_id):
         camera.move(r.twist)
     assert r.status == "converged", f"not converged in {MAX_STEPS} steps: {r}"
     assert shaped[0] and not shaped[-1]
+
+
+def quaternion(R):
+    """[qx, qy, qz, qw] of a rotation matrix, by Shepperd's method (the branch of the
+    largest of the trace and the diagonal, for precision)."""
+    m = R
+    t = np.trace(m)
+    if t > 0:
+        s = 2.0 * np.sqrt(1.0 + t)
+        return [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4]
+    i = int(np.argmax(np.diag(m)))
+    j, k = (i + 1) % 3, (i + 2) % 3
+    s = 2.0 * np.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k])
+    q = [0.0, 0.0, 0.0, (m[k, j] - m[j, k]) / s]
+    q[i] = s / 4
+    q[j] = (m[j, i] + m[i, j]) / s
+    q[k] = (m[k, i] + m[i, k]) / s
+    return q
+
+
+def test_an_arm_that_takes_base_twists_converges(client, session_id):
+    """A robot whose interface takes the tool's twist in its base frame (a UR's speedL):
+    it sends its tool's pose with each measurement, moves its tool as told, and the camera,
+    10 cm along the tool's z, converges. Without the pose the measurement is refused."""
+    import servo_client
+
+    lever = np.array([0.0, 0.0, 0.1])  # the camera in the tool's frame
+    client.create(config(session_id, law={"kind": "known_depth"}, sigma=0.3, twist_frame="base",
+                         hand_eye={"position": lever.tolist(), "orientation": [0, 0, 0, 1]}))
+    camera = Camera(offset=(0.03, -0.02, 0.06), turn=(0.0, 0.0, 0.2))
+    with pytest.raises(servo_client.Rejected, match="tool_pose"):
+        client.step(session_id, camera.points(), depths=camera.depths())
+    for step in range(MAX_STEPS):
+        tool_position = camera.t - camera.R @ lever
+        pose = [*tool_position, *quaternion(camera.R)]
+        r = client.step(session_id, camera.points(), depths=camera.depths(), tool_pose=pose)
+        assert r.frame == "base"
+        if r.status == "converged":
+            break
+        assert r.status == "tracking", r
+        # The tool moves as told; the camera, on it, with the lever's swing.
+        v_tool, w = r.twist[:3], r.twist[3:]
+        v_camera = v_tool + np.cross(w, camera.R @ lever)
+        camera.move(np.concatenate([camera.R.T @ v_camera, camera.R.T @ w]))
+    assert r.status == "converged", f"not converged in {MAX_STEPS} steps: {r}"

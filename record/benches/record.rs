@@ -65,6 +65,7 @@ fn event(seq: u64) -> StepEvent {
             velocity: None,
             stamp_ns: None,
             depth_priors: None,
+            tool_pose: None,
         },
         result,
     }

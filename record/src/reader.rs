@@ -354,6 +354,7 @@ mod tests {
                 velocity: None,
                 stamp_ns: None,
                 depth_priors: None,
+                tool_pose: None,
             },
             result,
         }

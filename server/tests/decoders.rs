@@ -392,6 +392,10 @@ fn frame_payload(encoding: ImageEncoding) -> Vec<u8> {
             None,
             None,
         ]),
+        tool_pose: Some(proto::Pose {
+            position: [0.1, 0.2, 0.3],
+            orientation: [0.0, 0.0, 0.0, 1.0],
+        }),
     }
     .encode(&image)
 }

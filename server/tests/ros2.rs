@@ -41,6 +41,8 @@ fn ros2(distro: Ros2Distro) -> Ros2Config {
             namespace: "/".into(),
             twist_topic: "/servo_node/delta_twist_cmds".into(),
             frame_id: "camera_optical_frame".into(),
+            tool_frame_id: None,
+            base_frame_id: None,
             features_topic: Some("/camera/features".into()),
             image_topic: None,
             compressed: false,
@@ -53,6 +55,8 @@ fn ros2(distro: Ros2Distro) -> Ros2Config {
             namespace: "/cell".into(),
             twist_topic: "/arm/cmd".into(),
             frame_id: "tool0".into(),
+            tool_frame_id: None,
+            base_frame_id: None,
             features_topic: None,
             image_topic: None,
             compressed: false,
@@ -363,6 +367,91 @@ async fn a_session_is_a_ros2_node_that_publishes_every_twist_and_steps_on_polygo
     running.service.shutdown().await.unwrap();
 }
 
+/// The twist's `frame_id` follows the session's twist frame: the tool's or the base's name
+/// in the TF tree, which the session must then be given. A base session stepped on a
+/// polygon, which carries no tool pose, refuses it with a zero twist.
+#[tokio::test(flavor = "multi_thread")]
+async fn the_twists_frame_id_is_the_frame_the_session_speaks_in() {
+    use proto::{Pose, TwistFrame};
+    let running = start(|_| {}).await;
+    let http = Client::http(&running.http, None).unwrap();
+    let client = zenoh_client(&running.zenoh).await;
+    let z = client.zenoh_transport().unwrap().session().clone();
+    let ros_twists = z.declare_subscriber(TWIST_KEY).await.unwrap();
+    let node = |frame: TwistFrame| {
+        let mut c = config(&format!("ros-{}", frame.as_str()));
+        c.twist_frame = frame;
+        c.hand_eye = Some(Pose {
+            position: [0.0, 0.0, 0.1],
+            orientation: [0.0, 0.0, 0.0, 1.0],
+        });
+        c.ros2 = Some(Ros2Config {
+            tool_frame_id: Some("tool0".into()),
+            base_frame_id: Some("base_link".into()),
+            ..ros2(Ros2Distro::Jazzy)
+        });
+        c
+    };
+    // Without the frame's name, refused, naming the field.
+    for (frame, field) in [
+        (TwistFrame::Tool, "ros2.tool_frame_id"),
+        (TwistFrame::Base, "ros2.base_frame_id"),
+    ] {
+        let mut c = node(frame);
+        if let Some(r) = c.ros2.as_mut() {
+            r.tool_frame_id = None;
+            r.base_frame_id = None;
+        }
+        let (status, body) = raw(
+            &running.http,
+            "POST",
+            "/v1/sessions",
+            "Content-Type: application/json\r\n",
+            &serde_json::to_string(&c).unwrap(),
+        )
+        .await;
+        assert_eq!(status, 422, "{body}");
+        assert!(body.contains(field), "{body}");
+    }
+    for (frame, frame_id) in [(TwistFrame::Tool, "tool0"), (TwistFrame::Base, "base_link")] {
+        let c = node(frame);
+        let id = c.id.clone().unwrap();
+        http.create(&c).await.unwrap();
+        tokens_once_there_are(&z, 0, 3).await;
+        let m = proto::Measurement {
+            tool_pose: Some(Pose {
+                position: [0.3, 0.0, 0.5],
+                orientation: [1.0, 0.0, 0.0, 0.0],
+            }),
+            ..measurement(0, 0.02)
+        };
+        let result = http.step(&id, &m, STEP_TIMEOUT).await.unwrap();
+        assert_eq!((result.status, result.frame), (StepStatus::Tracking, frame));
+        let (twist, _) = read(&next(&ros_twists).await);
+        assert_eq!(twist.frame_id, frame_id);
+        assert_eq!(bits(&twist.twist), bits(&result.twist));
+        if frame == TwistFrame::Base {
+            // A polygon has no tool pose: a zero twist, in the base's name.
+            z.put(
+                FEATURES_KEY,
+                polygon(&scene(0.01), Time { sec: 1, nanosec: 0 }),
+            )
+            .attachment(attachment(1))
+            .await
+            .unwrap();
+            let (twist, _) = read(&next(&ros_twists).await);
+            assert_eq!(
+                (twist.twist, twist.frame_id.as_str()),
+                (Twist::ZERO, "base_link")
+            );
+            assert_eq!(http.state(&id).await.unwrap().rejected, 1);
+        }
+        http.delete(&id).await.unwrap();
+    }
+    client.close().await;
+    running.service.shutdown().await.unwrap();
+}
+
 #[tokio::test(flavor = "multi_thread")]
 async fn a_restored_session_is_a_ros2_node_again() {
     let dir = std::env::temp_dir().join(format!("servo-ros2-restore-{}", std::process::id()));
@@ -413,6 +502,8 @@ fn camera_node(node: &str, twist_topic: &str, image_topic: &str, compressed: boo
         namespace: "/".into(),
         twist_topic: twist_topic.into(),
         frame_id: "camera_optical_frame".into(),
+        tool_frame_id: None,
+        base_frame_id: None,
         features_topic: None,
         image_topic: Some(image_topic.into()),
         compressed,

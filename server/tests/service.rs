@@ -788,6 +788,8 @@ async fn limits_protect_the_service_and_openapi_lists_every_route() {
         "namespace",
         "twist_topic",
         "frame_id",
+        "tool_frame_id",
+        "base_frame_id",
         "features_topic",
     ] {
         assert!(
@@ -795,6 +797,20 @@ async fn limits_protect_the_service_and_openapi_lists_every_route() {
             "Ros2Config.{field} missing"
         );
     }
+    // The frames.
+    for field in ["hand_eye", "twist_frame", "velocity_frame"] {
+        assert!(
+            schemas["SessionConfig"]["properties"][field].is_object(),
+            "SessionConfig.{field} missing"
+        );
+    }
+    assert!(schemas["Measurement"]["properties"]["tool_pose"].is_object());
+    assert!(schemas["StepResult"]["properties"]["frame"].is_object());
+    let frames: Vec<&str> = schemas["TwistFrame"]["enum"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|v| v.as_str()).collect())
+        .unwrap_or_default();
+    assert_eq!(frames, ["camera", "tool", "base"]);
     running.service.shutdown().await.unwrap();
 }
 
@@ -1366,6 +1382,150 @@ async fn motion_limits_and_axes_through_every_door() {
         assert!(reply.contains(field), "{field}: {reply}");
         let over_zenoh = zenoh_query_code(&session, "servo/sessions/lim-h/config", &body).await;
         assert_eq!(over_zenoh, Some(ErrorCode::InvalidConfig), "{field}");
+    }
+    compact.close().await;
+    zenoh.close().await;
+    running.service.shutdown().await.unwrap();
+}
+
+/// Twists in the tool's and the base's frames through every door: each the camera
+/// session's twist through the hand-eye adjoint (and the tool's rotation), saying its
+/// frame; a base session refuses a measurement without a tool pose, or with one that is
+/// not a pose, and goes on; frames and hand-eye transforms that are not are refused.
+#[tokio::test(flavor = "multi_thread")]
+async fn twists_in_the_tool_and_base_frames_through_every_door() {
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+    use proto::{Pose, TwistFrame};
+    let running = start(|_| {}).await;
+    let http = Client::http(&running.http, None).unwrap();
+    let zenoh = zenoh_client(&running.zenoh).await;
+    let compact = compact_client(&running.zenoh).await;
+    let hand_eye = Isometry3::from_parts(
+        Translation3::new(0.05, 0.0, 0.1),
+        UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::FRAC_PI_2),
+    );
+    let pose = |p: &Isometry3<f64>| {
+        let q = p.rotation.quaternion();
+        Pose {
+            position: p.translation.vector.into(),
+            orientation: [q.i, q.j, q.k, q.w],
+        }
+    };
+    let tool = Isometry3::from_parts(
+        Translation3::new(0.4, -0.1, 0.6),
+        UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.3, 0.0),
+    );
+    let in_frame = |id: &str, frame: TwistFrame| {
+        let mut c = config(id);
+        c.hand_eye = Some(pose(&hand_eye));
+        c.twist_frame = frame;
+        // The limits bound each frame's own origin: loose here, so that none bites and
+        // the twists are the same motion.
+        c.limits.max_linear = 10.0;
+        c.limits.max_angular = 10.0;
+        c
+    };
+    let posed = |seq: u64| proto::Measurement {
+        tool_pose: Some(pose(&tool)),
+        ..measurement(seq, 0.01)
+    };
+    let frames = servo_law::Frames::new(hand_eye, TwistFrame::Base, TwistFrame::Base);
+    for (door, client) in [("h", &http), ("z", &zenoh), ("c", &compact)] {
+        let ids = TwistFrame::ALL.map(|f| format!("fr-{door}-{}", f.as_str()));
+        for (id, frame) in ids.iter().zip(TwistFrame::ALL) {
+            let info = client.create(&in_frame(id, frame)).await.unwrap();
+            assert_eq!(info.config.twist_frame, frame);
+        }
+        for seq in 0..3 {
+            let mut results = Vec::new();
+            for id in &ids {
+                let r = client.step(id, &posed(seq), STEP_TIMEOUT).await.unwrap();
+                assert_eq!(r.status, StepStatus::Tracking, "{id}");
+                results.push(r);
+            }
+            let twist = |t: &proto::Twist| servo_law::CameraTwist {
+                linear: Vector3::from(t.linear),
+                angular: Vector3::from(t.angular),
+            };
+            let camera = twist(&results[0].twist);
+            assert!(camera.linear.norm() > 1e-4, "{door}: the camera moves");
+            let base = frames.from_camera(&camera, Some(&tool));
+            // In the tool: the camera's x is the tool's y (turned 90 degrees about z).
+            let tool_twist = twist(&results[1].twist);
+            assert!((tool_twist.angular.y - camera.angular.x).abs() < 1e-12);
+            let swing = Vector3::new(0.05, 0.0, 0.1).cross(&tool_twist.angular);
+            let slide = hand_eye.rotation * camera.linear;
+            assert!(
+                (tool_twist.linear - (slide + swing)).norm() < 1e-12,
+                "{door}"
+            );
+            let base_twist = twist(&results[2].twist);
+            assert!((base_twist.linear - base.linear).norm() < 1e-12, "{door}");
+            assert!((base_twist.angular - base.angular).norm() < 1e-12, "{door}");
+            let said: Vec<TwistFrame> = results.iter().map(|r| r.frame).collect();
+            assert_eq!(said, TwistFrame::ALL, "{door}: each result says its frame");
+        }
+        // Without the tool's pose, or with one that is not, a base session refuses, and
+        // takes the next good measurement.
+        let base = &ids[2];
+        let not_rotation = proto::Measurement {
+            tool_pose: Some(Pose {
+                position: [0.0; 3],
+                orientation: [0.0, 0.0, 0.0, 3.0],
+            }),
+            ..posed(3)
+        };
+        for (bad, why) in [
+            (measurement(3, 0.01), "tool_pose is missing"),
+            (not_rotation, "unit quaternion"),
+        ] {
+            match client.step(base, &bad, STEP_TIMEOUT).await {
+                Err(ClientError::Rejected { code, message }) => {
+                    assert_eq!(code, ErrorCode::InvalidInput, "{message}");
+                    assert!(message.contains(why), "{door}: {message}");
+                }
+                other => panic!("{door}: {other:?}"),
+            }
+        }
+        let info = client.state(base).await.unwrap();
+        assert_eq!((info.steps, info.rejected), (3, 2), "{door}");
+        let r = client.step(base, &posed(3), STEP_TIMEOUT).await.unwrap();
+        assert_eq!(
+            (r.status, r.frame),
+            (StepStatus::Tracking, TwistFrame::Base)
+        );
+        // The camera session does not read a tool pose.
+        client
+            .step(&ids[0], &measurement(3, 0.01), STEP_TIMEOUT)
+            .await
+            .unwrap();
+    }
+    // A frame that is none, a hand-eye rotation that is none: refused, naming the field.
+    let json = serde_json::to_value(in_frame("fr-bad", TwistFrame::Tool)).unwrap();
+    let with = |pointer: &str, value: serde_json::Value| {
+        let mut j = json.clone();
+        *j.pointer_mut(pointer).unwrap() = value;
+        j.to_string()
+    };
+    for (field, body) in [
+        ("twist_frame", with("/twist_frame", "flange".into())),
+        ("velocity_frame", {
+            let mut j = json.clone();
+            j["velocity_frame"] = "world".into();
+            j.to_string()
+        }),
+        (
+            "hand_eye",
+            with("/hand_eye/orientation", serde_json::json!([0, 0, 0, 0])),
+        ),
+    ] {
+        let (status, reply) = raw(&running.http, "POST", "/v1/sessions", JSON, &body).await;
+        assert_eq!(
+            (status, code_of(&reply).as_str()),
+            (422, "invalid_config"),
+            "{body}"
+        );
+        assert!(reply.contains(field), "{field}: {reply}");
     }
     compact.close().await;
     zenoh.close().await;

@@ -1,8 +1,10 @@
-//! The arm's own controller: a camera twist becomes joint velocities through the hand-eye
-//! transform and the Jacobian (damped least squares near singularities), limited as a whole
-//! to the joint velocity limits, and integrated at 1 kHz with the joint position limits.
+//! The arm's own controller: a twist (the camera's, the flange's, or the flange's in the
+//! base's axes) becomes joint velocities through the hand-eye transform and the Jacobian
+//! (damped least squares near singularities), limited as a whole to the joint velocity
+//! limits, and integrated at 1 kHz with the joint position limits. The flange is the tool.
 
 use nalgebra::{Isometry3, Vector3, Vector6};
+use proto::TwistFrame;
 
 use crate::puma560::{self, Joints, Q_MAX, Q_MIN};
 
@@ -32,15 +34,38 @@ impl Arm {
         puma560::fkine(&self.q) * self.hand_eye
     }
 
+    /// The flange's (the tool's) pose in the base frame.
+    pub fn tool_pose(&self) -> Isometry3<f64> {
+        puma560::fkine(&self.q)
+    }
+
     /// Joint velocities that move the camera with `linear`, `angular` (camera frame).
     pub fn command(&self, linear: Vector3<f64>, angular: Vector3<f64>) -> Command {
+        self.command_in(TwistFrame::Camera, linear, angular)
+    }
+
+    /// Joint velocities for the twist `linear`, `angular` given in `frame`.
+    pub fn command_in(
+        &self,
+        frame: TwistFrame,
+        linear: Vector3<f64>,
+        angular: Vector3<f64>,
+    ) -> Command {
         let flange = puma560::fkine(&self.q);
-        let camera = flange * self.hand_eye;
-        let w = camera.rotation * angular;
-        let v_camera = camera.rotation * linear;
-        // The flange origin moves as the camera origin less the lever arm's rotation.
-        let arm = camera.translation.vector - flange.translation.vector;
-        let v_flange = v_camera - w.cross(&arm);
+        // The Jacobian's twist: the flange origin's velocity and the angular velocity, in
+        // the base's axes (the `base` frame's twist).
+        let (v_flange, w) = match frame {
+            TwistFrame::Base => (linear, angular),
+            TwistFrame::Tool => (flange.rotation * linear, flange.rotation * angular),
+            TwistFrame::Camera => {
+                let camera = flange * self.hand_eye;
+                let w = camera.rotation * angular;
+                let v_camera = camera.rotation * linear;
+                // The flange origin moves as the camera origin less the lever arm's rotation.
+                let arm = camera.translation.vector - flange.translation.vector;
+                (v_camera - w.cross(&arm), w)
+            }
+        };
         let x = Vector6::new(v_flange.x, v_flange.y, v_flange.z, w.x, w.y, w.z);
         let svd = puma560::jacobian(&self.q).svd(true, true);
         let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
@@ -80,6 +105,11 @@ impl Arm {
     /// The camera twist (camera frame) that joint velocities `qd` give at the present joint
     /// angles: what a real arm knows from its encoders, through its Jacobian.
     pub fn camera_twist(&self, qd: &Vector6<f64>) -> (Vector3<f64>, Vector3<f64>) {
+        self.twist_in(TwistFrame::Camera, qd)
+    }
+
+    /// The twist in `frame` that joint velocities `qd` give at the present joint angles.
+    pub fn twist_in(&self, frame: TwistFrame, qd: &Vector6<f64>) -> (Vector3<f64>, Vector3<f64>) {
         let flange = puma560::fkine(&self.q);
         let camera = flange * self.hand_eye;
         let x = puma560::jacobian(&self.q) * qd;
@@ -87,6 +117,16 @@ impl Arm {
             Vector3::new(x[0], x[1], x[2]),
             Vector3::new(x[3], x[4], x[5]),
         );
+        match frame {
+            TwistFrame::Base => return (v_flange, w),
+            TwistFrame::Tool => {
+                return (
+                    flange.rotation.inverse() * v_flange,
+                    flange.rotation.inverse() * w,
+                );
+            }
+            TwistFrame::Camera => {}
+        }
         let arm = camera.translation.vector - flange.translation.vector;
         let v_camera = v_flange + w.cross(&arm);
         (
@@ -106,6 +146,15 @@ impl Arm {
         if hit {
             self.position_limit_hits += 1;
         }
+    }
+}
+
+/// A pose as the wire gives it: position, then the quaternion `[x, y, z, w]`.
+pub fn wire_pose(p: &Isometry3<f64>) -> proto::Pose {
+    let q = p.rotation.quaternion();
+    proto::Pose {
+        position: p.translation.vector.into(),
+        orientation: [q.i, q.j, q.k, q.w],
     }
 }
 
@@ -190,6 +239,31 @@ mod tests {
         assert!(c.velocity_limited);
         let (mv, _) = a.camera_twist(&c.qd);
         assert!(mv.norm() < 0.99 * (v * 100.0).norm());
+    }
+
+    #[test]
+    fn a_tool_or_base_twist_from_the_laws_adjoint_moves_the_arm_as_the_camera_twist() {
+        let hand_eye = Isometry3::from_parts(
+            Translation3::new(0.02, -0.01, 0.05),
+            UnitQuaternion::from_euler_angles(0.1, -0.2, 0.3),
+        );
+        let a = arm(hand_eye);
+        let u = servo_law::CameraTwist {
+            linear: Vector3::new(0.01, -0.02, 0.015),
+            angular: Vector3::new(0.05, 0.02, -0.1),
+        };
+        let by_camera = a.command(u.linear, u.angular);
+        for frame in TwistFrame::ALL {
+            let frames = servo_law::Frames::new(hand_eye, frame, frame);
+            let t = frames.from_camera(&u, Some(&a.tool_pose()));
+            let c = a.command_in(frame, t.linear, t.angular);
+            assert!((c.qd - by_camera.qd).norm() < 1e-9, "{frame:?}");
+            let (v, w) = a.twist_in(frame, &c.qd);
+            assert!(
+                (v - t.linear).norm() < 1e-9 && (w - t.angular).norm() < 1e-9,
+                "{frame:?}: measured in its own frame"
+            );
+        }
     }
 
     #[test]

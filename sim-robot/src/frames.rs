@@ -110,9 +110,7 @@ impl FrameCamera {
     pub fn encode(
         &self,
         image: &GrayImage,
-        seq: u64,
-        velocity: Option<proto::Twist>,
-        depths: Option<Vec<Option<f64>>>,
+        m: &proto::Measurement,
     ) -> anyhow::Result<(FrameHeader, Vec<u8>)> {
         let (w, h) = (image.width() as u32, image.height() as u32);
         let (bytes, width, height) = match self.encoding {
@@ -121,14 +119,15 @@ impl FrameCamera {
             _ => (image.pixels().to_vec(), w, h),
         };
         let header = FrameHeader {
-            seq,
+            seq: m.seq,
             encoding: self.encoding,
             width,
             height,
             stride: 0,
             stamp_ns: None,
-            velocity,
-            depths,
+            velocity: m.velocity,
+            depths: m.depths.clone(),
+            tool_pose: m.tool_pose,
         };
         Ok((header, bytes))
     }

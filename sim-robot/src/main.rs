@@ -30,6 +30,11 @@ struct Args {
     /// service finds the tags in). Default: the scenario's `render.images`.
     #[arg(long, value_parser = ["points", "images"])]
     camera: Option<String>,
+    /// The frame the arm takes its twists in and measures its velocity in: `camera`,
+    /// `tool` (the flange) or `base`, as a real arm's interface does. Default: the
+    /// scenario's `session.twist_frame` (`camera`).
+    #[arg(long, value_parser = ["camera", "tool", "base"])]
+    twist_frame: Option<String>,
     /// Lock step: the next frame as soon as the twist is back (for tests and batch runs).
     #[arg(long)]
     fast: bool,
@@ -316,6 +321,9 @@ fn scenario_of(args: &Args) -> anyhow::Result<Scenario> {
     }
     if let Some(camera) = &args.camera {
         scenario.render.images = camera == "images";
+    }
+    if let Some(frame) = &args.twist_frame {
+        scenario.session.twist_frame = serde_json::from_value(serde_json::json!(frame))?;
     }
     Ok(scenario)
 }

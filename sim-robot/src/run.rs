@@ -10,10 +10,11 @@
 use std::time::Duration;
 
 use nalgebra::Vector3;
+use proto::TwistFrame;
 use serde::Serialize;
 use servo_client::{Client, ClientError};
 
-use crate::arm::Arm;
+use crate::arm::{Arm, wire_pose};
 use crate::frames::FrameCamera;
 use crate::noise::Gaussian;
 use crate::scenario::Scenario;
@@ -176,6 +177,8 @@ struct Robot<'a> {
     velocity_limit_hits: u64,
     /// The camera that takes frames, when the robot sends images.
     frames: Option<FrameCamera>,
+    /// The frame its twists come in and its measured velocity goes in.
+    frame: TwistFrame,
 }
 
 /// What came back for one frame, as the arm and the log take it.
@@ -211,6 +214,7 @@ impl<'a> Robot<'a> {
             rejected: 0,
             velocity_limit_hits: 0,
             frames,
+            frame: scenario.session.twist_frame,
         })
     }
 
@@ -228,7 +232,7 @@ impl<'a> Robot<'a> {
             return Ok((client.step(id, m, timeout).await, None));
         };
         let image = camera.take(&self.arm.camera_pose(), m.seq);
-        let (header, bytes) = camera.encode(&image, m.seq, m.velocity, m.depths.clone())?;
+        let (header, bytes) = camera.encode(&image, m)?;
         let reply = client.step_frame(id, &header, &bytes, timeout).await;
         Ok((reply, Some(image)))
     }
@@ -260,6 +264,8 @@ impl<'a> Robot<'a> {
             velocity: robot.measured_velocity.then_some(self.measured),
             stamp_ns: None,
             depth_priors: None,
+            // What the arm's forward kinematics say, for a session that speaks in its base.
+            tool_pose: (self.frame == TwistFrame::Base).then(|| wire_pose(&self.arm.tool_pose())),
         };
         (m, true_points, true_depths)
     }
@@ -280,6 +286,21 @@ impl<'a> Robot<'a> {
     fn answer(&mut self, seq: u64, answer: Result<proto::StepResult, ClientError>) -> Answer {
         let none = || vec![None; self.object.len()];
         match answer {
+            // A twist in another frame than the arm's controller takes would move it wrong.
+            Ok(r) if r.frame != self.frame => {
+                self.rejected += 1;
+                tracing::warn!(
+                    seq,
+                    frame = r.frame.as_str(),
+                    expected = self.frame.as_str(),
+                    "a twist in another frame: the arm stops"
+                );
+                Answer {
+                    twist: proto::Twist::ZERO,
+                    status: "wrong_frame".into(),
+                    depths: none(),
+                }
+            }
             Ok(r) => {
                 if self.stopped {
                     tracing::info!(seq, "twists are back: moving again");
@@ -331,8 +352,12 @@ impl<'a> Robot<'a> {
                 next
             };
             let arm = &mut self.arm;
-            let c = arm.command(Vector3::from(twist.linear), Vector3::from(twist.angular));
-            let (v, w) = arm.camera_twist(&c.qd);
+            let c = arm.command_in(
+                self.frame,
+                Vector3::from(twist.linear),
+                Vector3::from(twist.angular),
+            );
+            let (v, w) = arm.twist_in(self.frame, &c.qd);
             linear += v / INNER as f64;
             angular += w / INNER as f64;
             arm.integrate(&c.qd, 1e-3);

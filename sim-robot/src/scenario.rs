@@ -224,6 +224,10 @@ pub struct SessionSettings {
     pub filter_alpha: f64,
     #[serde(default = "default_tolerance")]
     pub convergence_tolerance: f64,
+    /// The frame the service's twists come in (and the arm's measured velocity goes in):
+    /// `camera`, `tool` (the flange) or `base`. Default `camera`.
+    #[serde(default)]
+    pub twist_frame: proto::TwistFrame,
 }
 
 impl Default for SessionSettings {
@@ -236,6 +240,7 @@ impl Default for SessionSettings {
             hold_samples: default_hold(),
             filter_alpha: 0.0,
             convergence_tolerance: default_tolerance(),
+            twist_frame: proto::TwistFrame::Camera,
         }
     }
 }
@@ -389,6 +394,9 @@ impl Scenario {
         c.actuation_delay = self.robot.actuation_delay;
         c.filter_alpha = s.filter_alpha;
         c.convergence_tolerance = s.convergence_tolerance;
+        // The service needs the hand-eye transform for twists in the tool or base frame.
+        c.hand_eye = Some(crate::arm::wire_pose(&self.hand_eye.transform()));
+        c.twist_frame = s.twist_frame;
         c.watchdog = 1.0;
         c.history = 64;
         c.setpoint = Some(setpoint);

@@ -277,6 +277,42 @@ async fn the_observer_says_converged_under_noise_and_shaping_smooths_the_arm() {
     service.shutdown().await.unwrap();
 }
 
+/// The arm takes its twists in the tool's frame (its flange) or its base's, as a real
+/// arm's interface does, through its own Jacobian, and sends its measured velocity in the
+/// same frame; the camera sits off the flange. It converges as on camera twists.
+#[tokio::test(flavor = "multi_thread")]
+async fn the_arm_converges_on_tool_and_base_twists_as_on_camera_twists() {
+    let (service, client) = service().await;
+    let mut runs = Vec::new();
+    for frame in proto::TwistFrame::ALL {
+        let mut s = Scenario::load("observer").unwrap();
+        s.hand_eye = sim_robot::scenario::HandEye {
+            translation: [0.03, -0.02, 0.06],
+            rpy: [0.05, -0.1, 0.4],
+        };
+        s.session.twist_frame = frame;
+        let outcome = servo_fast(&client, &format!("frame-{}", frame.as_str()), &s).await;
+        let summary = outcome.summary;
+        assert!(summary.converged, "{frame:?}: {}", summary.line());
+        assert_eq!((summary.rejected, summary.timeouts), (0, 0), "{frame:?}");
+        assert!(
+            summary.final_depth_error_percent.unwrap() < 1.0,
+            "{frame:?}: {}",
+            summary.line()
+        );
+        runs.push((frame, summary.time_to_converge.unwrap()));
+    }
+    let camera = runs[0].1;
+    for (frame, t) in &runs[1..] {
+        assert!(
+            (t - camera).abs() <= 0.2 * camera,
+            "{frame:?}: converged in {t} s, on camera twists in {camera} s"
+        );
+    }
+    client.close().await;
+    service.shutdown().await.unwrap();
+}
+
 /// `sim-robot eval --quick`'s size: the observer converges at least as often as every law
 /// that does not know the depths, about as fast as the one that does, and learns the depths
 /// to within 5 % (median, 0.5 px of noise, starts that moved 2 cm across the rays).

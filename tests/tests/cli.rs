@@ -100,6 +100,7 @@ async fn the_cli_over_both_doors() {
             velocity: None,
             stamp_ns: None,
             depth_priors: None,
+            tool_pose: None,
         };
         robot
             .step("cam1", &m, Duration::from_secs(2))
@@ -374,6 +375,7 @@ async fn servo_record_then_replay_gives_back_the_twists_and_survives_a_cut_file(
             velocity: None,
             stamp_ns: None,
             depth_priors: None,
+            tool_pose: None,
         };
         twists.push(
             client

@@ -41,6 +41,7 @@ fn m(seq: u64, shift: f64) -> proto::Measurement {
         velocity: None,
         stamp_ns: None,
         depth_priors: None,
+        tool_pose: None,
     }
 }
 
@@ -246,6 +247,7 @@ async fn the_documented_examples_run_as_written() {
         velocity: None,
         stamp_ns: None,
         depth_priors: None,
+        tool_pose: None,
     };
     let setpoint = vec![
         [300.0, 200.0],

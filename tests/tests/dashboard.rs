@@ -162,6 +162,7 @@ fn the_dashboard_shows_a_servo_loop_live_and_its_buttons_act() {
         velocity: None,
         stamp_ns: None,
         depth_priors: None,
+        tool_pose: None,
     };
     rt.block_on(rest.step("arm1", &m, Duration::from_secs(5)))
         .unwrap();

@@ -76,6 +76,7 @@ async fn a_restart_and_a_burst_of_garbage_during_servoing_are_survived() {
             velocity: None,
             stamp_ns: None,
             depth_priors: None,
+            tool_pose: None,
         };
         assert!(
             http.step("arm", &bad, Duration::from_secs(2))

@@ -44,6 +44,7 @@ fn measurement(seq: u64) -> proto::Measurement {
         velocity: None,
         stamp_ns: None,
         depth_priors: None,
+        tool_pose: None,
     }
 }
 

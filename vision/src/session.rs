@@ -119,7 +119,7 @@ impl SessionVision {
     }
 
     /// Reads the frame `image` that `header` describes, finds the tags, and makes the
-    /// session's measurement of them (its `seq`, stamp, velocity and depths the header's).
+    /// session's measurement of them (its `seq`, stamp, velocity, depths and tool pose the header's).
     pub fn measure(&self, header: &FrameHeader, image: &[u8]) -> Result<Seen, FrameError> {
         Ok(self.measure_image(header, &decode(header, image)?)?)
     }
@@ -139,6 +139,7 @@ impl SessionVision {
             velocity: header.velocity,
             stamp_ns: header.stamp_ns,
             depth_priors: self.depth_priors(&detections),
+            tool_pose: header.tool_pose,
         };
         Ok(Seen {
             measurement,

@@ -6,23 +6,25 @@
 //! | --- | --- | --- |
 //! | 0 | 8 | `seq`, u64 |
 //! | 8 | 2 | `n`, u16 |
-//! | 10 | 1 | flags: bit 0 set when depths follow; bit 1 set to have results in the compact form ([`Reply::Compact`]); bit 2 set when the measured velocity follows; bit 3 set when the stamp follows; other bits zero |
+//! | 10 | 1 | flags: bit 0 set when depths follow; bit 1 set to have results in the compact form ([`Reply::Compact`]); bit 2 set when the measured velocity follows; bit 3 set when the stamp follows; bit 4 set when the tool pose follows; other bits zero |
 //! | 11 | 1 | zero |
 //! | 12 | 16 n | each point's `u`, `v` as f64; both NaN for a point out of view |
 //! | 12 + 16 n | 8 n | with flag bit 0 only: each point's depth (m) as f64, NaN where unknown |
 //! | then | 48 | with flag bit 2 only: the measured velocity, `linear` then `angular`, six f64 |
 //! | then | 8 | with flag bit 3 only: `stamp_ns`, i64 |
+//! | then | 56 | with flag bit 4 only: `tool_pose`, `position` (3) then `orientation` `[x, y, z, w]` (4), seven f64 |
 //!
 //! The length must be exactly what the header says.
 
 use super::{CompactError, Reply, count};
-use crate::messages::{Measurement, Twist};
+use crate::messages::{Measurement, Pose, Twist};
 
 const HEADER: usize = 12;
 const DEPTHS: u8 = 1;
 const REPLY_COMPACT: u8 = 2;
 const VELOCITY: u8 = 4;
 const STAMP: u8 = 8;
+const TOOL_POSE: u8 = 16;
 
 /// The `seq` in a compact measurement's header, if it has one (to say which sample a
 /// refusal refuses).
@@ -64,13 +66,19 @@ impl Measurement {
                 0
             }
             | if self.velocity.is_some() { VELOCITY } else { 0 }
-            | if self.stamp_ns.is_some() { STAMP } else { 0 };
+            | if self.stamp_ns.is_some() { STAMP } else { 0 }
+            | if self.tool_pose.is_some() {
+                TOOL_POSE
+            } else {
+                0
+            };
         out.reserve(
             HEADER
                 + 16 * n
                 + if self.depths.is_some() { 8 * n } else { 0 }
                 + if self.velocity.is_some() { 48 } else { 0 }
-                + if self.stamp_ns.is_some() { 8 } else { 0 },
+                + if self.stamp_ns.is_some() { 8 } else { 0 }
+                + if self.tool_pose.is_some() { 56 } else { 0 },
         );
         out.extend_from_slice(&self.seq.to_le_bytes());
         out.extend_from_slice(&points.to_le_bytes());
@@ -93,6 +101,13 @@ impl Measurement {
         if let Some(stamp) = self.stamp_ns {
             out.extend_from_slice(&stamp.to_le_bytes());
         }
+        for x in self
+            .tool_pose
+            .iter()
+            .flat_map(|p| p.position.iter().chain(&p.orientation))
+        {
+            out.extend_from_slice(&x.to_le_bytes());
+        }
         Ok(())
     }
 
@@ -114,15 +129,17 @@ impl Measurement {
         let seq = seq_of(bytes).ok_or(CompactError::TooShort(bytes.len()))?;
         let n = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
         let (flags, zero) = (bytes[10], bytes[11]);
-        if flags & !(DEPTHS | REPLY_COMPACT | VELOCITY | STAMP) != 0 || zero != 0 {
+        if flags & !(DEPTHS | REPLY_COMPACT | VELOCITY | STAMP | TOOL_POSE) != 0 || zero != 0 {
             return Err(CompactError::Flags(flags | zero));
         }
         let with_depths = flags & DEPTHS != 0;
         let with_velocity = flags & VELOCITY != 0;
         let with_stamp = flags & STAMP != 0;
+        let with_tool_pose = flags & TOOL_POSE != 0;
         let velocity_at = HEADER + 16 * n + if with_depths { 8 * n } else { 0 };
         let stamp_at = velocity_at + if with_velocity { 48 } else { 0 };
-        let expected = stamp_at + if with_stamp { 8 } else { 0 };
+        let pose_at = stamp_at + if with_stamp { 8 } else { 0 };
+        let expected = pose_at + if with_tool_pose { 56 } else { 0 };
         if bytes.len() != expected {
             return Err(CompactError::Length {
                 points: n,
@@ -154,6 +171,13 @@ impl Measurement {
             }
         });
         let stamp_ns = with_stamp.then(|| i64::from_le_bytes(eight_at(bytes, stamp_at)));
+        let tool_pose = with_tool_pose.then(|| {
+            let x = |k: usize| f64_at(bytes, pose_at + 8 * k);
+            Pose {
+                position: [x(0), x(1), x(2)],
+                orientation: [x(3), x(4), x(5), x(6)],
+            }
+        });
         let reply = if flags & REPLY_COMPACT != 0 {
             Reply::Compact
         } else {
@@ -167,6 +191,7 @@ impl Measurement {
                 velocity,
                 stamp_ns,
                 depth_priors: None,
+                tool_pose,
             },
             reply,
         ))
@@ -198,6 +223,7 @@ mod tests {
             velocity: None,
             stamp_ns: None,
             depth_priors: None,
+            tool_pose: None,
         };
         let bytes = m.to_compact(Reply::Compact).unwrap();
         assert_eq!(bytes.len(), 12 + 16 * 4 + 8 * 4);
@@ -220,13 +246,40 @@ mod tests {
             velocity: None,
             stamp_ns: None,
             depth_priors: None,
+            tool_pose: None,
         };
         let bytes = plain.to_compact(Reply::Json).unwrap();
         assert_eq!(bytes.len(), 12 + 16 * 12);
         assert_eq!(
             Measurement::from_compact(&bytes).unwrap(),
-            (plain, Reply::Json)
+            (plain.clone(), Reply::Json)
         );
+
+        // The tool's pose goes last, after the velocity and the stamp.
+        let posed = Measurement {
+            velocity: Some(Twist {
+                linear: [0.1, 0.2, 0.3],
+                angular: [-0.1, -0.2, -0.3],
+            }),
+            stamp_ns: Some(-5),
+            tool_pose: Some(Pose {
+                position: [0.5, -0.25, 1.0],
+                orientation: [0.0, 0.6, 0.0, 0.8],
+            }),
+            ..plain
+        };
+        let bytes = posed.to_compact(Reply::Compact).unwrap();
+        assert_eq!(bytes.len(), 12 + 16 * 12 + 48 + 8 + 56);
+        assert_eq!(bytes[10], REPLY_COMPACT | VELOCITY | STAMP | TOOL_POSE);
+        assert_eq!(f64_at(&bytes, bytes.len() - 8), 0.8, "w last");
+        assert_eq!(
+            Measurement::from_compact(&bytes).unwrap(),
+            (posed.clone(), Reply::Compact)
+        );
+        assert!(matches!(
+            Measurement::from_compact(&bytes[..bytes.len() - 8]),
+            Err(CompactError::Length { .. })
+        ));
     }
 
     #[test]
@@ -238,6 +291,7 @@ mod tests {
             velocity: None,
             stamp_ns: None,
             depth_priors: None,
+            tool_pose: None,
         };
         let good = m.to_compact(Reply::Json).unwrap();
         assert_eq!(
@@ -265,7 +319,7 @@ mod tests {
             Measurement::from_compact(&flagged),
             Err(CompactError::Length { expected: 84, .. })
         ));
-        for (at, value) in [(10, 16u8), (10, 0x80), (11, 1u8)] {
+        for (at, value) in [(10, 32u8), (10, 0x80), (11, 1u8)] {
             let mut bad = good.clone();
             bad[at] = value;
             assert_eq!(
@@ -287,6 +341,7 @@ mod tests {
             velocity: None,
             stamp_ns: None,
             depth_priors: None,
+            tool_pose: None,
         };
         assert_eq!(
             many.to_compact(Reply::Json),
@@ -303,6 +358,7 @@ mod tests {
             velocity: None,
             stamp_ns: None,
             depth_priors: None,
+            tool_pose: None,
         };
         assert_eq!(
             uneven.to_compact(Reply::Json),

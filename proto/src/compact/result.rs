@@ -7,7 +7,7 @@
 //! | --- | --- | --- |
 //! | 0 | 8 | `seq`, u64 (zero without flag bit 0) |
 //! | 8 | 1 | `status`: 0 tracking, 1 converged, 2 frozen, 3 holding, 4 singular, 5 too_few_points, 6 rejected, 7 stalled |
-//! | 9 | 1 | `estimator`: 0 updated, 1 tracking_only, 2 frozen, 3 not_run |
+//! | 9 | 1 | bits 0-3 `estimator`: 0 updated, 1 tracking_only, 2 frozen, 3 not_run; bits 4-7 `frame`: 0 camera, 1 tool, 2 base |
 //! | 10 | 1 | flags: bit 0 `seq` present, bit 1 `lyapunov_decreased` known, bit 2 its value, bit 3 `condition_number` present, bit 4 `saturated`, bit 5 `error` follows, bit 6 `depth_std` follows, bit 7 `shaped` |
 //! | 11 | 1 | `L`, u8 |
 //! | 12 | 2 | `n`, u16 |
@@ -23,6 +23,7 @@
 use super::{CompactError, Reader, count};
 use crate::messages::{
     ErrorCode, ErrorDetail, EstimatorStatus, ImageError, StepReply, StepResult, StepStatus, Twist,
+    TwistFrame,
 };
 
 const FIXED: usize = 16 + 8 * 12;
@@ -51,6 +52,7 @@ struct Header {
     seq: Option<u64>,
     status: StepStatus,
     estimator: EstimatorStatus,
+    frame: TwistFrame,
     flags: u8,
     id_len: usize,
     depths: usize,
@@ -69,13 +71,16 @@ impl Header {
     fn read(r: &mut Reader) -> Result<Self, CompactError> {
         let seq = r.u64()?;
         let status = value_of(&StepStatus::ALL, "status", r.u8()?)?;
-        let estimator = value_of(&EstimatorStatus::ALL, "estimator", r.u8()?)?;
+        let byte = r.u8()?;
+        let estimator = value_of(&EstimatorStatus::ALL, "estimator", byte & 0x0f)?;
+        let frame = value_of(&TwistFrame::ALL, "frame", byte >> 4)?;
         // Every bit of the flags has its meaning.
         let flags = r.u8()?;
         let header = Self {
             seq: (flags & SEQ != 0).then_some(seq),
             status,
             estimator,
+            frame,
             flags,
             id_len: r.u8()? as usize,
             depths: r.u16()? as usize,
@@ -152,7 +157,8 @@ impl StepResult {
         out.extend_from_slice(&self.seq.unwrap_or(0).to_le_bytes());
         out.extend_from_slice(&[
             code_of(&StepStatus::ALL, &self.status),
-            code_of(&EstimatorStatus::ALL, &self.estimator),
+            code_of(&EstimatorStatus::ALL, &self.estimator)
+                | code_of(&TwistFrame::ALL, &self.frame) << 4,
             flags,
             id,
         ]);
@@ -224,6 +230,7 @@ impl StepResult {
             seq: h.seq,
             status: h.status,
             twist,
+            frame: h.frame,
             image_error,
             lyapunov,
             lyapunov_decreased: (h.flags & DECREASED_KNOWN != 0)
@@ -258,6 +265,7 @@ impl StepReply {
             seq: h.seq,
             status: h.status,
             twist,
+            frame: h.frame,
             error,
         })
     }
@@ -276,6 +284,7 @@ mod tests {
                 linear: [0.012_345_678_901_234_5, -0.0, 1e-300],
                 angular: [-2.5e-3, 7.0e-12, f64::MIN_POSITIVE],
             },
+            frame: TwistFrame::Camera,
             image_error: Some(ImageError {
                 norm_px: 10.882_796_185_405_3,
                 rms_px: 3.276_438_914_520_147,
@@ -336,6 +345,7 @@ mod tests {
             r.shaped = i % 3 == 1;
             r.seq = (i % 2 == 0).then_some(i as u64);
             r.depths.truncate(i % 5);
+            r.frame = TwistFrame::ALL[i % TwistFrame::ALL.len()];
             variants.push(r);
         }
         for r in variants {
@@ -348,7 +358,10 @@ mod tests {
                 serde_json::to_value(&r).unwrap()
             );
             let reply = StepReply::from_compact(&bytes).unwrap();
-            assert_eq!((reply.seq, reply.status), (r.seq, r.status));
+            assert_eq!(
+                (reply.seq, reply.status, reply.frame),
+                (r.seq, r.status, r.frame)
+            );
             assert_eq!(reply.error, r.error);
             assert_eq!(
                 reply.twist.linear.map(f64::to_bits),
@@ -370,6 +383,15 @@ mod tests {
             [0, 1, SEQ | DECREASED_KNOWN | CONDITION | SATURATED]
         );
         assert_eq!(refused().to_compact().unwrap()[8..11], [6, 3, ERROR]);
+        let base = StepResult {
+            frame: TwistFrame::Base,
+            ..t
+        };
+        assert_eq!(
+            base.to_compact().unwrap()[9],
+            1 | 2 << 4,
+            "the frame's code above the estimator's"
+        );
     }
 
     #[test]
@@ -408,6 +430,13 @@ mod tests {
             Some(CompactError::Unknown {
                 field: "estimator",
                 value: 4
+            })
+        );
+        assert_eq!(
+            with(9, 3 << 4),
+            Some(CompactError::Unknown {
+                field: "frame",
+                value: 3
             })
         );
         // The error announced is not there, and an error that was not announced is.

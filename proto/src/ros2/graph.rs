@@ -275,15 +275,21 @@ pub fn check(config: &Ros2Config) -> Result<(), NameError> {
             "`compressed` says what `image_topic` carries; give the topic",
         ));
     }
-    if config.frame_id.is_empty()
-        || config.frame_id.len() > super::cdr::MAX_FRAME_ID
-        || config.frame_id.contains('\0')
-    {
-        return Err(invalid(
-            "frame_id",
-            &config.frame_id,
-            "a frame id is 1 to 1024 bytes without NUL",
-        ));
+    let frame_ids = [
+        ("frame_id", Some(&config.frame_id)),
+        ("tool_frame_id", config.tool_frame_id.as_ref()),
+        ("base_frame_id", config.base_frame_id.as_ref()),
+    ];
+    for (field, id) in frame_ids {
+        if let Some(id) = id
+            && (id.is_empty() || id.len() > super::cdr::MAX_FRAME_ID || id.contains('\0'))
+        {
+            return Err(invalid(
+                field,
+                id,
+                "a frame id is 1 to 1024 bytes without NUL",
+            ));
+        }
     }
     Ok(())
 }

@@ -456,7 +456,10 @@ impl Engine {
         if session.is_deleted() {
             return false;
         }
-        let refusal = StepResult::rejected(id, seq, error);
+        let refusal = StepResult {
+            frame: session.config().twist_frame,
+            ..StepResult::rejected(id, seq, error)
+        };
         self.outbox.post_unread(&Outcome {
             session: id,
             result: &refusal,

@@ -16,7 +16,7 @@ use axum::http::{HeaderMap, HeaderName, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use proto::compact::Reply;
 use proto::frame::{FrameHeader, GoalImageQuery, ImageEncoding, ImageQuery};
-use proto::{ErrorCode, SetpointAccepted, StepResult, Twist};
+use proto::{ErrorCode, Pose, SetpointAccepted, StepResult, Twist};
 
 use super::{ApiError, ApiQuery, HttpState};
 use crate::error::ServiceError;
@@ -104,6 +104,10 @@ fn header_of(headers: &HeaderMap, q: &ImageQuery) -> Result<FrameHeader, ApiErro
         None => None,
         Some(text) => Some(depths_of(text)?),
     };
+    let tool_pose = match &q.tool_pose {
+        None => None,
+        Some(text) => Some(tool_pose_of(text)?),
+    };
     Ok(FrameHeader {
         seq: q.seq,
         encoding,
@@ -113,6 +117,26 @@ fn header_of(headers: &HeaderMap, q: &ImageQuery) -> Result<FrameHeader, ApiErro
         stamp_ns: q.stamp_ns,
         velocity,
         depths,
+        tool_pose,
+    })
+}
+
+/// `x,y,z,qx,qy,qz,qw`; whether it is a pose is the session's to judge, as in a measurement.
+fn tool_pose_of(text: &str) -> Result<Pose, ApiError> {
+    let c: Vec<f64> = text
+        .split(',')
+        .map(|v| v.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| ApiError::new(ErrorCode::BadQuery, format!("tool_pose {text:?}: {e}")))?;
+    let [x, y, z, qx, qy, qz, qw] = c[..] else {
+        return Err(ApiError::new(
+            ErrorCode::BadQuery,
+            format!("tool_pose {text:?}: seven numbers, x,y,z,qx,qy,qz,qw"),
+        ));
+    };
+    Ok(Pose {
+        position: [x, y, z],
+        orientation: [qx, qy, qz, qw],
     })
 }
 

@@ -4,7 +4,9 @@
 
 use proto::{HistoryEntry, SessionConfig, StepResult};
 use servo_law::proto_conversion::{self as conversion, Estimator};
-use servo_law::{DepthEstimator, EstimatorOutcome, LawError, ServoLaw, ServoState, StepOutput};
+use servo_law::{
+    DepthEstimator, EstimatorOutcome, FrameTwist, LawError, ServoLaw, ServoState, StepOutput,
+};
 
 use super::history::{HistoryRing, Record};
 
@@ -13,6 +15,8 @@ pub(super) struct LawState {
     law: ServoLaw,
     state: ServoState<Estimator>,
     last: Option<StepOutput>,
+    /// The twist it sent, in the session's frame.
+    last_sent: FrameTwist,
     last_inverse_depths: Vec<f64>,
     /// Their variances, NaN for a law that has none.
     last_variances: Vec<f64>,
@@ -29,6 +33,11 @@ impl LawState {
             law,
             state,
             last: None,
+            last_sent: FrameTwist {
+                frame: config.twist_frame,
+                linear: Default::default(),
+                angular: Default::default(),
+            },
             last_inverse_depths: vec![0.0; n],
             last_variances: vec![f64::NAN; n],
             history: HistoryRing::new(config.history, n),
@@ -45,8 +54,8 @@ impl LawState {
         m: &proto::Measurement,
         interrupted: bool,
     ) -> Result<(StepResult, bool), LawError> {
-        let out = match conversion::step(&self.law, &mut self.state, m, interrupted) {
-            Ok(out) => out,
+        let (out, sent) = match conversion::step(&self.law, &mut self.state, m, interrupted) {
+            Ok(stepped) => stepped,
             Err(e) => {
                 self.rejected += 1;
                 return Err(e);
@@ -55,7 +64,7 @@ impl LawState {
         self.steps += 1;
         let estimates =
             self.state.estimator().is_some() && out.estimator != EstimatorOutcome::NotRun;
-        let result = conversion::result_of(id, &out, &self.state);
+        let result = conversion::result_of(id, &out, &sent, &self.state);
         self.history.push(
             Record {
                 seq: out.sequence,
@@ -67,6 +76,7 @@ impl LawState {
             self.state.inverse_depths(),
         );
         self.last = Some(out);
+        self.last_sent = sent;
         self.last_inverse_depths
             .copy_from_slice(self.state.inverse_depths());
         let estimator = self.state.estimator();
@@ -135,7 +145,7 @@ impl LawState {
         self.last.map(|o| {
             let variance = |i: usize| Some(self.last_variances[i]).filter(|v| !v.is_nan());
             let depths = conversion::depths_and_std(&self.last_inverse_depths, variance);
-            conversion::step_result(id, &o, depths)
+            conversion::step_result(id, &o, &self.last_sent, depths)
         })
     }
 

@@ -128,7 +128,10 @@ impl Session {
             }
             Err(e) => {
                 let e = ServiceError::from(e);
-                let refusal = StepResult::rejected(self.id.clone(), Some(m.seq), e.detail());
+                let refusal = StepResult {
+                    frame: self.config.twist_frame,
+                    ..StepResult::rejected(self.id.clone(), Some(m.seq), e.detail())
+                };
                 (refusal, Some(e))
             }
         };
@@ -376,6 +379,16 @@ fn check_service_fields(config: &SessionConfig) -> Result<(), ServiceError> {
     }
     if let Some(ros2) = &config.ros2 {
         proto::ros2::graph::check(ros2).map_err(|e| ServiceError::InvalidConfig(e.to_string()))?;
+        if ros2.frame_id_for(config.twist_frame).is_none() {
+            let field = match config.twist_frame {
+                proto::TwistFrame::Base => "base_frame_id",
+                _ => "tool_frame_id",
+            };
+            return Err(ServiceError::InvalidConfig(format!(
+                "ros2.{field} is required when twist_frame is {}: it is the twists' frame_id",
+                config.twist_frame.as_str()
+            )));
+        }
         if ros2.image_topic.is_some() && config.features.is_none() {
             return Err(ServiceError::InvalidConfig(
                 "ros2.image_topic needs `features`: the tags to find in the frames".into(),

@@ -99,6 +99,8 @@ impl Refusals {
 /// What the door declares for one session's node.
 struct Node {
     config: Ros2Config,
+    /// The twists' `frame_id`: the one of `config` for the session's twist frame.
+    frame_id: String,
     publisher: Publisher<'static>,
     gid: [u8; 16],
     sequence: AtomicI64,
@@ -151,8 +153,8 @@ impl Ros2Nodes {
         };
         let published = now_nanos();
         let stamp = stamp.unwrap_or_else(|| Time::from_nanos(published));
-        let mut bytes = Vec::with_capacity(4 + 12 + node.config.frame_id.len() + 8 + 48);
-        cdr::encode_twist(stamp, &node.config.frame_id, twist, &mut bytes);
+        let mut bytes = Vec::with_capacity(4 + 12 + node.frame_id.len() + 8 + 48);
+        cdr::encode_twist(stamp, &node.frame_id, twist, &mut bytes);
         let attachment = Attachment {
             sequence_number: node.sequence.fetch_add(1, Ordering::Relaxed) + 1,
             source_timestamp: published,
@@ -173,16 +175,26 @@ impl Ros2Nodes {
     /// deleted session): asked in any order and any number of times, the nodes end up as the
     /// sessions are.
     pub(super) async fn follow(&self, id: &str, engine: &Arc<Engine>) {
-        let wanted = engine.config_of(id, |c| c.ros2.clone()).flatten();
-        let current = self.nodes.get(id).map(|n| n.config.clone());
+        let wanted = engine
+            .config_of(id, |c| {
+                let ros2 = c.ros2.clone()?;
+                // Checked when the session was configured: the frame's id is there.
+                let frame_id = ros2.frame_id_for(c.twist_frame)?.to_string();
+                Some((ros2, frame_id))
+            })
+            .flatten();
+        let current = self
+            .nodes
+            .get(id)
+            .map(|n| (n.config.clone(), n.frame_id.clone()));
         if current == wanted {
             return;
         }
         if current.is_some() {
             self.remove(id).await;
         }
-        if let Some(config) = wanted {
-            match self.declare(id, config, engine).await {
+        if let Some((config, frame_id)) = wanted {
+            match self.declare(id, config, frame_id, engine).await {
                 Ok(node) => {
                     tracing::info!(session = %id, node = %node.config.node, "ROS 2 node declared");
                     self.nodes.insert(id.to_string(), Arc::new(node));
@@ -224,6 +236,7 @@ impl Ros2Nodes {
         &self,
         id: &str,
         config: Ros2Config,
+        frame_id: String,
         engine: &Arc<Engine>,
     ) -> zenoh::Result<Node> {
         let first = self.next_id.fetch_add(5, Ordering::Relaxed);
@@ -306,6 +319,7 @@ impl Ros2Nodes {
         }
         Ok(Node {
             config,
+            frame_id,
             publisher,
             gid,
             sequence: AtomicI64::new(0),
@@ -389,6 +403,7 @@ fn measurement(sample: &Sample) -> Result<Measurement, Refused> {
         velocity: None,
         stamp_ns: Some(polygon.stamp.as_nanos()),
         depth_priors: None,
+        tool_pose: None,
     })
 }
 

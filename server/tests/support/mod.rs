@@ -84,6 +84,7 @@ pub fn measurement(seq: u64, shift: f64) -> proto::Measurement {
         velocity: None,
         stamp_ns: None,
         depth_priors: None,
+        tool_pose: None,
     }
 }
 
