@@ -20,6 +20,7 @@
 //!     velocity: None,
 //!     stamp_ns: None,
 //!     depth_priors: None,
+//!     tool_pose: None,
 //! };
 //! let result = client.step("arm1", &m, Duration::from_millis(100)).await?;
 //! println!("move the camera with {:?}", result.twist);
@@ -46,6 +47,7 @@
 //!     velocity: None,
 //!     stamp_ns: None,
 //!     depth_priors: None,
+//!     tool_pose: None,
 //! };
 //! let result = client.step("cam1", &m, Duration::from_secs(1)).await?;
 //! println!("{:?}: move the camera with {:?}", result.status, result.twist);
