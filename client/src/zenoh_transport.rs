@@ -6,17 +6,22 @@
 //! by itself when the service comes back, and re-declares the subscribers.
 //!
 //! A twist counts only when it names the service that sent it (its attachment, which every
-//! service sets) and, with [`ZenohOptions::services`], when that is one of them. Anything
-//! else on a twist key is dropped, counted ([`ZenohTransport::refused_twists`]) and logged:
-//! a robot never acts on it. Who may put on twist keys at all is the service's access
-//! control (docs/security.md).
+//! service sets: [`proto::twist_attachment`]) and, with [`ZenohOptions::services`], when
+//! that is one of them. Anything else on a twist key is dropped, counted
+//! ([`ZenohTransport::refused_twists`]) and logged: a robot never acts on it. Who may put on
+//! twist keys at all is the service's access control (docs/security.md).
+//!
+//! Of the twists that count, one whose ownership epoch is below the highest this client has
+//! seen for its session comes from a service that lost the session to another: it is
+//! dropped too, and counted ([`ZenohTransport::stale_twists`]). A robot obeys one
+//! controller, the latest owner, even while two answer it (docs/deployment.md).
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use proto::{StepResult, compact, keys};
+use proto::{StepResult, compact, keys, twist_attachment};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use tokio::sync::{mpsc, oneshot};
@@ -139,32 +144,56 @@ struct Trust {
     services: Vec<String>,
     refused: AtomicU64,
     logged: AtomicU64,
+    stale: AtomicU64,
+    stale_logged: AtomicU64,
+}
+
+/// Whether `last`, a second of the clock, is this one; makes it so.
+fn logged_this_second(last: &AtomicU64) -> bool {
+    let second = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    last.swap(second, Ordering::Relaxed) == second
 }
 
 impl Trust {
-    /// Whether a twist with `attachment` comes from a service this client trusts.
-    fn admits(&self, attachment: Option<&zenoh::bytes::ZBytes>) -> bool {
-        let sender = attachment.map(|a| a.to_bytes());
-        let sender = sender
-            .as_deref()
-            .and_then(|b| std::str::from_utf8(b).ok())
-            .filter(|id| keys::valid_session_id(id));
+    /// The epoch of a twist with `attachment`, if it comes from a service this client
+    /// trusts.
+    fn admits(&self, attachment: Option<&zenoh::bytes::ZBytes>) -> Option<u64> {
+        let bytes = attachment.map(|a| a.to_bytes());
+        let sender = bytes.as_deref().and_then(twist_attachment::decode);
         let admitted = sender
-            .is_some_and(|id| self.services.is_empty() || self.services.iter().any(|s| s == id));
-        if !admitted {
+            .filter(|(_, id)| self.services.is_empty() || self.services.iter().any(|s| s == id));
+        if admitted.is_none() {
             let n = self.refused.fetch_add(1, Ordering::Relaxed) + 1;
-            let second = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.as_secs());
-            if self.logged.swap(second, Ordering::Relaxed) != second {
+            if !logged_this_second(&self.logged) {
                 tracing::warn!(
-                    sender = sender.unwrap_or("(none)"),
+                    sender = sender.map_or("(none)", |(_, id)| id),
                     refused = n,
                     "a twist not from a trusted service: ignored"
                 );
             }
         }
-        admitted
+        admitted.map(|(epoch, _)| epoch)
+    }
+
+    /// Whether a twist of `epoch` is from the session's latest owner (`highest`, the
+    /// highest epoch seen for it, follows); counts and logs one that is not.
+    fn current(&self, highest: &AtomicU64, epoch: u64) -> bool {
+        let seen = highest.fetch_max(epoch, Ordering::Relaxed);
+        if epoch >= seen {
+            return true;
+        }
+        let n = self.stale.fetch_add(1, Ordering::Relaxed) + 1;
+        if !logged_this_second(&self.stale_logged) {
+            tracing::warn!(
+                epoch,
+                highest = seen,
+                stale = n,
+                "a twist from a service that lost the session: ignored"
+            );
+        }
+        false
     }
 }
 
@@ -203,6 +232,8 @@ impl ZenohTransport {
                 services: options.services.clone(),
                 refused: AtomicU64::new(0),
                 logged: AtomicU64::new(0),
+                stale: AtomicU64::new(0),
+                stale_logged: AtomicU64::new(0),
             }),
             twists: tokio::sync::Mutex::new(HashMap::new()),
         })
@@ -212,6 +243,12 @@ impl ZenohTransport {
     /// sender, or one not in [`ZenohOptions::services`].
     pub fn refused_twists(&self) -> u64 {
         self.trust.refused.load(Ordering::Relaxed)
+    }
+
+    /// How many twists from trusted services were dropped because a higher ownership epoch
+    /// had been seen for their session: twists of a service that lost it.
+    pub fn stale_twists(&self) -> u64 {
+        self.trust.stale.load(Ordering::Relaxed)
     }
 
     /// The key prefix in use.
@@ -232,12 +269,16 @@ impl ZenohTransport {
         let waiters: Arc<Mutex<Waiters>> = Arc::default();
         let w = waiters.clone();
         let trust = self.trust.clone();
+        let highest = AtomicU64::new(0);
         let compact_result = zenoh::bytes::Encoding::from(compact::RESULT_ENCODING);
         let subscriber = self
             .session
             .declare_subscriber(keys::twist(&self.prefix, id))
             .callback(move |sample| {
-                if !trust.admits(sample.attachment()) {
+                let Some(epoch) = trust.admits(sample.attachment()) else {
+                    return;
+                };
+                if !trust.current(&highest, epoch) {
                     return;
                 }
                 let bytes = sample.payload().to_bytes();

@@ -17,6 +17,7 @@ pub mod keys;
 pub mod messages;
 pub mod placement;
 pub mod ros2;
+pub mod twist_attachment;
 #[cfg(feature = "zenoh")]
 pub mod zenoh_config;
 

@@ -30,6 +30,9 @@ pub struct Outcome<'a> {
     pub reply: Reply,
     /// When its image was taken, ns by the robot's clock (`Measurement::stamp_ns`).
     pub stamp_ns: Option<i64>,
+    /// The session's ownership epoch here, which its twist carries
+    /// (`proto::twist_attachment`).
+    pub epoch: u64,
 }
 
 /// A change of what sessions the engine has.

@@ -82,7 +82,10 @@ async fn one_service_answers_for_each_session() {
         .callback(move |s| {
             let from = s
                 .attachment()
-                .map(|a| String::from_utf8_lossy(&a.to_bytes()).into_owned())
+                .and_then(|a| {
+                    let bytes = a.to_bytes();
+                    proto::twist_attachment::decode(&bytes).map(|(_, id)| id.to_string())
+                })
                 .unwrap_or_default();
             let body = serde_json::from_slice(&s.payload().to_bytes()).unwrap_or_default();
             sink.lock().unwrap().push((from, body));
@@ -191,6 +194,22 @@ async fn a_takeover_carries_the_state_and_a_deleted_session_stays_deleted() {
     let b = member("b", &[&a.zenoh], |_| {}).await;
     joined(&[&a, &b]).await;
     let robot = client_of(&[&a.zenoh, &b.zenoh]).await;
+    // Who sent each twist of "keep", under which epoch, as a plain zenoh subscriber sees it.
+    let senders: Arc<Mutex<Vec<(u64, String)>>> = Arc::default();
+    let sink = senders.clone();
+    let _watch = robot
+        .zenoh_transport()
+        .unwrap()
+        .session()
+        .declare_subscriber(proto::keys::twist("servo", "keep"))
+        .callback(move |s| {
+            let bytes = s.attachment().map(|a| a.to_bytes().into_owned());
+            if let Some((epoch, id)) = bytes.as_deref().and_then(proto::twist_attachment::decode) {
+                sink.lock().unwrap().push((epoch, id.to_string()));
+            }
+        })
+        .await
+        .unwrap();
     let http_a = Client::http(&a.http, None).unwrap();
     for id in ["keep", "gone"] {
         http_a.create(&config(id)).await.unwrap();
@@ -242,6 +261,15 @@ async fn a_takeover_carries_the_state_and_a_deleted_session_stays_deleted() {
         .unwrap();
     assert_ne!(r.status, proto::StepStatus::Rejected);
     assert_eq!(http_b.state("keep").await.unwrap().steps, 22);
+    // Its twists said a, epoch 0, then b, epoch 1; the robot dropped none.
+    let seen = senders.lock().unwrap().clone();
+    assert_eq!(seen.len(), 22, "{seen:?}");
+    assert!(
+        seen[..21].iter().all(|(e, s)| (*e, s.as_str()) == (0, "a")),
+        "{seen:?}"
+    );
+    assert_eq!(seen[21], (1, "b".to_string()));
+    assert_eq!(robot.zenoh_transport().unwrap().stale_twists(), 0);
 
     robot.close().await;
     b.service.shutdown().await.unwrap();

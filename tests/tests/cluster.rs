@@ -168,7 +168,10 @@ async fn sessions_have_one_owner_and_are_taken_over_when_it_is_killed() {
                 .to_string();
             let sender = sample
                 .attachment()
-                .map(|a| String::from_utf8_lossy(&a.to_bytes()).into_owned())
+                .and_then(|a| {
+                    let bytes = a.to_bytes();
+                    proto::twist_attachment::decode(&bytes).map(|(_, id)| id.to_string())
+                })
                 .unwrap_or_default();
             let result: serde_json::Value =
                 serde_json::from_slice(&sample.payload().to_bytes()).unwrap_or_default();

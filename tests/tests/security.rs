@@ -214,7 +214,7 @@ fn forge_twist(z: &zenoh::Session, target: &str) {
             keys::twist(keys::DEFAULT_PREFIX, target),
             json(&forged(target)),
         )
-        .attachment(SERVICE.as_bytes().to_vec())
+        .attachment(proto::twist_attachment::encode(SERVICE, u64::MAX))
         .wait();
 }
 
@@ -673,16 +673,19 @@ async fn without_access_control_the_client_still_refuses_twists_no_trusted_servi
     let z = intruder.zenoh_transport().unwrap().session();
     let forged = forged("a");
     let key = keys::twist(keys::DEFAULT_PREFIX, "a");
-    // No sender, a sender that is no service id, and a service this robot does not trust.
+    // No sender, a sender that is no service id, the trusted service's id without an epoch
+    // (as services before the epoch sent it), and a service this robot does not trust.
     z.put(&key, json(&forged)).await.unwrap();
-    z.put(&key, json(&forged))
-        .attachment(b"pc 1".to_vec())
-        .await
-        .unwrap();
-    z.put(&key, json(&forged))
-        .attachment(b"pc-2".to_vec())
-        .await
-        .unwrap();
+    for attachment in [
+        proto::twist_attachment::encode("pc 1", 1),
+        SERVICE.as_bytes().to_vec(),
+        proto::twist_attachment::encode("pc-2", 1),
+    ] {
+        z.put(&key, json(&forged))
+            .attachment(attachment)
+            .await
+            .unwrap();
+    }
     let real = robot
         .step("a", &measurement(1), Duration::from_secs(5))
         .await
@@ -692,8 +695,56 @@ async fn without_access_control_the_client_still_refuses_twists_no_trusted_servi
     assert_eq!(seen.iter().map(|r| r.seq).collect::<Vec<_>>(), [Some(1)]);
     assert_eq!(
         robot.zenoh_transport().unwrap().refused_twists(),
-        3,
+        4,
         "each forged twist reached the robot here, and was refused"
+    );
+}
+
+/// Whom a robot obeys when two services answer its session: the one with the higher
+/// ownership epoch. Here the real service serves the session at epoch 0, and a twist of
+/// another service at epoch 1 (one that took the session over) reaches the robot: from
+/// then on the robot drops the real service's twists, counts them, and a step waits in vain.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_robot_obeys_the_highest_ownership_epoch_only() {
+    let server = server_with(free_port(), free_port(), None, &["--service-id", SERVICE]);
+    let robot = Client::zenoh(&options(&server.zenoh, None, "client"))
+        .await
+        .unwrap();
+    robot.create(&config("e")).await.unwrap();
+    let mut twists = robot.subscribe("e").await.unwrap();
+    let first = robot
+        .step("e", &measurement(1), Duration::from_secs(5))
+        .await
+        .expect("epoch 0 is the highest yet");
+    assert_eq!(first.seq, Some(1));
+    let heir = Client::zenoh(&options(&server.zenoh, None, "client"))
+        .await
+        .unwrap();
+    let mut taken = forged("e");
+    taken.seq = Some(2);
+    heir.zenoh_transport()
+        .unwrap()
+        .session()
+        .put(keys::twist(keys::DEFAULT_PREFIX, "e"), json(&taken))
+        .attachment(proto::twist_attachment::encode("pc-2", 1))
+        .await
+        .unwrap();
+    let transport = robot.zenoh_transport().unwrap();
+    let stale = robot
+        .step("e", &measurement(3), Duration::from_millis(500))
+        .await;
+    assert!(matches!(stale, Err(ClientError::Timeout(_))), "{stale:?}");
+    assert_eq!(
+        transport.stale_twists(),
+        1,
+        "the old owner's twist, dropped"
+    );
+    assert_eq!(transport.refused_twists(), 0, "both senders are services");
+    let seen = drain(&mut twists, Duration::from_millis(300)).await;
+    assert_eq!(
+        seen.iter().map(|r| r.seq).collect::<Vec<_>>(),
+        [Some(1), Some(2)],
+        "the stream has the epoch-0 twist before the takeover and the heir's after"
     );
 }
 

@@ -465,6 +465,7 @@ impl Engine {
             result: &refusal,
             reply,
             stamp_ns: None,
+            epoch: session.epoch(),
         });
         true
     }

@@ -156,6 +156,7 @@ impl Session {
                 result: &result,
                 reply,
                 stamp_ns: m.stamp_ns,
+                epoch: self.copies.epoch,
             },
         );
         match refused {

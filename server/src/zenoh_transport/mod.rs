@@ -76,7 +76,7 @@ impl ZenohDoor {
         let (claims, claimed) = tokio::sync::mpsc::unbounded_channel();
         let (session_keys, key_changes) = SessionKeys::new(
             session.clone(),
-            prefix.into(),
+            (prefix.into(), cluster.me().to_string()),
             settings.express,
             metrics.clone(),
         );

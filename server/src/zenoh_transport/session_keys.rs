@@ -15,6 +15,7 @@ use std::sync::Arc;
 use dashmap::{DashMap, DashSet};
 use proto::keys;
 use tokio::sync::mpsc;
+use zenoh::bytes::ZBytes;
 use zenoh::key_expr::KeyExpr;
 use zenoh::pubsub::Publisher;
 use zenoh::qos::{CongestionControl, Priority};
@@ -33,6 +34,10 @@ pub(super) struct Declared {
     /// `sessions/` (the wildcard subscriber's matches), in time proportional to the number
     /// of sessions. With it, the route is cached.
     features: KeyExpr<'static>,
+    /// The session's epoch when the keys were declared, and the twists' attachment for it
+    /// (`proto::twist_attachment`), made once.
+    pub(super) epoch: u64,
+    pub(super) attachment: ZBytes,
 }
 
 enum KeyChange {
@@ -49,6 +54,8 @@ enum KeyChange {
 pub(super) struct SessionKeys {
     session: zenoh::Session,
     prefix: String,
+    /// This service's id, for the twists' attachment.
+    service: String,
     express: bool,
     declared: DashMap<String, Arc<Declared>>,
     changes: mpsc::UnboundedSender<KeyChange>,
@@ -70,7 +77,7 @@ pub(super) struct Changes(mpsc::UnboundedReceiver<KeyChange>);
 impl SessionKeys {
     pub(super) fn new(
         session: zenoh::Session,
-        prefix: String,
+        (prefix, service): (String, String),
         express: bool,
         metrics: Arc<Metrics>,
     ) -> (Arc<Self>, Changes) {
@@ -78,6 +85,7 @@ impl SessionKeys {
         let keys = Arc::new(Self {
             session,
             prefix,
+            service,
             express,
             declared: DashMap::new(),
             changes,
@@ -151,7 +159,7 @@ impl SessionKeys {
             match change {
                 KeyChange::Declare(id) => {
                     if !self.declared.contains_key(&id) {
-                        self.declare(&id).await;
+                        self.declare(&id, engine.epoch(&id).unwrap_or(0)).await;
                     }
                     // Declared, or failed and to be asked for again by a later step.
                     self.requested.remove(&id);
@@ -187,7 +195,7 @@ impl SessionKeys {
         }
     }
 
-    async fn declare(&self, id: &str) {
+    async fn declare(&self, id: &str, epoch: u64) {
         let twist = match self
             .session
             .declare_keyexpr(keys::twist(&self.prefix, id))
@@ -209,8 +217,16 @@ impl SessionKeys {
             .await;
         match (twist, features) {
             (Ok(twist), Ok(features)) => {
-                self.declared
-                    .insert(id.to_string(), Arc::new(Declared { twist, features }));
+                let attachment = proto::twist_attachment::encode(&self.service, epoch);
+                self.declared.insert(
+                    id.to_string(),
+                    Arc::new(Declared {
+                        twist,
+                        features,
+                        epoch,
+                        attachment: ZBytes::from(attachment),
+                    }),
+                );
             }
             (Err(e), _) | (_, Err(e)) => {
                 tracing::warn!(session = %id, error = %e, "cannot declare the session's keys")

@@ -2,8 +2,8 @@
 //!
 //! Every outcome the engine posts ([`crate::outbox`]) goes out on its session's twist key,
 //! in the encoding its sender asked for (JSON when the result has no compact form), with
-//! this service's id as the attachment, then on the session's ROS 2 twist topic if it is a
-//! node; every change of a session goes to the keys' task and to the owner tokens. The
+//! the session's ownership epoch and this service's id as the attachment
+//! ([`proto::twist_attachment`]), then on the session's ROS 2 twist topic if it is a node; every change of a session goes to the keys' task and to the owner tokens. The
 //! door's own answers, to a put for a session that is not here, go out on the twist key
 //! only ([`Twists::answer`]): the sender waits there.
 
@@ -11,7 +11,7 @@ use std::sync::Arc;
 
 use proto::compact::{self, Reply};
 use proto::ros2::Time;
-use proto::{StepResult, keys};
+use proto::{StepResult, keys, twist_attachment};
 use tokio::sync::mpsc;
 use zenoh::Wait;
 use zenoh::bytes::{Encoding, ZBytes};
@@ -34,9 +34,9 @@ pub(super) struct Twists {
     json: Encoding,
     compact: Encoding,
     keys: Arc<SessionKeys>,
-    /// This service's id, as every twist's attachment: a robot (or a test) can tell which
-    /// service a twist came from.
-    source: ZBytes,
+    /// This service's id, in every twist's attachment with the session's epoch: a robot
+    /// can tell which service a twist came from, and whether that one still owns it.
+    service: String,
 }
 
 impl Twists {
@@ -54,7 +54,7 @@ impl Twists {
             json: Encoding::APPLICATION_JSON,
             compact: Encoding::from(compact::RESULT_ENCODING),
             keys,
-            source: ZBytes::from(service.as_bytes().to_vec()),
+            service: service.to_string(),
         }
     }
 
@@ -84,13 +84,15 @@ impl Twists {
     /// a payload it could not read): on the twist key, where its sender waits, and with no
     /// keys declared for it (declaring keys for every id a sender makes up would grow
     /// without bound).
+    /// It carries epoch 0: it is no controller's.
     pub(super) fn answer(&self, id: &str, result: &StepResult, reply: Reply) {
-        self.put(id, result, reply, false);
+        self.put(id, result, reply, None);
     }
 
-    /// Puts a result on the session's twist key, asking for its keys to be declared when
-    /// `served` (a session this service serves) and they are not yet.
-    fn put(&self, id: &str, result: &StepResult, reply: Reply, served: bool) {
+    /// Puts a result on the session's twist key with the attachment of `epoch`, asking for
+    /// its keys to be declared when it has one (a session this service serves) and they are
+    /// not yet.
+    fn put(&self, id: &str, result: &StepResult, reply: Reply, epoch: Option<u64>) {
         let Some((bytes, reply)) = self.encode(id, result, reply) else {
             return;
         };
@@ -98,21 +100,26 @@ impl Twists {
             Reply::Json => self.json.clone(),
             Reply::Compact => self.compact.clone(),
         };
+        let fresh = |epoch| ZBytes::from(twist_attachment::encode(&self.service, epoch));
         let sent = match self.keys.declared(id) {
             Some(declared) => declared
                 .twist
                 .put(bytes)
                 .encoding(encoding)
-                .attachment(self.source.clone())
+                .attachment(match epoch {
+                    // Made when the keys were declared: no allocation per twist.
+                    Some(e) if e == declared.epoch => declared.attachment.clone(),
+                    e => fresh(e.unwrap_or(0)),
+                })
                 .wait(),
             None => {
-                if served {
+                if epoch.is_some() {
                     self.keys.request(id);
                 }
                 self.session
                     .put(keys::twist(&self.prefix, id), bytes)
                     .encoding(encoding)
-                    .attachment(self.source.clone())
+                    .attachment(fresh(epoch.unwrap_or(0)))
                     .priority(Priority::RealTime)
                     .express(self.express)
                     .congestion_control(CongestionControl::Drop)
@@ -136,7 +143,7 @@ pub(super) struct DoorFollower {
 
 impl Follower for DoorFollower {
     fn outcome(&self, o: &Outcome<'_>) {
-        self.twists.put(o.session, o.result, o.reply, true);
+        self.twists.put(o.session, o.result, o.reply, Some(o.epoch));
         // Second: a robot on the session's own key does not wait behind the ROS 2 copy.
         let stamp = o.stamp_ns.map(Time::from_nanos);
         self.nodes.publish(o.session, &o.result.twist, stamp);
