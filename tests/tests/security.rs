@@ -729,6 +729,14 @@ async fn a_robot_obeys_the_highest_ownership_epoch_only() {
         .attachment(proto::twist_attachment::encode("pc-2", 1))
         .await
         .unwrap();
+    // Once the heir's twist has reached the robot (it comes over another zenoh session,
+    // so it is waited for), the old owner's next twist is stale.
+    let seen = drain_until(&mut twists, Some(2), Duration::from_secs(5)).await;
+    assert_eq!(
+        seen.iter().map(|r| r.seq).collect::<Vec<_>>(),
+        [Some(1), Some(2)],
+        "the epoch-0 twist before the takeover, the heir's after"
+    );
     let transport = robot.zenoh_transport().unwrap();
     let stale = robot
         .step("e", &measurement(3), Duration::from_millis(500))
@@ -740,12 +748,29 @@ async fn a_robot_obeys_the_highest_ownership_epoch_only() {
         "the old owner's twist, dropped"
     );
     assert_eq!(transport.refused_twists(), 0, "both senders are services");
-    let seen = drain(&mut twists, Duration::from_millis(300)).await;
-    assert_eq!(
-        seen.iter().map(|r| r.seq).collect::<Vec<_>>(),
-        [Some(1), Some(2)],
-        "the stream has the epoch-0 twist before the takeover and the heir's after"
+    assert!(
+        drain(&mut twists, Duration::from_millis(300))
+            .await
+            .is_empty()
     );
+}
+
+/// What a stream yields until a result of `seq`, or `within` passes.
+async fn drain_until(
+    stream: &mut servo_client::TwistStream,
+    seq: Option<u64>,
+    within: Duration,
+) -> Vec<proto::StepResult> {
+    let mut out = Vec::new();
+    let end = tokio::time::Instant::now() + within;
+    while let Ok(Some(r)) = tokio::time::timeout_at(end, stream.next()).await {
+        let last = r.seq == seq;
+        out.push(r);
+        if last {
+            break;
+        }
+    }
+    out
 }
 
 /// A certificate for `cn` (and, for a listener, its addresses), signed by `ca`: the files
