@@ -134,6 +134,9 @@ pub enum FrameError {
     /// A measured velocity that is not a twist of finite numbers.
     #[error("the velocity in a frame's header is not finite")]
     Velocity,
+    /// A tool pose with a number that is not finite.
+    #[error("the tool pose in a frame's header is not finite")]
+    ToolPose,
 }
 
 impl FrameHeader {
@@ -276,12 +279,15 @@ impl FrameHeader {
         } else {
             None
         };
-        // Kept as sent, for the session's checks to refuse what is not a pose.
+        // Finite, as the velocity; whether it is a rotation is the session's to judge.
         let tool_pose = if flags & TOOL_POSE != 0 {
             if payload.len() < at + 56 {
                 return Err(FrameError::TooShort(payload.len()));
             }
             let c = |k: usize| f64::from_bits(u64_at(at + 8 * k));
+            if !(0..7).all(|k| c(k).is_finite()) {
+                return Err(FrameError::ToolPose);
+            }
             let pose = Pose {
                 position: [c(0), c(1), c(2)],
                 orientation: [c(3), c(4), c(5), c(6)],
@@ -428,6 +434,15 @@ mod tests {
             FrameHeader::decode(&good[..HEADER_BYTES + 4]),
             Err(FrameError::TooShort(32))
         );
+        let nan_pose = FrameHeader {
+            tool_pose: Some(Pose {
+                position: [0.0, f64::NAN, 0.0],
+                orientation: [0.0, 0.0, 0.0, 1.0],
+            }),
+            ..FrameHeader::raw(1, ImageEncoding::Mono8, 2, 2)
+        }
+        .encode(&[0; 4]);
+        assert_eq!(FrameHeader::decode(&nan_pose), Err(FrameError::ToolPose));
         let mut no_size = good.clone();
         no_size[16..20].copy_from_slice(&0u32.to_le_bytes());
         assert_eq!(FrameHeader::decode(&no_size), Err(FrameError::NoSize));
