@@ -76,7 +76,8 @@ impl ZenohDoor {
         let (claims, claimed) = tokio::sync::mpsc::unbounded_channel();
         let (session_keys, key_changes) = SessionKeys::new(
             session.clone(),
-            (prefix.into(), cluster.me().to_string()),
+            prefix.into(),
+            cluster.me().to_string(),
             settings.express,
             metrics.clone(),
         );

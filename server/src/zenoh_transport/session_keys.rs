@@ -77,7 +77,8 @@ pub(super) struct Changes(mpsc::UnboundedReceiver<KeyChange>);
 impl SessionKeys {
     pub(super) fn new(
         session: zenoh::Session,
-        (prefix, service): (String, String),
+        prefix: String,
+        service: String,
         express: bool,
         metrics: Arc<Metrics>,
     ) -> (Arc<Self>, Changes) {
