@@ -150,13 +150,7 @@ fn frame_request(id: &str, h: &proto::frame::FrameHeader) -> (String, &'static s
         path += &format!("&stamp_ns={stamp}");
     }
     if let Some(v) = h.velocity {
-        let c: Vec<String> = v
-            .linear
-            .iter()
-            .chain(&v.angular)
-            .map(f64::to_string)
-            .collect();
-        path += &format!("&velocity={}", c.join(","));
+        path += &format!("&velocity={}", joined(v.linear.iter().chain(&v.angular)));
     }
     if let Some(depths) = &h.depths {
         let d: Vec<String> = depths
@@ -166,15 +160,17 @@ fn frame_request(id: &str, h: &proto::frame::FrameHeader) -> (String, &'static s
         path += &format!("&depths={}", d.join(","));
     }
     if let Some(p) = h.tool_pose {
-        let c: Vec<String> = p
-            .position
-            .iter()
-            .chain(&p.orientation)
-            .map(f64::to_string)
-            .collect();
-        path += &format!("&tool_pose={}", c.join(","));
+        path += &format!(
+            "&tool_pose={}",
+            joined(p.position.iter().chain(&p.orientation))
+        );
     }
     (path, content_type)
+}
+
+/// Numbers as a query parameter takes them: comma separated, each exactly.
+fn joined<'a>(numbers: impl Iterator<Item = &'a f64>) -> String {
+    numbers.map(f64::to_string).collect::<Vec<_>>().join(",")
 }
 
 /// How long a subscription over HTTP waits before it opens its stream again.
@@ -582,5 +578,33 @@ impl Client {
         if let Transport::Zenoh(z) = &self.transport {
             z.close().await;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_frames_query_carries_what_its_header_does() {
+        let header = proto::frame::FrameHeader {
+            velocity: Some(proto::Twist {
+                linear: [0.1, 0.0, -0.5],
+                angular: [0.0, 0.25, 0.0],
+            }),
+            tool_pose: Some(proto::Pose {
+                position: [0.5, -0.25, 1.0],
+                orientation: [0.0, 0.6, 0.0, 0.8],
+            }),
+            ..proto::frame::FrameHeader::file(7, proto::frame::ImageEncoding::Png)
+        };
+        let (path, content_type) = frame_request("arm", &header);
+        assert_eq!(content_type, "image/png");
+        assert!(path.starts_with("/v1/sessions/arm/images?seq=7"), "{path}");
+        assert!(path.contains("&velocity=0.1,0,-0.5,0,0.25,0"), "{path}");
+        assert!(
+            path.contains("&tool_pose=0.5,-0.25,1,0,0.6,0,0.8"),
+            "{path}"
+        );
     }
 }

@@ -1500,7 +1500,9 @@ async fn twists_in_the_tool_and_base_frames_through_every_door() {
             .await
             .unwrap();
     }
-    // A frame that is none, a hand-eye rotation that is none: refused, naming the field.
+    // A frame that is none, a hand-eye rotation that is none: refused through both doors,
+    // naming the field.
+    let session = zenoh.zenoh_transport().unwrap().session().clone();
     let json = serde_json::to_value(in_frame("fr-bad", TwistFrame::Tool)).unwrap();
     let with = |pointer: &str, value: serde_json::Value| {
         let mut j = json.clone();
@@ -1526,6 +1528,8 @@ async fn twists_in_the_tool_and_base_frames_through_every_door() {
             "{body}"
         );
         assert!(reply.contains(field), "{field}: {reply}");
+        let over_zenoh = zenoh_query_code(&session, "servo/sessions/fr-bad/config", &body).await;
+        assert_eq!(over_zenoh, Some(ErrorCode::InvalidConfig), "{field}");
     }
     compact.close().await;
     zenoh.close().await;

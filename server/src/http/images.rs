@@ -123,11 +123,7 @@ fn header_of(headers: &HeaderMap, q: &ImageQuery) -> Result<FrameHeader, ApiErro
 
 /// `x,y,z,qx,qy,qz,qw`; whether it is a pose is the session's to judge, as in a measurement.
 fn tool_pose_of(text: &str) -> Result<Pose, ApiError> {
-    let c: Vec<f64> = text
-        .split(',')
-        .map(|v| v.trim().parse::<f64>())
-        .collect::<Result<_, _>>()
-        .map_err(|e| ApiError::new(ErrorCode::BadQuery, format!("tool_pose {text:?}: {e}")))?;
+    let c = numbers_of("tool_pose", text)?;
     let [x, y, z, qx, qy, qz, qw] = c[..] else {
         return Err(ApiError::new(
             ErrorCode::BadQuery,
@@ -153,13 +149,17 @@ fn depths_of(text: &str) -> Result<Vec<Option<f64>>, ApiError> {
         .collect()
 }
 
-/// `vx,vy,vz,wx,wy,wz`.
-fn velocity_of(text: &str) -> Result<Twist, ApiError> {
-    let c: Vec<f64> = text
-        .split(',')
+/// The comma-separated numbers of query parameter `field`.
+fn numbers_of(field: &str, text: &str) -> Result<Vec<f64>, ApiError> {
+    text.split(',')
         .map(|v| v.trim().parse::<f64>())
         .collect::<Result<_, _>>()
-        .map_err(|e| ApiError::new(ErrorCode::BadQuery, format!("velocity {text:?}: {e}")))?;
+        .map_err(|e| ApiError::new(ErrorCode::BadQuery, format!("{field} {text:?}: {e}")))
+}
+
+/// `vx,vy,vz,wx,wy,wz`.
+fn velocity_of(text: &str) -> Result<Twist, ApiError> {
+    let c = numbers_of("velocity", text)?;
     if c.len() != 6 || !c.iter().all(|v| v.is_finite()) {
         return Err(ApiError::new(
             ErrorCode::InvalidInput,
@@ -276,4 +276,25 @@ pub(super) async fn get_frame(
         png,
     )
         .into_response())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_tool_pose_in_the_query_is_seven_numbers() {
+        let Ok(p) = tool_pose_of("0.5, -0.25,1,0,0.6,0,0.8") else {
+            panic!("seven numbers are a pose");
+        };
+        assert_eq!(p.position, [0.5, -0.25, 1.0]);
+        assert_eq!(p.orientation, [0.0, 0.6, 0.0, 0.8]);
+        for bad in ["0.5,1", "0,0,0,0,0,0,1,2", "0,0,zero,0,0,0,1", ""] {
+            let Err(e) = tool_pose_of(bad) else {
+                panic!("{bad} is no pose");
+            };
+            assert_eq!(e.1.error.code, ErrorCode::BadQuery, "{bad}");
+            assert!(e.1.error.message.contains("tool_pose"), "{bad}");
+        }
+    }
 }
