@@ -80,6 +80,9 @@ pub struct Spread {
     pub services: usize,
     /// Seconds between replicas of each changed session.
     pub replicate_interval: f64,
+    /// Ownership decided on etcd (one member on loopback, 1 s leases): what leases and
+    /// claims cost the step's round trip.
+    pub etcd: bool,
 }
 
 impl Spread {
@@ -87,7 +90,23 @@ impl Spread {
     pub const ONE: Spread = Spread {
         services: 1,
         replicate_interval: 0.2,
+        etcd: false,
     };
+}
+
+/// One etcd member on loopback, its data in a fresh directory.
+fn start_etcd() -> anyhow::Result<(super::Killed, String)> {
+    let (client, peer) = (free_port(), free_port());
+    let dir =
+        std::env::temp_dir().join(format!("servo-bench-etcd-{}-{client}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let url = format!("http://127.0.0.1:{client}");
+    let peer = format!("http://127.0.0.1:{peer}");
+    let child = servo_testkit::etcd_member("bench", &dir, &url, &peer, &format!("bench={peer}"))
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .context("starting etcd (Debian's etcd-server; tests/install-deps.sh installs it)")?;
+    Ok((super::Killed(child), url))
 }
 
 /// How the fleet's robots talk to the service.
@@ -386,6 +405,8 @@ struct Services {
     http_ports: Vec<u16>,
     endpoints: Vec<String>,
     processes: Vec<super::Killed>,
+    /// The etcd member, when ownership is on etcd: its CPU is not the services'.
+    store: Option<super::Killed>,
 }
 
 impl Services {
@@ -401,6 +422,15 @@ impl Services {
             http_ports: Vec::new(),
             endpoints: Vec::new(),
             processes: Vec::new(),
+            store: None,
+        };
+        let etcd = match spread.etcd {
+            true => {
+                let (process, url) = start_etcd()?;
+                services.store = Some(process);
+                Some(url)
+            }
+            false => None,
         };
         for k in 0..spread.services.max(1) {
             let (hp, zp) = (free_port(), free_port());
@@ -411,6 +441,9 @@ impl Services {
                 "--replicate-interval".into(),
                 spread.replicate_interval.to_string(),
             ];
+            if let Some(url) = &etcd {
+                extra.extend(["--etcd".into(), url.clone(), "--lease".into(), "1".into()]);
+            }
             if !services.endpoints.is_empty() {
                 extra.push("--zenoh-connect".into());
                 extra.push(services.endpoints.join(","));
@@ -429,6 +462,13 @@ impl Services {
                 anyhow::ensure!(
                     Instant::now() < deadline,
                     "the services did not see each other"
+                );
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+            while etcd.is_some() && metric(port, "servo_commanding").await? != 1.0 {
+                anyhow::ensure!(
+                    Instant::now() < deadline,
+                    "the services did not lease on etcd"
                 );
                 tokio::time::sleep(Duration::from_millis(50)).await;
             }

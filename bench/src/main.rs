@@ -1257,23 +1257,30 @@ async fn spread_fleets(args: &Args) -> anyhow::Result<Vec<fleet::FleetResult>> {
         args.spread_fleet, args.duration
     );
     println!(
-        "| services | replicas every | steps/s | p50 us | p99 us | p99.9 us | lost | late | CPU of the services | replicas/s | replicas per session per s |"
+        "| services | replicas every | ownership | steps/s | p50 us | p99 us | p99.9 us | lost | late | CPU of the services | replicas/s | replicas per session per s |"
     );
-    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     let mut runs = Vec::new();
     for spread in [
         fleet::Spread::ONE,
         fleet::Spread {
             services: 2,
             replicate_interval: 0.2,
+            etcd: false,
         },
         fleet::Spread {
             services: 2,
             replicate_interval: 3600.0,
+            etcd: false,
+        },
+        fleet::Spread {
+            services: 2,
+            replicate_interval: 0.2,
+            etcd: true,
         },
     ] {
         let n = args.spread_fleet;
-        let f = fleet::run(
+        let f = match fleet::run(
             n,
             args.duration,
             wire,
@@ -1281,12 +1288,26 @@ async fn spread_fleets(args: &Args) -> anyhow::Result<Vec<fleet::FleetResult>> {
             false,
             spread,
         )
-        .await?;
+        .await
+        {
+            Ok(f) => f,
+            // A row that says why, and the next row still runs.
+            Err(e) => {
+                println!(
+                    "| {} | {} s | {} | did not run: {e:#} |",
+                    spread.services,
+                    spread.replicate_interval,
+                    if spread.etcd { "etcd" } else { "zenoh" }
+                );
+                continue;
+            }
+        };
         let per_s = f.replicas_sent as f64 / args.duration;
         println!(
-            "| {} | {} s | {:.0} | {} | {} | {} | {} | {} | {:.1} % | {:.0} | {:.2} |",
+            "| {} | {} s | {} | {:.0} | {} | {} | {} | {} | {} | {:.1} % | {:.0} | {:.2} |",
             spread.services,
             spread.replicate_interval,
+            if spread.etcd { "etcd" } else { "zenoh" },
             f.steps_per_second,
             f.round_trip.p50_us,
             f.round_trip.p99_us,

@@ -287,6 +287,10 @@ pub enum ErrorCode {
     /// A frame the session's newer frame took the place of before it was looked at: a
     /// session keeps one frame waiting, the newest (HTTP 409).
     Superseded,
+    /// Sessions are owned on a consensus store, and this service does not command the
+    /// session now: its lease is not sure, or the session is not claimed yet (HTTP 503).
+    /// Over zenoh such a measurement gets no answer at all.
+    NotOwner,
     /// A code this version does not know (from a newer service).
     #[serde(other)]
     Unknown,
@@ -294,7 +298,7 @@ pub enum ErrorCode {
 
 impl ErrorCode {
     /// Every code but [`ErrorCode::Unknown`].
-    pub const ALL: [ErrorCode; 16] = [
+    pub const ALL: [ErrorCode; 17] = [
         ErrorCode::BadJson,
         ErrorCode::BadCompact,
         ErrorCode::BadQuery,
@@ -311,6 +315,7 @@ impl ErrorCode {
         ErrorCode::ServedElsewhere,
         ErrorCode::BadImage,
         ErrorCode::Superseded,
+        ErrorCode::NotOwner,
     ];
 
     /// The code as it is written on the wire, e.g. `"bad_json"`.
@@ -332,6 +337,7 @@ impl ErrorCode {
             ErrorCode::ServedElsewhere => "served_elsewhere",
             ErrorCode::BadImage => "bad_image",
             ErrorCode::Superseded => "superseded",
+            ErrorCode::NotOwner => "not_owner",
             ErrorCode::Unknown => "unknown",
         }
     }
@@ -788,12 +794,35 @@ pub struct Lagged {
 /// `GET /healthz`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Health {
-    /// `ok` while the service runs.
+    /// `ok` while the service runs; `fenced` while its sessions are owned on a consensus
+    /// store and it may command none (its lease is not sure).
     pub status: String,
     /// Sessions held.
     pub sessions: usize,
     /// The service's version.
     pub version: String,
+    /// With sessions owned on a consensus store (`[cluster] etcd`): how that stands.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ownership: Option<OwnershipHealth>,
+}
+
+/// How this service's ownership on the consensus store stands (`/healthz`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct OwnershipHealth {
+    /// `leased`, `unreachable` (no member answered; commanding until the lease could
+    /// expire), `lost` (the store has no lease of this service: it gave up its sessions)
+    /// or `starting`.
+    pub store: String,
+    /// Whether this service commands its sessions now.
+    pub commanding: bool,
+    /// How long it goes on commanding without another renewal, s.
+    pub lease_left_s: f64,
+    /// Sessions this service owns on the store.
+    pub owned: usize,
+    /// Sessions here whose claim is not decided yet (not commanded).
+    pub pending: usize,
+    /// Services whose lease the store held at the last look, this one among them.
+    pub services_live: usize,
 }
 
 #[cfg(test)]

@@ -49,6 +49,10 @@ struct View {
     owners: HashMap<String, Vec<(String, u64)>>,
     /// The last replica of each session served elsewhere.
     replicas: HashMap<String, Replica>,
+    /// Sessions this service gave up because the consensus store says another service
+    /// owns them, and that one, until its owner token is heard: meanwhile this service is
+    /// not the one to refuse their measurements.
+    yielded: HashMap<String, String>,
 }
 
 impl Cluster {
@@ -98,6 +102,7 @@ impl Cluster {
             return;
         }
         let mut view = self.write();
+        view.yielded.remove(session);
         let owners = view.owners.entry(session.to_string()).or_default();
         if !owners.iter().any(|(s, e)| s == service && *e == epoch) {
             owners.push((service.to_string(), epoch));
@@ -140,12 +145,25 @@ impl Cluster {
 
     /// The session was deleted by the service that served it.
     pub fn replica_delete(&self, session: &str) {
-        self.write().replicas.remove(session);
+        let mut view = self.write();
+        view.replicas.remove(session);
+        view.yielded.remove(session);
+    }
+
+    /// This service gave `session` up to `service`, its owner on the consensus store.
+    pub fn yielded_to(&self, session: &str, service: &str) {
+        let mut view = self.write();
+        if !view.owners.contains_key(session) {
+            view.yielded
+                .insert(session.to_string(), service.to_string());
+        }
     }
 
     /// This service serves `session` now: nobody else's replica of it is kept.
     pub fn forget(&self, session: &str) {
-        self.write().replicas.remove(session);
+        let mut view = self.write();
+        view.replicas.remove(session);
+        view.yielded.remove(session);
     }
 
     /// No other service is live: nobody to replicate to (a service that joins asks for
@@ -171,11 +189,13 @@ impl Cluster {
     /// conflict not yet settled) it is the one that will keep it.
     pub fn owner(&self, session: &str) -> Option<Owner> {
         let view = self.read();
-        let (service, _) = view
-            .owners
-            .get(session)?
-            .iter()
-            .max_by_key(|(s, e)| (*e, score(s, session)))?;
+        let Some(owners) = view.owners.get(session) else {
+            return view.yielded.get(session).map(|service| Owner {
+                service: service.clone(),
+                http: None,
+            });
+        };
+        let (service, _) = owners.iter().max_by_key(|(s, e)| (*e, score(s, session)))?;
         let http = view
             .replicas
             .get(session)
@@ -190,7 +210,14 @@ impl Cluster {
     /// Whether another live service serves `session` ([`Cluster::owner`] without building
     /// the answer).
     pub fn served_elsewhere(&self, session: &str) -> bool {
-        self.read().owners.contains_key(session)
+        let view = self.read();
+        view.owners.contains_key(session) || view.yielded.contains_key(session)
+    }
+
+    /// Whether a replica of `session` is held here: it is another service's session, maybe
+    /// between two owners.
+    pub fn holds_replica(&self, session: &str) -> bool {
+        self.read().replicas.contains_key(session)
     }
 
     /// Whether `session` goes to this service among the live ones.
@@ -212,7 +239,9 @@ impl Cluster {
     /// one service, not from each.
     pub fn answers_for_absent(&self, session: &str) -> bool {
         let view = self.read();
-        !view.owners.contains_key(session) && self.places_here_in(&view, session)
+        !view.owners.contains_key(session)
+            && !view.yielded.contains_key(session)
+            && self.places_here_in(&view, session)
     }
 
     /// Whether this service, serving `session` at `epoch`, must give it up to another live
@@ -224,6 +253,31 @@ impl Cluster {
             .owners
             .get(session)
             .is_some_and(|owners| owners.iter().any(|(s, e)| (*e, score(s, session)) > mine))
+    }
+
+    /// The sessions whose replicas name a service that is not among `live` (the services
+    /// whose lease the consensus store holds): the ones to claim.
+    pub fn replicas_not_of(&self, live: &BTreeSet<String>) -> BTreeSet<String> {
+        self.read()
+            .replicas
+            .values()
+            .filter(|r| r.service != self.me && !live.contains(&r.service))
+            .map(|r| r.id.clone())
+            .collect()
+    }
+
+    /// The replica of `session`, taken out of the view: this service owns it now.
+    pub fn take_replica(&self, session: &str) -> Option<Replica> {
+        self.write().replicas.remove(session)
+    }
+
+    /// Another service owns `session` now (the store says so before its first replica
+    /// does): the replica held names it, so that it is taken over from here if that one
+    /// goes too.
+    pub fn reassign(&self, session: &str, service: &str) {
+        if let Some(r) = self.write().replicas.get_mut(session) {
+            r.service = service.to_string();
+        }
     }
 
     /// The replicas of sessions that no live service serves any more, whose service has
@@ -380,6 +434,39 @@ mod tests {
         assert_eq!(orphans.len(), 1);
         assert_eq!(orphans[0].steps, 11);
         assert!(orphans[0].config.is_some());
+    }
+
+    #[test]
+    fn the_replicas_of_services_the_store_does_not_hold_are_orphans_until_reassigned() {
+        let v = Cluster::new("a", None);
+        v.replica_put(replica("s1", "b", 5));
+        v.replica_put(replica("s2", "c", 6));
+        let live: BTreeSet<String> = ["a", "c"].map(String::from).into();
+        assert_eq!(v.replicas_not_of(&live), ["s1".to_string()].into());
+        // `c` claimed it before its replica came: it is `c`'s orphan if `c` goes.
+        v.reassign("s1", "c");
+        assert!(v.replicas_not_of(&live).is_empty());
+        let only_a: BTreeSet<String> = ["a".to_string()].into();
+        assert_eq!(v.replicas_not_of(&only_a).len(), 2);
+        assert_eq!(v.take_replica("s1").map(|r| r.steps), Some(10));
+        assert_eq!(v.replicas_not_of(&only_a), ["s2".to_string()].into());
+    }
+
+    #[test]
+    fn a_session_given_up_to_the_stores_owner_is_not_refused_here_until_its_token_comes() {
+        let [a, ..] = cluster();
+        let id = (0..)
+            .map(|i| format!("s{i}"))
+            .find(|id| a.answers_for_absent(id))
+            .unwrap();
+        a.yielded_to(&id, "b");
+        assert!(!a.answers_for_absent(&id));
+        assert!(a.served_elsewhere(&id));
+        assert_eq!(a.owner(&id).unwrap().service, "b");
+        // Its token came, then went with its service: the usual rules again.
+        a.owner_up(&id, "b", 9);
+        a.owner_down(&id, "b", 9);
+        assert!(a.answers_for_absent(&id));
     }
 
     #[test]

@@ -51,6 +51,12 @@ pub enum ServiceError {
     /// A frame that a newer frame of its session took the place of before it was read.
     #[error("a newer frame of session {0:?} came before this one was read: it was dropped")]
     Superseded(String),
+    /// Sessions are owned on a consensus store and this service does not own this one now
+    /// (its lease is not sure, or the session is not claimed yet): nothing is commanded.
+    #[error(
+        "this service does not command session {0:?} now: its ownership on the store is not sure (docs/deployment.md)"
+    )]
+    NotOwner(String),
 }
 
 impl From<ConfigError> for ServiceError {
@@ -87,6 +93,7 @@ impl ServiceError {
             ServiceError::Storage(_) | ServiceError::Recording(_) => ErrorCode::Internal,
             ServiceError::BadImage(_) => ErrorCode::BadImage,
             ServiceError::Superseded(_) => ErrorCode::Superseded,
+            ServiceError::NotOwner(_) => ErrorCode::NotOwner,
         }
     }
 

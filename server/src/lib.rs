@@ -13,6 +13,8 @@
 //! - `viewers`: who watches a session live; `recorder`: sessions recorded to MCAP;
 //! - `http`, `zenoh_transport`: the two doors;
 //! - `cluster`: the other services on the zenoh network, and who serves which session;
+//!   `consensus`: who owns which session when that is decided on etcd, and `fence`: whether
+//!   this service may command now;
 //! - `security`: who may do what on both doors: tokens, zenoh's logins and access rules,
 //!   the refusal to open a door beyond loopback unguarded, TLS;
 //! - `camera_frame`: a frame as a door received it; [`frames`]: frames to steps, off the
@@ -30,6 +32,8 @@ pub mod store;
 mod camera_frame;
 mod clock;
 mod cluster;
+mod consensus;
+mod fence;
 mod frame_view;
 pub mod frames;
 mod goal_image;

@@ -22,6 +22,8 @@ pub struct Gauges {
     /// With other services: the replicas held of their sessions, and how many are live.
     pub replicas_held: Option<usize>,
     pub services_live: Option<usize>,
+    /// With sessions owned on a consensus store: whether this service commands now.
+    pub commanding: Option<bool>,
     /// What zenoh refused (`crate::security::audit`): logins, and messages denied.
     pub zenoh_refused_logins: u64,
     pub zenoh_denied: u64,
@@ -42,6 +44,7 @@ pub struct Metrics {
     replicas_sent: AtomicU64,
     takeovers: AtomicU64,
     yielded: AtomicU64,
+    fenced: AtomicU64,
     http_unauthorized: AtomicU64,
     http_forbidden: AtomicU64,
     stalled: AtomicU64,
@@ -119,6 +122,11 @@ impl Metrics {
 
     pub fn count_yielded(&self) {
         self.yielded.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// A measurement not stepped because this service may not command (`crate::fence`).
+    pub fn count_fenced(&self) {
+        self.fenced.fetch_add(1, Ordering::Relaxed);
     }
 
     /// Events a slow viewer did not get.
@@ -229,6 +237,22 @@ impl Metrics {
             "Sessions this service gave up to another that served them too (the higher epoch).",
             self.yielded.load(Ordering::Relaxed),
         );
+        if let Some(commanding) = gauges.commanding {
+            metric(
+                o,
+                "servo_commanding",
+                "gauge",
+                "1 while this service holds its lease on the consensus store and commands; 0 while it is fenced.",
+                u64::from(commanding),
+            );
+            metric(
+                o,
+                "servo_fenced_steps_total",
+                "counter",
+                "Measurements not stepped (no twist sent) because this service was fenced or the session not yet claimed.",
+                self.fenced.load(Ordering::Relaxed),
+            );
+        }
         metric(
             o,
             "servo_steps_total",

@@ -10,6 +10,7 @@ use anyhow::Context;
 use tokio::sync::watch;
 
 use crate::cluster::OtherServices;
+use crate::consensus::Consensus;
 use crate::engine::{Engine, EngineLimits};
 use crate::frames::Frames;
 use crate::http::{HttpState, router};
@@ -27,6 +28,8 @@ pub struct Service {
     http: Option<tokio::task::JoinHandle<()>>,
     background: Vec<tokio::task::JoinHandle<()>>,
     zenoh: Option<ZenohDoor>,
+    /// Ownership on the consensus store, and the task that keeps it.
+    consensus: Option<(Arc<Consensus>, tokio::task::JoinHandle<()>)>,
 }
 
 impl Service {
@@ -79,9 +82,34 @@ impl Service {
         } else {
             None
         };
+        let consensus = match &joined {
+            Some(joined) if !settings.cluster.etcd.is_empty() => {
+                let consensus = Consensus::new(
+                    &settings.cluster.etcd,
+                    joined.cluster.me(),
+                    &settings.zenoh.prefix,
+                    Duration::from_secs(settings.cluster.lease.max(1)),
+                    Default::default(),
+                )
+                .context("[cluster] etcd")?;
+                // Whatever epoch a stored session had, it is claimed anew on the store.
+                saved.iter_mut().for_each(|s| s.epoch = 0);
+                Some(Arc::new(consensus))
+            }
+            None if !settings.cluster.etcd.is_empty() => {
+                anyhow::bail!(
+                    "[cluster] etcd needs the zenoh door: replicas of sessions travel on it"
+                )
+            }
+            _ => None,
+        };
         let engine = Engine::new(limits, saved, store, settings.store.recordings.clone())?;
-        let engine = Arc::new(match &joined {
+        let engine = match &joined {
             Some(joined) => engine.in_cluster(joined.cluster.clone()),
+            None => engine,
+        };
+        let engine = Arc::new(match &consensus {
+            Some(c) => engine.fenced_by(c.fence().clone()),
             None => engine,
         });
         let (stop, stopped) = watch::channel(false);
@@ -89,10 +117,21 @@ impl Service {
             .context("starting the threads that read camera frames")?;
         let zenoh = match joined {
             Some(joined) => Some(
-                ZenohDoor::start(engine.clone(), frames.clone(), &settings.zenoh, joined).await?,
+                ZenohDoor::start(
+                    engine.clone(),
+                    frames.clone(),
+                    &settings.zenoh,
+                    joined,
+                    consensus.clone(),
+                )
+                .await?,
             ),
             None => None,
         };
+        let consensus = consensus.map(|c| {
+            let task = tokio::spawn(c.clone().run(engine.clone()));
+            (c, task)
+        });
         let others = zenoh.as_ref().map(ZenohDoor::others);
         let http = match listener {
             Some(listener) => Some(
@@ -102,6 +141,7 @@ impl Service {
                     settings,
                     listener,
                     others,
+                    consensus.as_ref().map(|(c, _)| c.clone()),
                     stopped.clone(),
                 )
                 .await?,
@@ -137,6 +177,7 @@ impl Service {
             http,
             background: vec![watchdog, flush, audit],
             zenoh,
+            consensus,
         })
     }
 
@@ -150,8 +191,19 @@ impl Service {
         for task in self.background.drain(..) {
             let _ = task.await;
         }
+        // Commanding stops first (and no renewal opens the fence again); the replicas go
+        // out; then the lease, so that the others take the sessions over at once rather
+        // than when it would have expired.
+        let consensus = self.consensus.take().map(|(consensus, task)| {
+            task.abort();
+            consensus.fence().close(crate::fence::StoreState::Starting);
+            consensus
+        });
         if let Some(zenoh) = self.zenoh.take() {
             zenoh.close().await;
+        }
+        if let Some(consensus) = consensus {
+            consensus.resign().await;
         }
         let frames = self.frames.clone();
         tokio::task::spawn_blocking(move || frames.stop()).await?;
@@ -190,10 +242,12 @@ async fn serve_http(
     settings: &Settings,
     listener: tokio::net::TcpListener,
     others: Option<Arc<dyn OtherServices>>,
+    consensus: Option<Arc<Consensus>>,
     mut stopped: watch::Receiver<bool>,
 ) -> anyhow::Result<tokio::task::JoinHandle<()>> {
     let addr = listener.local_addr()?;
     let state = HttpState {
+        consensus,
         engine: engine.clone(),
         tokens: Arc::new(crate::http::Tokens {
             operator: settings.http.token.clone(),

@@ -1,7 +1,7 @@
 //! What the workspace's tests share, in one place: a free loopback port, a process started
 //! and waited for until it says it is ready, bounded in time, a condition polled until it
-//! holds (bounded too), one sample of a service's `/metrics`, and the camera most tests look
-//! through. It depends on no crate of ours but `proto`, so that any of them can use it.
+//! holds (bounded too), one sample of a service's `/metrics`, the command of an etcd member
+//! on loopback, and the camera most tests look through. It depends on no crate of ours but `proto`, so that any of them can use it.
 //! (The settings of a service on loopback are `servo_server::settings::Settings::loopback`.)
 
 use std::io::{BufRead, BufReader};
@@ -162,6 +162,44 @@ pub async fn metric(base: &str, name: &str) -> Option<f64> {
         .ok()??;
     text.lines()
         .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.trim().parse().ok())
+}
+
+/// The command of etcd member `name` (Debian's `etcd-server`) of the cluster `cluster`
+/// (`name=http://host:port,...`, its peers' URLs), its data in `dir`, serving clients on
+/// `clients` (comma-separated URLs) and peers on `peer`. Its election timeout is 500 ms:
+/// etcd's shortest lease is 1.5 of them, so that it grants the service's 1 s leases.
+pub fn etcd_member(
+    name: &str,
+    dir: &std::path::Path,
+    clients: &str,
+    peer: &str,
+    cluster: &str,
+) -> Command {
+    let mut cmd = Command::new("etcd");
+    cmd.args(["--name", name, "--data-dir"])
+        .arg(dir)
+        .args([
+            "--listen-client-urls",
+            clients,
+            "--advertise-client-urls",
+            clients,
+        ])
+        .args([
+            "--listen-peer-urls",
+            peer,
+            "--initial-advertise-peer-urls",
+            peer,
+        ])
+        .args(["--initial-cluster", cluster])
+        .args([
+            "--initial-cluster-state",
+            "new",
+            "--initial-cluster-token",
+            "servo",
+        ])
+        .args(["--election-timeout", "500", "--heartbeat-interval", "50"])
+        .stdout(Stdio::null());
+    cmd
 }
 
 #[cfg(test)]

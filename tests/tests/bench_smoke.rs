@@ -108,14 +108,25 @@ fn servo_bench_quick_runs_and_reports() {
         assert_eq!(bytes > 0, f["recorded"] == true, "{f}");
         assert_eq!(f["lost"], 0, "{f}");
     }
-    // The spread fleets: one service, then two replicating often and as good as never; the
-    // sessions were served (nothing lost), and the replicating pair replicated.
+    // The spread fleets: one service, then two replicating often and as good as never, then
+    // two with ownership on etcd; the sessions were served (nothing lost), and the
+    // replicating pairs replicated.
     let spread = report["spread_fleets"].as_array().unwrap();
-    let services: Vec<u64> = spread
+    let services: Vec<(u64, bool)> = spread
         .iter()
-        .map(|f| f["spread"]["services"].as_u64().unwrap())
+        .map(|f| {
+            let s = &f["spread"];
+            (
+                s["services"].as_u64().unwrap(),
+                s["etcd"].as_bool().unwrap(),
+            )
+        })
         .collect();
-    assert_eq!(services, [1, 2, 2], "{report}");
+    assert_eq!(
+        services,
+        [(1, false), (2, false), (2, false), (2, true)],
+        "{report}"
+    );
     for f in spread {
         assert_eq!(f["lost"], 0, "{f}");
         assert!(f["service_steps"].as_u64().unwrap() > 0, "{f}");
@@ -129,6 +140,10 @@ fn servo_bench_quick_runs_and_reports() {
     );
     assert!(
         spread[2]["replicas_sent"].as_u64().unwrap() <= robots,
+        "{report}"
+    );
+    assert!(
+        spread[3]["replicas_sent"].as_u64().unwrap() > robots,
         "{report}"
     );
     let _ = std::fs::remove_dir_all(dir);

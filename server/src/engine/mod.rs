@@ -24,6 +24,7 @@ use proto::{HistoryEntry, SessionConfig, SessionInfo, SessionSummary, StepResult
 
 use crate::cluster::Cluster;
 use crate::error::ServiceError;
+use crate::fence::Fence;
 use crate::metrics::{Gauges, Metrics};
 use crate::outbox::{Change, Follower, Outbox, Outcome};
 use crate::recorder::Recordings;
@@ -68,6 +69,10 @@ pub struct Engine {
     recordings: Recordings,
     /// The other services on the zenoh network, when the service joined them.
     cluster: Option<Arc<Cluster>>,
+    /// Whether this service may command now, when sessions are owned on a consensus
+    /// store (`crate::consensus`): a session steps only while it is open and the session
+    /// was claimed (its epoch is not 0).
+    fence: Option<Arc<Fence>>,
     metrics: Arc<Metrics>,
 }
 
@@ -87,6 +92,7 @@ impl Engine {
             store,
             recordings: Recordings::new(recordings),
             cluster: None,
+            fence: None,
             metrics: Arc::default(),
         };
         let restoring = !saved.is_empty();
@@ -104,6 +110,24 @@ impl Engine {
     pub fn in_cluster(mut self, cluster: Arc<Cluster>) -> Self {
         self.cluster = Some(cluster);
         self
+    }
+
+    /// The engine of a service whose sessions are owned on a consensus store: it steps a
+    /// session only while `fence` is open and the session is claimed.
+    pub fn fenced_by(mut self, fence: Arc<Fence>) -> Self {
+        self.fence = Some(fence);
+        self
+    }
+
+    /// The fence, when sessions are owned on a consensus store.
+    pub fn fence(&self) -> Option<&Arc<Fence>> {
+        self.fence.as_ref()
+    }
+
+    /// Whether this service is fenced now: then its doors send nothing, not even a
+    /// refusal of a session it does not have.
+    pub fn fenced(&self) -> bool {
+        self.fence.as_ref().is_some_and(|f| !f.open(Instant::now()))
     }
 
     fn restore(&self, saved: PersistedSession) -> Result<(), ServiceError> {
@@ -140,6 +164,7 @@ impl Engine {
             store: self.store.as_ref().map(|s| s.stats.gauges()),
             replicas_held: self.cluster.as_ref().map(|c| c.replicas_held()),
             services_live: self.cluster.as_ref().map(|c| c.live().len()),
+            commanding: self.fence.as_ref().map(|f| f.open(Instant::now())),
             ..Gauges::default()
         }
     }
@@ -423,6 +448,10 @@ impl Engine {
     ) -> Result<StepResult, ServiceError> {
         let started = Instant::now();
         let result = match self.live(id, session) {
+            Ok(session) if !self.commands(&session, started) => {
+                self.metrics.count_fenced();
+                Err(ServiceError::NotOwner(id.to_string()))
+            }
             Ok(mut session) => session.step(m, now, reply, &self.outbox, seen),
             Err(e) => Err(e),
         };
@@ -436,6 +465,15 @@ impl Engine {
             Err(_) => self.metrics.count_error(),
         }
         result
+    }
+
+    /// Whether `session` may command at `now`: always, unless sessions are owned on a
+    /// consensus store; then only once claimed, and while the fence is open. A fenced
+    /// step leaves nothing through the outbox: the robot hears silence, not a twist.
+    fn commands(&self, session: &Session, now: Instant) -> bool {
+        self.fence
+            .as_ref()
+            .is_none_or(|f| session.epoch() != 0 && f.open(now))
     }
 
     /// A payload for session `id` that its door could not read as a measurement: counted,
@@ -455,6 +493,9 @@ impl Engine {
         let session = lock(&session);
         if session.is_deleted() {
             return false;
+        }
+        if !self.commands(&session, Instant::now()) {
+            return true;
         }
         let refusal = StepResult {
             frame: session.config().twist_frame,

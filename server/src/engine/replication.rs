@@ -25,6 +25,34 @@ impl Engine {
         Some(lock(&session).epoch())
     }
 
+    /// Sets the session's ownership epoch: it was claimed on the consensus store, by the
+    /// write of that revision.
+    pub fn set_epoch(&self, id: &str, epoch: u64) {
+        if let Some(session) = self.sessions.get(id) {
+            lock(&session).set_epoch(epoch);
+        }
+    }
+
+    /// The session was claimed again, at a new epoch: its doors are told, as of a session
+    /// reconfigured (its owner token and twists' attachment follow).
+    pub fn claimed(&self, id: &str) {
+        if self.has(id) {
+            self.outbox.change(Change::Configured(id.to_string()));
+        }
+    }
+
+    /// The ids of every session here.
+    pub fn ids(&self) -> Vec<String> {
+        self.sessions
+            .all()
+            .iter()
+            .filter_map(|s| {
+                let s = lock(s);
+                (!s.is_deleted()).then(|| s.id().to_string())
+            })
+            .collect()
+    }
+
     /// The replica of every session of `slot` (of `slots`, by id) that changed since its
     /// last one, for the other services: a replication interval visits every slot once, so
     /// that the replicas go out spread over it rather than in one burst.
@@ -72,6 +100,13 @@ impl Engine {
     /// configuration, set-point, estimates and step count, one epoch later. `false` if this
     /// service has it already.
     pub fn adopt(&self, replica: proto::Replica) -> Result<bool, ServiceError> {
+        let epoch = replica.epoch.saturating_add(1);
+        self.adopt_at(replica, epoch)
+    }
+
+    /// [`Engine::adopt`] at the ownership epoch `epoch` (the revision of the store's write
+    /// that gave the session to this service).
+    pub fn adopt_at(&self, replica: proto::Replica, epoch: u64) -> Result<bool, ServiceError> {
         let id = replica.id.clone();
         if !proto::keys::valid_session_id(&id) {
             return Err(ServiceError::InvalidId(id));
@@ -84,7 +119,7 @@ impl Engine {
         if let Some(estimates) = &replica.inverse_depths {
             session.restore_estimates(estimates)?;
         }
-        session.continue_from(replica.epoch.saturating_add(1), replica.steps);
+        session.continue_from(epoch, replica.steps);
         // A recording cannot go on from another host's file: it starts anew here.
         let recording = self
             .recordings

@@ -53,6 +53,9 @@ pub struct HttpState {
     pub others: Option<Arc<dyn OtherServices>>,
     /// Where camera frames are read.
     pub frames: Arc<Frames>,
+    /// Ownership on the consensus store, when sessions are owned there (`/healthz` says how
+    /// it stands).
+    pub consensus: Option<Arc<crate::consensus::Consensus>>,
 }
 
 /// The bearer tokens and the role each gives. With no operator token every request is the
@@ -99,6 +102,7 @@ fn status_of(code: ErrorCode) -> StatusCode {
             StatusCode::BAD_REQUEST
         }
         ErrorCode::Superseded => StatusCode::CONFLICT,
+        ErrorCode::NotOwner => StatusCode::SERVICE_UNAVAILABLE,
         ErrorCode::InvalidInput | ErrorCode::InvalidConfig => StatusCode::UNPROCESSABLE_ENTITY,
         ErrorCode::UnknownSession | ErrorCode::NotFound => StatusCode::NOT_FOUND,
         ErrorCode::DuplicateSession => StatusCode::CONFLICT,
@@ -484,10 +488,13 @@ async fn get_history(
 
 #[utoipa::path(get, path = "/healthz", responses((status = 200, body = proto::Health)))]
 async fn healthz(State(s): State<HttpState>) -> Json<proto::Health> {
+    let ownership = s.consensus.as_ref().map(|c| c.health());
+    let fenced = ownership.as_ref().is_some_and(|o| !o.commanding);
     Json(proto::Health {
-        status: "ok".into(),
+        status: if fenced { "fenced" } else { "ok" }.into(),
         sessions: s.engine.len(),
         version: env!("CARGO_PKG_VERSION").into(),
+        ownership,
     })
 }
 

@@ -1,10 +1,12 @@
 //! What the store and the other services hold of a session, and what they have not seen of
-//! it yet: the flags the engine's flush and the cluster's replication take, and the epoch
-//! (how many times the session changed service).
+//! it yet: the flags the engine's flush and the cluster's replication take, and the
+//! ownership epoch.
 
 #[derive(Debug)]
 pub(super) struct Copies {
-    /// How many times the session has changed service ([`proto::Replica::epoch`]).
+    /// Its ownership epoch ([`proto::Replica::epoch`]): how many times the session changed
+    /// service, or with ownership on etcd the revision of the write that gave it here (0:
+    /// not claimed yet).
     pub(super) epoch: u64,
     /// Its estimates came from a copy (the store, a replica), not the law's initial values.
     pub(super) restored: bool,

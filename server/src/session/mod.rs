@@ -262,6 +262,11 @@ impl Session {
         self.copies.epoch
     }
 
+    /// Its ownership epoch is now `epoch` (claimed on the consensus store); its steps go on.
+    pub fn set_epoch(&mut self, epoch: u64) {
+        self.copies.epoch = epoch;
+    }
+
     /// Whether its estimates changed since the last call (for the store's flush).
     pub fn take_unsaved(&mut self) -> bool {
         self.copies.take_unsaved()

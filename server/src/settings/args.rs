@@ -95,6 +95,13 @@ pub struct Args {
     /// The URL of this service's HTTP door that other services give out.
     #[arg(long, env = "SERVO_ADVERTISE_HTTP")]
     pub advertise_http: Option<String>,
+    /// The etcd cluster that decides which service owns each session: its members'
+    /// client URLs, comma-separated (`http://10.0.0.2:2379,http://10.0.0.3:2379`).
+    #[arg(long, env = "SERVO_ETCD", value_delimiter = ',')]
+    pub etcd: Vec<String>,
+    /// The lease this service holds on etcd, whole seconds.
+    #[arg(long, env = "SERVO_LEASE")]
+    pub lease: Option<u64>,
     #[arg(long, env = "SERVO_MAX_SESSIONS")]
     pub max_sessions: Option<usize>,
     #[arg(long, env = "SERVO_MAX_POINTS")]
@@ -193,6 +200,12 @@ impl Args {
         }
         if let Some(v) = &self.advertise_http {
             s.cluster.advertise_http = Some(v.clone());
+        }
+        if !self.etcd.is_empty() {
+            s.cluster.etcd = self.etcd.clone();
+        }
+        if let Some(v) = self.lease {
+            s.cluster.lease = v;
         }
         if let Some(v) = self.max_sessions {
             s.limits.max_sessions = v;

@@ -181,6 +181,14 @@ pub struct ClusterSettings {
     /// The URL of this service's HTTP door that the others give out for its sessions.
     /// Default: `http://<http.listen>`, unless that is an unspecified address (0.0.0.0).
     pub advertise_http: Option<String>,
+    /// The client URLs (`http://host:port`) of the etcd cluster that decides which service
+    /// owns each session (docs/deployment.md, "Ownership on etcd"). Empty (the default):
+    /// ownership is agreed over zenoh, which is enough for one service.
+    pub etcd: Vec<String>,
+    /// The lease each service holds on etcd, whole seconds: a crashed owner's sessions are
+    /// taken over after about this long, and a service that cannot renew its lease stops
+    /// commanding a fifth of it before the lease can expire. Default 1.
+    pub lease: u64,
 }
 
 impl Default for ClusterSettings {
@@ -189,6 +197,8 @@ impl Default for ClusterSettings {
             service_id: None,
             replicate_interval: 0.2,
             advertise_http: None,
+            etcd: Vec::new(),
+            lease: 1,
         }
     }
 }

@@ -26,8 +26,11 @@ use zenoh::sample::{Locality, Sample, SampleKind};
 use futures_util::future::BoxFuture;
 
 use crate::cluster::{Cluster, OtherServices};
+use crate::consensus::{Claimed, Consensus};
 use crate::engine::Engine;
 use crate::settings::{ClusterSettings, ZenohSettings};
+
+use super::session_keys::SessionKeys;
 
 /// How long a survivor waits after a service's token goes before it takes over its
 /// sessions: its owner tokens, which zenoh may tell after its service token, go meanwhile.
@@ -249,6 +252,11 @@ pub(super) struct Ownership {
     prefix: String,
     /// Each session's token and the epoch it says.
     tokens: HashMap<String, (u64, LivelinessToken)>,
+    /// The twists' keys, whose attachment says the epoch.
+    keys: Arc<SessionKeys>,
+    /// When sessions are owned on the consensus store: a session is claimed there before
+    /// its token says it is served here.
+    consensus: Option<Arc<Consensus>>,
 }
 
 /// What changes in what this service serves.
@@ -262,12 +270,20 @@ pub(super) enum Claim {
 }
 
 impl Ownership {
-    pub(super) fn new(engine: Arc<Engine>, session: zenoh::Session, prefix: String) -> Self {
+    pub(super) fn new(
+        engine: Arc<Engine>,
+        session: zenoh::Session,
+        prefix: String,
+        keys: Arc<SessionKeys>,
+        consensus: Option<Arc<Consensus>>,
+    ) -> Self {
         Self {
             engine,
             session,
             prefix,
             tokens: Default::default(),
+            keys,
+            consensus,
         }
     }
 
@@ -276,6 +292,9 @@ impl Ownership {
             match claim {
                 Claim::Serve(id) => self.serve(&id).await,
                 Claim::Deleted(id) => {
+                    if let Some(consensus) = &self.consensus {
+                        consensus.release(&id).await;
+                    }
                     // Told first, and never dropped: a survivor that still had the replica
                     // when this service went would bring the session back.
                     let deleted = vec![id.clone()];
@@ -291,6 +310,9 @@ impl Ownership {
                     self.tokens.remove(&id);
                 }
                 Claim::Yielded(id) => {
+                    if let Some(consensus) = &self.consensus {
+                        consensus.forget(&id);
+                    }
                     self.tokens.remove(&id);
                 }
             }
@@ -302,9 +324,26 @@ impl Ownership {
             return;
         };
         cluster.forget(id);
+        if let Some(consensus) = &self.consensus {
+            match consensus.claim(&self.engine, id).await {
+                Claimed::Mine(_) => {}
+                Claimed::Theirs(owner) => {
+                    tracing::warn!(session = %id, owner = %owner, "the session is owned by another service on the store: given up here");
+                    cluster.yielded_to(id, &owner);
+                    let _ = self.engine.yield_session(id);
+                    return;
+                }
+                // Claimed later, and then told again.
+                Claimed::Pending => return,
+            }
+        }
         let Some(epoch) = self.engine.epoch(id) else {
             return;
         };
+        // Claimed again at a new epoch: the twists' attachment is made anew.
+        if self.keys.declared(id).is_some_and(|d| d.epoch != epoch) {
+            self.keys.undeclare(id.to_string());
+        }
         let current = self.tokens.get(id).map(|(e, _)| *e);
         if current != Some(epoch) {
             let key = keys::owner(&self.prefix, id, cluster.me(), epoch);
@@ -447,6 +486,10 @@ pub(super) async fn follow(engine: Arc<Engine>, mut heard: mpsc::UnboundedReceiv
         return;
     };
     while let Some(h) = heard.recv().await {
+        // On a consensus store, the store decides (`crate::consensus`).
+        if engine.fence().is_some() {
+            continue;
+        }
         match h {
             Heard::ServiceDown => {
                 tokio::time::sleep(SETTLE).await;

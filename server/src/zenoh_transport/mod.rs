@@ -29,6 +29,7 @@ use std::sync::Arc;
 
 use proto::keys;
 
+use crate::consensus::Consensus;
 use crate::engine::Engine;
 use crate::frames::Frames;
 use crate::settings::ZenohSettings;
@@ -61,6 +62,7 @@ impl ZenohDoor {
         frames: Arc<Frames>,
         settings: &ZenohSettings,
         joined: Joined,
+        consensus: Option<Arc<Consensus>>,
     ) -> anyhow::Result<Self> {
         let Joined {
             session,
@@ -72,7 +74,6 @@ impl ZenohDoor {
         let prefix = settings.prefix.as_str();
         let z = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
         let metrics = engine.metrics().clone();
-        let ownership = cluster::Ownership::new(engine.clone(), session.clone(), prefix.into());
         let (claims, claimed) = tokio::sync::mpsc::unbounded_channel();
         let (session_keys, key_changes) = SessionKeys::new(
             session.clone(),
@@ -80,6 +81,13 @@ impl ZenohDoor {
             cluster.me().to_string(),
             settings.express,
             metrics.clone(),
+        );
+        let ownership = cluster::Ownership::new(
+            engine.clone(),
+            session.clone(),
+            prefix.into(),
+            session_keys.clone(),
+            consensus,
         );
         let nodes = Arc::new(Ros2Nodes::new(
             session.clone(),

@@ -53,6 +53,11 @@ impl Doors {
                 self.keys.hear(id);
                 return None;
             }
+            // On a consensus store, a session replicated here is someone's, perhaps between
+            // an owner that went and its heir: not this service's to refuse.
+            if self.engine.fence().is_some() && cluster.holds_replica(id) {
+                return None;
+            }
             if !cluster.places_here(id) {
                 return None;
             }
@@ -66,6 +71,7 @@ impl Doors {
         if !self
             .engine
             .refuse_unread(id, seq, error.clone(), Reply::Json)
+            && !self.engine.fenced()
         {
             self.twists
                 .answer(id, &StepResult::rejected(id, seq, error), Reply::Json);
@@ -93,6 +99,7 @@ impl Doors {
                 // Stepped or refused, the outcome is out already.
                 let _ = self.engine.step_on(id, &session, &m, reply);
             }
+            (Ok(_), None) if self.engine.fenced() => self.engine.metrics().count_fenced(),
             (Ok((m, reply)), None) => {
                 self.engine.metrics().count_error();
                 let unknown = ServiceError::UnknownSession(id.to_string());
@@ -183,7 +190,7 @@ impl Doors {
 
 /// A refused set-point is answered on the twist key, as a refused measurement is.
 fn refused_setpoint(engine: &Arc<Engine>, twists: &Twists, id: &str, e: &ServiceError) {
-    if super::speaks_for(engine, id) {
+    if super::speaks_for(engine, id) && !engine.fenced() {
         tracing::info!(session = %id, error = %e, "set-point refused");
         twists.answer(id, &StepResult::rejected(id, None, e.detail()), Reply::Json);
     }
