@@ -520,6 +520,32 @@ async fn no_session_ever_has_two_controllers_through_crashes_pauses_and_store_fa
     for id in &ids {
         assert_eq!(owners[id], place(id, ["b", "c"]).unwrap(), "{id}");
     }
+    // The state came along: the heir went on from the step count `a` had replicated, at
+    // most a replication interval (0.1 s, 2.5 measurements) and a twist in flight short of
+    // what `a` stepped.
+    for id in &ids {
+        let heir = &owners[id];
+        let heir_http = http(SERVICES.iter().position(|s| s == heir).unwrap());
+        let state = Client::http(&heir_http, None)
+            .unwrap()
+            .state(id)
+            .await
+            .unwrap();
+        // Read after the state: every twist of the steps it counts is in.
+        let log = seen();
+        let stepped_by = |id: &str, sender: &str| {
+            log.iter()
+                .filter(|s| s.session == id && s.sender == sender && !s.rejected)
+                .count() as u64
+        };
+        let by_a = stepped_by(id, "a");
+        let adopted = state.steps.saturating_sub(stepped_by(id, heir));
+        assert!(
+            adopted + 4 >= by_a && adopted <= by_a + 2,
+            "{id}: a stepped {by_a}, {heir} went on from about {adopted}"
+        );
+        assert!(state.epoch > 0);
+    }
 
     // 2. `a` back (it takes nothing), then the second kill: `b`.
     servers[0] = Some(start(0));

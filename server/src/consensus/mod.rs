@@ -3,10 +3,10 @@
 //!
 //! - this service holds one lease, renewed in the background every quarter of its time to
 //!   live, and its key `<prefix>/services/<id>` on it;
-//! - a session is owned by the service whose key `<prefix>/owners/<session>` it is; the key
-//!   is written on the owner's lease by a transaction that succeeds only if it is absent,
-//!   and the revision of that write is the session's ownership epoch (every twist carries
-//!   it);
+//! - a session is owned by the service named in its key `<prefix>/owners/<session>`; the
+//!   key is written on the owner's lease by a transaction that succeeds only if it is
+//!   absent, and the revision of that write is the session's ownership epoch (every twist
+//!   carries it);
 //! - when a service's lease expires, etcd deletes its keys at once: every survivor sees its
 //!   service key gone and claims, from the replicas it holds, the dead service's sessions,
 //!   the one placement picks first and the others after a short while; one transaction wins
@@ -291,7 +291,7 @@ impl Consensus {
             (self.lease_asked / 20).clamp(Duration::from_millis(20), Duration::from_millis(100));
         let mut tick = tokio::time::interval(poll);
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-        loop {
+        for looks in 0u64.. {
             tick.tick().await;
             if !self.fence.open(Instant::now()) {
                 continue;
@@ -304,10 +304,12 @@ impl Consensus {
                     .collect(),
                 Err(_) => continue,
             };
-            let pending: Vec<String> = {
+            let (pending, changed, orphans_seen) = {
                 let mut state = self.state();
+                let changed = state.live != live;
                 state.live = live.clone();
-                state.pending.iter().cloned().collect()
+                let pending: Vec<String> = state.pending.iter().cloned().collect();
+                (pending, changed, !state.orphaned.is_empty())
             };
             let (me, engine_ref): (&Self, &Engine) = (&self, &engine);
             futures_util::stream::iter(pending)
@@ -319,7 +321,13 @@ impl Consensus {
                     }
                 })
                 .await;
-            self.take_over(&engine, &live, poll).await;
+            // Orphans come when a service leaves; the replicas are looked through then,
+            // while there are orphans, and once a second besides (a late replica of a
+            // service gone before it came): not at every look, since the replicas'
+            // lock is also the one the measurements of other services' sessions take.
+            if changed || orphans_seen || looks % 20 == 0 {
+                self.take_over(&engine, &live, poll).await;
+            }
         }
     }
 
