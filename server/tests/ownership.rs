@@ -12,6 +12,7 @@ use std::time::Duration;
 use base64::Engine as _;
 use base64::engine::general_purpose::STANDARD as B64;
 use servo_client::{Client, ClientError};
+use support::ros2;
 use support::*;
 
 /// One etcd member, killed when dropped.
@@ -282,35 +283,16 @@ async fn a_service_restarted_within_its_lease_waits_for_it_and_a_step_before_is_
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// rmw_zenoh's keys of a Jazzy node's twist and features topics, written out by hand.
-const TWIST_KEY: &str = "0/servo_node/delta_twist_cmds/geometry_msgs::msg::dds_::TwistStamped_/\
-    RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64";
-const FEATURES_KEY: &str = "0/camera/features/geometry_msgs::msg::dds_::PolygonStamped_/\
-    RIHS01_b7cf07932f1523d4b4088075945c1a0141f7cd21da87cc940fc61652e9138b46";
-
-fn polygon(seq: i64) -> (Vec<u8>, Vec<u8>) {
-    use proto::ros2::{Attachment, PolygonStamped, Time};
-    let message = PolygonStamped {
-        stamp: Time {
-            sec: 1,
-            nanosec: seq as u32,
-        },
-        frame_id: "camera_optical_frame".into(),
-        points: scene(0.02)
-            .iter()
-            .map(|p| [p[0] as f32, p[1] as f32, 0.0])
-            .collect(),
+/// One polygon of the session's scene on the features topic, numbered `seq`.
+async fn put_polygon(z: &zenoh::Session, seq: i64) {
+    let stamp = proto::ros2::Time {
+        sec: 1,
+        nanosec: seq as u32,
     };
-    let mut payload = Vec::new();
-    message.encode(&mut payload);
-    let attachment = Attachment {
-        sequence_number: seq,
-        source_timestamp: 1,
-        source_gid: [7; 16],
-    }
-    .encode()
-    .to_vec();
-    (payload, attachment)
+    z.put(ros2::FEATURES_KEY, ros2::polygon(&scene(0.02), stamp))
+        .attachment(ros2::attachment(seq))
+        .await
+        .unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread")]
@@ -319,33 +301,16 @@ async fn a_fenced_service_puts_no_twist_on_the_ros2_topic() {
     let a = on_etcd(&etcd, "a").await;
     let http = Client::http(&a.http, None).unwrap();
     let mut c = config("ros");
-    c.ros2 = Some(proto::Ros2Config {
-        domain_id: 0,
-        distro: proto::Ros2Distro::Jazzy,
-        node: "visual_servo".into(),
-        namespace: "/".into(),
-        twist_topic: "/servo_node/delta_twist_cmds".into(),
-        frame_id: "camera_optical_frame".into(),
-        tool_frame_id: None,
-        base_frame_id: None,
-        features_topic: Some("/camera/features".into()),
-        image_topic: None,
-        compressed: false,
-        camera_info_topic: None,
-    });
+    c.ros2 = Some(ros2::ros2(proto::Ros2Distro::Jazzy));
     http.create(&c).await.unwrap();
     let robot = zenoh_client(&a.zenoh).await;
     let z = robot.zenoh_transport().unwrap().session().clone();
-    let twists = z.declare_subscriber(TWIST_KEY).await.unwrap();
+    let twists = z.declare_subscriber(ros2::TWIST_KEY).await.unwrap();
     // Commanding: a polygon gives a TwistStamped (once the node and the claim are up).
     let mut seq = 0;
     let commanded = eventually(Duration::from_secs(5), async || {
         seq += 1;
-        let (payload, attachment) = polygon(seq);
-        z.put(FEATURES_KEY, payload)
-            .attachment(attachment)
-            .await
-            .unwrap();
+        put_polygon(&z, seq).await;
         tokio::time::timeout(Duration::from_millis(300), twists.recv_async())
             .await
             .is_ok()
@@ -366,11 +331,7 @@ async fn a_fenced_service_puts_no_twist_on_the_ros2_topic() {
     while twists.try_recv().ok().flatten().is_some() {}
     for _ in 0..10 {
         seq += 1;
-        let (payload, attachment) = polygon(seq);
-        z.put(FEATURES_KEY, payload)
-            .attachment(attachment)
-            .await
-            .unwrap();
+        put_polygon(&z, seq).await;
         tokio::time::sleep(Duration::from_millis(40)).await;
     }
     let late = tokio::time::timeout(Duration::from_millis(300), twists.recv_async()).await;
